@@ -1,0 +1,102 @@
+"""Real-time settings for whichever process drives the wire (the host loop, the rig process).
+
+Asked for, reported, never required: root on these machines gets SCHED_FIFO,
+mlockall and a 1 ns timer slack; an ordinary user on a lab PC may get none of
+it, and the loops must still run.  ``platform-notes.md`` has the figures:
+SCHED_FIFO + mlockall + a frozen collector takes 1 kHz p99 lateness from
+~580 us to ~50 us here.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import os
+import time
+from dataclasses import dataclass, field
+
+PR_SET_TIMERSLACK = 29
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+@dataclass
+class RealtimeReport:
+    scheduler: str = "SCHED_OTHER"
+    memory_locked: bool = False
+    timer_slack_ns: int | None = None
+    gc_frozen: bool = False
+    notes: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {"scheduler": self.scheduler, "memory_locked": self.memory_locked,
+                "timer_slack_ns": self.timer_slack_ns, "gc_frozen": self.gc_frozen, "notes": list(self.notes)}
+
+
+def _libc():
+    name = ctypes.util.find_library("c") or "libc.so.6"
+    return ctypes.CDLL(name, use_errno=True)
+
+
+def request_realtime(priority: int | None = 80, lock_memory: bool = True,
+                     timer_slack_ns: int | None = 1, freeze_gc: bool = True) -> RealtimeReport:
+    """Ask for what helps a periodic loop; return what was obtained.
+
+    ``priority`` None leaves the scheduler alone.  SCHED_RESET_ON_FORK keeps
+    children (a rig started from a test, a plotting subprocess) off SCHED_FIFO.
+    Call it from the loop's own thread: the scheduler is per thread.
+    """
+    rep = RealtimeReport()
+    try:
+        libc = _libc()
+    except OSError as exc:  # not glibc: nothing to ask
+        rep.notes.append(f"libc not loadable: {exc}")
+        libc = None
+    if priority is not None:
+        try:
+            policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+            os.sched_setscheduler(0, policy, os.sched_param(int(priority)))
+            rep.scheduler = f"SCHED_FIFO {int(priority)}"
+        except (PermissionError, OSError, AttributeError) as exc:
+            rep.notes.append(f"SCHED_FIFO {priority} refused: {exc}")
+    if libc is not None and timer_slack_ns is not None:
+        if libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(int(timer_slack_ns)), 0, 0, 0) == 0:
+            rep.timer_slack_ns = int(timer_slack_ns)
+        else:
+            rep.notes.append(f"timer slack refused: errno {ctypes.get_errno()}")
+    if libc is not None and lock_memory:
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+            rep.memory_locked = True
+        else:
+            rep.notes.append(f"mlockall refused: errno {ctypes.get_errno()}")
+    if freeze_gc:
+        gc.collect()
+        gc.freeze()
+        rep.gc_frozen = True
+    return rep
+
+
+def release_realtime(rep: RealtimeReport) -> None:
+    """Back to an ordinary process after the loop (unfreeze, unlock, SCHED_OTHER)."""
+    if rep.gc_frozen:
+        gc.unfreeze()
+    if rep.memory_locked:
+        try:
+            _libc().munlockall()
+        except OSError:
+            pass
+    if rep.scheduler.startswith("SCHED_FIFO"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
+
+
+def sleep_until(deadline: float, clock=time.monotonic) -> None:
+    """Sleep to an absolute ``time.monotonic`` deadline (never a relative period: that drifts ~8 % at 1 kHz).
+
+    Since 3.11 ``time.sleep`` is clock_nanosleep on an absolute deadline it
+    computes at call time, so this is absolute up to the one clock read.
+    """
+    dt = deadline - clock()
+    if dt > 0:
+        time.sleep(dt)
