@@ -1,0 +1,76 @@
+"""Fixtures every test file may use: a CAN_*-free environment, a free port, a python-can-remote hub.
+
+The hub is a real ``python -m can_remote`` process bound to 127.0.0.1 (its
+default is 0.0.0.0, which must never be used here) relaying a server-side
+``virtual`` channel between its WebSocket clients.  It logs DEBUG to stderr;
+that goes to a file in the test's tmp dir, shown when the hub fails to start.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import uuid
+
+import pytest
+
+sys.path.insert(0, os.path.dirname(__file__))  # so test files can `import _procs`
+
+import _procs  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _no_can_env(monkeypatch):
+    """python-can merges CAN_INTERFACE/CAN_CHANNEL/CAN_CONFIG... into bus arguments: strip them."""
+    for key in list(os.environ):
+        if key.startswith("CAN_"):
+            monkeypatch.delenv(key, raising=False)
+    yield
+
+
+@pytest.fixture
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 free a moment ago."""
+    return _procs.free_port()
+
+
+class CanHub(str):
+    """The hub's URL (a str, ``ws://127.0.0.1:PORT/``) with its port, channel and process attached."""
+
+    port: int
+    channel: str
+    child: _procs.Child
+    log_path: str
+
+    @property
+    def spec(self) -> str:
+        """The bus spec a client passes: ``can:remote:ws://127.0.0.1:PORT/``."""
+        return f"can:remote:{self}"
+
+
+def start_can_hub(log_dir, port: int | None = None, channel: str | None = None, timeout: float = 20.0) -> CanHub:
+    """Start a python-can-remote hub process on 127.0.0.1 and wait until it accepts connections."""
+    port = port or _procs.free_port()
+    channel = channel or f"hub-{uuid.uuid4().hex[:8]}"
+    log_path = os.path.join(str(log_dir), f"can_hub_{port}.log")
+    child = _procs.spawn_module("can_remote", "-i", "virtual", "-c", channel, "-H", "127.0.0.1",
+                                "-p", str(port), stderr_path=log_path)
+    try:
+        _procs.wait_for_port(port, timeout=timeout, child=child)
+    except AssertionError as exc:
+        child.terminate()
+        with open(log_path, errors="replace") as f:
+            tail = f.read()[-2000:]
+        raise AssertionError(f"{exc}; hub log: {tail}") from None
+    hub = CanHub(f"ws://127.0.0.1:{port}/")
+    hub.port, hub.channel, hub.child, hub.log_path = port, channel, child, log_path
+    return hub
+
+
+@pytest.fixture
+def can_hub(tmp_path):
+    """A python-can-remote hub on 127.0.0.1: yields its URL ``ws://127.0.0.1:PORT/`` (see CanHub)."""
+    hub = start_can_hub(tmp_path)
+    try:
+        yield hub
+    finally:
+        hub.child.terminate()
