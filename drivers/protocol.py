@@ -86,6 +86,10 @@ COUNTS_PER_REV_PITCH = 4096
 COUNTS_PER_REV_TRAVEL = 8192
 
 VOLT_SCALE = 1000.0  # millivolts per volt on the wire
+#: the DBC's factor.  Encode divides by it and decode multiplies by it, exactly as
+#: cantools does, so that the two codecs agree to the last bit (``v * 1000`` and
+#: ``v / 0.001`` differ by an ulp, which flips the rounding of half-millivolts).
+VOLT_LSB = 0.001
 VOLT_WIRE_MAX = 32.767
 VOLT_WIRE_MIN = -32.768
 
@@ -102,6 +106,10 @@ class FrameError(ValueError):
     """A value that cannot be put on the wire, or a payload that is not the frame it claims."""
 
 
+def _bad_payload(name: str, size: int, data) -> FrameError:
+    return FrameError(f"{name} frame: payload of {len(data)} bytes, expected {size}")
+
+
 def is_known(frame_id: int, length: int) -> bool:
     """True when ``frame_id`` is a protocol frame and ``length`` its exact payload size."""
     return FRAME_LENGTHS.get(frame_id) == length
@@ -115,7 +123,10 @@ def encode_estop(reason: int = 0) -> bytes:
 
 def decode_estop(data: bytes) -> tuple[int, int]:
     """-> (magic, reason)."""
-    return _ESTOP.unpack(data)
+    try:
+        return _ESTOP.unpack(data)
+    except struct.error:
+        raise _bad_payload("EStop", _ESTOP.size, data) from None
 
 
 def encode_enable(command: int, seq: int, key: int = ENABLE_KEY) -> bytes:
@@ -124,7 +135,10 @@ def encode_enable(command: int, seq: int, key: int = ENABLE_KEY) -> bytes:
 
 def decode_enable(data: bytes) -> tuple[int, int, int]:
     """-> (command, key, seq)."""
-    return _ENABLE.unpack(data)
+    try:
+        return _ENABLE.unpack(data)
+    except struct.error:
+        raise _bad_payload("Enable", _ENABLE.size, data) from None
 
 
 def volts_to_wire(v: float) -> int:
@@ -132,10 +146,16 @@ def volts_to_wire(v: float) -> int:
 
     A non-finite voltage raises FrameError: it must never reach the motors as
     some arbitrary number (the host's safety supervisor stops before this).
+    The clamp comes before the division so that a huge finite value (1e308)
+    saturates instead of overflowing ``round``.
     """
     if v != v or v in (math.inf, -math.inf):
         raise FrameError(f"voltage {v!r} is not finite")
-    mv = round(v * VOLT_SCALE)
+    if v > 40.0:
+        return 32767
+    if v < -40.0:
+        return -32768
+    mv = round(v / VOLT_LSB)
     if mv > 32767:
         return 32767
     if mv < -32768:
@@ -149,8 +169,11 @@ def encode_motor_command(v_front: float, v_back: float, seq: int, sample_ref: in
 
 def decode_motor_command(data: bytes) -> tuple[float, float, int, int]:
     """-> (v_front V, v_back V, seq, sample_ref)."""
-    f, b, seq, ref = _MOTOR.unpack(data)
-    return f / VOLT_SCALE, b / VOLT_SCALE, seq, ref
+    try:
+        f, b, seq, ref = _MOTOR.unpack(data)
+    except struct.error:
+        raise _bad_payload("MotorCommand", _MOTOR.size, data) from None
+    return f * VOLT_LSB, b * VOLT_LSB, seq, ref
 
 
 def encode_host_heartbeat(counter: int, state: int) -> bytes:
@@ -159,7 +182,10 @@ def encode_host_heartbeat(counter: int, state: int) -> bytes:
 
 def decode_host_heartbeat(data: bytes) -> tuple[int, int]:
     """-> (counter, state)."""
-    counter, state, _ = _HOST_HB.unpack(data)
+    try:
+        counter, state, _ = _HOST_HB.unpack(data)
+    except struct.error:
+        raise _bad_payload("HostHeartbeat", _HOST_HB.size, data) from None
     return counter, state
 
 
@@ -177,7 +203,10 @@ def encode_encoders(elevation: int, pitch: int, travel: int, sample: int) -> byt
 
 def decode_encoders(data: bytes) -> tuple[int, int, int, int]:
     """-> (elevation counts, pitch counts, travel counts mod 2^16 signed, sample)."""
-    return _ENCODERS.unpack(data)
+    try:
+        return _ENCODERS.unpack(data)
+    except struct.error:
+        raise _bad_payload("Encoders", _ENCODERS.size, data) from None
 
 
 def encode_rig_status(flags: int, fault: int, applied_seq: int, latency_us: int,
@@ -189,7 +218,10 @@ def encode_rig_status(flags: int, fault: int, applied_seq: int, latency_us: int,
 
 def decode_rig_status(data: bytes) -> tuple[int, int, int, int, int, int]:
     """-> (flags, fault, applied_seq, latency_us, rejected mod 256, replayed mod 256)."""
-    return _STATUS.unpack(data)
+    try:
+        return _STATUS.unpack(data)
+    except struct.error:
+        raise _bad_payload("RigStatus", _STATUS.size, data) from None
 
 
 def encode_rig_heartbeat(timestamp_us: int, sample: int, counter: int) -> bytes:
@@ -198,7 +230,10 @@ def encode_rig_heartbeat(timestamp_us: int, sample: int, counter: int) -> bytes:
 
 def decode_rig_heartbeat(data: bytes) -> tuple[int, int, int]:
     """-> (timestamp_us mod 2^32, sample, counter)."""
-    return _RIG_HB.unpack(data)
+    try:
+        return _RIG_HB.unpack(data)
+    except struct.error:
+        raise _bad_payload("RigHeartbeat", _RIG_HB.size, data) from None
 
 
 # --- helpers both ends use -----------------------------------------------------

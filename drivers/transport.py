@@ -11,10 +11,13 @@ from __future__ import annotations
 import os
 import select
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Callable, Optional
 
 from . import protocol
+from serial import SerialTimeoutException
+
 from .busspec import BusSpec, BusSpecError, parse_bus_spec
 from .serial_framing import FrameDecoder, encode_frame
 
@@ -63,6 +66,11 @@ class CanTransport(Transport):
     formats.
     """
 
+    #: rejected frames ``recv`` drains past its deadline before giving up: a flood of
+    #: foreign traffic must not hold the loop, yet ``while recv(0)`` must still reach
+    #: the protocol frames queued behind a few of them.
+    MAX_DRAIN_REJECTS = 256
+
     def __init__(self, bus, spec: str = "", listeners: tuple = ()) -> None:
         import can  # imported here so serial-only users never pay for it
 
@@ -74,6 +82,7 @@ class CanTransport(Transport):
         self._monotonic = time.monotonic
 
     def send(self, frame_id: int, payload: bytes) -> None:
+        """Send one frame; a full queue or bus-off is counted in ``tx_errors``, a dead link raises TransportError."""
         msg = self._can.Message(arbitration_id=frame_id, data=payload, is_extended_id=False,
                                 timestamp=time.time())
         try:
@@ -81,33 +90,46 @@ class CanTransport(Transport):
         except self._can.CanError:
             self.stats.tx_errors += 1
             return
+        except Exception as exc:  # e.g. python-can-remote's WebsocketClosed, BrokenPipeError
+            raise TransportError(f"{self.spec}: send failed: {type(exc).__name__}: {exc}") from exc
         self.stats.tx += 1
         for lst in self._listeners:
             lst.on_message_received(msg)
 
-    def recv(self, timeout: float = 0.0) -> Optional[Frame]:
-        deadline = None
+    def recv(self, timeout: Optional[float] = 0.0) -> Optional[Frame]:
+        """One protocol frame, or None once ``timeout`` s have passed (``None`` waits for ever).
+
+        The deadline is fixed on entry, so rejected frames and a backend that
+        returns None early (python-can-remote does on non-frame events) never
+        stretch the wait past what was asked.
+        """
+        monotonic = self._monotonic
+        deadline = None if timeout is None else monotonic() + timeout
+        wait = timeout
+        drained = 0
         while True:
             try:
-                msg = self.bus.recv(timeout)
-            except self._can.CanError as exc:
-                raise TransportError(f"{self.spec}: receive failed: {exc}") from exc
-            if msg is None:
-                return None
-            for lst in self._listeners:
-                lst.on_message_received(msg)
-            if (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame
-                    or not protocol.is_known(msg.arbitration_id, msg.dlc)):
+                msg = self.bus.recv(wait)
+            except Exception as exc:
+                raise TransportError(f"{self.spec}: receive failed: {type(exc).__name__}: {exc}") from exc
+            if msg is not None:
+                for lst in self._listeners:
+                    lst.on_message_received(msg)
+                if not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame
+                        or not protocol.is_known(msg.arbitration_id, msg.dlc)):
+                    self.stats.rx += 1
+                    return msg.arbitration_id, bytes(msg.data), monotonic()
                 self.stats.rejected += 1
-                # keep waiting for a real frame, but never past the caller's timeout
-                if timeout <= 0:
-                    continue
-                if deadline is None:
-                    deadline = self._monotonic() + timeout
-                timeout = max(0.0, deadline - self._monotonic())
+            if deadline is None:
                 continue
-            self.stats.rx += 1
-            return msg.arbitration_id, bytes(msg.data), self._monotonic()
+            wait = deadline - monotonic()
+            if wait <= 0:
+                if msg is None:
+                    return None
+                drained += 1
+                if drained > self.MAX_DRAIN_REJECTS:
+                    return None
+                wait = 0.0  # past the deadline: take what is queued, never block
 
     def close(self) -> None:
         for lst in self._listeners:
@@ -115,69 +137,183 @@ class CanTransport(Transport):
                 lst.stop()
             except Exception:
                 pass
-        self.bus.shutdown()
+        try:
+            self.bus.shutdown()
+        except Exception:
+            pass  # closing a bus whose link is already gone: nothing left to release
+
+
+class PtyPort:
+    """The master end of a pseudo-terminal as the small port object SerialTransport needs.
+
+    The rig's end of a pty serial link: another process opens ``slave_path``
+    with pyserial (``serial:<slave_path>``).  The slave is set raw (no echo, no
+    line discipline turning 0x0D into 0x0A) and its fd is kept open here for the
+    life of the port, because a pty master reads EIO whenever no process holds
+    the slave open, and the other side may close and reopen it.
+    """
+
+    def __init__(self, write_timeout: float = 0.05) -> None:
+        import termios
+        import tty
+
+        self._master, self._slave = os.openpty()
+        try:
+            tty.setraw(self._slave, termios.TCSANOW)
+            os.set_blocking(self._master, False)
+            self.slave_path = os.ttyname(self._slave)
+        except Exception:
+            self.close()
+            raise
+        self.write_timeout = write_timeout
+        self._fionread = termios.FIONREAD
+        self._nbuf = bytearray(4)  # preallocated FIONREAD result
+        self.is_open = True
+
+    def fileno(self) -> int:
+        return self._master
+
+    @property
+    def in_waiting(self) -> int:
+        import fcntl
+
+        fcntl.ioctl(self._master, self._fionread, self._nbuf)
+        return int.from_bytes(self._nbuf, "little")
+
+    def read(self, n: int = 1) -> bytes:
+        """Up to ``n`` bytes that are already there (never blocks)."""
+        try:
+            return os.read(self._master, n)
+        except BlockingIOError:
+            return b""
+
+    def write(self, data: bytes) -> int:
+        """Write all of ``data``, waiting at most ``write_timeout`` for room; TimeoutError if it does not fit."""
+        view = memoryview(data)
+        deadline = None
+        while view:
+            try:
+                n = os.write(self._master, view)
+            except BlockingIOError:
+                n = 0
+            view = view[n:]
+            if view:
+                if deadline is None:
+                    deadline = time.monotonic() + self.write_timeout
+                left = deadline - time.monotonic()
+                if left <= 0 or not select.select((), (self._master,), (), left)[1]:
+                    raise TimeoutError(f"pty {self.slave_path}: {len(view)} bytes did not fit "
+                                       f"within {self.write_timeout} s (is the other end reading?)")
+        return len(data)
+
+    def close(self) -> None:
+        for fd in (getattr(self, "_master", None), getattr(self, "_slave", None)):
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self._master = self._slave = None
+        self.is_open = False
 
 
 class SerialTransport(Transport):
-    """Protocol frames over any pyserial port or URL, in the COBS framing."""
+    """Protocol frames over any pyserial port or URL (or a PtyPort), in the COBS framing.
+
+    Ports with a file descriptor (a real tty, a pty) are read straight from the
+    fd, non-blocking, after a ``select`` bounded by the caller's timeout; ports
+    without one (``loop://``, ``socket://``) through pyserial's own ``read`` with
+    its timeout set to what is left.  Either way ``recv`` never waits longer
+    than asked, and a failed or hung-up line raises TransportError.
+    """
+
+    READ_CHUNK = 4096
 
     def __init__(self, port, spec: str = "") -> None:
         self.port = port
-        self.spec = spec
+        self.spec = spec or f"serial:{getattr(port, 'slave_path', None) or getattr(port, 'port', '?')}"
         self.stats = TransportStats()
         self.decoder = FrameDecoder()
-        self._pending: list[tuple[int, bytes]] = []
+        self._pending: deque[tuple[int, bytes]] = deque()
         self._monotonic = time.monotonic
+        self._port_timeout = None
         try:
-            self._fd = port.fileno()
+            fd = port.fileno()
+            if not isinstance(fd, int) or fd < 0:
+                raise ValueError(fd)
+            os.set_blocking(fd, False)  # pyserial opens O_NONBLOCK already; make sure of it
+            self._fd = fd
+            self._rlist = (fd,)
         except Exception:
             self._fd = None  # loop://, socket:// ... have no usable fd here
 
     def send(self, frame_id: int, payload: bytes) -> None:
+        """Send one frame; a line with no room (peer not reading) counts in ``tx_errors``, a dead one raises."""
         try:
             self.port.write(encode_frame(frame_id, payload))
-        except Exception as exc:  # pyserial raises SerialException / OSError / SerialTimeoutException
-            raise TransportError(f"{self.spec}: write failed: {exc}") from exc
+        except (TimeoutError, BlockingIOError, SerialTimeoutException):
+            self.stats.tx_errors += 1  # no room within the write timeout: dropped, as a full CAN queue
+            return
+        except Exception as exc:  # SerialException / OSError: the line itself failed
+            raise TransportError(f"{self.spec}: write failed: {type(exc).__name__}: {exc}") from exc
         self.stats.tx += 1
 
     def _read_available(self, timeout: float) -> None:
         port = self.port
         try:
             if self._fd is not None:
-                if timeout > 0 and not port.in_waiting:
-                    select.select((self._fd,), (), (), timeout)
-                n = port.in_waiting
-                data = os.read(self._fd, max(n, 1) if n else 0) if n else b""
+                if timeout > 0 and not select.select(self._rlist, (), (), timeout)[0]:
+                    return
+                try:
+                    data = os.read(self._fd, self.READ_CHUNK)
+                except BlockingIOError:
+                    return
+                if not data:
+                    # A raw tty (VMIN=0) reads b"" when empty, so only "select says
+                    # readable, yet nothing to read" is a hang-up (pyserial's rule too).
+                    if select.select(self._rlist, (), (), 0)[0]:
+                        raise TransportError(f"{self.spec}: line hung up (readable but no data: "
+                                             f"device gone or other end closed)")
+                    return
             else:
                 n = port.in_waiting
-                if not n and timeout > 0:
-                    port.timeout = timeout
+                if n:
+                    data = port.read(n)
+                elif timeout > 0:
+                    if self._port_timeout != timeout:
+                        port.timeout = timeout
+                        self._port_timeout = timeout
                     data = port.read(1)
-                    n = port.in_waiting
-                    if n:
-                        data += port.read(n)
+                    if data:
+                        n = port.in_waiting
+                        if n:
+                            data += port.read(n)
                 else:
-                    data = port.read(n) if n else b""
+                    return
+        except TransportError:
+            raise
         except Exception as exc:
-            raise TransportError(f"{self.spec}: read failed: {exc}") from exc
+            raise TransportError(f"{self.spec}: read failed: {type(exc).__name__}: {exc}") from exc
         if data:
             before = self.decoder.stats.rejected_frames
             self._pending.extend(self.decoder.feed(data))
             self.stats.rejected += self.decoder.stats.rejected_frames - before
 
     def recv(self, timeout: float = 0.0) -> Optional[Frame]:
-        if not self._pending:
+        """One protocol frame, or None once ``timeout`` s have passed; ``recv(0)`` never blocks."""
+        pending = self._pending
+        if not pending:
             self._read_available(0.0)
-            if not self._pending and timeout > 0:
+            if not pending and timeout > 0:
                 deadline = self._monotonic() + timeout
-                while not self._pending:
+                while not pending:
                     left = deadline - self._monotonic()
                     if left <= 0:
                         break
                     self._read_available(left)
-            if not self._pending:
+            if not pending:
                 return None
-        frame_id, payload = self._pending.pop(0)
+        frame_id, payload = pending.popleft()
         self.stats.rx += 1
         return frame_id, payload, self._monotonic()
 
@@ -186,6 +322,19 @@ class SerialTransport(Transport):
             self.port.close()
         except Exception:
             pass
+
+
+def open_pty_master(write_timeout: float = 0.05) -> tuple[SerialTransport, str]:
+    """Serve the rig's end of a new pty: ``(transport on the master, slave path)``.
+
+    Another process opens ``serial:<slave path>``; the slave stays held open by
+    the transport (see PtyPort), so that process may close and reopen it.
+    """
+    try:
+        port = PtyPort(write_timeout=write_timeout)
+    except OSError as exc:
+        raise TransportError(f"cannot open a pty: {exc}") from exc
+    return SerialTransport(port, f"serial:{port.slave_path}"), port.slave_path
 
 
 def open_can_bus(interface: str, channel: str, **kwargs):
@@ -205,14 +354,15 @@ def open_can_bus(interface: str, channel: str, **kwargs):
         kwargs.setdefault("receive_own_messages", False)
     try:
         cls = _get_class_for_interface(interface)
+    except can.CanInterfaceNotImplementedError as exc:  # known, but its module will not import
+        raise TransportError(f"can:{interface}:{channel}: {exc}") from exc
     except NotImplementedError:
-        raise BusSpecError(f"python-can has no interface {interface!r}") from None
-    except can.CanInterfaceNotImplementedError as exc:
-        raise TransportError(str(exc)) from exc
+        raise BusSpecError(f"can:{interface}:{channel}: python-can has no interface {interface!r} "
+                           f"(known: {', '.join(sorted(can.VALID_INTERFACES))})") from None
     try:
         return cls(channel=channel, **kwargs)
-    except (can.CanError, OSError, ValueError) as exc:
-        raise TransportError(f"can:{interface}:{channel}: cannot open: {exc}") from exc
+    except Exception as exc:  # CanError, OSError, SerialException, RemoteError, AssertionError (remote handshake)...
+        raise TransportError(f"can:{interface}:{channel}: cannot open: {type(exc).__name__}: {exc}") from exc
 
 
 def open_serial_port(port: str, baudrate: int):
