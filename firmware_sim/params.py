@@ -58,6 +58,7 @@ class RigParams:
     coulomb_e: float = 0.0      # N m Coulomb friction
     coulomb_p: float = 0.0
     coulomb_t: float = 0.0
+    friction_smoothing: float = 0.01   # rad/s: Coulomb term is c*tanh(v/this), smooth for RK4
     rotor_tau: float = 0.1      # s first-order rotor lag; 0 = none
     v_max: float = 24.0         # V amplifier saturation
     elevation_min_deg: float = -27.5   # resting on the table
@@ -105,7 +106,7 @@ def linear_coefficients(p: RigParams) -> LinearCoefficients:
 # --- validation ------------------------------------------------------------------
 
 _POSITIVE = {"kf", "m_f", "m_b", "m_w", "l_h", "l_a", "l_w", "g", "j_e", "j_p", "j_t", "v_max",
-             "pitch_limit_deg"}
+             "pitch_limit_deg", "friction_smoothing"}
 _NON_NEGATIVE = {"mu_e", "mu_p", "mu_t", "coulomb_e", "coulomb_p", "coulomb_t", "rotor_tau"}
 
 
