@@ -1,0 +1,96 @@
+"""``heli-hil``: run, check-config, bench.  Exit 0 done, 1 fault, 2 usage or configuration."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage mistake in one line and exits 2."""
+
+    def error(self, message: str) -> None:  # noqa: D401
+        self.exit(EXIT_USAGE, f"{self.prog}: {message} (see {self.prog.split()[0]} --help)\n")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="heli-hil", description="HIL runtime for the 3-DOF laboratory helicopter")
+    sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+    r = sub.add_parser("run", help="fly the configured controller against the rig")
+    r.add_argument("config")
+    r.add_argument("--bus", help="bus spec: sim, can:<interface>:<channel>, serial:<port>[@baud]")
+    r.add_argument("--rate", type=float, help="loop rate in Hz (default: the config's, 500)")
+    r.add_argument("--duration", type=float, help="flight time in s (default: the scenario's)")
+    r.add_argument("--clock", choices=("lockstep", "realtime"))
+    r.add_argument("--log-dir")
+    r.add_argument("--rig", help=argparse.SUPPRESS)  # used by compare/robustness runs
+    c = sub.add_parser("check-config", help="validate a configuration without touching a bus")
+    c.add_argument("config")
+    b = sub.add_parser("bench", help="measure step, tick, loop, latency and simulation costs")
+    b.add_argument("--out", help="write the figures as JSON here")
+    b.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
+    return p
+
+
+def _print_summary(summary: dict, log_dir, out=sys.stdout) -> None:
+    print(f"controller {summary['controller']} on {summary['bus']} ({summary['rig']}), "
+          f"scenario {summary['scenario']}: {summary['exit_reason']}", file=out)
+    tr = summary.get("tracking") or {}
+    if tr:
+        print(f"  {'axis':10} {'ISE':>10} {'IAE':>10} {'ITAE':>10} {'RMSE':>10}", file=out)
+        for ax, m in tr.items():
+            vals = [m.get(k) for k in ("ise", "iae", "itae", "rmse")]
+            print(f"  {ax:10} " + " ".join(f"{v:10.4g}" if v is not None else f"{'-':>10}" for v in vals),
+                  file=out)
+    tm = summary["timing"]
+    late = tm.get("lateness_us") or {}
+    comp = tm.get("compute_us") or {}
+    print(f"  ticks {tm['ticks']} + missed {tm['missed']} of {tm['expected']}, overruns {tm['overruns']}, "
+          f"clock {tm['clock']}, {tm['scheduler']}", file=out)
+    if comp:
+        print(f"  compute p50 {comp.get('p50', 0):.1f} us, p99 {comp.get('p99', 0):.1f} us; "
+              f"lateness p99 {late.get('p99', 0):.1f} us", file=out)
+    print(f"  logs: {log_dir}/summary.json, telemetry.csv, timing.csv", file=out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    from .schema import ConfigError
+
+    if args.cmd == "bench":
+        from .bench.run_all import main as bench_main
+        return bench_main(out=args.out, quick=args.quick)
+
+    from .config import load_config
+    try:
+        if args.cmd == "check-config":
+            cfg = load_config(args.config)
+            print(f"{args.config}: ok (controller {cfg.controller_name}, rig {cfg.rig.params.name} "
+                  f"[{cfg.rig.params.model}], scenario {cfg.scenario.name}, bus {cfg.bus}, "
+                  f"{cfg.rate_hz:g} Hz, {cfg.effective_duration():g} s)")
+            return 0
+        for name, v in (("--rate", args.rate), ("--duration", args.duration)):
+            if v is not None and not math.isfinite(v):
+                raise ConfigError(f"{name}: {v!r} is not a finite number")
+        cfg = load_config(args.config, bus=args.bus, rate_hz=args.rate, duration_s=args.duration,
+                          clock=args.clock, log_dir=args.log_dir, rig_override=args.rig)
+    except ConfigError as exc:
+        print(f"heli-hil: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+    from .runner import run
+    try:
+        code = run(cfg)
+    except OSError as exc:  # e.g. the log directory cannot be written
+        print(f"heli-hil: {exc}", file=sys.stderr)
+        return 1
+    summary = json.loads((cfg.log_dir / "summary.json").read_text())
+    _print_summary(summary, cfg.log_dir)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,308 @@
+"""The run configuration: one TOML file naming the controller, rig, scenario, bus, rate, safety and logging.
+
+Every table and key is checked (``schema.Table``): unknown keys, wrong types,
+out-of-range values and missing files are one-line ``ConfigError``s naming
+file, table, key and problem.  ``heli-hil check-config`` runs exactly this
+validation, including the controller's design, without touching a bus.
+
+Paths inside the file are relative to the file.  Tables::
+
+    [controller]   name = "adrc" | "fuzzy" | "backstepping" | "lqr" | "pid", plus its parameters
+    [estimator]    the rate differentiator (rate_filter_hz, rate_filter_zeta)
+    [rig]          config = "rigs/quanser.toml"  the rig the controller designs from
+                   sim_config = "..."            the embedded rig's plant, if different (robustness runs)
+    [calibration]  encoder counts to radians: elevation_sign, elevation_zero_deg, pitch_sign, travel_sign
+    [scenario]     file = "scenarios/paper.toml", or the scenario inline
+    [bus]          spec = "sim" | "can:<interface>:<channel>" | "serial:<port>[@baud]"; can_log; options
+    [loop]         rate_hz, clock, duration_s, priority, lock_memory, status_line
+    [safety]       soft limits, voltage and slew limits, stale-data ticks, arming timeout
+    [log]          dir
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from drivers.busspec import BusSpecError, parse_bus_spec
+from firmware_sim.params import RigConfigError
+
+from .scenario import Scenario, load_scenario, scenario_from_table
+from .schema import ConfigError, Table
+
+TABLES = ("controller", "estimator", "rig", "calibration", "scenario", "bus", "loop", "safety", "log")
+CLOCKS = ("auto", "lockstep", "realtime")
+CAN_LOG_FORMATS = ("asc", "blf", "log", "none")
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Raw counts to the angles the controllers use (rad, elevation 0 = beam horizontal)."""
+    elevation_sign: int = -1          # the rig maker wires elevation negative going up (K_EC_E = -2pi/4096)
+    elevation_zero: float = math.radians(-27.5)  # the angle at count 0: the beam resting at power-on
+    pitch_sign: int = 1
+    travel_sign: int = 1
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    elevation_min: float = math.radians(-32.0)   # soft limits: outside them something is wrong
+    elevation_max: float = math.radians(40.0)
+    pitch_limit: float = math.radians(40.0)
+    elevation_rate_limit: float = math.radians(150.0)
+    pitch_rate_limit: float = math.radians(400.0)
+    travel_rate_limit: float = math.radians(200.0)
+    v_max: float = 20.0                          # host-side voltage limit (the rig clamps at 24 V itself)
+    slew_v_per_s: float = 2000.0                 # 4 V per 2 ms tick
+    stale_ticks: int = 10                        # ticks without a new encoder sample -> safe stop
+    arm_timeout_s: float = 2.0                   # valid encoders and an armed rig within this, or stop
+    startup_frames: int = 3                      # valid encoder frames before arming
+
+    def to_dict(self) -> dict:
+        return {"elevation_min_deg": math.degrees(self.elevation_min),
+                "elevation_max_deg": math.degrees(self.elevation_max),
+                "pitch_limit_deg": math.degrees(self.pitch_limit),
+                "elevation_rate_limit_deg_s": math.degrees(self.elevation_rate_limit),
+                "pitch_rate_limit_deg_s": math.degrees(self.pitch_rate_limit),
+                "travel_rate_limit_deg_s": math.degrees(self.travel_rate_limit),
+                "v_max": self.v_max, "slew_v_per_s": self.slew_v_per_s, "stale_ticks": self.stale_ticks,
+                "arm_timeout_s": self.arm_timeout_s, "startup_frames": self.startup_frames}
+
+
+@dataclass
+class RunConfig:
+    path: Path
+    controller: dict[str, Any]
+    estimator: dict[str, Any]
+    rig_path: Path | None
+    sim_rig_path: Path | None
+    calibration: Calibration
+    scenario: Scenario
+    bus: str
+    can_log: str
+    bus_options: dict[str, Any]
+    rate_hz: float
+    clock: str
+    duration_s: float | None
+    priority: int | None
+    lock_memory: bool
+    status_line: str
+    safety: SafetyConfig
+    log_dir: Path
+    rig: Any = None          # firmware_sim.rig_config.RigSetup of rig_path
+    sim_rig: Any = None      # RigSetup of the embedded plant
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def controller_name(self) -> str:
+        return self.controller["name"]
+
+    def effective_clock(self) -> str:
+        if self.clock != "auto":
+            return self.clock
+        return "lockstep" if self.bus == "sim" else "realtime"
+
+    def effective_duration(self) -> float:
+        return self.duration_s if self.duration_s is not None else self.scenario.duration_s
+
+
+def _path(t: Table, key: str, base: Path, required: bool) -> Path | None:
+    if not t.has(key):
+        if required:
+            raise ConfigError(f"{t.where} {key}: missing")
+        return None
+    p = Path(t.string(key))
+    p = p if p.is_absolute() else base / p
+    if not p.is_file():
+        raise ConfigError(f"{t.where} {key}: no such file {str(p)!r}")
+    return p
+
+
+def _read_toml(path: Path) -> dict:
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such configuration file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, not a configuration file") from None
+    except PermissionError:
+        raise ConfigError(f"{path}: cannot be read (permission denied)") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+
+
+def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | None = None,
+                duration_s: float | None = None, clock: str | None = None,
+                log_dir: str | None = None, rig_override: str | None = None) -> RunConfig:
+    """Read and validate a run configuration; the keyword arguments are the command line's overrides."""
+    path = Path(path)
+    doc = _read_toml(path)
+    base = path.parent
+    f = str(path)
+    unknown = sorted(set(doc) - set(TABLES))
+    if unknown:
+        raise ConfigError(f"{f}: [{unknown[0]}]: unknown table (known: {', '.join(TABLES)})")
+    if "controller" not in doc:
+        raise ConfigError(f"{f}: [controller]: missing (name the controller to fly)")
+    if not isinstance(doc["controller"], dict):
+        raise ConfigError(f"{f}: [controller]: expected a table")
+    controller = dict(doc["controller"])
+    if "name" not in controller:
+        raise ConfigError(f"{f}: [controller] name: missing")
+    estimator = doc.get("estimator", {})
+    if not isinstance(estimator, dict):
+        raise ConfigError(f"{f}: [estimator]: expected a table")
+
+    rt = Table(doc.get("rig", {}), f"{f}: [rig]")
+    if rig_override is not None:
+        rig_path = Path(rig_override)
+        if not rig_path.is_file():
+            raise ConfigError(f"--rig: no such file {rig_override!r}")
+        rt.raw("config")
+        sim_rig_path = rig_path
+        rt.raw("sim_config")
+    else:
+        rig_path = _path(rt, "config", base, required=False)
+        sim_rig_path = _path(rt, "sim_config", base, required=False) or rig_path
+    rt.done()
+
+    from firmware_sim.rig_config import load_rig_config  # the rig's own loader and its checks
+    try:
+        rig = load_rig_config(str(rig_path) if rig_path else None)
+        sim_rig = rig if sim_rig_path == rig_path else load_rig_config(str(sim_rig_path))
+    except (RigConfigError, ValueError) as exc:
+        raise ConfigError(str(exc)) from None
+
+    ct = Table(doc.get("calibration", {}), f"{f}: [calibration]")
+    def _sign(key: str, default: int) -> int:
+        v = ct.integer(key, default)
+        if v not in (-1, 1):
+            raise ConfigError(f"{ct.where} {key}: must be 1 or -1, got {v}")
+        return v
+    calibration = Calibration(
+        elevation_sign=_sign("elevation_sign", -1),
+        elevation_zero=math.radians(ct.number("elevation_zero_deg", rig.params.elevation_min_deg,
+                                              min=-90.0, max=90.0)),
+        pitch_sign=_sign("pitch_sign", 1),
+        travel_sign=_sign("travel_sign", 1))
+    ct.done()
+
+    sc = doc.get("scenario")
+    if sc is None:
+        raise ConfigError(f"{f}: [scenario]: missing (file = \"scenarios/....toml\" or the scenario inline)")
+    if isinstance(sc, dict) and "file" in sc:
+        if set(sc) != {"file"}:
+            raise ConfigError(f"{f}: [scenario] {sorted(set(sc) - {'file'})[0]}: "
+                              "unknown key beside file (put the scenario in its file)")
+        st = Table(sc, f"{f}: [scenario]")
+        scenario = load_scenario(_path(st, "file", base, required=True))
+    else:
+        scenario = scenario_from_table(sc, f)
+
+    bt = Table(doc.get("bus", {}), f"{f}: [bus]")
+    spec = bt.string("spec", "sim")
+    if bus is not None:
+        spec = bus
+    try:
+        parse_bus_spec(spec)
+    except BusSpecError as exc:
+        raise ConfigError(f"{'--bus' if bus is not None else bt.where + ' spec'}: {exc}") from None
+    can_log = bt.string("can_log", "asc", choices=CAN_LOG_FORMATS)
+    options = bt.raw("options", {})
+    if not isinstance(options, dict):
+        raise ConfigError(f"{bt.where} options: expected a table of python-can keyword arguments")
+    bt.done()
+
+    lt = Table(doc.get("loop", {}), f"{f}: [loop]")
+    rate = lt.number("rate_hz", 500.0, min=10.0, max=10000.0)
+    if rate_hz is not None:
+        if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and 10.0 <= rate_hz <= 10000.0):
+            raise ConfigError(f"--rate: must be from 10 to 10000 Hz, got {rate_hz!r}")
+        rate = float(rate_hz)
+    clk = lt.string("clock", "auto", choices=CLOCKS)
+    if clock is not None:
+        if clock not in CLOCKS:
+            raise ConfigError(f"--clock: {clock!r} is not one of {', '.join(CLOCKS)}")
+        clk = clock
+    dur = lt.number("duration_s", min=0.0, exclusive_min=True) if lt.has("duration_s") else None
+    if duration_s is not None:
+        if not (math.isfinite(duration_s) and duration_s > 0):
+            raise ConfigError(f"--duration: must be > 0 s, got {duration_s!r}")
+        dur = float(duration_s)
+    prio = lt.integer("priority", 80, min=0, max=99)
+    lock = lt.boolean("lock_memory", True)
+    status = lt.string("status_line", "auto", choices=("auto", "on", "off"))
+    lt.done()
+
+    s = Table(doc.get("safety", {}), f"{f}: [safety]")
+    d = SafetyConfig()
+    safety = SafetyConfig(
+        elevation_min=math.radians(s.number("elevation_min_deg", math.degrees(d.elevation_min), min=-90, max=90)),
+        elevation_max=math.radians(s.number("elevation_max_deg", math.degrees(d.elevation_max), min=-90, max=90)),
+        pitch_limit=math.radians(s.number("pitch_limit_deg", math.degrees(d.pitch_limit), min=0, max=180,
+                                          exclusive_min=True)),
+        elevation_rate_limit=math.radians(s.number("elevation_rate_limit_deg_s",
+                                                   math.degrees(d.elevation_rate_limit), min=0, exclusive_min=True)),
+        pitch_rate_limit=math.radians(s.number("pitch_rate_limit_deg_s", math.degrees(d.pitch_rate_limit),
+                                               min=0, exclusive_min=True)),
+        travel_rate_limit=math.radians(s.number("travel_rate_limit_deg_s", math.degrees(d.travel_rate_limit),
+                                                min=0, exclusive_min=True)),
+        v_max=s.number("v_max", d.v_max, min=0, max=24.0, exclusive_min=True),
+        slew_v_per_s=s.number("slew_v_per_s", d.slew_v_per_s, min=0, exclusive_min=True),
+        stale_ticks=s.integer("stale_ticks", d.stale_ticks, min=1, max=100000),
+        arm_timeout_s=s.number("arm_timeout_s", d.arm_timeout_s, min=0, exclusive_min=True, max=600),
+        startup_frames=s.integer("startup_frames", d.startup_frames, min=1, max=10000))
+    if not safety.elevation_min < safety.elevation_max:
+        raise ConfigError(f"{s.where} elevation_min_deg: must be below elevation_max_deg")
+    s.done()
+
+    gt = Table(doc.get("log", {}), f"{f}: [log]")
+    ldir = Path(gt.string("dir", str(Path("runs") / path.stem)))
+    if log_dir is not None:
+        ldir = Path(log_dir)
+    gt.done()
+    if ldir.exists() and not ldir.is_dir():
+        raise ConfigError(f"{'--log-dir' if log_dir is not None else gt.where + ' dir'}: "
+                          f"{str(ldir)!r} exists and is not a directory")
+
+    cfg = RunConfig(path=path, controller=controller, estimator=dict(estimator), rig_path=rig_path,
+                    sim_rig_path=sim_rig_path, calibration=calibration, scenario=scenario, bus=spec,
+                    can_log=can_log, bus_options=dict(options), rate_hz=rate, clock=clk, duration_s=dur,
+                    priority=prio, lock_memory=lock, status_line=status, safety=safety, log_dir=ldir,
+                    rig=rig, sim_rig=sim_rig)
+    if cfg.effective_clock() == "lockstep" and spec != "sim":
+        raise ConfigError(f"--clock lockstep: only the embedded rig (bus sim) can run in simulated time, "
+                          f"not {spec!r}")
+    # Injection of the scenario's disturbances must be valid too (it is the embedded rig's business).
+    if scenario.disturbances or scenario.faults:
+        from firmware_sim.injection import Injection, InjectionError
+        try:
+            Injection.from_tables(scenario.disturbances, scenario.faults, f"{scenario.source} [scenario]")
+        except InjectionError as exc:
+            raise ConfigError(str(exc)) from None
+    build_controller(cfg)  # the design itself is part of the validation
+    return cfg
+
+
+def build_controller(cfg: RunConfig):
+    """The configured controller and its rate differentiators, designed for this rig and rate."""
+    from .controllers import make_controller
+    from .controllers.base import ControllerConfigError
+    from .differentiator import DifferentiatorConfigError, differentiator_from_table
+
+    dt = 1.0 / cfg.rate_hz
+    f = str(cfg.path)
+    try:
+        ctrl = make_controller(cfg.controller, cfg.rig.params, dt)
+    except ControllerConfigError as exc:
+        raise ConfigError(f"{f}: [controller] {exc}") from None
+    try:
+        diffs = tuple(differentiator_from_table(cfg.estimator, dt) for _ in range(3))
+    except DifferentiatorConfigError as exc:
+        raise ConfigError(f"{f}: [estimator] {exc}") from None
+    return ctrl, diffs

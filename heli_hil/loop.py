@@ -1,0 +1,220 @@
+"""The fixed-rate HIL loop: read -> estimate -> reference -> control -> safety -> write -> log.
+
+Time-triggered on absolute deadlines t_k = k T from the start of the flight.
+Overrun policy as ros2_control's: a late tick runs at once; when whole periods
+were lost, they are counted as missed and skipped, never bunched (the next
+deadline is the first one still ahead).  So for a flight of N periods,
+ticks + missed = N exactly.
+
+Before the flight, the same loop arms the rig: it waits for valid encoder
+frames, resets a tripped watchdog (never a latched e-stop: that needs a
+person), sends the arm command and waits for the rig to say it is armed.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import time
+
+from drivers import protocol as P
+
+from .controllers.base import Reference
+from .estimator import Estimator
+from .metrics import AxisAccumulator, TimingRecorder
+from .reference import Shaper
+from .rig_link import RigLink
+from .safety import Fault, Supervisor
+
+
+class StopRequested(Exception):
+    def __init__(self, signame: str) -> None:
+        super().__init__(signame)
+        self.signame = signame
+
+
+class HilLoop:
+    def __init__(self, *, link: RigLink, clock, controller, estimator: Estimator, supervisor: Supervisor,
+                 scenario, rate_hz: float, duration_s: float, telemetry=None, timing_log=None,
+                 status=None) -> None:
+        self.link = link
+        self.clock = clock
+        self.ctrl = controller
+        self.est = estimator
+        self.sup = supervisor
+        self.scenario = scenario
+        self.rate = rate_hz
+        self.period = 1.0 / rate_hz
+        self.duration = duration_s
+        self.n_expected = max(1, int(round(duration_s * rate_hz)))
+        self.telemetry = telemetry
+        self.timing_log = timing_log
+        self.status = status
+        self.timing = TimingRecorder(self.n_expected)
+        self.acc = {ax: AxisAccumulator() for ax in ("elevation", "pitch", "travel")}
+        self.ticks = 0
+        self.missed = 0
+        self.overruns = 0
+        self.arming_ticks = 0
+        self.flight_time = 0.0
+        self.stop_signal: str | None = None
+        self.ref = Reference()
+        dt = self.period
+        sc = scenario
+        self.shapers = {ax: Shaper(sc.shaper_wn, sc.rate_limit, dt) for ax in ("elevation", "pitch", "travel")}
+
+    # -- signals -------------------------------------------------------------------------
+    def install_signal_handlers(self) -> None:
+        def handler(signum, _frame):
+            self.stop_signal = signal.Signals(signum).name
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+
+    def _check_signal(self) -> None:
+        if self.stop_signal is not None:
+            raise StopRequested(self.stop_signal)
+
+    # -- arming ------------------------------------------------------------------------------
+    def arm(self, timeout_s: float, startup_frames: int) -> None:
+        link, clock, period = self.link, self.clock, self.period
+        t = clock.now()
+        deadline = t + timeout_s
+        frames = 0
+        sent_arm = False
+        reset_sent = False
+        k = 0
+        while True:
+            self._check_signal()
+            t = clock.wait_until(t + period)
+            k += 1
+            link.poll()
+            if link.new_sample:
+                frames += 1
+            if link.status_seen and link.status_flags & P.FLAG_ESTOP:
+                raise Fault("rig_estop", "the rig's emergency stop is latched: reset it on the rig before flying")
+            if link.status_seen and link.status_flags & P.FLAG_WATCHDOG and not reset_sent:
+                link.send_enable(P.CMD_RESET)   # a trip left over from an earlier host: clear it once
+                reset_sent = True
+            if frames >= startup_frames and not sent_arm and not (link.status_flags & P.FLAG_WATCHDOG):
+                link.send_enable(P.CMD_ARM)
+                sent_arm = True
+            if k % max(1, int(P.HOST_HEARTBEAT_PERIOD * self.rate)) == 0:
+                link.send_heartbeat(P.HOST_IDLE)
+            if sent_arm and link.armed:
+                self.arming_ticks = k
+                return
+            if t >= deadline:
+                what = ("no encoder frames" if frames == 0 else
+                        f"only {frames} encoder frames" if frames < startup_frames else
+                        "the rig never reported armed")
+                raise Fault("arming_timeout", f"{what} within {timeout_s:g} s on {link.transport.spec}")
+
+    # -- the flight --------------------------------------------------------------------------
+    def fly(self) -> str:
+        """Fly the scenario; return why the flight ended (duration), or raise Fault / StopRequested."""
+        link, clock, est, sup, ctrl, ref = self.link, self.clock, self.est, self.sup, self.ctrl, self.ref
+        sc = self.scenario
+        raw_e, raw_p, raw_t = (sc.references["elevation"], sc.references["pitch"], sc.references["travel"])
+        sh_e, sh_p, sh_t = self.shapers["elevation"], self.shapers["pitch"], self.shapers["travel"]
+        acc_e, acc_p, acc_t = self.acc["elevation"], self.acc["pitch"], self.acc["travel"]
+        period = self.period
+        v_op2 = 2.0 * ctrl.lin.v_op
+        hb_every = max(1, int(round(P.HOST_HEARTBEAT_PERIOD * self.rate)))
+        status_every = max(1, int(round(self.rate)))
+        telemetry, timing_log, status = self.telemetry, self.timing_log, self.status
+        timing = self.timing
+        perf = time.perf_counter
+        mono = time.monotonic
+        n_expected = self.n_expected
+        travel_from = sc.travel_from_s
+
+        # Start from where the rig is: the shapers begin at the measured angles.
+        est.start(link.counts)
+        ctrl.reset()
+        raw_t.base = est.lam
+        sh_e.reset(est.eps)
+        sh_p.reset(est.rho)
+        sh_t.reset(est.lam)
+        t0 = clock.now() + period   # the first flight tick is one period after the arming tick
+        k = 0                      # index of the period whose deadline we wait for
+        while k < n_expected:
+            deadline = t0 + k * period
+            now = clock.wait_until(deadline)
+            wake = perf()
+            late = now - deadline
+            if late >= period:                       # whole periods lost: count and skip them
+                skip = int(late / period)
+                if k + skip >= n_expected:
+                    self.missed += n_expected - k
+                    break
+                self.missed += skip
+                k += skip
+                deadline = t0 + k * period
+                late = now - deadline
+            t = now - t0
+            if self.stop_signal is not None:
+                raise StopRequested(self.stop_signal)
+
+            # read
+            link.poll()
+            sup.check_sample(link.new_sample)
+            sup.check_rig(link.status_flags, link.status_fault)
+            # estimate
+            if link.new_sample:
+                est.update(link.counts)
+            sup.check_state(est.eps, est.rho, est.eps_d, est.rho_d, est.lam_d)
+            # reference
+            sh_e.step(raw_e.at(t))
+            sh_p.step(raw_p.at(t))
+            sh_t.step(raw_t.at(t))
+            ref.elevation, ref.elevation_d, ref.elevation_dd = sh_e.r, sh_e.rd, sh_e.rdd
+            ref.pitch, ref.pitch_d, ref.pitch_dd = sh_p.r, sh_p.rd, sh_p.rdd
+            ref.travel, ref.travel_d, ref.travel_dd = sh_t.r, sh_t.rd, sh_t.rdd
+            ref.track_travel = t >= travel_from
+            # control
+            vf, vb = ctrl.update(est.eps, est.rho, est.lam, est.eps_d, est.rho_d, est.lam_d, ref)
+            # safety
+            vf, vb = sup.command(vf, vb)
+            # write
+            link.send_motor(vf, vb)
+            sent = mono()
+            if k % hb_every == 0:
+                link.send_heartbeat(P.HOST_FLYING)
+            # log
+            pr = ctrl.pitch_ref
+            e_e = ref.elevation - est.eps
+            e_p = pr - est.rho
+            e_t = ref.travel - est.lam
+            acc_e.add(t, e_e, vf + vb - v_op2)
+            acc_p.add(t, e_p, vf - vb)
+            acc_t.add(t, e_t, pr)
+            if telemetry is not None:
+                telemetry.row(t, ref.elevation, pr, ref.travel, est.eps, est.rho, est.lam, vf, vb,
+                              est.eps_d, est.rho_d, est.lam_d, link.sample, link.status_flags)
+            compute = perf() - wake
+            latency = sent - link.sample_rx_time
+            timing.add(late, compute, latency)
+            if timing_log is not None:
+                timing_log.row(k, late, compute, latency, self.missed)
+            if late + compute > period:
+                self.overruns += 1
+            self.ticks += 1
+            self.flight_time = t
+            if status is not None and k % status_every == 0:
+                status(self, t)
+            k += 1
+        return "duration"
+
+    def safe_stop(self) -> None:
+        """Zero volts, disarm, say we are stopping.  Never raises: it runs after any fault."""
+        link = self.link
+        for send in (lambda: link.send_motor(0.0, 0.0), lambda: link.send_enable(P.CMD_DISARM),
+                     lambda: link.send_heartbeat(P.HOST_STOPPING)):
+            try:
+                send()
+            except Exception as exc:  # the bus may be the fault; the rig's watchdog covers us then
+                print(f"heli-hil: safe stop could not reach the rig: {exc}", file=sys.stderr)
+                break
+
+    def tracking(self) -> dict:
+        return {ax: a.result() for ax, a in self.acc.items()}

@@ -1,0 +1,94 @@
+"""Performance indices and timing statistics, accumulated as the run goes.
+
+Tracking, per axis, over the flight [t0, tf] with e = r - y (the seed paper's
+eqs. 8-11, with its garbled RMSE read as sqrt(mean e^2)): ISE = int e^2 dt,
+IAE = int |e| dt, ITAE = int (t - t0)|e| dt, each by the trapezoid rule over
+the logged timestamps (the rectangle rule overstates ISE by 5 % at 50 Hz),
+RMSE = sqrt(mean e_k^2); plus control effort int u^2 dt and total variation
+sum |u_k - u_{k-1}| of the axis' own input (elevation: Vs - 2 V_op; pitch: Vd;
+travel: the pitch reference the travel loop makes).  Constant memory: the
+sums are plain floats updated once per tick, so a day-long run costs what a
+ten-second one does.  ``tracking_indices`` computes the same from arrays.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .bench.timing import percentiles_us
+
+
+class AxisAccumulator:
+    __slots__ = ("ise", "iae", "itae", "sum_e2", "n", "effort_u2", "total_variation",
+                 "_t", "_e", "_ae", "_u", "_started")
+
+    def __init__(self) -> None:
+        self.ise = self.iae = self.itae = self.sum_e2 = 0.0
+        self.effort_u2 = self.total_variation = 0.0
+        self.n = 0
+        self._t = self._e = self._ae = self._u = 0.0
+        self._started = False
+
+    def add(self, t: float, e: float, u: float) -> None:
+        ae = abs(e)
+        if self._started:
+            h = t - self._t
+            e0 = self._e
+            self.ise += 0.5 * h * (e0 * e0 + e * e)
+            self.iae += 0.5 * h * (self._ae + ae)
+            self.itae += 0.5 * h * (self._t * self._ae + t * ae)
+            u0 = self._u
+            self.effort_u2 += 0.5 * h * (u0 * u0 + u * u)
+            self.total_variation += abs(u - u0)
+        self._started = True
+        self._t, self._e, self._ae, self._u = t, e, ae, u
+        self.sum_e2 += e * e
+        self.n += 1
+
+    def result(self) -> dict[str, float]:
+        rmse = math.sqrt(self.sum_e2 / self.n) if self.n else float("nan")
+        return {"ise": self.ise, "iae": self.iae, "itae": self.itae, "rmse": rmse,
+                "effort_u2": self.effort_u2, "total_variation": self.total_variation}
+
+
+def tracking_indices(t, e, u=None) -> dict[str, float]:
+    """The same indices from whole arrays (t from the window's start), for offline checks and ``compare``."""
+    t = np.asarray(t, float)
+    e = np.asarray(e, float)
+    tt = t - t[0]
+    out = {"ise": float(np.trapezoid(e * e, t)), "iae": float(np.trapezoid(np.abs(e), t)),
+           "itae": float(np.trapezoid(tt * np.abs(e), t)), "rmse": float(np.sqrt(np.mean(e * e)))}
+    if u is not None:
+        u = np.asarray(u, float)
+        out["effort_u2"] = float(np.trapezoid(u * u, t))
+        out["total_variation"] = float(np.sum(np.abs(np.diff(u))))
+    return out
+
+
+class TimingRecorder:
+    """Per-tick lateness, compute time and latency in preallocated arrays (a ring once full)."""
+
+    def __init__(self, capacity: int) -> None:
+        cap = max(16, min(int(capacity), 4_000_000))
+        self.lateness = np.zeros(cap)
+        self.compute = np.zeros(cap)
+        self.latency = np.zeros(cap)
+        self.cap = cap
+        self.n = 0
+
+    def add(self, lateness: float, compute: float, latency: float) -> None:
+        i = self.n % self.cap
+        self.lateness[i] = lateness
+        self.compute[i] = compute
+        self.latency[i] = latency
+        self.n += 1
+
+    def summary(self) -> dict:
+        m = min(self.n, self.cap)
+        late = percentiles_us(self.lateness[:m])
+        comp = percentiles_us(self.compute[:m])
+        lat = percentiles_us(self.latency[:m])
+        return {"lateness_us": {k: late[k] for k in ("p50", "p99", "p999", "max")},
+                "compute_us": {k: comp[k] for k in ("p50", "p99", "max")},
+                "latency_us": {k: lat[k] for k in ("p50", "p99", "max")}}

@@ -1,0 +1,95 @@
+"""The host's end of the rig protocol, over any transport.
+
+``poll()`` drains what has arrived (newest encoder sample wins, older ones of
+the same tick are counted as superseded, gaps in the rig's sample counter as
+missed) and keeps the latest rig status.  The send side numbers motor
+commands and says which encoder sample each was computed from.
+"""
+from __future__ import annotations
+
+from drivers import protocol as P
+from drivers.transport import Transport
+
+
+class RigLink:
+    __slots__ = ("transport", "have_sample", "counts", "sample", "sample_rx_time", "new_sample",
+                 "status_flags", "status_fault", "status_seen", "rig_latency_us", "rig_rejected",
+                 "rig_replayed", "rig_time_us", "missed", "superseded", "encoder_frames",
+                 "_seq", "_enable_seq", "_hb_counter", "_last_sample")
+
+    def __init__(self, transport: Transport) -> None:
+        self.transport = transport
+        self.have_sample = False
+        self.counts = (0, 0, 0)
+        self.sample = 0
+        self.sample_rx_time = 0.0
+        self.new_sample = False
+        self.status_flags = 0
+        self.status_fault = 0
+        self.status_seen = False
+        self.rig_latency_us = 0
+        self.rig_rejected = 0
+        self.rig_replayed = 0
+        self.rig_time_us = 0
+        self.missed = 0          # encoder samples the rig sent that never arrived (counter gaps)
+        self.superseded = 0      # encoder samples that arrived but a newer one in the same tick won
+        self.encoder_frames = 0
+        self._seq = 0
+        self._enable_seq = 0
+        self._hb_counter = 0
+        self._last_sample = None
+
+    # -- receive -------------------------------------------------------------------
+    def poll(self) -> None:
+        recv = self.transport.recv
+        self.new_sample = False
+        fresh = 0
+        while True:
+            fr = recv(0.0)
+            if fr is None:
+                break
+            fid, data, t = fr
+            if fid == P.ENCODERS:
+                e, p, tr, sample = P.decode_encoders(data)
+                last = self._last_sample
+                if last is not None:
+                    if not P.seq_ahead(sample, last):
+                        continue  # a stale or repeated sample: never let it win
+                    self.missed += ((sample - last) & 0xFFFF) - 1
+                self._last_sample = sample
+                self.encoder_frames += 1
+                fresh += 1
+                self.counts = (e, p, tr)
+                self.sample = sample
+                self.sample_rx_time = t
+                self.new_sample = True
+                self.have_sample = True
+            elif fid == P.RIG_STATUS:
+                (self.status_flags, self.status_fault, _seq, self.rig_latency_us,
+                 self.rig_rejected, self.rig_replayed) = P.decode_rig_status(data)
+                self.status_seen = True
+            elif fid == P.RIG_HEARTBEAT:
+                self.rig_time_us = P.decode_rig_heartbeat(data)[0]
+            # host->rig frames seen on a shared bus (our own echo, another host) are ignored
+        if fresh > 1:
+            self.superseded += fresh - 1
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.status_flags & P.FLAG_ARMED)
+
+    # -- send ------------------------------------------------------------------------
+    def send_motor(self, v_front: float, v_back: float) -> None:
+        self._seq = (self._seq + 1) & 0xFFFF
+        self.transport.send(P.MOTOR_COMMAND, P.encode_motor_command(v_front, v_back, self._seq, self.sample))
+
+    def send_enable(self, command: int) -> None:
+        self._enable_seq = (self._enable_seq + 1) & 0xFFFF
+        self.transport.send(P.ENABLE, P.encode_enable(command, self._enable_seq))
+
+    def send_heartbeat(self, state: int) -> None:
+        self._hb_counter = (self._hb_counter + 1) & 0xFFFF
+        self.transport.send(P.HOST_HEARTBEAT, P.encode_host_heartbeat(self._hb_counter, state))
+
+    def send_estop(self, reason: int = 0) -> None:
+        self.transport.send(P.ESTOP, P.encode_estop(reason))

@@ -1,0 +1,219 @@
+"""``heli-hil run``: build the flight from a RunConfig, fly it, stop safely, write the summary.
+
+Exit codes (the contract): 0 finished or stopped by SIGINT/SIGTERM; 1 stopped on
+a fault (named on stderr and in summary.json).  Configuration errors (exit 2)
+never get this far: ``config.load_config`` raised them.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+from drivers import protocol as P
+from drivers.busspec import parse_bus_spec
+from drivers.realtime import RealtimeReport, release_realtime, request_realtime
+from drivers.transport import TransportError, open_transport
+
+from .clock import LockstepClock, RealtimeClock
+from .config import RunConfig, build_controller
+from .estimator import Estimator
+from .loop import HilLoop, StopRequested
+from .rig_link import RigLink
+from .safety import Fault, Supervisor
+from .simbus import SimTransport
+from .telemetry import TelemetryLog, TimingLog
+
+EXIT_OK, EXIT_FAULT = 0, 1
+
+
+def _open_sim(cfg: RunConfig, clock, log_dir: Path):
+    from firmware_sim.firmware import RigFirmware, RigLog
+    from firmware_sim.injection import Injection
+    from firmware_sim.models import make_plant
+
+    setup = cfg.sim_rig
+    sc = cfg.scenario
+    inj = setup.injection
+    if sc.disturbances or sc.faults:
+        # A scenario that injects something replaces what the rig file injects: one place says what a run does.
+        inj = Injection.from_tables(sc.disturbances, sc.faults, f"{sc.source} [scenario]")
+    fw = RigFirmware(make_plant(setup.params), setup.firmware, inj, RigLog(log_dir))
+    sim = SimTransport(fw)
+    clock.attach(sim.advance)
+    return sim
+
+
+def _can_listeners(cfg: RunConfig, log_dir: Path) -> tuple:
+    if cfg.can_log == "none":
+        return ()
+    import can
+    return (can.Logger(str(log_dir / f"frames.{cfg.can_log}")),)
+
+
+class StatusLine:
+    """Once a second on a terminal: time, rate, lateness p99, angles, faults so far."""
+
+    def __init__(self, stream=sys.stderr) -> None:
+        self.stream = stream
+        self._last_ticks = 0
+        self._last_wall = time.monotonic()
+
+    def __call__(self, loop: HilLoop, t: float) -> None:
+        import numpy as np
+        now = time.monotonic()
+        rate = (loop.ticks - self._last_ticks) / max(1e-9, now - self._last_wall)
+        self._last_ticks, self._last_wall = loop.ticks, now
+        m = min(loop.timing.n, loop.timing.cap)
+        recent = loop.timing.lateness[max(0, m - int(loop.rate)):m]
+        p99 = float(np.percentile(recent, 99)) * 1e6 if len(recent) else 0.0
+        e = loop.est
+        self.stream.write(f"\rt {t:7.1f} s  rate {rate:7.1f} Hz  late p99 {p99:7.0f} us  "
+                          f"elev {math.degrees(e.eps):6.1f}  pitch {math.degrees(e.rho):6.1f}  "
+                          f"travel {math.degrees(e.lam):7.1f} deg  missed {loop.missed}  ")
+        self.stream.flush()
+
+
+def run(cfg: RunConfig, stdout=sys.stdout, stderr=sys.stderr) -> int:
+    log_dir = cfg.log_dir
+    log_dir.mkdir(parents=True, exist_ok=True)
+    clock_kind = cfg.effective_clock()
+    clock = LockstepClock() if clock_kind == "lockstep" else RealtimeClock()
+    duration = cfg.effective_duration()
+    controller, diffs = build_controller(cfg)
+    faults: list[dict] = []
+    exit_reason = "not started"
+    code = EXIT_OK
+    rt = RealtimeReport(scheduler="not requested (lockstep)" if clock_kind == "lockstep" else "SCHED_OTHER")
+
+    bs = parse_bus_spec(cfg.bus)
+    transport = None
+    telemetry = timing_log = None
+    loop = None
+    try:
+        if bs.kind == "sim":
+            transport = _open_sim(cfg, clock, log_dir)
+        else:
+            transport = open_transport(bs, can_listeners=_can_listeners(cfg, log_dir) if bs.kind == "can" else (),
+                                       **cfg.bus_options) if bs.kind == "can" else open_transport(bs)
+        link = RigLink(transport)
+        telemetry = TelemetryLog(log_dir / "telemetry.csv", cfg.rate_hz)
+        timing_log = TimingLog(log_dir / "timing.csv", cfg.rate_hz)
+        status = None
+        if cfg.status_line == "on" or (cfg.status_line == "auto" and stderr.isatty()):
+            status = StatusLine(stderr)
+        loop = HilLoop(link=link, clock=clock, controller=controller,
+                       estimator=Estimator(cfg.calibration, diffs),
+                       supervisor=Supervisor(cfg.safety, 1.0 / cfg.rate_hz), scenario=cfg.scenario,
+                       rate_hz=cfg.rate_hz, duration_s=duration, telemetry=telemetry, timing_log=timing_log,
+                       status=status)
+        loop.install_signal_handlers()
+        if clock_kind == "realtime":
+            rt = request_realtime(priority=cfg.priority, lock_memory=cfg.lock_memory)
+        loop.arm(cfg.safety.arm_timeout_s, cfg.safety.startup_frames)
+        exit_reason = loop.fly()
+    except StopRequested as sig:
+        exit_reason = f"stopped by {sig.signame}"
+    except Fault as f:
+        t = loop.flight_time if loop else 0.0
+        faults.append({"t": t, "kind": f.kind, "detail": f.detail})
+        exit_reason = f"fault: {f.kind}"
+        code = EXIT_FAULT
+    except TransportError as exc:
+        t = loop.flight_time if loop else 0.0
+        faults.append({"t": t, "kind": "transport", "detail": str(exc)})
+        exit_reason = "fault: transport"
+        code = EXIT_FAULT
+    finally:
+        if loop is not None:
+            loop.safe_stop()
+        release_realtime(rt)
+        if status_active := (loop is not None and loop.status is not None):
+            stderr.write("\n")
+        for log in (telemetry, timing_log):
+            if log is not None:
+                log.close()
+        # Let the embedded rig see the stop frames before it closes (it logs what it applied).
+        if isinstance(transport, SimTransport):
+            transport.advance(clock.now() + 0.01)
+        if transport is not None:
+            try:
+                transport.close()
+            except Exception as exc:
+                print(f"heli-hil: closing {cfg.bus}: {exc}", file=stderr)
+
+    summary = build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, duration)
+    (log_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False, default=_jsonable) + "\n")
+    for f in faults:
+        print(f"heli-hil: fault at t={f['t']:.3f} s: {f['kind']}: {f['detail']}", file=stderr)
+    return code
+
+
+def _jsonable(o):
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    try:
+        import numpy as np
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+    except ImportError:
+        pass
+    return str(o)
+
+
+def _finite(x):
+    """JSON has no NaN: a figure that does not exist is null."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, duration) -> dict:
+    timing = {"ticks": 0, "missed": 0, "expected": 0, "overruns": 0,
+              "lateness_us": {}, "compute_us": {}, "latency_us": {}}
+    tracking = {}
+    frames = {"rx": 0, "tx": 0, "rejected": 0, "missed": 0}
+    if loop is not None:
+        timing.update(loop.timing.summary())
+        timing.update({"ticks": loop.ticks, "missed": loop.missed, "expected": loop.n_expected,
+                       "overruns": loop.overruns, "arming_ticks": loop.arming_ticks,
+                       "flight_s": loop.flight_time})
+        tracking = loop.tracking()
+        link = loop.link
+        frames.update({"missed": link.missed, "superseded": link.superseded,
+                       "encoder": link.encoder_frames, "rig_rejected_mod256": link.rig_rejected,
+                       "rig_replayed_mod256": link.rig_replayed, "rig_latency_us_last": link.rig_latency_us})
+    if transport is not None:
+        st = transport.stats
+        frames.update({"rx": st.rx, "tx": st.tx, "rejected": st.rejected})
+    rtd = rt.to_dict()
+    timing["scheduler"] = rtd["scheduler"]
+    timing["memory_locked"] = rtd["memory_locked"]
+    timing["realtime_notes"] = rtd["notes"]
+    timing["clock"] = cfg.effective_clock()
+    if loop is not None:
+        timing["supervisor"] = {"clamped_ticks": loop.sup.clamped_ticks, "slewed_ticks": loop.sup.slewed_ticks}
+    return _finite({
+        "controller": cfg.controller_name,
+        "config": str(cfg.path),
+        "rig": cfg.sim_rig.params.name if cfg.bus == "sim" else cfg.rig.params.name,
+        "rig_model": cfg.sim_rig.params.model if cfg.bus == "sim" else None,
+        "bus": cfg.bus,
+        "scenario": cfg.scenario.name,
+        "design": controller.design(),
+        "rate_hz": cfg.rate_hz,
+        "duration_s": duration,
+        "tracking": tracking,
+        "timing": timing,
+        "frames": frames,
+        "faults": faults,
+        "exit_reason": exit_reason,
+    })

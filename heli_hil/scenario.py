@@ -1,0 +1,123 @@
+"""Scenarios: reference segments per axis, their shaping, disturbances for the embedded rig, duration.
+
+A scenario file holds one ``[scenario]`` table::
+
+    [scenario]
+    name = "paper"
+    duration_s = 40.0
+    travel_from_s = 20.0        # from here the travel PID makes the pitch reference
+    shaper_wn = 3.0             # rad/s of the reference model (0 = pure rate limit)
+    rate_limit_deg_s = 45.0     # the rig maker's reference rate limit
+    [[scenario.elevation]]
+    kind = "step"
+    value = 0.2                 # rad (or value_deg)
+    [[scenario.disturbances]]   # handed to the embedded rig (firmware_sim.injection)
+    axis = "elevation"
+    kind = "pulse"
+    ...
+
+Angles may be given in rad (``value``, ``amplitude``, ``offset``) or deg
+(``value_deg``, ...), never both.  Elevation references are absolute (0 =
+beam horizontal); the flight starts from wherever the rig is, and the
+shaper takes the reference there smoothly from the measured start.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .reference import SEGMENT_KINDS, RawReference, Segment
+from .schema import ConfigError, Table
+
+AXES = ("elevation", "pitch", "travel")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    duration_s: float
+    travel_from_s: float
+    shaper_wn: float
+    rate_limit: float                      # rad/s
+    references: dict[str, RawReference]
+    disturbances: list[dict] = field(default_factory=list)
+    faults: list[dict] = field(default_factory=list)
+    source: str = ""
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "duration_s": self.duration_s, "travel_from_s": self.travel_from_s,
+                "shaper_wn": self.shaper_wn, "rate_limit_deg_s": math.degrees(self.rate_limit),
+                "segments": {ax: [s.__dict__ | {"end": (None if math.isinf(s.end) else s.end)}
+                                  for s in r.segments] for ax, r in self.references.items()},
+                "disturbances": self.disturbances, "faults": self.faults, "source": self.source}
+
+
+def _angle(t: Table, key: str) -> float:
+    """``key`` in rad or ``key_deg`` in degrees, 0 if neither."""
+    if t.has(key) and t.has(key + "_deg"):
+        raise ConfigError(f"{t.where} {key}: give {key} (rad) or {key}_deg, not both")
+    if t.has(key + "_deg"):
+        return math.radians(t.number(key + "_deg"))
+    return t.number(key, 0.0)
+
+
+def _segment(t: Table) -> Segment:
+    kind = t.string("kind", choices=SEGMENT_KINDS)
+    start = t.number("start", 0.0, min=0.0)
+    end = t.number("end", math.inf) if t.has("end") else math.inf
+    if end <= start:
+        raise ConfigError(f"{t.where} end: must be after start ({start:g} s), got {end:g}")
+    value = _angle(t, "value")
+    amplitude = _angle(t, "amplitude")
+    offset = _angle(t, "offset")
+    freq = 0.0
+    phase = 0.0
+    if kind in ("square", "sine"):
+        freq = t.number("frequency_hz", min=0.0, exclusive_min=True, max=50.0)
+        phase = math.radians(t.number("phase_deg", 0.0))
+    if kind == "ramp" and math.isinf(end):
+        raise ConfigError(f"{t.where} end: a ramp needs an end time")
+    t.done()
+    return Segment(kind, start, end, value, amplitude, freq, offset, phase)
+
+
+def scenario_from_table(data, where: str) -> Scenario:
+    t = Table(data, f"{where} [scenario]")
+    name = t.string("name", "unnamed")
+    duration = t.number("duration_s", min=0.0, exclusive_min=True, max=24 * 3600.0)
+    shaper_wn = t.number("shaper_wn", 3.0, min=0.0, max=1000.0)
+    rate_limit = math.radians(t.number("rate_limit_deg_s", 45.0, min=0.0, exclusive_min=True))
+    refs: dict[str, RawReference] = {}
+    for axis in AXES:
+        segs = tuple(_segment(Table(s, f"{where} [[scenario.{axis}]] #{i + 1}"))
+                     for i, s in enumerate(t.tables(axis)))
+        refs[axis] = RawReference(segs)
+    default_travel_from = math.inf if not refs["travel"].segments else (
+        0.0 if not refs["pitch"].segments else min(s.start for s in refs["travel"].segments))
+    travel_from = t.number("travel_from_s", default_travel_from if math.isfinite(default_travel_from) else 1e12,
+                           min=0.0)
+    disturbances = t.tables("disturbances")
+    faults = t.tables("faults")
+    t.done()
+    return Scenario(name, duration, travel_from, shaper_wn, rate_limit, refs, disturbances, faults, where)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            doc = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such scenario file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, not a scenario file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    extra = sorted(set(doc) - {"scenario"})
+    if extra:
+        raise ConfigError(f"{path}: [{extra[0]}]: unknown table (a scenario file holds [scenario])")
+    if "scenario" not in doc:
+        raise ConfigError(f"{path}: [scenario]: missing")
+    return scenario_from_table(doc["scenario"], str(path))

@@ -1,0 +1,41 @@
+"""The ``sim`` bus: the virtual rig's firmware embedded in the host's process.
+
+It is a ``drivers.Transport`` like any other, so the loop cannot tell it from
+a CAN or serial rig; the clock steps it (``advance``) to the host's time
+before every read, in lockstep or in real time.
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+
+from drivers.transport import Transport, TransportStats
+
+
+class SimTransport(Transport):
+    def __init__(self, firmware) -> None:
+        self.firmware = firmware
+        self.spec = "sim"
+        self.stats = TransportStats()
+        self._rx: deque = deque(maxlen=4096)  # a host that stops reading cannot grow memory
+        self._now = 0.0
+
+    def advance(self, now: float) -> None:
+        """Run the rig up to ``now``; what it publishes becomes readable."""
+        self._now = now
+        stamp = time.monotonic()
+        for frame_id, payload in self.firmware.advance(now):
+            self._rx.append((frame_id, payload, stamp))
+
+    def send(self, frame_id: int, payload: bytes) -> None:
+        self.firmware.receive(frame_id, payload, self._now)
+        self.stats.tx += 1
+
+    def recv(self, timeout: float = 0.0):
+        if self._rx:
+            self.stats.rx += 1
+            return self._rx.popleft()
+        return None
+
+    def close(self) -> None:
+        self.firmware.close()

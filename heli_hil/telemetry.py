@@ -1,0 +1,54 @@
+"""Per-tick logs written as the run goes: ``telemetry.csv`` (deterministic) and ``timing.csv`` (wall clock).
+
+A row is formatted and handed to a large userspace buffer each tick (a few
+microseconds); the buffer reaches the kernel about once a second, so a killed
+run keeps all but its last second.  Wall-clock figures (lateness, compute,
+latency) go to their own file so that two lockstep runs give byte-identical
+telemetry.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+TELEMETRY_COLUMNS = ("t", "ref_elevation", "ref_pitch", "ref_travel", "elevation", "pitch", "travel",
+                     "v_front", "v_back", "elevation_rate", "pitch_rate", "travel_rate", "sample", "rig_flags")
+TIMING_COLUMNS = ("tick", "lateness_us", "compute_us", "latency_us", "missed_total")
+
+
+class CsvLog:
+    def __init__(self, path: Path, columns: tuple[str, ...], fmt: str, flush_every: int) -> None:
+        self.path = path
+        self._fh = open(path, "w", buffering=1 << 20, newline="")
+        self._fh.write(",".join(columns) + "\n")
+        self._fh.flush()
+        self._fmt = fmt
+        self._n = 0
+        self._flush_every = max(1, flush_every)
+
+    def _write(self, values: tuple) -> None:
+        self._fh.write(self._fmt % values)
+        self._n += 1
+        if self._n % self._flush_every == 0:
+            self._fh.flush()
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.flush()
+            self._fh.close()
+
+
+class TelemetryLog(CsvLog):
+    def __init__(self, path: Path, rate_hz: float) -> None:
+        fmt = "%.6f," + ",".join(["%.7g"] * 8) + ",%.6g,%.6g,%.6g,%d,%d\n"
+        super().__init__(path, TELEMETRY_COLUMNS, fmt, int(rate_hz))
+
+    def row(self, *values) -> None:
+        self._write(values)
+
+
+class TimingLog(CsvLog):
+    def __init__(self, path: Path, rate_hz: float) -> None:
+        super().__init__(path, TIMING_COLUMNS, "%d,%.1f,%.1f,%.1f,%d\n", int(rate_hz))
+
+    def row(self, tick: int, late_s: float, compute_s: float, latency_s: float, missed: int) -> None:
+        self._write((tick, late_s * 1e6, compute_s * 1e6, latency_s * 1e6, missed))
