@@ -61,6 +61,11 @@ class FrameDecoder:
         self._overflow = False     # inside an oversize run: discard until the next delimiter
         self.stats = FramingStats()
 
+    @property
+    def buffered(self) -> int:
+        """Bytes of the partial frame held (at most ``MAX_ENCODED``)."""
+        return len(self._buf)
+
     def feed(self, data: bytes) -> list[tuple[int, bytes]]:
         out: list[tuple[int, bytes]] = []
         start = 0
