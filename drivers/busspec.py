@@ -22,27 +22,46 @@ class BusSpec:
         return self.text
 
 
+_EXPECTED = "expected sim, can:<interface>:<channel> or serial:<port>[@baud]"
+
+
 def parse_bus_spec(text: str) -> BusSpec:
-    """Parse a bus spec; raise BusSpecError naming what is wrong."""
-    if not isinstance(text, str) or not text.strip():
-        raise BusSpecError("bus spec is empty (expected sim, can:<interface>:<channel> or serial:<port>[@baud])")
+    """Parse a bus spec; raise BusSpecError naming what is wrong.
+
+    Only the form is checked here (no import of python-can, no device access):
+    whether the interface exists or the port opens is the transport's business.
+    """
+    if not isinstance(text, str):
+        raise BusSpecError(f"bus spec must be a string, not {type(text).__name__} ({_EXPECTED})")
+    if not text.strip():
+        raise BusSpecError(f"bus spec is empty ({_EXPECTED})")
     text = text.strip()
+    if any(c.isspace() for c in text):
+        raise BusSpecError(f"bus spec {text!r}: contains whitespace ({_EXPECTED})")
     if text == "sim":
         return BusSpec("sim", text=text)
     kind, sep, rest = text.partition(":")
+    if kind == "sim":
+        raise BusSpecError(f"bus spec {text!r}: sim takes no arguments (write just sim)")
     if kind == "can":
         interface, sep2, channel = rest.partition(":")
         if not sep or not sep2 or not interface or not channel:
             raise BusSpecError(f"bus spec {text!r}: expected can:<interface>:<channel>, e.g. can:socketcan:vcan0")
+        if not (interface.isascii() and interface.replace("_", "").isalnum()):
+            raise BusSpecError(f"bus spec {text!r}: {interface!r} is not a python-can interface name "
+                               f"(e.g. socketcan, virtual, remote, slcan)")
         return BusSpec("can", interface=interface, channel=channel, text=text)
     if kind == "serial":
         if not rest:
             raise BusSpecError(f"bus spec {text!r}: expected serial:<port or URL>[@baud]")
         port, baud = rest, DEFAULT_SERIAL_BAUD
         head, at, tail = rest.rpartition("@")
-        if at and head:
-            if not tail.isdigit() or int(tail) <= 0:
+        if at:
+            if not head or "@" in head:
+                raise BusSpecError(f"bus spec {text!r}: expected serial:<port or URL>[@baud], "
+                                   f"e.g. serial:/dev/ttyUSB0@1000000")
+            if not (tail.isascii() and tail.isdigit()) or int(tail) <= 0:
                 raise BusSpecError(f"bus spec {text!r}: baud rate {tail!r} is not a positive whole number")
             port, baud = head, int(tail)
         return BusSpec("serial", channel=port, baudrate=baud, text=text)
-    raise BusSpecError(f"bus spec {text!r}: unknown kind {kind!r} (expected sim, can:... or serial:...)")
+    raise BusSpecError(f"bus spec {text!r}: unknown kind {kind!r} ({_EXPECTED})")
