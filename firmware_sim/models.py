@@ -149,6 +149,10 @@ class Plant:
             raise PlantError(f"{self.name}: disturbance is not finite ({d_eps!r}, {d_rho!r})")
         if not dt > 0:
             raise PlantError(f"{self.name}: time step must be > 0, got {dt!r}")
+        x = self.state
+        s = sum(x)
+        if s - s != 0.0:   # NaN or infinity: the stops below would hide it
+            raise PlantError(f"{self.name}: state is not finite ({', '.join(f'{v:.6g}' for v in x)})")
         n = self._n
         h = dt / n
         key = self._fric_key
@@ -162,7 +166,6 @@ class Plant:
             v_back = vm if v_back > vm else (-vm if v_back < -vm else v_back)
         hh = 0.5 * h
         h6 = h / 6.0
-        x = self.state
         f = self.derivatives
         stops = self.has_stops
         for _ in range(n):
