@@ -9,6 +9,7 @@ limits are the runtime's.
 """
 from __future__ import annotations
 
+import math
 from typing import Any, Mapping
 
 from firmware_sim.params import LinearCoefficients, RigParams, linear_coefficients
@@ -45,20 +46,127 @@ class Reference:
         self.track_travel = track_travel
 
 
+class Param:
+    """One controller parameter: default, kind and range; ``parse`` checks a config value against it.
+
+    ``kind`` is ``float``, ``int``, ``bool``, ``list`` (of numbers, as long as the default,
+    each checked against ``lo``/``hi``) or a tuple of allowed strings.
+    ``lo``/``hi`` bound numbers; ``lo_open`` makes ``lo`` exclusive (gains that must be > 0).
+    """
+
+    __slots__ = ("default", "kind", "lo", "hi", "lo_open", "doc")
+
+    def __init__(self, default: Any, kind: Any = float, lo: float | None = None, hi: float | None = None,
+                 lo_open: bool = False, doc: str = "") -> None:
+        self.default, self.kind, self.lo, self.hi, self.lo_open, self.doc = default, kind, lo, hi, lo_open, doc
+
+    def parse(self, where: str, value: Any) -> Any:
+        if isinstance(self.kind, tuple):
+            if not isinstance(value, str) or value not in self.kind:
+                raise ControllerConfigError(f"{where}: expected one of {', '.join(map(repr, self.kind))}, "
+                                            f"got {value!r}")
+            return value
+        if self.kind is list:
+            if not isinstance(value, (list, tuple)) or len(value) != len(self.default):
+                raise ControllerConfigError(f"{where}: expected a list of {len(self.default)} numbers, got {value!r}")
+            elem = Param(0.0, float, self.lo, self.hi, self.lo_open)
+            return [elem.parse(f"{where}[{i}]", v) for i, v in enumerate(value)]
+        if self.kind is bool:
+            if not isinstance(value, bool):
+                raise ControllerConfigError(f"{where}: expected true or false, got {value!r}")
+            return value
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ControllerConfigError(f"{where}: expected a number, got {value!r}")
+        if self.kind is int and not isinstance(value, int):
+            raise ControllerConfigError(f"{where}: expected a whole number, got {value!r}")
+        if not math.isfinite(value):
+            raise ControllerConfigError(f"{where}: {value!r} is not finite")
+        if self.lo is not None and (value <= self.lo if self.lo_open else value < self.lo):
+            raise ControllerConfigError(f"{where}: must be {'>' if self.lo_open else '>='} {self.lo:g}, "
+                                        f"got {value!r}")
+        if self.hi is not None and value > self.hi:
+            raise ControllerConfigError(f"{where}: must be <= {self.hi:g}, got {value!r}")
+        return self.kind(value)
+
+
+def parse_params(name: str, config: Mapping[str, Any], spec: Mapping[str, Param]) -> dict[str, Any]:
+    """Every parameter of ``spec``: the config's value, checked, or the default.  Unknown keys are errors."""
+    if not isinstance(config, Mapping):
+        raise ControllerConfigError(f"controller: expected a table, got {config!r}")
+    out: dict[str, Any] = {}
+    for key, value in config.items():
+        if key == "name":
+            continue
+        if key not in spec:
+            raise ControllerConfigError(f"controller.{key}: unknown parameter of {name!r} "
+                                        f"(known: {', '.join(sorted(spec))})")
+        out[key] = spec[key].parse(f"controller.{key}", value)
+    for key, p in spec.items():
+        out.setdefault(key, p.default)
+    return out
+
+
+#: parameters every controller has
+COMMON_PARAMS: dict[str, Param] = {
+    "v_limit": Param(24.0, float, 0.0, 100.0, lo_open=True, doc="V, each motor's command is clipped to +-v_limit"),
+}
+
+
+def clip(v: float, limit: float) -> float:
+    """``v`` clipped to [-limit, limit]; NaN maps to 0 so that a controller never emits NaN."""
+    if v > limit:
+        return limit
+    if v < -limit:
+        return -limit
+    if v != v:
+        return 0.0
+    return v
+
+
 class Controller:
-    """Base of every controller.  Subclasses set ``name`` and implement ``update``."""
+    """Base of every controller.  Subclasses set ``name``, ``PARAMS`` and implement ``update``.
+
+    ``self.p`` holds the checked parameters (config values over defaults).
+    """
 
     name = "base"
+    PARAMS: Mapping[str, Param] = COMMON_PARAMS
 
     def __init__(self, config: Mapping[str, Any], rig: RigParams, dt: float) -> None:
-        if not dt > 0:
+        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not dt > 0 or not math.isfinite(dt):
             raise ControllerConfigError(f"{self.name}: time step must be > 0, got {dt!r}")
         self.config = dict(config)
+        self.p: dict[str, Any] = parse_params(self.name, config, self.PARAMS)
+        self.v_limit = float(self.p.get("v_limit", 24.0))
         self.rig = rig
         self.dt = float(dt)
         self.lin: LinearCoefficients = linear_coefficients(rig)
         #: the pitch reference actually tracked on the last tick (from the travel PID or direct)
         self.pitch_ref = 0.0
+        #: the deviations from hover actually applied on the last tick, after clipping:
+        #: Vs - 2 V_op and Vd.  Laws with an integrator or observer feed these back.
+        self.u_sum_applied = 0.0
+        self.u_diff_applied = 0.0
+        #: True when the last output was clipped
+        self.saturated = False
+
+    def _voltages(self, u_sum: float, u_diff: float) -> tuple[float, float]:
+        """Paper eqs. 27-28 plus the hover feedforward: deviations -> clipped absolute (V_f, V_b).
+
+        ``u_sum`` = V_s - 2 V_op and ``u_diff`` = V_d are the laws' outputs
+        (the paper's u_eps, u_rho about hover).  The applied deviations are
+        remembered for anti-windup and observers.
+        """
+        v_op = self.lin.v_op
+        lim = self.v_limit
+        vf_raw = v_op + 0.5 * (u_sum + u_diff)
+        vb_raw = v_op + 0.5 * (u_sum - u_diff)
+        vf = clip(vf_raw, lim)
+        vb = clip(vb_raw, lim)
+        self.saturated = vf != vf_raw or vb != vb_raw
+        self.u_sum_applied = vf + vb - 2.0 * v_op
+        self.u_diff_applied = vf - vb
+        return vf, vb
 
     def reset(self) -> None:
         """Forget all internal state (integrators, observers, filters)."""

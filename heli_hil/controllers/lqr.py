@@ -1,0 +1,125 @@
+"""The rig maker's LQR with integral action, designed at start-up on the linear model.
+
+State ``x = [eps, rho, lam, eps', rho', lam', int eps, int lam]`` (errors from the
+references), inputs ``[V_f, V_b]`` as deviations from hover; the linear model
+``eps'' = b1 (V_f + V_b)``, ``rho'' = b2 (V_f - V_b)``, ``lam'' = b3 rho``.
+``K = R^-1 B^T P`` with P from ``scipy.linalg.solve_continuous_are`` (about
+0.7 ms: start-up only); the step applies ``u = -K x`` in plain floats.
+
+Anti-windup: the lab convention, the integrators' share of each motor voltage
+is held within +-``integrator_limit_v`` (7.5 V), and an integration step that
+would push a clipped output further is skipped.
+
+Travel: the LQR handles it through its state, not through the travel PID.
+With ``ref.track_travel`` False the pitch reference is tracked directly and
+travel is left free (travel columns of K and the travel integrator off): a
+nonzero pitch cannot be held at a fixed travel (lam'' = b3 rho), so holding
+travel there would mean ignoring the pitch reference.  With ``ref.pitch`` 0
+the controller then simply damps pitch, as every other architecture does in
+that mode.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+from scipy.linalg import solve_continuous_are
+
+from .base import COMMON_PARAMS, Controller, ControllerConfigError, Param
+
+_Q_LAB = [100.0, 1.0, 10.0, 0.0, 0.0, 2.0, 10.0, 0.1]
+_R_LAB = [0.05, 0.05]
+
+
+class LqrController(Controller):
+    """u = -K (x - x_ref) + V_op on both motors."""
+
+    name = "lqr"
+    PARAMS = dict(COMMON_PARAMS, **{
+        "q": Param(list(_Q_LAB), list, 0.0, 1e6,
+                   doc="diag Q over [eps, rho, lam, eps', rho', lam', int eps, int lam]"),
+        "r": Param(list(_R_LAB), list, 0.0, 1e6, lo_open=True, doc="diag R over [V_f, V_b]"),
+        "integrator_limit_v": Param(7.5, float, 0.0, 100.0, doc="V, integrators' share of each motor voltage"),
+        "pitch_ref_limit_deg": Param(20.0, float, 0.0, 32.0, lo_open=True, doc="deg, direct pitch reference limit"),
+    })
+
+    def __init__(self, config: Mapping[str, Any], rig, dt: float) -> None:
+        super().__init__(config, rig, dt)
+        c = self.lin
+        a = np.zeros((8, 8))
+        a[0, 3] = a[1, 4] = a[2, 5] = 1.0
+        a[5, 1] = c.b3
+        a[6, 0] = 1.0
+        a[7, 2] = 1.0
+        b = np.zeros((8, 2))
+        b[3] = (c.b1, c.b1)
+        b[4] = (c.b2, -c.b2)
+        q = np.diag(self.p["q"])
+        r = np.diag(self.p["r"])
+        try:
+            pmat = solve_continuous_are(a, b, q, r)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            raise ControllerConfigError(f"controller.q: no stabilising LQR for this Q and R ({exc})") from None
+        k = np.linalg.solve(r, b.T @ pmat)
+        poles = np.linalg.eigvals(a - b @ k)
+        if not np.all(np.isfinite(k)) or np.max(poles.real) >= 0.0:
+            raise ControllerConfigError("controller.q: Q and R give no stabilising gain "
+                                        "(every state must be detectable through Q)")
+        self.a, self.b, self.k, self.poles = a, b, k, poles
+        self.kf = tuple(float(v) for v in k[0])
+        self.kb = tuple(float(v) for v in k[1])
+        self.int_limit = self.p["integrator_limit_v"]
+        self.pitch_limit = math.radians(self.p["pitch_ref_limit_deg"])
+        self.ie = 0.0
+        self.il = 0.0
+
+    def reset(self) -> None:
+        self.ie = self.il = 0.0
+        self.pitch_ref = 0.0
+        self.saturated = False
+
+    def update(self, eps, rho, lam, eps_d, rho_d, lam_d, ref):
+        kf, kb = self.kf, self.kb
+        x0 = eps - ref.elevation
+        x3 = eps_d - ref.elevation_d
+        if ref.track_travel:
+            r_rho = 0.0
+            x2 = lam - ref.travel
+            x5 = lam_d - ref.travel_d
+            x4 = rho_d
+        else:
+            r_rho = ref.pitch
+            if r_rho > self.pitch_limit:
+                r_rho = self.pitch_limit
+            elif r_rho < -self.pitch_limit:
+                r_rho = -self.pitch_limit
+            x2 = x5 = 0.0
+            x4 = rho_d - ref.pitch_d
+        self.pitch_ref = r_rho
+        x1 = rho - r_rho
+        # Integrators with the lab's anti-windup.
+        ie = self.ie + self.dt * x0
+        il = self.il + self.dt * x2 if ref.track_travel else self.il
+        cf_old = kf[6] * self.ie + kf[7] * self.il
+        cb_old = kb[6] * self.ie + kb[7] * self.il
+        cf = kf[6] * ie + kf[7] * il
+        cb = kb[6] * ie + kb[7] * il
+        grow = abs(cf) > abs(cf_old) or abs(cb) > abs(cb_old)
+        lim = self.int_limit
+        if not ((abs(cf) > lim or abs(cb) > lim or self.saturated) and grow):
+            self.ie, self.il = ie, il
+        else:
+            cf, cb = cf_old, cb_old
+        ie, il = self.ie, self.il
+        uf = -(kf[0] * x0 + kf[1] * x1 + kf[2] * x2 + kf[3] * x3 + kf[4] * x4 + kf[5] * x5 + cf)
+        ub = -(kb[0] * x0 + kb[1] * x1 + kb[2] * x2 + kb[3] * x3 + kb[4] * x4 + kb[5] * x5 + cb)
+        return self._voltages(uf + ub, uf - ub)
+
+    def design(self) -> dict[str, Any]:
+        return {"state": ["eps", "rho", "lam", "eps_d", "rho_d", "lam_d", "int_eps", "int_lam"],
+                "inputs": ["v_front", "v_back"],
+                "Q_diag": list(self.p["q"]), "R_diag": list(self.p["r"]),
+                "K": [[float(v) for v in row] for row in self.k],
+                "poles": [[float(z.real), float(z.imag)] for z in sorted(self.poles, key=lambda z: z.real)],
+                "integrator_limit_v": self.int_limit, "v_op": self.lin.v_op, "v_limit": self.v_limit}

@@ -1,0 +1,194 @@
+"""The one PID, the travel loop every architecture uses, and the PID controller.
+
+``PID`` is a textbook industrial PID in plain floats: derivative on the
+measurement (no derivative kick on reference steps) taken from the shared
+filtered differentiator's rate plus an optional first-order filter ``tf``,
+output limits, back-calculation anti-windup (the integrator lives in output
+units, so the gains may have either sign) and bumpless transfer (``track``).
+
+``TravelLoop`` turns the travel reference into the pitch reference (seed
+paper section 3: "a classic PID controller is employed to produce pitch
+reference through the travel reference in all of three control
+architectures").  Its gains are given as travel *accelerations* (1/s^2 per
+rad, ...) and divided by the linear model's b3 (< 0: pitching nose-up drives
+travel negative), so that ``travel_kp = wn^2``, ``travel_kd = 2 zeta wn``
+for a fast inner pitch loop.  The pitch reference's first derivative comes
+from the shared differentiator applied to the PID's output (it is a feedback
+signal, no shaper knows it); its second derivative is taken as 0: a second
+numerical derivative of a signal made from encoder counts is noise.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+from ..differentiator import Differentiator
+from .base import COMMON_PARAMS, Controller, Param, Reference, clip
+
+
+class PID:
+    """u = kp e + I - kd * filtered(dy/dt) + ff, limited to [u_min, u_max]; integrator in output units."""
+
+    __slots__ = ("kp", "ki", "kd", "dt", "tf", "u_min", "u_max", "kb", "integral", "d_state", "_af", "u")
+
+    def __init__(self, kp: float, ki: float, kd: float, dt: float, u_min: float, u_max: float,
+                 tf: float = 0.0, tt: float | None = None) -> None:
+        if not u_min < u_max:
+            raise ValueError(f"PID: need u_min < u_max, got {u_min!r}, {u_max!r}")
+        self.kp, self.ki, self.kd, self.dt, self.tf = float(kp), float(ki), float(kd), float(dt), float(tf)
+        self.u_min, self.u_max = float(u_min), float(u_max)
+        if tt is None:
+            # Astrom-Hagglund rule of thumb: tracking time sqrt(Ti Td), or Ti without D.
+            ti = abs(kp / ki) if ki != 0.0 and kp != 0.0 else 1.0
+            td = abs(kd / kp) if kp != 0.0 else 0.0
+            tt = math.sqrt(ti * td) if td > 0.0 else ti
+        self.kb = 1.0 / max(float(tt), dt)
+        self._af = self.tf / (self.tf + self.dt)   # backward-Euler first-order filter coefficient
+        self.integral = 0.0
+        self.d_state = 0.0    # filtered measured rate
+        self.u = 0.0
+
+    def reset(self) -> None:
+        self.integral = 0.0
+        self.d_state = 0.0
+        self.u = 0.0
+
+    def update(self, r: float, y: float, y_rate: float, ff: float = 0.0) -> float:
+        """One step: reference ``r``, measurement ``y`` and its rate ``y_rate`` -> limited output."""
+        e = r - y
+        self.d_state = self._af * self.d_state + (1.0 - self._af) * y_rate
+        u = self.kp * e + self.integral - self.kd * self.d_state + ff
+        u_sat = u if self.u_min <= u <= self.u_max else (self.u_max if u > self.u_max else self.u_min)
+        if u_sat != u_sat:    # NaN from a NaN input: hold the integrator, output 0 within limits
+            u_sat = clip(0.0, min(-self.u_min, self.u_max))
+        else:
+            self.integral += self.dt * (self.ki * e + self.kb * (u_sat - u))
+        self.u = u_sat
+        return u_sat
+
+    def track(self, u: float, r: float, y: float, y_rate: float, ff: float = 0.0) -> None:
+        """Bumpless transfer: set the integrator so that the output would now be ``u``."""
+        self.d_state = self._af * self.d_state + (1.0 - self._af) * y_rate
+        self.integral = u - (self.kp * (r - y) - self.kd * self.d_state + ff)
+        self.u = u
+
+
+TRAVEL_PARAMS: dict[str, Param] = {
+    "travel_kp": Param(0.8, float, 0.0, 100.0, doc="1/s^2, travel acceleration demand per rad of travel error"),
+    "travel_ki": Param(0.08, float, 0.0, 100.0, doc="1/s^3, per rad s of integrated travel error"),
+    "travel_kd": Param(1.6, float, 0.0, 100.0, doc="1/s, per rad/s of measured travel rate"),
+    "travel_tf": Param(0.0, float, 0.0, 1.0, doc="s, extra first-order filter on the travel rate"),
+    "pitch_ref_limit_deg": Param(20.0, float, 0.0, 32.0, lo_open=True,
+                                 doc="deg, the pitch reference the travel loop may ask for"),
+}
+
+
+class TravelLoop:
+    """Travel reference -> pitch reference (with its rate), or the direct pitch reference, bumplessly."""
+
+    __slots__ = ("pid", "diff", "r", "r_d", "r_dd", "limit", "_tracking")
+
+    def __init__(self, p: Mapping[str, Any], b3: float, dt: float) -> None:
+        self.limit = math.radians(p["pitch_ref_limit_deg"])
+        self.pid = PID(p["travel_kp"] / b3, p["travel_ki"] / b3, p["travel_kd"] / b3, dt,
+                       -self.limit, self.limit, tf=p["travel_tf"])
+        self.diff = Differentiator(dt)
+        self.r = self.r_d = self.r_dd = 0.0
+        self._tracking = False
+
+    def reset(self) -> None:
+        self.pid.reset()
+        self.diff.reset()
+        self.r = self.r_d = self.r_dd = 0.0
+        self._tracking = False
+
+    def update(self, ref: Reference, lam: float, lam_d: float) -> float:
+        """Set ``r, r_d, r_dd`` (the pitch reference and its derivatives); return ``r``."""
+        if ref.track_travel:
+            if not self._tracking:
+                self.diff.reset(self.r)
+                self._tracking = True
+            r = self.pid.update(ref.travel, lam, lam_d)
+            self.r = r
+            self.r_d = self.diff.update(r)
+            self.r_dd = 0.0
+        else:
+            r = ref.pitch
+            if r > self.limit:
+                r = self.limit
+            elif r < -self.limit:
+                r = -self.limit
+            self.pid.track(r, ref.travel, lam, lam_d)
+            self._tracking = False
+            self.r = r
+            self.r_d = ref.pitch_d
+            self.r_dd = ref.pitch_dd
+        return self.r
+
+    def design(self) -> dict[str, float]:
+        return {"travel_pid_kp": self.pid.kp, "travel_pid_ki": self.pid.ki, "travel_pid_kd": self.pid.kd,
+                "pitch_ref_limit_rad": self.limit}
+
+
+def with_travel(*tables: Mapping[str, Param]) -> dict[str, Param]:
+    """A controller's parameter spec: the common keys, the travel loop's and its own."""
+    out: dict[str, Param] = dict(COMMON_PARAMS)
+    out.update(TRAVEL_PARAMS)
+    for t in tables:
+        out.update(t)
+    return out
+
+
+class PidController(Controller):
+    """Elevation PID on V_s, pitch PID on V_d, travel PID -> pitch reference; hover feedforward added."""
+
+    name = "pid"
+    PARAMS = with_travel({
+        "elevation_kp": Param(60.0, float, 0.0, 1000.0, doc="V/rad on V_s"),
+        "elevation_ki": Param(25.0, float, 0.0, 1000.0, doc="V/(rad s)"),
+        "elevation_kd": Param(35.0, float, 0.0, 1000.0, doc="V s/rad"),
+        "elevation_tf": Param(0.0, float, 0.0, 1.0, doc="s, extra rate filter"),
+        "pitch_kp": Param(25.0, float, 0.0, 1000.0, doc="V/rad on V_d"),
+        "pitch_ki": Param(5.0, float, 0.0, 1000.0, doc="V/(rad s)"),
+        "pitch_kd": Param(8.0, float, 0.0, 1000.0, doc="V s/rad"),
+        "pitch_tf": Param(0.0, float, 0.0, 1.0, doc="s, extra rate filter"),
+    })
+
+    def __init__(self, config: Mapping[str, Any], rig, dt: float) -> None:
+        super().__init__(config, rig, dt)
+        p = self.p
+        v_op, lim = self.lin.v_op, self.v_limit
+        # The deviations the amplifier can give: V_s - 2 V_op within 2(-lim - v_op)..2(lim - v_op).
+        self.elev = PID(p["elevation_kp"], p["elevation_ki"], p["elevation_kd"], self.dt,
+                        2.0 * (-lim - v_op), 2.0 * (lim - v_op), tf=p["elevation_tf"])
+        self.pitch = PID(p["pitch_kp"], p["pitch_ki"], p["pitch_kd"], self.dt, -2.0 * lim, 2.0 * lim,
+                         tf=p["pitch_tf"])
+        self.travel = TravelLoop(p, self.lin.b3, self.dt)
+
+    def reset(self) -> None:
+        self.elev.reset()
+        self.pitch.reset()
+        self.travel.reset()
+        self.pitch_ref = 0.0
+
+    def update(self, eps, rho, lam, eps_d, rho_d, lam_d, ref):
+        r_rho = self.travel.update(ref, lam, lam_d)
+        self.pitch_ref = r_rho
+        u_s = self.elev.update(ref.elevation, eps, eps_d)
+        u_d = self.pitch.update(r_rho, rho, rho_d)
+        vf, vb = self._voltages(u_s, u_d)
+        if self.saturated:
+            # Feed the motor clip back: the PID's own limits cannot see the split.
+            self._unwind(self.elev, u_s, self.u_sum_applied)
+            self._unwind(self.pitch, u_d, self.u_diff_applied)
+        return vf, vb
+
+    def _unwind(self, pid: PID, u: float, u_applied: float) -> None:
+        pid.integral += self.dt * pid.kb * (u_applied - u)
+
+    def design(self) -> dict[str, Any]:
+        d = {"elevation": {"kp": self.elev.kp, "ki": self.elev.ki, "kd": self.elev.kd},
+             "pitch": {"kp": self.pitch.kp, "ki": self.pitch.ki, "kd": self.pitch.kd},
+             "v_op": self.lin.v_op, "v_limit": self.v_limit}
+        d.update(self.travel.design())
+        return d
