@@ -262,8 +262,13 @@ class Injection:
                     else:
                         v2 += visc
                         c2 += coul
-            plant.extra_viscous = (v0, v1, v2)
-            plant.extra_coulomb = (c0, c1, c2)
+            xv = (v0, v1, v2)
+            xc = (c0, c1, c2)
+            # the plant recomputes its friction terms only when these change
+            if plant.extra_viscous != xv:
+                plant.extra_viscous = xv
+            if plant.extra_coulomb != xc:
+                plant.extra_coulomb = xc
 
     def measure(self, t: float, eps: float, rho: float, lam: float) -> tuple[float, float, float]:
         """What the encoders report at ``t`` for the true angles: stuck holds, bias adds."""

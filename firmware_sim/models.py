@@ -57,7 +57,6 @@ class Plant:
         self.thrust_back = 1.0
         self.extra_viscous = (0.0, 0.0, 0.0)
         self.extra_coulomb = (0.0, 0.0, 0.0)
-        self._tf = self._tb = 1.0
         self._fric_key = None
         self._h = -1.0
         self._fric_on = False
@@ -137,7 +136,7 @@ class Plant:
             iw.append(1.0 / w)
         self._mu, self._cc, self._iw = tuple(mu), tuple(cc), tuple(iw)
         self._fric_on = any(mu) or any(cc)
-        self._fric_key = (xv, xc)
+        self._fric_key = (tuple(xv), tuple(xc))
         self._h = h
 
     def step(self, v_front: float, v_back: float, dt: float,
@@ -156,10 +155,8 @@ class Plant:
         n = self._n
         h = dt / n
         key = self._fric_key
-        if h != self._h or key is None or key[0] is not self.extra_viscous or key[1] is not self.extra_coulomb:
+        if h != self._h or key is None or key[0] != self.extra_viscous or key[1] != self.extra_coulomb:
             self._refresh_friction(h)
-        self._tf = float(self.thrust_front)
-        self._tb = float(self.thrust_back)
         if self.saturates:
             vm = self._vmax
             v_front = vm if v_front > vm else (-vm if v_front < -vm else v_front)
@@ -235,8 +232,8 @@ class PaperLinear(Plant):
 
     def derivatives(self, x, v_front, v_back, d_eps, d_rho):
         c = self.lin
-        vf = self._tf * v_front
-        vb = self._tb * v_back
+        vf = self.thrust_front * v_front
+        vb = self.thrust_back * v_back
         dde = c.b1 * (vf + vb - 2.0 * c.v_op) + d_eps
         ddr = c.b2 * (vf - vb) + d_rho
         ddl = c.b3 * x[1]
@@ -272,8 +269,8 @@ class QuanserNonlinear(Plant):
         super().__init__(params)
 
     def derivatives(self, x, v_front, v_back, d_eps, d_rho):
-        vf = self._tf * v_front
-        vb = self._tb * v_back
+        vf = self.thrust_front * v_front
+        vb = self.thrust_back * v_back
         vs = vf + vb
         r = x[1]
         dde = self._ke * vs * _cos(r) - self._ge + d_eps
@@ -379,8 +376,8 @@ class Full(Plant):
         else:
             uf = v_front
             ub = v_back
-        uf *= self._tf
-        ub *= self._tb
+        uf *= self.thrust_front
+        ub *= self.thrust_back
         vs = uf + ub
         se = _sin(eps)
         ce = _cos(eps)
@@ -463,8 +460,8 @@ class Brentari(Plant):
 
     def derivatives(self, x, v_front, v_back, d_eps, d_rho):
         b = self.params.brentari
-        ff = self._tf * brentari_force(v_front)
-        fb = self._tb * brentari_force(v_back)
+        ff = self.thrust_front * brentari_force(v_front)
+        fb = self.thrust_back * brentari_force(v_back)
         fs = ff + fb
         fd = ff - fb
         eps = x[0]
