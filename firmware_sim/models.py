@@ -105,6 +105,16 @@ class Plant:
         self.state[0], self.state[1], self.state[2] = eps, rho, lam
         self.t = 0.0
 
+    def set_rotor_voltages(self, v_front: float, v_back: float) -> None:
+        """Start lagged rotors at these effective voltages (e.g. hover: no spin-up sag); no-op without lag."""
+        if self.n_states >= 8:
+            vm = self._vmax
+            for name, v in (("front", v_front), ("back", v_back)):
+                if not math.isfinite(v):
+                    raise PlantError(f"{self.name}: {name} rotor voltage is not finite ({v!r})")
+            self.state[6] = max(-vm, min(vm, float(v_front)))
+            self.state[7] = max(-vm, min(vm, float(v_back)))
+
     @property
     def angles(self) -> tuple[float, float, float]:
         x = self.state

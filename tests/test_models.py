@@ -20,8 +20,9 @@ def plant(model: str, **kw):
 
 def spin_up(pl, vf: float, vb: float) -> None:
     """Put a lagged rotor straight at these voltages (as if it had been running)."""
-    if isinstance(pl, Full) and pl.n_states == 8:
-        pl.state[6], pl.state[7] = vf, vb
+    pl.set_rotor_voltages(vf, vb)
+    if isinstance(pl, Full):
+        assert pl.rotor_voltages == (vf, vb)
 
 
 @pytest.mark.parametrize("model", ["paper-linear", "quanser-nonlinear", "full"])
@@ -204,6 +205,20 @@ def test_rotor_lag_is_first_order():
     # after one time constant a first-order lag is at 1 - 1/e of the step (RK4 error ~1e-12)
     assert uf == pytest.approx(10.0 * (1 - math.exp(-1)), rel=1e-6)
     assert ub == pytest.approx(5.0 * (1 - math.exp(-1)), rel=1e-6)
+
+
+def test_large_friction_fault_stays_stable():
+    pl = plant("full")
+    pl.reset(elevation=0.0)
+    pl.set_rotor_voltages(V_OP, V_OP)
+    pl.extra_coulomb = (5.0, 5.0, 5.0)   # absurdly sticky joints: the widened tanh keeps RK4 stable
+    pl.state[4] = 0.5
+    for _ in range(2000):
+        pl.step(V_OP + 0.5, V_OP - 0.5, DT)
+    assert all(math.isfinite(v) for v in pl.state)
+    # 5 N m of Coulomb friction beats 0.1 N m of pitch torque: the smoothed law creeps slowly the torque's
+    # way (~6e-4 rad/s); RK4 on an un-widened tanh(v/0.01) settles at a spurious -0.02 rad/s instead
+    assert 0.0 < pl.rates[1] < 0.005
 
 
 def test_voltage_saturates_at_v_max():
