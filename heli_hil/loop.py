@@ -51,7 +51,7 @@ class HilLoop:
         self.timing_log = timing_log
         self.status = status
         self.timing = TimingRecorder(self.n_expected)
-        self.acc = {ax: AxisAccumulator() for ax in ("elevation", "pitch", "travel")}
+        self.acc = {ax: AxisAccumulator(int(round(rate_hz))) for ax in ("elevation", "pitch", "travel")}
         self.ticks = 0
         self.missed = 0
         self.overruns = 0
@@ -132,6 +132,7 @@ class HilLoop:
         est.start(link.counts)
         ctrl.reset()
         raw_t.base = est.lam
+        ref.track_travel = False
         sh_e.reset(est.eps)
         sh_p.reset(est.rho)
         sh_t.reset(est.lam)
@@ -166,11 +167,19 @@ class HilLoop:
             # reference
             sh_e.step(raw_e.at(t))
             sh_p.step(raw_p.at(t))
-            sh_t.step(raw_t.at(t))
+            if ref.track_travel:
+                sh_t.step(raw_t.at(t))
+            else:
+                sh_t.reset(est.lam)   # not tracked yet: the travel reference follows the beam
             ref.elevation, ref.elevation_d, ref.elevation_dd = sh_e.r, sh_e.rd, sh_e.rdd
             ref.pitch, ref.pitch_d, ref.pitch_dd = sh_p.r, sh_p.rd, sh_p.rdd
             ref.travel, ref.travel_d, ref.travel_dd = sh_t.r, sh_t.rd, sh_t.rdd
-            ref.track_travel = t >= travel_from
+            if not ref.track_travel and t >= travel_from:
+                # Travel references count from where the beam is when the travel loop takes over.
+                ref.track_travel = True
+                raw_t.base = est.lam
+                sh_t.reset(est.lam)
+                ref.travel, ref.travel_d, ref.travel_dd = sh_t.r, 0.0, 0.0
             # control
             vf, vb = ctrl.update(est.eps, est.rho, est.lam, est.eps_d, est.rho_d, est.lam_d, ref)
             # safety
@@ -187,7 +196,8 @@ class HilLoop:
             e_t = ref.travel - est.lam
             acc_e.add(t, e_e, vf + vb - v_op2)
             acc_p.add(t, e_p, vf - vb)
-            acc_t.add(t, e_t, pr)
+            if ref.track_travel:
+                acc_t.add(t, e_t, pr)
             if telemetry is not None:
                 telemetry.row(t, ref.elevation, pr, ref.travel, est.eps, est.rho, est.lam, vf, vb,
                               est.eps_d, est.rho_d, est.lam_d, link.sample, link.status_flags)

@@ -21,9 +21,12 @@ from .bench.timing import percentiles_us
 
 class AxisAccumulator:
     __slots__ = ("ise", "iae", "itae", "sum_e2", "n", "effort_u2", "total_variation",
-                 "_t", "_e", "_ae", "_u", "_started")
+                 "_t", "_e", "_ae", "_u", "_started", "_recent", "_window")
 
-    def __init__(self) -> None:
+    def __init__(self, window: int = 500) -> None:
+        # |e| of the last ``window`` ticks (one second at the loop rate): "settled at the end" in the summary
+        self._window = max(1, int(window))
+        self._recent = [0.0] * self._window
         self.ise = self.iae = self.itae = self.sum_e2 = 0.0
         self.effort_u2 = self.total_variation = 0.0
         self.n = 0
@@ -44,12 +47,16 @@ class AxisAccumulator:
         self._started = True
         self._t, self._e, self._ae, self._u = t, e, ae, u
         self.sum_e2 += e * e
+        self._recent[self.n % self._window] = ae
         self.n += 1
 
     def result(self) -> dict[str, float]:
         rmse = math.sqrt(self.sum_e2 / self.n) if self.n else float("nan")
+        m = min(self.n, self._window)
+        final = max(self._recent[:m]) if m else float("nan")
         return {"ise": self.ise, "iae": self.iae, "itae": self.itae, "rmse": rmse,
-                "effort_u2": self.effort_u2, "total_variation": self.total_variation}
+                "effort_u2": self.effort_u2, "total_variation": self.total_variation,
+                "max_abs_error_last_s": final, "samples": self.n}
 
 
 def tracking_indices(t, e, u=None) -> dict[str, float]:

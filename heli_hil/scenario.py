@@ -16,6 +16,10 @@ A scenario file holds one ``[scenario]`` table::
     kind = "pulse"
     ...
 
+Travel references count from the travel angle at the moment the travel
+loop takes over (``travel_from_s``): travel is unlimited (slip ring) and
+drifts while pitch is tracked directly, so "R_lambda = 0.5 rad" means half a
+radian from there.  Travel indices cover only the time the travel loop flies.
 Angles may be given in rad (``value``, ``amplitude``, ``offset``) or deg
 (``value_deg``, ...), never both.  Elevation references are absolute (0 =
 beam horizontal); the flight starts from wherever the rig is, and the
