@@ -100,7 +100,7 @@ class AdrcController(Controller):
     def update(self, eps, rho, lam, eps_d, rho_d, lam_d, ref):
         # Rates are not needed: the ESO estimates them (x2) from the angles.
         tl = self.travel
-        tl.update(ref, lam, lam_d)
+        tl.update(ref, lam, lam_d, rho)
         self.pitch_ref = tl.r
         oe, op = self.eso_e, self.eso_p
         oe.update(eps, self.u_sum_applied)

@@ -91,7 +91,7 @@ class BacksteppingController(Controller):
 
     def update(self, eps, rho, lam, eps_d, rho_d, lam_d, ref):
         tl = self.travel
-        tl.update(ref, lam, lam_d)
+        tl.update(ref, lam, lam_d, rho)
         self.pitch_ref = tl.r
         hold = self.saturated
         u_s = self.elev.update(ref.elevation, ref.elevation_d, ref.elevation_dd, eps, eps_d, hold)

@@ -26,12 +26,13 @@ the PD ``u = (s_u / s_e) e + (s_u / s_de) e'``, e.g. kp = 18 1/s^2, kd = 9 1/s
 for the wide elevation case: a sensible acceleration loop, which is why this
 reading was chosen.
 
-A fuzzy PD has no integral action.  On models where the hover voltage V_op is
-not exact (the ``full`` model: gravity torque ~ cos eps, friction) the
-elevation would sit off the reference, so a small integral term *outside* the
-fuzzy map is added on elevation (``ki_elevation``, V/(rad s); 0 gives the pure
-fuzzy PD), frozen while the output is clipped.  The hover voltage is added as
-feedforward like in every other architecture.
+A fuzzy PD has no integral action.  With the hover voltage V_op added as
+feedforward (as in every architecture) it holds the 2 % band on the ``full``
+model too (the gravity torque ~ cos eps leaves about 0.002 rad of offset at
+eps = 0.2 rad), so the default stays the pure fuzzy PD.  For rigs where the
+hover voltage is further off, an integral term *outside* the fuzzy map is
+available (``ki_elevation``, ``ki_pitch``, V/(rad s); default 0), frozen while
+the output is clipped.
 
 Per tick nothing calls a fuzzy library: the static map is computed once with
 numpy at construction (201 x 201 grid over the saturated inputs, cached per
@@ -155,9 +156,9 @@ class FuzzyController(Controller):
         "case": Param("wide", ("wide", "narrow"), doc="membership ranges: Table 1 (wide) or Table 2 (narrow)"),
         "output_scale_elevation": Param(1.0, float, 0.0, 100.0, lo_open=True,
                                         doc="volts = scale * radians(u_level) / b1"),
-        "output_scale_pitch": Param(1.0, float, 0.0, 100.0, lo_open=True,
+        "output_scale_pitch": Param(9.0, float, 0.0, 100.0, lo_open=True,
                                     doc="volts = scale * radians(u_level) / b2"),
-        "ki_elevation": Param(3.0, float, 0.0, 1000.0, doc="V/(rad s), integral outside the fuzzy map"),
+        "ki_elevation": Param(0.0, float, 0.0, 1000.0, doc="V/(rad s), integral outside the fuzzy map"),
         "ki_pitch": Param(0.0, float, 0.0, 1000.0, doc="V/(rad s)"),
     })
 
@@ -183,7 +184,7 @@ class FuzzyController(Controller):
 
     def update(self, eps, rho, lam, eps_d, rho_d, lam_d, ref):
         tl = self.travel
-        tl.update(ref, lam, lam_d)
+        tl.update(ref, lam, lam_d, rho)
         self.pitch_ref = tl.r
         e_e = ref.elevation - eps
         e_p = tl.r - rho

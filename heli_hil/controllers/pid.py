@@ -12,17 +12,20 @@ reference through the travel reference in all of three control
 architectures").  Its gains are given as travel *accelerations* (1/s^2 per
 rad, ...) and divided by the linear model's b3 (< 0: pitching nose-up drives
 travel negative), so that ``travel_kp = wn^2``, ``travel_kd = 2 zeta wn``
-for a fast inner pitch loop.  The pitch reference's first derivative comes
-from the shared differentiator applied to the PID's output (it is a feedback
-signal, no shaper knows it); its second derivative is taken as 0: a second
-numerical derivative of a signal made from encoder counts is noise.
+for a fast inner pitch loop.  The pitch reference is a feedback signal, so
+no shaper knows its derivatives.  Differentiating the PID's output
+numerically would differentiate the travel encoder twice (the D term already
+holds lam'): tried, it put +-10 V of chatter on the motors.  Instead its rate
+is taken from the PID law itself with the linear model's lam'' = b3 rho:
+``r' = Kp (lam_ref' - lam') + Ki (lam_ref - lam) - Kd b3 rho`` (0 while the
+output is limited; the optional ``travel_tf`` filter is ignored there), and
+its second derivative is taken as 0.
 """
 from __future__ import annotations
 
 import math
 from typing import Any, Mapping
 
-from ..differentiator import Differentiator
 from .base import COMMON_PARAMS, Controller, Param, Reference, clip
 
 
@@ -75,7 +78,7 @@ class PID:
 
 TRAVEL_PARAMS: dict[str, Param] = {
     "travel_kp": Param(0.8, float, 0.0, 100.0, doc="1/s^2, travel acceleration demand per rad of travel error"),
-    "travel_ki": Param(0.08, float, 0.0, 100.0, doc="1/s^3, per rad s of integrated travel error"),
+    "travel_ki": Param(0.0, float, 0.0, 100.0, doc="1/s^3, per rad s of integrated travel error"),
     "travel_kd": Param(1.6, float, 0.0, 100.0, doc="1/s, per rad/s of measured travel rate"),
     "travel_tf": Param(0.0, float, 0.0, 1.0, doc="s, extra first-order filter on the travel rate"),
     "pitch_ref_limit_deg": Param(20.0, float, 0.0, 32.0, lo_open=True,
@@ -86,31 +89,30 @@ TRAVEL_PARAMS: dict[str, Param] = {
 class TravelLoop:
     """Travel reference -> pitch reference (with its rate), or the direct pitch reference, bumplessly."""
 
-    __slots__ = ("pid", "diff", "r", "r_d", "r_dd", "limit", "_tracking")
+    __slots__ = ("pid", "b3", "r", "r_d", "r_dd", "limit")
 
     def __init__(self, p: Mapping[str, Any], b3: float, dt: float) -> None:
         self.limit = math.radians(p["pitch_ref_limit_deg"])
+        self.b3 = b3
         self.pid = PID(p["travel_kp"] / b3, p["travel_ki"] / b3, p["travel_kd"] / b3, dt,
                        -self.limit, self.limit, tf=p["travel_tf"])
-        self.diff = Differentiator(dt)
         self.r = self.r_d = self.r_dd = 0.0
-        self._tracking = False
 
     def reset(self) -> None:
         self.pid.reset()
-        self.diff.reset()
         self.r = self.r_d = self.r_dd = 0.0
-        self._tracking = False
 
-    def update(self, ref: Reference, lam: float, lam_d: float) -> float:
+    def update(self, ref: Reference, lam: float, lam_d: float, rho: float) -> float:
         """Set ``r, r_d, r_dd`` (the pitch reference and its derivatives); return ``r``."""
         if ref.track_travel:
-            if not self._tracking:
-                self.diff.reset(self.r)
-                self._tracking = True
-            r = self.pid.update(ref.travel, lam, lam_d)
+            pid = self.pid
+            r = pid.update(ref.travel, lam, lam_d)
             self.r = r
-            self.r_d = self.diff.update(r)
+            if -self.limit < r < self.limit:
+                self.r_d = (pid.kp * (ref.travel_d - lam_d) + pid.ki * (ref.travel - lam)
+                            - pid.kd * self.b3 * rho)
+            else:
+                self.r_d = 0.0
             self.r_dd = 0.0
         else:
             r = ref.pitch
@@ -119,7 +121,6 @@ class TravelLoop:
             elif r < -self.limit:
                 r = -self.limit
             self.pid.track(r, ref.travel, lam, lam_d)
-            self._tracking = False
             self.r = r
             self.r_d = ref.pitch_d
             self.r_dd = ref.pitch_dd
@@ -172,7 +173,7 @@ class PidController(Controller):
         self.pitch_ref = 0.0
 
     def update(self, eps, rho, lam, eps_d, rho_d, lam_d, ref):
-        r_rho = self.travel.update(ref, lam, lam_d)
+        r_rho = self.travel.update(ref, lam, lam_d, rho)
         self.pitch_ref = r_rho
         u_s = self.elev.update(ref.elevation, eps, eps_d)
         u_d = self.pitch.update(r_rho, rho, rho_d)
