@@ -21,6 +21,8 @@ from serial import SerialTimeoutException
 from .busspec import BusSpec, BusSpecError, parse_bus_spec
 from .serial_framing import FrameDecoder, encode_frame
 
+_HANGUP = select.POLLHUP | select.POLLERR | select.POLLNVAL
+
 Frame = tuple[int, bytes, float]  # (frame_id, payload, receive time on time.monotonic)
 
 
@@ -140,7 +142,12 @@ class CanTransport(Transport):
         try:
             self.bus.shutdown()
         except Exception:
-            pass  # closing a bus whose link is already gone: nothing left to release
+            # The link is already gone (a dead python-can-remote hub): mark the bus shut
+            # down through the base class, or its __del__ retries and prints a traceback.
+            try:
+                self._can.BusABC.shutdown(self.bus)
+            except Exception:
+                pass
 
 
 class PtyPort:
@@ -243,7 +250,8 @@ class SerialTransport(Transport):
                 raise ValueError(fd)
             os.set_blocking(fd, False)  # pyserial opens O_NONBLOCK already; make sure of it
             self._fd = fd
-            self._rlist = (fd,)
+            self._poll = select.poll()
+            self._poll.register(fd, select.POLLIN)
         except Exception:
             self._fd = None  # loop://, socket:// ... have no usable fd here
 
@@ -262,18 +270,19 @@ class SerialTransport(Transport):
         port = self.port
         try:
             if self._fd is not None:
-                if timeout > 0 and not select.select(self._rlist, (), (), timeout)[0]:
+                if timeout > 0 and not self._poll.poll(timeout * 1000.0):
                     return
                 try:
                     data = os.read(self._fd, self.READ_CHUNK)
                 except BlockingIOError:
                     return
                 if not data:
-                    # A raw tty (VMIN=0) reads b"" when empty, so only "select says
-                    # readable, yet nothing to read" is a hang-up (pyserial's rule too).
-                    if select.select(self._rlist, (), (), 0)[0]:
-                        raise TransportError(f"{self.spec}: line hung up (readable but no data: "
-                                             f"device gone or other end closed)")
+                    # A raw tty (VMIN=0) reads b"" when merely empty, so b"" alone is no
+                    # hang-up: only POLLHUP/POLLERR says so (a "readable" test races with
+                    # bytes arriving just after the empty read).
+                    ev = self._poll.poll(0)
+                    if ev and ev[0][1] & _HANGUP:
+                        raise TransportError(f"{self.spec}: line hung up (device gone or other end closed)")
                     return
             else:
                 n = port.in_waiting
