@@ -50,9 +50,9 @@ def _print_summary(summary: dict, log_dir, out=sys.stdout) -> None:
     comp = tm.get("compute_us") or {}
     print(f"  ticks {tm['ticks']} + missed {tm['missed']} of {tm['expected']}, overruns {tm['overruns']}, "
           f"clock {tm['clock']}, {tm['scheduler']}", file=out)
-    if comp:
-        print(f"  compute p50 {comp.get('p50', 0):.1f} us, p99 {comp.get('p99', 0):.1f} us; "
-              f"lateness p99 {late.get('p99', 0):.1f} us", file=out)
+    if comp.get("p50") is not None:
+        print(f"  compute p50 {comp['p50']:.1f} us, p99 {comp['p99']:.1f} us; "
+              f"lateness p99 {late['p99']:.1f} us", file=out)
     print(f"  logs: {log_dir}/summary.json, telemetry.csv, timing.csv", file=out)
 
 

@@ -92,6 +92,9 @@ class HilLoop:
                 frames += 1
             if link.status_seen and link.status_flags & P.FLAG_ESTOP:
                 raise Fault("rig_estop", "the rig's emergency stop is latched: reset it on the rig before flying")
+            if sent_arm and link.status_flags & P.FLAG_WATCHDOG:
+                raise Fault("rig_watchdog", "the rig's watchdog tripped while arming (commands not reaching it "
+                                            "within its watchdog time)")
             if link.status_seen and link.status_flags & P.FLAG_WATCHDOG and not reset_sent:
                 link.send_enable(P.CMD_RESET)   # a trip left over from an earlier host: clear it once
                 reset_sent = True

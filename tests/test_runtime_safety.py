@@ -1,0 +1,221 @@
+"""Every safety path of the runtime: its exit code, its fault in summary.json, zero volts and a disarmed rig after.
+
+Paths that need a second process (a stalled rig, a signal, a third party's e-stop) use real
+processes: heli-rig on a pty or on a python-can-remote hub, and real signals.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import time
+
+import pytest
+
+from drivers import protocol as P
+from drivers.transport import open_transport
+from heli_hil import runner
+from heli_hil.cli import main
+from heli_hil.config import load_config
+from tests._procs import Child
+from tests._runs import rig_log, summary, telemetry, write_config
+
+
+def _run(cfg_path, log_dir, *args) -> int:
+    return main(["run", str(cfg_path), "--log-dir", str(log_dir), *args])
+
+
+def _assert_safe_stop(log_dir, kind: str) -> dict:
+    s = summary(log_dir)
+    assert s["exit_reason"] == f"fault: {kind}"
+    assert [f["kind"] for f in s["faults"]] == [kind]
+    assert s["faults"][0]["detail"]
+    return s
+
+
+def _assert_rig_left_safe(log_dir) -> None:
+    """The embedded rig's own log: its last sample shows 0 V applied and the motors disarmed."""
+    last = rig_log(log_dir)[-1]
+    assert last["v_front"] == 0.0 and last["v_back"] == 0.0
+    assert last["armed"] == 0
+
+
+def test_pitch_soft_limit_stops_with_exit_1(tmp_path):
+    # the short scenario asks 0.1 rad (5.7 deg) of pitch: a 3 deg soft limit must trip on the way there
+    cfg = write_config(tmp_path, extra="[safety]\npitch_limit_deg = 3.0\n")
+    assert _run(cfg, tmp_path / "l") == 1
+    s = _assert_safe_stop(tmp_path / "l", "pitch_limit")
+    assert 1.0 < s["faults"][0]["t"] < 6.0       # pitch is only asked for from t = 1 s
+    _assert_rig_left_safe(tmp_path / "l")
+
+
+def test_elevation_rate_limit_stops(tmp_path):
+    # take-off from the table climbs at tens of deg/s: a 5 deg/s limit must trip
+    cfg = write_config(tmp_path, extra="[safety]\nelevation_rate_limit_deg_s = 5.0\n")
+    assert _run(cfg, tmp_path / "l") == 1
+    _assert_safe_stop(tmp_path / "l", "elevation_rate_limit")
+    _assert_rig_left_safe(tmp_path / "l")
+
+
+def test_rig_watchdog_trip_stops(tmp_path):
+    # A rig whose watchdog (1 ms) is shorter than the host's period (2 ms) trips between two commands.
+    rig = tmp_path / "rig.toml"
+    rig.write_text((write_config.__globals__["RIGS"] / "quanser.toml").read_text()
+                   + "\n[firmware]\nwatchdog_ms = 1.0\n")
+    cfg = write_config(tmp_path, rig=rig)
+    assert _run(cfg, tmp_path / "l") == 1
+    _assert_safe_stop(tmp_path / "l", "rig_watchdog")
+    _assert_rig_left_safe(tmp_path / "l")
+
+
+class NanAfter:
+    """A controller double for the one path no real controller should take: it wraps a real
+    controller and returns NaN from tick ``n`` on."""
+
+    def __init__(self, inner, n: int) -> None:
+        self.inner, self.n, self.k = inner, n, 0
+        self.lin, self.name = inner.lin, inner.name
+
+    @property
+    def pitch_ref(self):
+        return self.inner.pitch_ref
+
+    def reset(self):
+        self.inner.reset()
+
+    def design(self):
+        return self.inner.design()
+
+    def update(self, *a):
+        self.k += 1
+        vf, vb = self.inner.update(*a)
+        return (math.nan, vb) if self.k >= self.n else (vf, vb)
+
+
+def test_nan_command_stops_and_never_reaches_the_rig(tmp_path, monkeypatch):
+    cfg = load_config(write_config(tmp_path), log_dir=str(tmp_path / "l"))
+    real_build = runner.build_controller
+    monkeypatch.setattr(runner, "build_controller",
+                        lambda c: (lambda ctrl, d: (NanAfter(ctrl, 700), d))(*real_build(c)))
+    assert runner.run(cfg) == 1
+    s = _assert_safe_stop(tmp_path / "l", "nonfinite_command")
+    assert s["timing"]["ticks"] == 699          # the NaN tick itself sends nothing
+    rows = rig_log(tmp_path / "l")
+    assert all(math.isfinite(r["cmd_front"]) and math.isfinite(r["v_front"]) for r in rows)
+    _assert_rig_left_safe(tmp_path / "l")
+
+
+def test_voltage_clamp_and_slew_limit_shape_every_command(tmp_path):
+    cfg = write_config(tmp_path, extra="[safety]\nv_max = 9.0\nslew_v_per_s = 500.0\n")
+    assert _run(cfg, tmp_path / "l") == 0
+    rows = telemetry(tmp_path / "l")
+    s = summary(tmp_path / "l")
+    assert max(max(abs(r["v_front"]), abs(r["v_back"])) for r in rows) <= 9.0 + 1e-6
+    step = 500.0 / s["rate_hz"]
+    for a, b in zip(rows, rows[1:]):
+        # telemetry prints 7 significant digits: allow that rounding on top of the slew step
+        assert abs(b["v_front"] - a["v_front"]) <= step + 1e-5
+        assert abs(b["v_back"] - a["v_back"]) <= step + 1e-5
+    assert s["timing"]["supervisor"]["clamped_ticks"] > 0   # take-off asks for more than 9 V
+
+
+def test_arming_times_out_without_a_rig(tmp_path, can_hub):
+    cfg = write_config(tmp_path, extra="[safety]\narm_timeout_s = 0.5\n")
+    assert _run(cfg, tmp_path / "l", "--bus", f"can:remote:{can_hub}") == 1
+    s = _assert_safe_stop(tmp_path / "l", "arming_timeout")
+    assert "no encoder frames" in s["faults"][0]["detail"]
+    assert s["timing"]["ticks"] == 0
+
+
+def _start_rig_on_pty(tmp_path) -> tuple[Child, str]:
+    rig = Child([sys.executable, "-m", "firmware_sim", "--bus", "serial:pty", "--log-dir", str(tmp_path / "rig")])
+    line = rig.wait_for_line("serial port", timeout=20)
+    rig.wait_for_line("ready", timeout=20)
+    return rig, line.split()[-1]
+
+
+def _start_host(cfg, log_dir, bus) -> Child:
+    return Child([sys.executable, "-m", "heli_hil", "run", str(cfg), "--bus", bus, "--log-dir", str(log_dir)])
+
+
+def _wait_flying(log_dir, timeout=20.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        p = log_dir / "telemetry.csv"
+        if p.exists() and p.stat().st_size > 0 and len(p.read_text().splitlines()) > 1:
+            return
+        time.sleep(0.1)
+    raise AssertionError("the host never started flying")
+
+
+def test_stalled_rig_gives_stale_encoder_fault(tmp_path):
+    rig, port = _start_rig_on_pty(tmp_path)
+    try:
+        cfg = write_config(tmp_path, duration=30.0)
+        host = _start_host(cfg, tmp_path / "l", f"serial:{port}")
+        _wait_flying(tmp_path / "l")
+        time.sleep(1.5)  # flush of telemetry is once a second; be well inside the flight
+        rig.proc.send_signal(signal.SIGSTOP)           # the rig freezes: no more encoder frames
+        assert host.proc.wait(timeout=20) == 1
+        rig.proc.send_signal(signal.SIGCONT)
+        _assert_safe_stop(tmp_path / "l", "stale_encoder")
+    finally:
+        rig.proc.send_signal(signal.SIGCONT)
+        rig.terminate()
+
+
+def test_stalled_host_trips_the_rig_watchdog(tmp_path):
+    """Heartbeats and commands come only from a healthy loop: freeze the host and the rig stops the motors."""
+    rig, port = _start_rig_on_pty(tmp_path)
+    try:
+        cfg = write_config(tmp_path, duration=30.0)
+        host = _start_host(cfg, tmp_path / "l", f"serial:{port}")
+        _wait_flying(tmp_path / "l")
+        time.sleep(1.5)
+        host.proc.send_signal(signal.SIGSTOP)
+        time.sleep(0.4)                                 # 8x the rig's 50 ms watchdog
+        host.proc.send_signal(signal.SIGCONT)
+        assert host.proc.wait(timeout=20) == 1
+        s = _assert_safe_stop(tmp_path / "l", "rig_watchdog")
+        assert s["timing"]["missed"] > 0               # the frozen periods are accounted, not bunched
+        assert s["timing"]["ticks"] + s["timing"]["missed"] <= s["timing"]["expected"]
+    finally:
+        host.proc.send_signal(signal.SIGCONT)
+        rig.terminate()
+    rs = __import__("json").loads((tmp_path / "rig" / "rig_summary.json").read_text())
+    assert rs["counters"]["watchdog_trips"] >= 1
+
+
+def test_estop_from_a_third_party_stops_the_host(tmp_path, can_hub):
+    bus = f"can:remote:{can_hub}"
+    rig = Child([sys.executable, "-m", "firmware_sim", "--bus", bus, "--log-dir", str(tmp_path / "rig")])
+    rig.wait_for_line("ready", timeout=20)
+    try:
+        cfg = write_config(tmp_path, duration=30.0)
+        host = _start_host(cfg, tmp_path / "l", bus)
+        _wait_flying(tmp_path / "l")
+        with open_transport(bus) as panic_button:
+            panic_button.send(P.ESTOP, P.encode_estop(7))
+        assert host.proc.wait(timeout=20) == 1
+        _assert_safe_stop(tmp_path / "l", "rig_estop")
+    finally:
+        rig.terminate()
+    rs = __import__("json").loads((tmp_path / "rig" / "rig_summary.json").read_text())
+    assert rs["estop_latched"] is True and rs["voltages"] == [0.0, 0.0]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_stops_cleanly_with_exit_0(tmp_path, sig):
+    cfg = write_config(tmp_path, duration=60.0)
+    host = Child([sys.executable, "-m", "heli_hil", "run", str(cfg), "--clock", "realtime",
+                  "--log-dir", str(tmp_path / "l")])
+    _wait_flying(tmp_path / "l")
+    time.sleep(0.5)
+    host.proc.send_signal(sig)
+    assert host.proc.wait(timeout=20) == 0
+    s = summary(tmp_path / "l")
+    assert s["exit_reason"] == f"stopped by {sig.name}" and s["faults"] == []
+    assert 0 < s["timing"]["ticks"] < s["timing"]["expected"]
+    rows = telemetry(tmp_path / "l")
+    assert len(rows) == s["timing"]["ticks"]           # every tick flown is in the telemetry
+    _assert_rig_left_safe(tmp_path / "l")
