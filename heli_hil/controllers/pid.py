@@ -145,12 +145,12 @@ class PidController(Controller):
 
     name = "pid"
     PARAMS = with_travel({
-        "elevation_kp": Param(60.0, float, 0.0, 1000.0, doc="V/rad on V_s"),
-        "elevation_ki": Param(25.0, float, 0.0, 1000.0, doc="V/(rad s)"),
-        "elevation_kd": Param(35.0, float, 0.0, 1000.0, doc="V s/rad"),
+        "elevation_kp": Param(90.0, float, 0.0, 1000.0, doc="V/rad on V_s"),
+        "elevation_ki": Param(50.0, float, 0.0, 1000.0, doc="V/(rad s)"),
+        "elevation_kd": Param(45.0, float, 0.0, 1000.0, doc="V s/rad"),
         "elevation_tf": Param(0.0, float, 0.0, 1.0, doc="s, extra rate filter"),
         "pitch_kp": Param(25.0, float, 0.0, 1000.0, doc="V/rad on V_d"),
-        "pitch_ki": Param(5.0, float, 0.0, 1000.0, doc="V/(rad s)"),
+        "pitch_ki": Param(0.0, float, 0.0, 1000.0, doc="V/(rad s)"),
         "pitch_kd": Param(8.0, float, 0.0, 1000.0, doc="V s/rad"),
         "pitch_tf": Param(0.0, float, 0.0, 1.0, doc="s, extra rate filter"),
     })
