@@ -56,7 +56,7 @@ class SafetyConfig:
     travel_rate_limit: float = math.radians(200.0)
     v_max: float = 20.0                          # host-side voltage limit (the rig clamps at 24 V itself)
     slew_v_per_s: float = 2000.0                 # 4 V per 2 ms tick
-    stale_ticks: int = 10                        # ticks without a new encoder sample -> safe stop
+    stale_ticks: int = 25                        # ticks without a new encoder sample -> safe stop (50 ms at 500 Hz)
     arm_timeout_s: float = 2.0                   # valid encoders and an armed rig within this, or stop
     startup_frames: int = 3                      # valid encoder frames before arming
 

@@ -18,7 +18,9 @@ DURATION = 5.0
 
 
 def _fly(tmp_path, bus: str, rate: float) -> dict:
-    cfg = write_config(tmp_path, duration=DURATION)
+    # This test is about accounting, not about how long a rig may fall silent: a loaded 2-core
+    # machine can hold the rig process off the CPU for tens of ms, so be generous (0.1-0.2 s).
+    cfg = write_config(tmp_path, duration=DURATION, extra="[safety]\nstale_ticks = 100\n")
     host = Child([sys.executable, "-m", "heli_hil", "run", str(cfg), "--bus", bus, "--rate", str(rate),
                   "--log-dir", str(tmp_path / "host")])
     assert host.proc.wait(timeout=60) == 0, host.stderr_text()
