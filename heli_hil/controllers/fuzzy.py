@@ -24,7 +24,10 @@ deg/s^2 and divided by the linear model's b1 (elevation) or b2 (pitch):
 ``volts = output_scale * radians(u) / b``.  Near zero the map is then about
 the PD ``u = (s_u / s_e) e + (s_u / s_de) e'``, e.g. kp = 18 1/s^2, kd = 9 1/s
 for the wide elevation case: a sensible acceleration loop, which is why this
-reading was chosen.
+reading was chosen (``output_scale_elevation`` = 1).  The paper's pitch
+universes read the same way give kp = kd = 1 (wide): a 1 rad/s loop, too slow
+to be the inner loop of travel, so ``output_scale_pitch`` defaults to 9
+(wide: kp = kd = 9, narrow: 18, 18), tuned on the ``full`` model.
 
 A fuzzy PD has no integral action.  With the hover voltage V_op added as
 feedforward (as in every architecture) it holds the 2 % band on the ``full``

@@ -111,7 +111,6 @@ class LqrController(Controller):
             self.ie, self.il = ie, il
         else:
             cf, cb = cf_old, cb_old
-        ie, il = self.ie, self.il
         uf = -(kf[0] * x0 + kf[1] * x1 + kf[2] * x2 + kf[3] * x3 + kf[4] * x4 + kf[5] * x5 + cf)
         ub = -(kb[0] * x0 + kb[1] * x1 + kb[2] * x2 + kb[3] * x3 + kb[4] * x4 + kb[5] * x5 + cb)
         return self._voltages(uf + ub, uf - ub)
