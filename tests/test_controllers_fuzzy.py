@@ -49,6 +49,7 @@ def test_table_within_tolerance_of_scikit_fuzzy_over_a_grid(case, axis):
     # Tolerance: 0.5 % of the output set step (1.35 of 540 level for elevation): the bilinear
     # table error plus the two discretisations of the centroid; the notes measured ~0.3 %.
     assert worst < 0.005 * s_u, worst
+    print(f"{case} {axis}: worst |table - skfuzzy| = {worst:.4g} (step {s_u})")
 
 
 def test_inputs_beyond_the_outer_sets_saturate_instead_of_falling_into_a_hole():
