@@ -1,0 +1,85 @@
+"""``heli-rig``: the virtual rig as its own process, and ``heli-rig replay``.
+
+    heli-rig [--config RIG.toml] --bus SPEC [--log-dir DIR] [--duration S]
+    heli-rig replay --input telemetry.csv --out predicted.csv [--config RIG.toml] [--model NAME]
+
+Exit codes as the contract's: 0 done (or stopped by SIGINT/SIGTERM), 1 the bus
+failed, 2 bad usage or configuration -- one line on stderr, never a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from .params import MODELS, RigConfigError
+from .rig_config import load_rig_config
+
+PROG = "heli-rig"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error in one line (the contract's exit 2)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {PROG} --help)\n")
+
+
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a positive number of seconds")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description="The virtual 3-DOF helicopter rig as its own process on a bus.")
+    p.add_argument("--config", metavar="RIG.toml", help="rig file ([rig], [firmware], [[disturbances]], "
+                   "[[faults]]); default: the Quanser rig")
+    p.add_argument("--bus", metavar="SPEC", help="serial:pty (a new pty, its path printed), serial:<port>[@baud] "
+                   "or can:<interface>:<channel>")
+    p.add_argument("--log-dir", metavar="DIR", help="write rig_log.csv, rig_rx.csv and rig_summary.json here")
+    p.add_argument("--duration", metavar="S", type=_seconds, help="stop after S seconds of rig time")
+    sub = p.add_subparsers(dest="command", metavar="{replay}", parser_class=_Parser)
+    r = sub.add_parser("replay", help="open-loop replay of a recorded run's voltages through a model")
+    r.add_argument("--input", required=True, metavar="telemetry.csv", help="a recorded run's telemetry")
+    r.add_argument("--out", required=True, metavar="predicted.csv", help="where to write the predicted angles")
+    r.add_argument("--config", dest="replay_config", metavar="RIG.toml", help="rig file (its [rig] model)")
+    r.add_argument("--model", choices=MODELS, help="override the rig file's model")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    config = getattr(args, "replay_config", None) or args.config
+    try:
+        setup = load_rig_config(config)
+    except RigConfigError as exc:
+        print(f"{PROG}: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"{PROG}: {config}: cannot read: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    if args.command == "replay":
+        from .replay import ReplayError, replay_file
+
+        try:
+            replay_file(args.input, args.out, setup, model=args.model, out=sys.stdout)
+        except ReplayError as exc:
+            print(f"{PROG} replay: {exc}", file=sys.stderr)
+            return 2
+        return 0
+    if not args.bus:
+        print(f"{PROG}: error: --bus is required: the rig process needs a bus "
+              "(serial:pty, serial:<port>, can:<interface>:<channel>)", file=sys.stderr)
+        return 2
+    from .rig_process import run_rig
+
+    return run_rig(setup, args.bus, args.log_dir, args.duration, config_name=config or "default rig")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,151 @@
+"""``heli-rig --bus SPEC``: the virtual rig as its own real-time process on a transport.
+
+Each period, on absolute deadlines (``drivers.realtime.sleep_until``): drain
+the transport into the firmware, run the samples that are due, send what they
+produced.  The firmware keeps the rig clock (seconds since this process
+powered the rig on); this loop only maps ``time.monotonic`` onto it.
+
+Real-time settings are asked for at priority 70, below the host's 80, so a
+host and a rig on the same two cores never starve the host's loop; they are
+never required.  Frames the transport rejected below the firmware (garbage
+bytes, unknown ids) are added to the firmware's ``rejected`` counter, so
+RigStatus.rejected counts everything the rig did not understand.
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from dataclasses import asdict
+from typing import TextIO
+
+from drivers import realtime
+from drivers.busspec import BusSpecError, parse_bus_spec
+from drivers.transport import Transport, TransportError, open_pty_master, open_transport
+
+from .firmware import RigFirmware, RigLog
+from .models import PlantError, make_plant
+from .params import RigConfigError
+from .rig_config import RigSetup
+
+RIG_PRIORITY = 70
+#: at most this many frames taken from the bus per period, so a flooding host cannot stall the samples
+MAX_DRAIN = 256
+PTY_SPEC = "serial:pty"
+
+
+class RigUsageError(ValueError):
+    """A bus spec or option the rig process cannot run with (exit 2)."""
+
+
+def open_rig_transport(spec: str, out: TextIO) -> Transport:
+    """The rig's end of ``spec``; ``serial:pty`` makes a new pty and prints its slave path."""
+    if spec == PTY_SPEC:
+        # no waiting for room on a full line: a rig whose host does not read drops frames, it never stalls
+        tr, slave = open_pty_master(write_timeout=0.0)
+        print(f"heli-rig: serial port {slave}", file=out, flush=True)
+        return tr
+    try:
+        bs = parse_bus_spec(spec)
+    except BusSpecError as exc:
+        raise RigUsageError(f"--bus: {exc}") from None
+    if bs.kind == "sim":
+        raise RigUsageError("--bus sim: the embedded rig lives in the host's process; "
+                            "heli-rig needs a real bus (serial:pty, serial:<port>, can:<interface>:<channel>)")
+    try:
+        return open_transport(bs)
+    except BusSpecError as exc:
+        raise RigUsageError(f"--bus: {exc}") from None
+
+
+class _Stop:
+    """Set by SIGINT/SIGTERM; the loop looks at it once a period."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+
+    def __call__(self, signum, frame) -> None:
+        self.signal = signum
+
+
+def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: float | None = None,
+            out: TextIO = sys.stdout, err: TextIO = sys.stderr, config_name: str = "default rig") -> int:
+    """Run the rig until ``duration`` runs out or a signal; the process exit code (0, 1 or 2)."""
+    try:
+        plant = make_plant(setup.params)
+    except (PlantError, RigConfigError) as exc:
+        print(f"heli-rig: {config_name}: [rig] model: {exc}", file=err)
+        return 2
+    try:
+        tr = open_rig_transport(bus, out)
+    except RigUsageError as exc:
+        print(f"heli-rig: {exc}", file=err)
+        return 2
+    except TransportError as exc:
+        print(f"heli-rig: {bus}: {exc}", file=err)
+        return 1
+    try:
+        log = RigLog(log_dir, setup.firmware.log_flush_rows) if log_dir else None
+    except OSError as exc:
+        tr.close()
+        print(f"heli-rig: --log-dir {log_dir}: cannot write: {exc}", file=err)
+        return 2
+
+    stop = _Stop()
+    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    rt = realtime.request_realtime(priority=RIG_PRIORITY)
+    mono = time.monotonic
+    t0 = mono()
+    fw = RigFirmware(plant, setup.firmware, setup.injection, log)
+    T = fw.sample_period
+    code, reason = 0, "duration"
+    late = 0
+    send, recv, receive, advance = tr.send, tr.recv, fw.receive, fw.advance
+    stats = tr.stats
+    try:
+        print("heli-rig: ready", file=out, flush=True)
+        seen_rejected = stats.rejected
+        k = 0
+        while True:
+            for _ in range(MAX_DRAIN):
+                f = recv(0)
+                if f is None:
+                    break
+                receive(f[0], f[1], f[2] - t0)
+            if stats.rejected != seen_rejected:
+                fw.count_rejected(stats.rejected - seen_rejected)
+                seen_rejected = stats.rejected
+            for fid, payload in advance(mono() - t0):
+                send(fid, payload)
+            if stop.signal is not None:
+                reason = signal.Signals(stop.signal).name
+                break
+            if duration is not None and fw.now >= duration:
+                break
+            k += 1
+            now = mono() - t0
+            if now > (k + 1) * T:  # fell more than a period behind: skip ahead (advance catches the physics up)
+                late += 1
+                k = int(now / T) + 1
+            realtime.sleep_until(t0 + k * T)
+    except TransportError as exc:
+        print(f"heli-rig: {bus}: {exc}", file=err)
+        code, reason = 1, f"transport failure: {exc}"
+    except PlantError as exc:
+        print(f"heli-rig: plant: {exc}", file=err)
+        code, reason = 1, f"plant failure: {exc}"
+    finally:
+        fw.stop_motors()
+        if code == 0:
+            try:  # tell the host the motors are off, if the line still carries it
+                for fid, payload in advance(mono() - t0):
+                    send(fid, payload)
+            except TransportError:
+                pass
+        fw.close({"bus": bus, "exit_reason": reason, "late_periods": late,
+                  "transport": asdict(tr.stats), "realtime": rt.to_dict()})
+        tr.close()
+        realtime.release_realtime(rt)
+        for s, h in old.items():
+            signal.signal(s, h)
+    return code
