@@ -71,7 +71,7 @@ class BacksteppingController(Controller):
         "alpha1": Param(1.0, float, 0.0, 100.0, lo_open=True, doc="1/s^2, elevation integral weight"),
         "c3": Param(3.0, float, 0.0, 100.0, lo_open=True, doc="1/s, pitch error rate"),
         "c4": Param(4.0, float, 0.0, 100.0, lo_open=True, doc="1/s, pitch e4 rate"),
-        "alpha2": Param(1.0, float, 0.0, 100.0, lo_open=True, doc="1/s^2, pitch integral weight"),
+        "alpha2": Param(3.0, float, 0.0, 100.0, lo_open=True, doc="1/s^2, pitch integral weight"),
     })
 
     def __init__(self, config: Mapping[str, Any], rig, dt: float) -> None:

@@ -64,15 +64,26 @@ class PID:
         u_sat = u if self.u_min <= u <= self.u_max else (self.u_max if u > self.u_max else self.u_min)
         if u_sat != u_sat:    # NaN from a NaN input: hold the integrator, output 0 within limits
             u_sat = clip(0.0, min(-self.u_min, self.u_max))
-        else:
+        elif self.ki != 0.0:
+            # Without integral action there is no integrator to wind up, and back-calculation
+            # would build an offset that nothing ever removes.
             self.integral += self.dt * (self.ki * e + self.kb * (u_sat - u))
         self.u = u_sat
         return u_sat
 
     def track(self, u: float, r: float, y: float, y_rate: float, ff: float = 0.0) -> None:
-        """Bumpless transfer: set the integrator so that the output would now be ``u``."""
+        """Bumpless transfer: set the integrator so that the output would now be ``u``.
+
+        A PID without integral action (ki = 0) has no state to carry the
+        difference: an offset parked there would never decay and would hold
+        the loop off its reference for good (seen: travel stuck 0.9 rad away
+        after the paper's pitch phase).  It takes over with its P and D terms.
+        """
         self.d_state = self._af * self.d_state + (1.0 - self._af) * y_rate
-        self.integral = u - (self.kp * (r - y) - self.kd * self.d_state + ff)
+        if self.ki == 0.0:
+            self.integral = 0.0
+        else:
+            self.integral = u - (self.kp * (r - y) - self.kd * self.d_state + ff)
         self.u = u
 
 
@@ -80,7 +91,7 @@ TRAVEL_PARAMS: dict[str, Param] = {
     "travel_kp": Param(0.8, float, 0.0, 100.0, doc="1/s^2, travel acceleration demand per rad of travel error"),
     "travel_ki": Param(0.0, float, 0.0, 100.0, doc="1/s^3, per rad s of integrated travel error"),
     "travel_kd": Param(1.6, float, 0.0, 100.0, doc="1/s, per rad/s of measured travel rate"),
-    "travel_tf": Param(0.0, float, 0.0, 1.0, doc="s, extra first-order filter on the travel rate"),
+    "travel_tf": Param(0.2, float, 0.0, 1.0, doc="s, extra first-order filter on the travel rate"),
     "pitch_ref_limit_deg": Param(20.0, float, 0.0, 32.0, lo_open=True,
                                  doc="deg, the pitch reference the travel loop may ask for"),
 }
