@@ -32,6 +32,7 @@ def _parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="measure step, tick, loop, latency and simulation costs")
     b.add_argument("--out", help="write the figures as JSON here")
     b.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
+    b.add_argument("--long", action="store_true", help="add the 60 s real-time run at 1 kHz")
     return p
 
 
@@ -62,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.cmd == "bench":
         from .bench.run_all import main as bench_main
-        return bench_main(out=args.out, quick=args.quick)
+        return bench_main(out=args.out, quick=args.quick, long=args.long)
 
     from .config import load_config
     try:

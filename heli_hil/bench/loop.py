@@ -1,0 +1,147 @@
+"""Loop benchmarks: tick compute per controller, lockstep speed per rig model, real time over a pty.
+
+``python -m heli_hil.bench.loop [--quick] [--long]``.
+
+- tick compute: the loop's own per-tick measurement (decode, estimate, reference, control, safety,
+  encode, log) in lockstep runs of every shipped controller config on the embedded full rig;
+- lockstep speed: simulated seconds per wall second, the host at 1 kHz, per rig model;
+- real time: ``heli-hil run`` against ``heli-rig`` in another process over a pty, at 500 Hz, 1 kHz
+  and 2 kHz: lateness percentiles, overruns, missed ticks, encoder-to-command latency, and the
+  scheduling the process obtained.  ``--long`` adds the issue's 60 s at 1 kHz.
+Reported, never asserted.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from .timing import print_table
+
+REPO = Path(__file__).resolve().parents[2]
+CONFIGS = REPO / "configs"
+
+
+def _env() -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    env["OPENBLAS_NUM_THREADS"] = "1"
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def _run_inprocess(cfg_path: Path, log_dir: Path, **overrides) -> tuple[dict, float]:
+    from heli_hil.config import load_config
+    from heli_hil.runner import run
+
+    cfg = load_config(cfg_path, log_dir=str(log_dir), **overrides)
+    t0 = time.perf_counter()
+    run(cfg, stderr=open(os.devnull, "w"))
+    wall = time.perf_counter() - t0
+    return json.loads((log_dir / "summary.json").read_text()), wall
+
+
+def tick_compute(quick: bool = False) -> list[dict]:
+    rows = []
+    dur = 3.0 if quick else 10.0
+    with tempfile.TemporaryDirectory() as tmp:
+        for cfg in sorted(CONFIGS.glob("*.toml")):
+            s, _ = _run_inprocess(cfg, Path(tmp) / cfg.stem, duration_s=dur)
+            c = s["timing"]["compute_us"]
+            rows.append({"controller config": cfg.stem, "ticks": s["timing"]["ticks"], "compute_p50_us": c["p50"],
+                         "compute_p99_us": c["p99"], "compute_max_us": c["max"]})
+    return rows
+
+
+def lockstep_speed(quick: bool = False) -> list[dict]:
+    rows = []
+    dur = 5.0 if quick else 20.0
+    with tempfile.TemporaryDirectory() as tmp:
+        for rig in ("quanser", "quanser-linear", "quanser-simple", "brentari"):
+            from heli_hil.config import load_config
+            _ = load_config  # imported above for the in-process runs
+            s, wall = _run_inprocess(CONFIGS / "adrc.toml", Path(tmp) / rig, duration_s=dur, rate_hz=1000.0,
+                                     rig_override=str(CONFIGS / "rigs" / f"{rig}.toml"))
+            rows.append({"rig": rig, "model": s["rig_model"], "host_hz": 1000, "sim_s": dur,
+                         "wall_s": wall, "speed_x": dur / wall, "exit": s["exit_reason"]})
+    return rows
+
+
+def _rig_file(tmp: Path, sample_hz: float) -> Path:
+    src = (CONFIGS / "rigs" / "quanser.toml").read_text()
+    p = tmp / f"rig-{int(sample_hz)}.toml"
+    p.write_text(src + f"\n[firmware]\nsample_rate_hz = {sample_hz}\n")
+    return p
+
+
+def realtime(quick: bool = False, long: bool = False) -> list[dict]:
+    """Two processes on a real pty: the rig samples at max(1 kHz, host rate)."""
+    plan = [(500.0, 3.0 if quick else 10.0), (1000.0, 3.0 if quick else 10.0), (2000.0, 3.0 if quick else 10.0)]
+    if long:
+        plan.append((1000.0, 60.0))
+    rows = []
+    with tempfile.TemporaryDirectory() as tmpd:
+        tmp = Path(tmpd)
+        for i, (rate, dur) in enumerate(plan):
+            rig_cfg = _rig_file(tmp, max(1000.0, rate))
+            rig = subprocess.Popen([sys.executable, "-m", "firmware_sim", "--config", str(rig_cfg), "--bus",
+                                    "serial:pty"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                   env=_env(), text=True)
+            try:
+                port = None
+                for line in rig.stdout:
+                    if "serial port" in line:
+                        port = line.split()[-1]
+                    if "ready" in line:
+                        break
+                if port is None:
+                    rows.append({"rate_hz": rate, "error": "heli-rig did not start on a pty"})
+                    continue
+                log = tmp / f"host-{i}"
+                r = subprocess.run([sys.executable, "-m", "heli_hil", "run", str(CONFIGS / "adrc.toml"),
+                                    "--bus", f"serial:{port}", "--rate", str(rate), "--duration", str(dur),
+                                    "--log-dir", str(log)], env=_env(), capture_output=True, text=True,
+                                   timeout=dur + 60)
+                if not (log / "summary.json").exists():
+                    rows.append({"rate_hz": rate, "error": (r.stderr.strip().splitlines() or ["no summary"])[-1]})
+                    continue
+                s = json.loads((log / "summary.json").read_text())
+                tm = s["timing"]
+                rows.append({"rate_hz": rate, "duration_s": dur, "ticks": tm["ticks"], "missed": tm["missed"],
+                             "overruns": tm["overruns"],
+                             "overrun_pct": 100.0 * tm["overruns"] / max(1, tm["expected"]),
+                             "late_p50_us": tm["lateness_us"]["p50"], "late_p99_us": tm["lateness_us"]["p99"],
+                             "late_p999_us": tm["lateness_us"]["p999"], "late_max_us": tm["lateness_us"]["max"],
+                             "compute_p50_us": tm["compute_us"]["p50"], "latency_p50_us": tm["latency_us"]["p50"],
+                             "latency_p99_us": tm["latency_us"]["p99"], "scheduler": tm["scheduler"],
+                             "memory_locked": tm["memory_locked"], "exit": s["exit_reason"]})
+            finally:
+                rig.terminate()
+                try:
+                    rig.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    rig.kill()
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    quick = "--quick" in argv
+    print_table(tick_compute(quick), ["controller config", "ticks", "compute_p50_us", "compute_p99_us",
+                                      "compute_max_us"], title="tick compute, lockstep, full rig, 500 Hz")
+    print()
+    print_table(lockstep_speed(quick), ["rig", "model", "host_hz", "sim_s", "wall_s", "speed_x", "exit"],
+                title="lockstep speed (simulated s per wall s)")
+    print()
+    print_table(realtime(quick, "--long" in argv),
+                ["rate_hz", "duration_s", "ticks", "missed", "overruns", "overrun_pct", "late_p50_us",
+                 "late_p99_us", "late_p999_us", "late_max_us", "latency_p50_us", "latency_p99_us", "scheduler"],
+                title="real time over a pty against heli-rig in another process")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
