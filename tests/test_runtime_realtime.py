@@ -12,7 +12,7 @@ import sys
 import pytest
 
 from tests._procs import Child
-from tests._runs import summary, telemetry, write_config
+from tests._runs import RIGS, summary, telemetry, write_config
 
 DURATION = 5.0
 
@@ -48,7 +48,12 @@ def _check_accounting(s: dict, rate: float, tmp_path) -> None:
 
 
 def _rig(bus: str, tmp_path) -> Child:
-    return Child([sys.executable, "-m", "firmware_sim", "--bus", bus, "--log-dir", str(tmp_path / "rig")])
+    # The watchdog has its own tests (test_runtime_safety, test_rig_process); here a loaded machine
+    # stalling either process for 50 ms must not turn an accounting test into a watchdog test.
+    rig_cfg = tmp_path / "rig.toml"
+    rig_cfg.write_text((RIGS / "quanser.toml").read_text() + "\n[firmware]\nwatchdog_ms = 1000.0\n")
+    return Child([sys.executable, "-m", "firmware_sim", "--config", str(rig_cfg), "--bus", bus,
+                  "--log-dir", str(tmp_path / "rig")])
 
 
 def _rig_counters(tmp_path) -> dict:
