@@ -14,7 +14,7 @@ from drivers.transport import Transport
 class RigLink:
     __slots__ = ("transport", "have_sample", "counts", "sample", "sample_rx_time", "new_sample",
                  "status_flags", "status_fault", "status_seen", "rig_latency_us", "rig_rejected",
-                 "rig_replayed", "rig_time_us", "missed", "superseded", "encoder_frames",
+                 "rig_replayed", "rig_time_us", "missed", "superseded", "encoder_frames", "encoder_span",
                  "_seq", "_enable_seq", "_hb_counter", "_last_sample")
 
     def __init__(self, transport: Transport) -> None:
@@ -34,6 +34,7 @@ class RigLink:
         self.missed = 0          # encoder samples the rig sent that never arrived (counter gaps)
         self.superseded = 0      # encoder samples that arrived but a newer one in the same tick won
         self.encoder_frames = 0
+        self.encoder_span = 0    # samples the rig numbered from the first one received to the last
         self._seq = 0
         self._enable_seq = 0
         self._hb_counter = 0
@@ -55,7 +56,11 @@ class RigLink:
                 if last is not None:
                     if not P.seq_ahead(sample, last):
                         continue  # a stale or repeated sample: never let it win
-                    self.missed += ((sample - last) & 0xFFFF) - 1
+                    gap = (sample - last) & 0xFFFF
+                    self.missed += gap - 1
+                    self.encoder_span += gap
+                else:
+                    self.encoder_span = 1
                 self._last_sample = sample
                 self.encoder_frames += 1
                 fresh += 1

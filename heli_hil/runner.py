@@ -189,7 +189,7 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
         tracking = loop.tracking()
         link = loop.link
         frames.update({"missed": link.missed, "superseded": link.superseded,
-                       "encoder": link.encoder_frames, "rig_rejected_mod256": link.rig_rejected,
+                       "encoder": link.encoder_frames, "encoder_span": link.encoder_span, "rig_rejected_mod256": link.rig_rejected,
                        "rig_replayed_mod256": link.rig_replayed, "rig_latency_us_last": link.rig_latency_us})
     if transport is not None:
         st = transport.stats

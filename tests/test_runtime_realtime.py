@@ -1,8 +1,12 @@
-"""Real time: heli-rig in another process over a pty and over a python-can-remote hub on 127.0.0.1.
+"""Real time, end to end: heli-rig in another process, heli-hil flying against it, on every kind of bus
+that runs here (SocketCAN has its own suite in a guest kernel: tests/test_socketcan.py).
 
-5 s flights at 500 Hz and 1 kHz.  Checked: every tick accounted for (ticks + missed = expected),
-overruns reported, frames counted, the rig armed and flew.  How late the ticks were is a
-benchmark's business (`heli-hil bench`), never asserted here: these machines are noisy.
+- a pty with the project's serial framing; a python-can-remote hub on 127.0.0.1 (two clients);
+  SLCAN: heli-rig emulating a LAWICEL adapter on a pty, the host on python-can's `slcan` interface;
+- 10 s flights at 500 Hz (issue 6) and 5 s at 1 kHz (issue 5; 500 Hz is covered by the 10 s ones).
+Checked: every tick accounted for (ticks + missed = expected), overruns reported, references
+reached, frames counted on both sides equal.  How late the ticks were is `heli-hil bench`'s
+business, never asserted here: these machines are noisy.
 """
 from __future__ import annotations
 
@@ -14,76 +18,75 @@ import pytest
 from tests._procs import Child
 from tests._runs import RIGS, summary, telemetry, write_config
 
-DURATION = 5.0
+CASES = [("serial", 500.0, 10.0), ("serial", 1000.0, 5.0), ("hub", 500.0, 10.0), ("hub", 1000.0, 5.0),
+         ("slcan", 500.0, 10.0)]
 
 
-def _fly(tmp_path, bus: str, rate: float) -> dict:
-    # This test is about accounting, not about how long a rig may fall silent: a loaded 2-core
-    # machine can hold the rig process off the CPU for tens of ms, so be generous (0.1-0.2 s).
-    cfg = write_config(tmp_path, duration=DURATION, extra="[safety]\nstale_ticks = 100\n")
-    host = Child([sys.executable, "-m", "heli_hil", "run", str(cfg), "--bus", bus, "--rate", str(rate),
-                  "--log-dir", str(tmp_path / "host")])
-    assert host.proc.wait(timeout=60) == 0, host.stderr_text()
-    return summary(tmp_path / "host")
-
-
-def _check_accounting(s: dict, rate: float, tmp_path) -> None:
-    tm = s["timing"]
-    expected = round(DURATION * rate)
-    assert tm["expected"] == expected
-    assert tm["ticks"] + tm["missed"] == expected            # no tick unaccounted for
-    assert tm["ticks"] > 0.5 * expected                        # it did fly (a starved run is a failure)
-    assert isinstance(tm["overruns"], int) and 0 <= tm["overruns"] <= tm["ticks"]
-    for key in ("p50", "p99", "p999", "max"):
-        assert tm["lateness_us"][key] is not None
-    assert tm["clock"] == "realtime" and tm["scheduler"]
-    assert s["exit_reason"] == "duration" and s["faults"] == []
-    rows = telemetry(tmp_path / "host")
-    assert len(rows) == tm["ticks"]                            # one telemetry row per tick flown
-    fr = s["frames"]
-    assert fr["tx"] >= tm["ticks"]                             # a motor command every tick (plus heartbeats)
-    assert fr["rejected"] == 0
-    # the elevation step was flown: from the table (-27.5 deg) to near the 0.2 rad reference
-    assert rows[-1]["elevation"] > 0.1
-
-
-def _rig(bus: str, tmp_path) -> Child:
+def _rig(tmp_path, bus_args: list[str]) -> Child:
     # The watchdog has its own tests (test_runtime_safety, test_rig_process); here a loaded machine
     # stalling either process for 50 ms must not turn an accounting test into a watchdog test.
     rig_cfg = tmp_path / "rig.toml"
     rig_cfg.write_text((RIGS / "quanser.toml").read_text() + "\n[firmware]\nwatchdog_ms = 1000.0\n")
-    return Child([sys.executable, "-m", "firmware_sim", "--config", str(rig_cfg), "--bus", bus,
+    return Child([sys.executable, "-m", "firmware_sim", "--config", str(rig_cfg), *bus_args,
                   "--log-dir", str(tmp_path / "rig")])
 
 
-def _rig_counters(tmp_path) -> dict:
-    return json.loads((tmp_path / "rig" / "rig_summary.json").read_text())["counters"]
+def _fly(tmp_path, bus: str, rate: float, duration: float) -> dict:
+    # This test is about accounting, not about how long a rig may fall silent: a loaded 2-core
+    # machine can hold the rig process off the CPU for tens of ms, so be generous (0.1-0.2 s).
+    cfg = write_config(tmp_path, duration=duration, extra="[safety]\nstale_ticks = 100\n")
+    host = Child([sys.executable, "-m", "heli_hil", "run", str(cfg), "--bus", bus, "--rate", str(rate),
+                  "--log-dir", str(tmp_path / "host")])
+    assert host.proc.wait(timeout=duration + 60) == 0, host.stderr_text()
+    return summary(tmp_path / "host")
 
 
-@pytest.mark.parametrize("rate", [500.0, 1000.0])
-def test_pty_every_tick_accounted(tmp_path, rate):
-    rig = _rig("serial:pty", tmp_path)
-    port = rig.wait_for_line("serial port", timeout=20).split()[-1]
+@pytest.mark.parametrize("kind,rate,duration", CASES, ids=[f"{k}-{int(r)}Hz" for k, r, _ in CASES])
+def test_flight_against_heli_rig_in_another_process(tmp_path, can_hub, kind, rate, duration):
+    if kind == "serial":
+        rig = _rig(tmp_path, ["--bus", "serial:pty"])
+        bus = "serial:" + rig.wait_for_line("serial port", timeout=20).split()[-1]
+    elif kind == "slcan":
+        rig = _rig(tmp_path, ["--bus", "serial:pty", "--slcan"])
+        bus = "can:slcan:" + rig.wait_for_line("serial port", timeout=20).split()[-1]
+    else:
+        bus = f"can:remote:{can_hub}"
+        rig = _rig(tmp_path, ["--bus", bus])
     rig.wait_for_line("ready", timeout=20)
     try:
-        s = _fly(tmp_path, f"serial:{port}", rate)
+        s = _fly(tmp_path, bus, rate, duration)
     finally:
         rig.terminate()
-    _check_accounting(s, rate, tmp_path)
-    rc = _rig_counters(tmp_path)
-    # on a pty nothing is lost: what the host sent, the rig received (and the other way round)
-    assert rc["rx"] == s["frames"]["tx"]
-    assert rc["tx"] >= s["frames"]["rx"]    # the rig keeps publishing after the host has gone
+    rs = json.loads((tmp_path / "rig" / "rig_summary.json").read_text())
 
+    tm = s["timing"]
+    expected = round(duration * rate)
+    assert tm["expected"] == expected
+    assert tm["ticks"] + tm["missed"] == expected            # no tick unaccounted for
+    assert tm["ticks"] > 0.5 * expected                        # it did fly (a starved run is a failure)
+    assert isinstance(tm["overruns"], int) and 0 <= tm["overruns"] <= tm["ticks"]
+    assert all(tm["lateness_us"][k] is not None for k in ("p50", "p99", "p999", "max"))
+    assert tm["clock"] == "realtime" and tm["scheduler"]
+    assert s["exit_reason"] == "duration" and s["faults"] == []
+    rows = telemetry(tmp_path / "host")
+    assert len(rows) == tm["ticks"]                            # one telemetry row per tick flown
 
-@pytest.mark.parametrize("rate", [500.0, 1000.0])
-def test_can_hub_every_tick_accounted(tmp_path, can_hub, rate):
-    bus = f"can:remote:{can_hub}"
-    rig = _rig(bus, tmp_path)
-    rig.wait_for_line("ready", timeout=20)
-    try:
-        s = _fly(tmp_path, bus, rate)
-    finally:
-        rig.terminate()
-    _check_accounting(s, rate, tmp_path)
-    assert (tmp_path / "host" / "frames.asc").stat().st_size > 0   # raw frames through python-can's logger
+    # references reached: elevation from the table (-27.5 deg) to 0.2 rad, pitch 0.1 rad from t = 1 s
+    tail = [r for r in rows if r["t"] >= duration - 1.0]
+    if duration >= 10.0:
+        assert all(abs(r["elevation"] - 0.2) <= 0.02 * 0.2 + 0.0016 for r in tail)  # 2 % + one encoder count
+        assert all(abs(r["pitch"] - 0.1) <= 0.02 * 0.1 + 0.0016 for r in tail)
+    else:
+        assert tail[-1]["elevation"] > 0.1                      # 5 s: well on its way up
+
+    # frames counted on both sides equal: nothing lost unnoticed
+    fr, rc = s["frames"], rs["counters"]
+    assert fr["rejected"] == 0 and rc["rejected"] == 0
+    assert rc["rx"] == fr["tx"]                                # every frame the host sent reached the rig
+    assert fr["encoder"] + fr["missed"] == fr["encoder_span"]  # every rig sample in the span arrived or was counted
+    assert fr["encoder"] >= tm["ticks"] * min(1.0, 1000.0 / rate) * 0.5
+    if kind != "hub":                                          # a hub relays; a point-to-point line drops nothing
+        assert fr["missed"] == 0
+    assert rc["replayed"] == 0 and rc["watchdog_trips"] == 0
+    if kind in ("hub", "slcan"):
+        assert (tmp_path / "host" / "frames.asc").stat().st_size > 0   # raw frames through python-can's logger
