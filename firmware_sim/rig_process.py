@@ -38,13 +38,22 @@ class RigUsageError(ValueError):
     """A bus spec or option the rig process cannot run with (exit 2)."""
 
 
-def open_rig_transport(spec: str, out: TextIO) -> Transport:
-    """The rig's end of ``spec``; ``serial:pty`` makes a new pty and prints its slave path."""
+def open_rig_transport(spec: str, out: TextIO, slcan: bool = False) -> Transport:
+    """The rig's end of ``spec``; ``serial:pty`` makes a new pty and prints its slave path.
+
+    With ``slcan`` the rig stands behind the pty as an SLCAN (LAWICEL) USB-CAN adapter would,
+    for a host on python-can's ``slcan`` interface, instead of speaking the COBS framing.
+    """
     if spec == PTY_SPEC:
         # no waiting for room on a full line: a rig whose host does not read drops frames, it never stalls
         tr, slave = open_pty_master(write_timeout=0.0)
         print(f"heli-rig: serial port {slave}", file=out, flush=True)
+        if slcan:
+            from drivers.slcan_device import SlcanDeviceTransport
+            return SlcanDeviceTransport(tr.port, f"slcan-device:{slave}")
         return tr
+    if slcan:
+        raise RigUsageError("--slcan: the SLCAN adapter emulation needs --bus serial:pty")
     try:
         bs = parse_bus_spec(spec)
     except BusSpecError as exc:
@@ -69,7 +78,8 @@ class _Stop:
 
 
 def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: float | None = None,
-            out: TextIO = sys.stdout, err: TextIO = sys.stderr, config_name: str = "default rig") -> int:
+            out: TextIO = sys.stdout, err: TextIO = sys.stderr, config_name: str = "default rig",
+            slcan: bool = False) -> int:
     """Run the rig until ``duration`` runs out or a signal; the process exit code (0, 1 or 2)."""
     try:
         plant = make_plant(setup.params)
@@ -77,7 +87,7 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
         print(f"heli-rig: {config_name}: [rig] model: {exc}", file=err)
         return 2
     try:
-        tr = open_rig_transport(bus, out)
+        tr = open_rig_transport(bus, out, slcan)
     except RigUsageError as exc:
         print(f"heli-rig: {exc}", file=err)
         return 2
