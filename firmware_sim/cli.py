@@ -43,6 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "or can:<interface>:<channel>")
     p.add_argument("--log-dir", metavar="DIR", help="write rig_log.csv, rig_rx.csv and rig_summary.json here")
     p.add_argument("--duration", metavar="S", type=_seconds, help="stop after S seconds of rig time")
+    p.add_argument("--slcan", action="store_true", help="with --bus serial:pty: be an SLCAN (LAWICEL) "
+                   "USB-CAN adapter on the pty, for a host on can:slcan:<pty>")
     sub = p.add_subparsers(dest="command", metavar="{replay}", parser_class=_Parser)
     r = sub.add_parser("replay", help="open-loop replay of a recorded run's voltages through a model")
     r.add_argument("--input", required=True, metavar="telemetry.csv", help="a recorded run's telemetry")
@@ -78,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from .rig_process import run_rig
 
-    return run_rig(setup, args.bus, args.log_dir, args.duration, config_name=config or "default rig")
+    return run_rig(setup, args.bus, args.log_dir, args.duration, config_name=config or "default rig",
+                   slcan=args.slcan)
 
 
 if __name__ == "__main__":  # pragma: no cover
