@@ -288,7 +288,7 @@ def _virtual(n: int, warmup: int) -> dict:
 CASES = [
     ("serial (pty)", _serial, "echo process on serial:<pty slave>; COBS framing"),
     ("can:virtual", _virtual, "echo on a THREAD in this process (virtual is in-process only)"),
-    ("can:slcan (pty)", _slcan, "python-can slcan here; bench-only SLCAN adapter emulation in echo process"),
+    ("can:slcan (pty)", _slcan, "python-can slcan here; the rig's SLCAN adapter emulation (drivers.slcan_device) in the echo process"),
     ("can:remote", _remote, "hub on 127.0.0.1; bench and echo process both clients"),
 ]
 
