@@ -12,7 +12,7 @@ after a warm-up.  A round trip with no answer within 0.5 s is counted lost.
   its echo runs on a thread here (the GIL is shared; said in the row).
 - ``can:slcan`` over a pty: python-can's slcan interface here
   (``can:slcan:<slave path>``, opened with ``sleep_after_open=0`` by
-  ``open_can_bus``), a minimal bench-only SLCAN adapter emulation in the echo.
+  ``open_can_bus``), the rig's SLCAN adapter emulation (drivers.slcan_device) in the echo.
 - ``can:remote``: a python-can-remote hub on 127.0.0.1 (a free port, a virtual
   channel); this process and the echo are both its clients.
 
