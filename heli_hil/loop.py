@@ -146,7 +146,9 @@ class HilLoop:
             now = clock.wait_until(deadline)
             wake = perf()
             late = now - deadline
+            overrun = False
             if late >= period:                       # whole periods lost: count and skip them
+                overrun = True
                 skip = int(late / period)
                 if k + skip >= n_expected:
                     self.missed += n_expected - k
@@ -209,7 +211,7 @@ class HilLoop:
             timing.add(late, compute, latency)
             if timing_log is not None:
                 timing_log.row(k, late, compute, latency, self.missed)
-            if late + compute > period:
+            if overrun or late + compute > period:   # behind schedule: periods lost, or done past the next deadline
                 self.overruns += 1
             self.ticks += 1
             self.flight_time = t
