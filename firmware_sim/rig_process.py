@@ -32,6 +32,9 @@ RIG_PRIORITY = 70
 #: at most this many frames taken from the bus per period, so a flooding host cannot stall the samples
 MAX_DRAIN = 256
 PTY_SPEC = "serial:pty"
+#: s the line stays open after the final frames: closing a pty master discards what its reader has not
+#: read yet (a UART would drain its FIFO), and the host should see the "motors off" RigStatus
+FINAL_LINGER = 0.1
 
 
 class RigUsageError(ValueError):
@@ -150,6 +153,7 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
             try:  # tell the host the motors are off, if the line still carries it
                 for fid, payload in advance(mono() - t0):
                     send(fid, payload)
+                time.sleep(FINAL_LINGER)
             except TransportError:
                 pass
         fw.close({"bus": bus, "exit_reason": reason, "late_periods": late,

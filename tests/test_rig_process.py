@@ -1,0 +1,250 @@
+"""``heli-rig`` as its own process: a real pty (and a real python-can-remote hub) between two processes.
+
+The test process is the host, talking to the rig through ``drivers`` only; the
+rig is ``python -m firmware_sim`` in a child.  Every wait is generous and every
+assertion is on what happened (frames, counters, flags, the rig's own log),
+never on how fast.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import time
+
+import pytest
+
+import _procs
+from drivers import protocol as P
+from drivers.serial_framing import encode_frame
+from drivers.transport import TransportError, open_transport
+
+# watchdog well above any pause of a busy test process, so only the test's own silence trips it
+RIG_TOML = '[rig]\nmodel = "full"\n[firmware]\nwatchdog_ms = 250\n'
+WAIT = 10.0  # s: generous bound for anything to show up on a noisy machine
+
+
+class Host:
+    """The host end in the test: latest RigStatus and Encoders sample, a MotorCommand sender."""
+
+    def __init__(self, tr) -> None:
+        self.tr = tr
+        self.status = None
+        self.sample = 0
+        self.encoders = 0
+        self.seq = 0
+
+    def _take(self, f) -> None:
+        fid, payload, _ = f
+        if fid == P.RIG_STATUS:
+            self.status = P.decode_rig_status(payload)
+        elif fid == P.ENCODERS:
+            self.encoders += 1
+            self.sample = P.decode_encoders(payload)[3]
+
+    def send(self, frame_id: int, payload: bytes) -> None:
+        self.tr.send(frame_id, payload)
+
+    def command(self, vf: float, vb: float, seq: int | None = None) -> None:
+        if seq is None:
+            self.seq = (self.seq + 1) & 0xFFFF
+            seq = self.seq
+        self.tr.send(P.MOTOR_COMMAND, P.encode_motor_command(vf, vb, seq, self.sample))
+
+    def pump(self, seconds: float, volts: tuple[float, float] | None = None) -> None:
+        """Read frames for ``seconds``, sending ``volts`` every 10 ms if given."""
+        end = time.monotonic() + seconds
+        next_send = 0.0
+        while (now := time.monotonic()) < end:
+            if volts is not None and now >= next_send:
+                self.command(*volts)
+                next_send = now + 0.010
+            f = self.tr.recv(0.002)
+            if f is not None:
+                self._take(f)
+
+    def wait_status(self, pred, what: str, volts=None, timeout: float = WAIT):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.pump(0.02, volts)
+            if self.status is not None and pred(self.status):
+                return self.status
+        raise AssertionError(f"no RigStatus with {what} within {timeout} s; last {self.status}")
+
+
+def armed(s):
+    return bool(s[0] & P.FLAG_ARMED)
+
+
+def enable(command: int) -> bytes:
+    return P.encode_enable(command, 1)
+
+
+def start_rig(tmp_path, *args: str, config: str | None = RIG_TOML) -> tuple[_procs.Child, str]:
+    argv = ["firmware_sim", "--log-dir", str(tmp_path / "rig"), *args]
+    if config is not None:
+        cfg = tmp_path / "rig.toml"
+        cfg.write_text(config)
+        argv += ["--config", str(cfg)]
+    child = _procs.spawn_module(*argv)
+    return child, argv
+
+
+@pytest.fixture
+def pty_rig(tmp_path):
+    """A heli-rig process on a new pty and the host's transport on its slave."""
+    child, _ = start_rig(tmp_path, "--bus", "serial:pty")
+    try:
+        slave = child.wait_for_line("heli-rig: serial port", timeout=30).split()[-1]
+        child.wait_for_line("heli-rig: ready", timeout=30)
+        tr = open_transport(f"serial:{slave}")
+    except BaseException:
+        child.terminate()
+        raise
+    try:
+        yield child, Host(tr), tmp_path / "rig"
+    finally:
+        child.terminate()
+        tr.close()
+
+
+def stop_and_read(child, log_dir):
+    """SIGTERM the rig; its exit code, rig_summary.json and rig_log.csv rows."""
+    child.send_signal(signal.SIGTERM)
+    code = child.wait(timeout=WAIT)
+    summary = json.loads((log_dir / "rig_summary.json").read_text())
+    with open(log_dir / "rig_log.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return code, summary, rows
+
+
+def test_pty_rig_zero_volts_until_armed_then_applies_clamps_and_watchdog_trips(pty_rig):
+    child, host, log_dir = pty_rig
+    s = host.wait_status(lambda s: True, "anything")
+    assert not armed(s) and s[1] == P.FAULT_NONE
+    host.pump(0.2, volts=(10.0, 10.0))  # disarmed: must stay at 0 V
+    host.send(P.ENABLE, enable(P.CMD_ARM))
+    host.wait_status(armed, "armed")
+    s = host.wait_status(lambda s: s[0] & P.FLAG_CLAMPED, "FLAG_CLAMPED", volts=(30.0, 5.0))
+    assert armed(s) and 0 < s[2] <= host.seq  # applied_seq is one we sent
+    host.pump(0.3, volts=(30.0, 5.0))
+    # stop sending: the watchdog trips, motors to 0 V
+    s = host.wait_status(lambda s: s[0] & P.FLAG_WATCHDOG, "FLAG_WATCHDOG")
+    assert not armed(s) and s[1] == P.FAULT_WATCHDOG and not s[0] & P.FLAG_CLAMPED
+    # re-arm refused until reset
+    host.send(P.ENABLE, enable(P.CMD_ARM))
+    host.pump(0.3)
+    assert not armed(host.status) and host.status[0] & P.FLAG_WATCHDOG
+    host.send(P.ENABLE, enable(P.CMD_RESET))
+    host.wait_status(lambda s: not s[0] & P.FLAG_WATCHDOG and s[1] == P.FAULT_NONE, "watchdog reset")
+    host.send(P.ENABLE, enable(P.CMD_ARM))
+    host.wait_status(armed, "armed after reset", volts=(8.0, 8.0))
+
+    code, summary, rows = stop_and_read(child, log_dir)
+    assert code == 0
+    c = summary["counters"]
+    assert c["ignored_disarmed"] >= 1 and c["arm_refused"] == 1 and c["watchdog_trips"] == 1
+    assert c["clamped"] >= 1 and c["applied"] >= 1
+    disarmed = [r for r in rows if r["armed"] == "0"]
+    assert any(float(r["cmd_front"]) == 10.0 for r in disarmed)  # the host asked for 10 V while disarmed ...
+    assert all(float(r["v_front"]) == 0.0 and float(r["v_back"]) == 0.0 for r in disarmed)  # ... got 0 V
+    clamped = [r for r in rows if r["armed"] == "1" and float(r["cmd_front"]) == 30.0]
+    assert clamped and all(float(r["v_front"]) == 24.0 and float(r["v_back"]) == 5.0 for r in clamped)
+
+
+def test_pty_rig_estop_latched_replayed_and_rejected_counted(pty_rig):
+    child, host, log_dir = pty_rig
+    host.send(P.ENABLE, enable(P.CMD_ARM))
+    host.wait_status(armed, "armed", volts=(8.0, 8.0))
+    host.send(P.ESTOP, P.encode_estop(1))
+    s = host.wait_status(lambda s: s[0] & P.FLAG_ESTOP, "FLAG_ESTOP")
+    assert not armed(s) and s[1] == P.FAULT_ESTOP
+    host.send(P.ENABLE, enable(P.CMD_ARM))
+    host.pump(0.5, volts=(8.0, 8.0))
+    assert host.status[0] & P.FLAG_ESTOP and not armed(host.status)  # latched: arm refused
+    host.send(P.ENABLE, enable(P.CMD_RESET))
+    host.send(P.ENABLE, enable(P.CMD_ARM))
+    host.wait_status(lambda s: armed(s) and not s[0] & P.FLAG_ESTOP, "armed after reset", volts=(8.0, 8.0))
+
+    host.command(8.0, 8.0, seq=1000)
+    for seq in (990, 999, 1000):  # behind or equal: replays
+        host.command(9.0, 9.0, seq=seq)
+    host.seq = 1000
+    host.wait_status(lambda s: s[5] == 3, "replayed == 3", volts=(8.0, 8.0))
+
+    port = host.tr.port
+    port.write(b"\x13\x37garbage\xff\x00")           # not a frame: bad COBS/CRC
+    port.write(b"\x05\x00\x00\x00\x00")              # too short for a frame
+    port.write(encode_frame(0x123, b"12345678"))     # well framed, unknown id
+    host.send(P.ENABLE, P.encode_enable(P.CMD_ARM, 2, key=0x5A))  # wrong key
+    host.send(P.ESTOP, bytes((0x42, 0)))             # wrong magic
+    s = host.wait_status(lambda s: s[4] == 5, "rejected == 5", volts=(8.0, 8.0))
+    assert armed(s) and not s[0] & P.FLAG_ESTOP  # none of them did anything
+
+    code, summary, _ = stop_and_read(child, log_dir)
+    assert code == 0
+    c = summary["counters"]
+    assert c["replayed"] == 3 and c["rejected"] == 5 and c["estops"] == 1 and c["arm_refused"] == 1
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_stops_rig_with_zero_volts_exit_0_and_summary(tmp_path, sig):
+    child, _ = start_rig(tmp_path, "--bus", "serial:pty", config=None)  # the default rig
+    try:
+        slave = child.wait_for_line("heli-rig: serial port", timeout=30).split()[-1]
+        child.wait_for_line("heli-rig: ready", timeout=30)
+        with open_transport(f"serial:{slave}") as tr:
+            host = Host(tr)
+            host.send(P.ENABLE, enable(P.CMD_ARM))
+            host.wait_status(armed, "armed", volts=(7.0, 7.0))
+            child.send_signal(sig)
+            try:  # read what it sends on its way out, up to the hang-up of its end
+                host.wait_status(lambda s: not armed(s), "disarmed")
+            except TransportError:
+                pass
+            assert child.wait(timeout=WAIT) == 0
+            assert not armed(host.status)  # the rig said so on its way out
+    finally:
+        child.terminate()
+    summary = json.loads((tmp_path / "rig" / "rig_summary.json").read_text())
+    assert summary["exit_reason"] == signal.Signals(sig).name
+    assert summary["voltages"] == [0.0, 0.0] and summary["armed"] is False
+    assert summary["model"] == "full" and summary["counters"]["applied"] >= 1
+
+
+def test_rig_process_on_python_can_remote_hub(tmp_path, can_hub):
+    child, _ = start_rig(tmp_path, "--bus", can_hub.spec)
+    try:
+        child.wait_for_line("heli-rig: ready", timeout=30)
+        with open_transport(can_hub.spec) as tr:
+            host = Host(tr)
+            host.send(P.ENABLE, enable(P.CMD_ARM))
+            host.wait_status(armed, "armed", volts=(30.0, 30.0))
+            s = host.wait_status(lambda s: s[0] & P.FLAG_CLAMPED, "FLAG_CLAMPED", volts=(30.0, 30.0))
+            assert s[1] == P.FAULT_NONE and host.encoders > 0
+            code, summary, rows = stop_and_read(child, tmp_path / "rig")
+    finally:
+        child.terminate()
+    assert code == 0
+    assert summary["bus"] == can_hub.spec and summary["counters"]["applied"] >= 1
+    assert any(float(r["v_front"]) == 24.0 for r in rows)  # 30 V asked, 24 V applied
+
+
+@pytest.mark.parametrize("args, config, code, says", [
+    (["--bus", "serial:pty"], "[firmware]\nwatchdog_ms = -3\n", 2, "watchdog_ms"),
+    (["--bus", "serial:pty"], "[rig]\nkf = \"x\"\n", 2, "kf"),
+    (["--bus", "serial:pty"], "not toml [", 2, "TOML"),
+    ([], RIG_TOML, 2, "--bus"),
+    (["--bus", "sim"], RIG_TOML, 2, "sim"),
+    (["--bus", "bogus:x"], RIG_TOML, 2, "bogus"),
+    (["--bus", "serial:pty", "--duration", "soon"], RIG_TOML, 2, "--duration"),
+    (["--bus", "serial:/dev/no-such-tty"], RIG_TOML, 1, "/dev/no-such-tty"),
+])
+def test_bad_usage_or_config_one_line_no_traceback(tmp_path, args, config, code, says):
+    child, _ = start_rig(tmp_path, *args, config=config)
+    assert child.wait(timeout=30) == code
+    end = time.monotonic() + WAIT
+    while not child.stderr_text().endswith("\n") and time.monotonic() < end:
+        time.sleep(0.02)  # the stderr pump thread reads to EOF after the exit
+    err = child.stderr_text().strip()
+    assert "Traceback" not in err and len(err.splitlines()) == 1 and says in err, err
