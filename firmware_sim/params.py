@@ -164,16 +164,31 @@ def params_from_table(table: Mapping[str, Any], where: str = "rig") -> RigParams
     return validate(RigParams(**kw), where)
 
 
-def load_rig_file(path: str | Path) -> RigParams:
-    """Load a rig TOML file whose parameters are in a ``[rig]`` table."""
+def read_toml(path: str | Path, error: type[ValueError] = RigConfigError, what: str = "file") -> dict:
+    """A TOML file as a dict, or ``error`` with one line naming the file and what is wrong with it.
+
+    The one reader of configuration files for the rig and the host alike (they pass their own error class).
+    """
     path = Path(path)
     try:
         with path.open("rb") as fh:
-            doc = tomllib.load(fh)
+            return tomllib.load(fh)
     except FileNotFoundError:
-        raise RigConfigError(f"{path}: no such file") from None
+        raise error(f"{path}: no such file ({what})") from None
+    except IsADirectoryError:
+        raise error(f"{path}: is a directory, not a {what}") from None
+    except PermissionError:
+        raise error(f"{path}: cannot be read (permission denied)") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: not a text file") from None
     except tomllib.TOMLDecodeError as exc:
-        raise RigConfigError(f"{path}: not valid TOML: {exc}") from None
+        raise error(f"{path}: not valid TOML: {exc}") from None
+
+
+def load_rig_file(path: str | Path) -> RigParams:
+    """Load a rig TOML file whose parameters are in a ``[rig]`` table."""
+    path = Path(path)
+    doc = read_toml(path, RigConfigError, "rig file")
     unknown = set(doc) - {"rig", "firmware", "disturbances", "faults"}
     if unknown:
         raise RigConfigError(f"{path}: {sorted(unknown)[0]}: unknown table")

@@ -9,12 +9,11 @@ the same way.  Every error is one ``RigConfigError`` line naming file and key.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Mapping
 
-from .params import RigConfigError, RigParams, load_rig_file, validate
+from .params import RigConfigError, RigParams, load_rig_file, read_toml, validate
 
 from .injection import Injection, InjectionError
 
@@ -98,8 +97,7 @@ def load_rig_config(path: str | Path | None) -> RigSetup:
         return RigSetup(validate(RigParams()), FirmwareConfig(), Injection.none())
     path = Path(path)
     params = load_rig_file(path)  # file, TOML, table names and [rig] errors, one line each
-    with path.open("rb") as fh:
-        doc = tomllib.load(fh)
+    doc = read_toml(path, RigConfigError, "rig file")
     firmware = FirmwareConfig.from_table(doc.get("firmware"), where=f"{path}: [firmware]")
     try:
         injection = Injection.from_document(doc, str(path))

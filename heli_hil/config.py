@@ -21,13 +21,12 @@ Paths inside the file are relative to the file.  Tables::
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from drivers.busspec import BusSpecError, parse_bus_spec
-from firmware_sim.params import RigConfigError
+from firmware_sim.params import RigConfigError, read_toml
 
 from .scenario import Scenario, load_scenario, scenario_from_table
 from .schema import ConfigError, Table
@@ -121,19 +120,7 @@ def _path(t: Table, key: str, base: Path, required: bool) -> Path | None:
 
 
 def _read_toml(path: Path) -> dict:
-    try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such configuration file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: is a directory, not a configuration file") from None
-    except PermissionError:
-        raise ConfigError(f"{path}: cannot be read (permission denied)") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not a text file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    return read_toml(path, ConfigError, "configuration file")
 
 
 def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | None = None,

@@ -28,9 +28,10 @@ shaper takes the reference there smoothly from the measured start.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from firmware_sim.params import read_toml
 
 from .reference import SEGMENT_KINDS, RawReference, Segment
 from .schema import ConfigError, Table
@@ -110,15 +111,7 @@ def scenario_from_table(data, where: str) -> Scenario:
 
 def load_scenario(path: str | Path) -> Scenario:
     path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such scenario file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: is a directory, not a scenario file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    doc = read_toml(path, ConfigError, "scenario file")
     extra = sorted(set(doc) - {"scenario"})
     if extra:
         raise ConfigError(f"{path}: [{extra[0]}]: unknown table (a scenario file holds [scenario])")
