@@ -230,6 +230,23 @@ def test_rig_process_on_python_can_remote_hub(tmp_path, can_hub):
     assert any(float(r["v_front"]) == 24.0 for r in rows)  # 30 V asked, 24 V applied
 
 
+def test_rig_process_as_slcan_adapter_on_a_pty(tmp_path):
+    """--slcan: the host's python-can ``slcan`` interface drives the rig through the pty."""
+    child, _ = start_rig(tmp_path, "--bus", "serial:pty", "--slcan")
+    try:
+        slave = child.wait_for_line("heli-rig: serial port", timeout=30).split()[-1]
+        child.wait_for_line("heli-rig: ready", timeout=30)
+        with open_transport(f"can:slcan:{slave}") as tr:
+            host = Host(tr)
+            host.send(P.ENABLE, enable(P.CMD_ARM))
+            s = host.wait_status(armed, "armed", volts=(8.0, 8.0))
+            assert s[1] == P.FAULT_NONE and host.encoders > 0
+            code, summary, _ = stop_and_read(child, tmp_path / "rig")
+    finally:
+        child.terminate()
+    assert code == 0 and summary["counters"]["applied"] >= 1 and summary["counters"]["arms"] == 1
+
+
 @pytest.mark.parametrize("args, config, code, says", [
     (["--bus", "serial:pty"], "[firmware]\nwatchdog_ms = -3\n", 2, "watchdog_ms"),
     (["--bus", "serial:pty"], "[rig]\nkf = \"x\"\n", 2, "kf"),
@@ -239,6 +256,7 @@ def test_rig_process_on_python_can_remote_hub(tmp_path, can_hub):
     (["--bus", "bogus:x"], RIG_TOML, 2, "bogus"),
     (["--bus", "serial:pty", "--duration", "soon"], RIG_TOML, 2, "--duration"),
     (["--bus", "serial:/dev/no-such-tty"], RIG_TOML, 1, "/dev/no-such-tty"),
+    (["--bus", "can:virtual:x", "--slcan"], RIG_TOML, 2, "--slcan"),
 ])
 def test_bad_usage_or_config_one_line_no_traceback(tmp_path, args, config, code, says):
     child, _ = start_rig(tmp_path, *args, config=config)
