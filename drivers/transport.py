@@ -257,8 +257,19 @@ class SerialTransport(Transport):
 
     def send(self, frame_id: int, payload: bytes) -> None:
         """Send one frame; a line with no room (peer not reading) counts in ``tx_errors``, a dead one raises."""
+        frame = encode_frame(frame_id, payload)
         try:
-            self.port.write(encode_frame(frame_id, payload))
+            if self._fd is not None:
+                # Straight to the fd: pyserial's write costs ~10 us more a frame in select and
+                # timeout bookkeeping.  Only what did not fit goes through it (and its timeout).
+                try:
+                    n = os.write(self._fd, frame)
+                except BlockingIOError:
+                    n = 0
+                if n < len(frame):
+                    self.port.write(frame[n:])
+            else:
+                self.port.write(frame)
         except (TimeoutError, BlockingIOError, SerialTimeoutException):
             self.stats.tx_errors += 1  # no room within the write timeout: dropped, as a full CAN queue
             return

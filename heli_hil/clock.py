@@ -37,12 +37,21 @@ class LockstepClock:
 
 
 class RealtimeClock:
-    """``time.monotonic`` from the moment of construction, absolute-deadline sleeps."""
+    """``time.monotonic`` from the moment of construction, absolute-deadline sleeps.
+
+    ``spin_s`` > 0: sleep to ``spin_s`` before the deadline, then spin on the
+    clock to it.  Waking early keeps the wake-up latency of the kernel and the
+    hypervisor off the tick, and the tick then runs on a warm core; measured
+    here at 1 kHz under SCHED_FIFO: lateness p99 1 us spinning the last 200 us
+    against 140 us sleeping all the way (platform-notes.md).  It costs that
+    much CPU per period.
+    """
 
     realtime = True
 
-    def __init__(self) -> None:
+    def __init__(self, spin_s: float = 0.0) -> None:
         self._t0 = time.monotonic()
+        self._spin = max(0.0, float(spin_s))
         self._callbacks: list[Callable[[float], None]] = []
 
     def attach(self, on_time: Callable[[float], None]) -> None:
@@ -52,7 +61,14 @@ class RealtimeClock:
         return time.monotonic() - self._t0
 
     def wait_until(self, t: float) -> float:
-        sleep_until(self._t0 + t)
+        deadline = self._t0 + t
+        if self._spin > 0.0:
+            sleep_until(deadline - self._spin)
+            mono = time.monotonic
+            while mono() < deadline:
+                pass
+        else:
+            sleep_until(deadline)
         now = time.monotonic() - self._t0
         for cb in self._callbacks:
             cb(now)

@@ -14,7 +14,7 @@ Paths inside the file are relative to the file.  Tables::
     [calibration]  encoder counts to radians: elevation_sign, elevation_zero_deg, pitch_sign, travel_sign
     [scenario]     file = "scenarios/paper.toml", or the scenario inline
     [bus]          spec = "sim" | "can:<interface>:<channel>" | "serial:<port>[@baud]"; can_log; options
-    [loop]         rate_hz, clock, duration_s, priority, lock_memory, status_line
+    [loop]         rate_hz, clock, duration_s, priority, spin_us, lock_memory, status_line
     [safety]       soft limits, voltage and slew limits, stale-data ticks, arming timeout
     [log]          dir
 """
@@ -86,6 +86,7 @@ class RunConfig:
     clock: str
     duration_s: float | None
     priority: int | None
+    spin_us: float
     lock_memory: bool
     status_line: str
     safety: SafetyConfig
@@ -222,6 +223,7 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
             raise ConfigError(f"--duration: must be > 0 s, got {duration_s!r}")
         dur = float(duration_s)
     prio = lt.integer("priority", 80, min=0, max=99)
+    spin_us = lt.number("spin_us", 200.0, min=0.0, max=1e6)
     lock = lt.boolean("lock_memory", True)
     status = lt.string("status_line", "auto", choices=("auto", "on", "off"))
     lt.done()
@@ -260,7 +262,7 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     cfg = RunConfig(path=path, controller=controller, estimator=dict(estimator), rig_path=rig_path,
                     sim_rig_path=sim_rig_path, calibration=calibration, scenario=scenario, bus=spec,
                     can_log=can_log, bus_options=dict(options), rate_hz=rate, clock=clk, duration_s=dur,
-                    priority=prio, lock_memory=lock, status_line=status, safety=safety, log_dir=ldir,
+                    priority=prio, spin_us=spin_us, lock_memory=lock, status_line=status, safety=safety, log_dir=ldir,
                     rig=rig, sim_rig=sim_rig)
     if cfg.effective_clock() == "lockstep" and spec != "sim":
         raise ConfigError(f"--clock lockstep: only the embedded rig (bus sim) can run in simulated time, "

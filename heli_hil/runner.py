@@ -80,7 +80,7 @@ def run(cfg: RunConfig, stdout=sys.stdout, stderr=sys.stderr) -> int:
     log_dir = cfg.log_dir
     log_dir.mkdir(parents=True, exist_ok=True)
     clock_kind = cfg.effective_clock()
-    clock = LockstepClock() if clock_kind == "lockstep" else RealtimeClock()
+    clock = LockstepClock() if clock_kind == "lockstep" else RealtimeClock(cfg.spin_us * 1e-6)
     duration = cfg.effective_duration()
     controller, diffs = build_controller(cfg)
     faults: list[dict] = []
