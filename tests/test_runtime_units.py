@@ -142,3 +142,17 @@ def test_unknown_scenario_key_is_named(tmp_path):
     p.write_text("[scenario]\nduration_s = 3.0\nshaper = 'fast'\n")
     with pytest.raises(ConfigError, match="shaper"):
         load_scenario(p)
+
+
+def test_status_line_once_a_second(tmp_path, capsys):
+    """`status_line = "on"` (auto: only on a terminal): one line a second of flight with rate, lateness, angles."""
+    cfg = write_config(tmp_path, duration=3.0, extra="")
+    text = cfg.read_text().replace('status_line = "off"', 'status_line = "on"')
+    cfg.write_text(text)
+    assert main(["run", str(cfg), "--log-dir", str(tmp_path / "l")]) == 0
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.split("\r") if ln.startswith("t ")]
+    assert len(lines) == 3                              # t = 0, 1, 2 s of a 3 s flight
+    for ln in lines:
+        for field in ("rate", "Hz", "late p99", "elev", "pitch", "travel", "missed"):
+            assert field in ln
