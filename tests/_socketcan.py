@@ -154,6 +154,15 @@ class Candump:
         self._fh.close()
 
 
+def backlog_drops() -> int:
+    """Frames the kernel's receive backlog dropped (all CPUs): a vcan frame dropped there reaches no socket."""
+    total = 0
+    for line in Path("/proc/net/softnet_stat").read_text().split("\n"):
+        if line.strip():
+            total += int(line.split()[1], 16)
+    return total
+
+
 def load_dbc():
     import cantools
     return cantools.database.load_file(str(P.DBC_PATH))

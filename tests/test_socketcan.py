@@ -14,6 +14,7 @@ What is checked is correctness of the SocketCAN path, never timing (the guest is
 """
 from __future__ import annotations
 
+import csv
 import json
 import signal
 import socket
@@ -25,8 +26,9 @@ import pytest
 from drivers import protocol as P
 from drivers.transport import open_transport
 from tests._procs import Child
-from tests._runs import summary, telemetry, write_config
-from tests._socketcan import BUS, CHANNEL, Candump, load_dbc, read_log, vcan_present
+from tests._runs import RIGS, summary, telemetry, write_config
+from tests._socketcan import (BUS, CHANNEL, Candump, backlog_drops, load_dbc, read_log, vcan_present,
+                              wait_for_frame_in)
 
 pytestmark = [
     pytest.mark.socketcan,
@@ -39,9 +41,32 @@ RATE = 500.0
 START_TIMEOUT = 180.0
 
 
-def _rig(tmp_path) -> Child:
-    rig = Child([sys.executable, "-m", "firmware_sim", "--bus", BUS, "--log-dir", str(tmp_path / "rig")])
-    rig.wait_for_line("heli-rig: ready", timeout=START_TIMEOUT)
+# The guest is software-emulated, about 26x slower than the machine (a CPU-bound Python loop: 0.20 s
+# here, 5.2 s in the guest; its two vCPUs do run in parallel), so a 500 Hz host tick costs most of its
+# 2 ms period there and ticks are lost (counted, never asserted on).  So that these tests are about
+# the bus and the accounting, not about the emulation:
+# - the rig samples at 500 Hz, the low end the DBC allows, instead of its 1 kHz default (the host's
+#   rate filter wants at least one sample a tick, so no lower);
+# - the host is started first and the rig only once the host is polling the bus: a host that opens
+#   the bus while the rig publishes finds a backlog it drains no faster than frames arrive (measured:
+#   stuck in its first drain for 10 s), which no real machine sees;
+# - the rig's watchdog waits 0.5 s (50 ms by default; how it trips is test_runtime_safety's business);
+#   the host waits up to 120 s for the rig to start and arm, calls the encoders stale after 250 ticks
+#   (0.5 s), and its rate guards are widened: its rate filter takes one sample a tick, so a tick that
+#   comes after lost periods sees several periods' motion as one period's and over-estimates the rate
+#   by that factor (measured: 152 deg/s "seen" at an actual 35).
+RIG_FIRMWARE = "\n[firmware]\nsample_rate_hz = 500.0\nwatchdog_ms = 500.0\n"
+HOST_EXTRA = ('[safety]\nstale_ticks = 250\narm_timeout_s = 120.0\nelevation_rate_limit_deg_s = 1000.0\n'
+              'pitch_rate_limit_deg_s = 2000.0\ntravel_rate_limit_deg_s = 2000.0\n\n[bus]\ncan_log = "log"\n')
+
+
+def _rig(tmp_path, wait: bool = True) -> Child:
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text((RIGS / "quanser.toml").read_text() + RIG_FIRMWARE)
+    rig = Child([sys.executable, "-m", "firmware_sim", "--config", str(cfg), "--bus", BUS,
+                 "--log-dir", str(tmp_path / "rig")])
+    if wait:
+        rig.wait_for_line("heli-rig: ready", timeout=START_TIMEOUT)
     return rig
 
 
@@ -57,26 +82,26 @@ def _rig_summary(tmp_path) -> dict:
 
 @pytest.mark.timeout(900)
 def test_flight_500hz_candump_agrees_with_host_and_rig(tmp_path):
-    # The rig watchdog and the host's stale-encoder limit stay at their defaults but for stale_ticks:
-    # as in test_runtime_realtime, this test is about accounting, and a loaded machine (here an
-    # emulated one) may hold the rig off the CPU for tens of ms.
-    cfg = write_config(tmp_path, duration=DURATION,
-                       extra='[safety]\nstale_ticks = 100\n\n[bus]\ncan_log = "log"\n')
+    cfg = write_config(tmp_path, duration=DURATION, extra=HOST_EXTRA)
+    drops0 = backlog_drops()
     dump = Candump(tmp_path / "candump.log")
-    rig = None
+    rig = host = None
     try:
         dump.start(timeout=60)
-        rig = _rig(tmp_path)
         host = Child([sys.executable, "-m", "heli_hil", "run", str(cfg), "--bus", BUS, "--duration", str(DURATION),
                       "--rate", str(RATE), "--log-dir", str(tmp_path / "host")])
-        host_code = host.wait(timeout=START_TIMEOUT + 10 * DURATION)
+        # the host is polling the bus once its first heartbeat is on it (it sends them while arming)
+        wait_for_frame_in(dump.path, P.HOST_HEARTBEAT, START_TIMEOUT, dump.proc, resend=False)
+        rig = _rig(tmp_path, wait=False)
+        host_code = host.wait(timeout=2 * START_TIMEOUT + 20 * DURATION)
         assert host_code == 0, f"heli-hil exited {host_code}: {host.stderr_text()[-3000:]}"
         _stop_rig(rig)
         rig = None
         cap = dump.stop(timeout=60)
     finally:
-        if rig is not None:
-            rig.terminate()
+        for child in (host, rig):
+            if child is not None:
+                child.terminate()
         dump.close()
 
     s = summary(tmp_path / "host")
@@ -101,6 +126,8 @@ def test_flight_500hz_candump_agrees_with_host_and_rig(tmp_path):
     assert rs["armed"] is False and rs["fault"] == "none" and rc["watchdog_trips"] == 0 and rc["arms"] == 1
 
     # -- the observer: candump saw only the protocol, and dropped nothing ----------------------
+    # (a frame the kernel dropped before any socket saw it would make every count below disagree)
+    assert backlog_drops() == drops0, "the kernel's receive backlog dropped frames (net.core.netdev_max_backlog)"
     assert not [ln for ln in cap.other_lines if "DROP" in ln.upper()], cap.other_lines   # candump -d
     frames = cap.between_markers()
     assert frames, "candump captured no frame between its markers"
@@ -134,12 +161,25 @@ def test_flight_500hz_candump_agrees_with_host_and_rig(tmp_path):
     seqs = [m["seq"] for m in motor]
     assert all((b - a) & 0xFFFF == 1 for a, b in zip(seqs, seqs[1:])), "a MotorCommand seq gap on the wire"
 
-    # Counted on both sides and seen on the wire: the same.
+    # Counted on both sides and seen on the wire: the same.  The host heartbeats while it waits for the
+    # rig to start: the rig received every host frame on the wire from the first it logged on.
     fr = s["frames"]
-    assert fr["tx"] == len(host_frames) == rc["rx"], (fr["tx"], len(host_frames), rc["rx"])
+    assert fr["tx"] == len(host_frames), (fr["tx"], len(host_frames))
+    with open(tmp_path / "rig" / "rig_rx.csv", newline="") as fh:
+        rig_rx = list(csv.DictReader(fh))
+    assert len(rig_rx) == rc["rx"]
+    first = rig_rx[0]
+    assert int(first["frame_id"]) == P.HOST_HEARTBEAT, first
+    hb_counters = [P.decode_host_heartbeat(f.data)[0] if f.frame_id == P.HOST_HEARTBEAT else None
+                   for f in host_frames]
+    start_rx = hb_counters.index(int(first["a"]))
+    assert [int(r["frame_id"]) for r in rig_rx] == [f.frame_id for f in host_frames[start_rx:]], \
+        "the rig did not receive every host frame from its first on, in order"
+    rig_seqs = [int(r["c"]) for r in rig_rx if int(r["frame_id"]) == P.MOTOR_COMMAND]
+    assert rig_seqs == seqs                                        # every command, in order, at the rig
     assert rc["rejected"] == 0 and rc["foreign"] == 0 and rc["replayed"] == 0
     assert rc["applied"] + rc["ignored_disarmed"] == len(motor)
-    assert rc["heartbeats"] == sum(1 for f in host_frames if f.frame_id == P.HOST_HEARTBEAT)
+    assert rc["heartbeats"] == sum(1 for f in host_frames[start_rx:] if f.frame_id == P.HOST_HEARTBEAT)
     # The host's own raw log (python-can's candump-format writer) holds exactly what went out, in order.
     host_log = read_log(tmp_path / "host" / "frames.log").frames
     assert [f.key for f in host_log if f.frame_id in P.HOST_TO_RIG] == [f.key for f in host_frames]
@@ -167,6 +207,7 @@ def test_flight_500hz_candump_agrees_with_host_and_rig(tmp_path):
 def test_can_logger_records_a_rig_session_and_can_player_replays_it(tmp_path):
     """python-can's own tools on the real bus: record the rig (no host: it publishes anyway), replay it."""
     log = tmp_path / "rig.log"
+    drops0 = backlog_drops()
     rig = _rig(tmp_path)
     try:
         logger = Child([sys.executable, "-m", "can.logger", "-i", "socketcan", "-c", CHANNEL, "-f", str(log)])
@@ -181,14 +222,15 @@ def test_can_logger_records_a_rig_session_and_can_player_replays_it(tmp_path):
     finally:
         _stop_rig(rig)
 
+    assert backlog_drops() == drops0, "the kernel's receive backlog dropped frames (net.core.netdev_max_backlog)"
     recorded = read_log(log).frames
     assert {f.channel for f in recorded} == {CHANNEL}
     assert {f.frame_id for f in recorded} <= P.RIG_TO_HOST, "not only the rig's frames in the recording"
     rec_ts = [f.t for f in recorded]
     assert rec_ts == sorted(rec_ts)    # python-can's socketcan timestamps (kernel SO_TIMESTAMPNS) in order
     rec_enc = [P.decode_encoders(f.data) for f in recorded if f.frame_id == P.ENCODERS]
-    # 2 s of a 1 kHz rig is about 2,000 samples; in an emulated guest fewer: a few dozen at the least.
-    assert len(rec_enc) >= 50, len(rec_enc)
+    # 2 s of a 100 Hz rig is about 200 samples; in an emulated guest maybe fewer: a few dozen at the least.
+    assert len(rec_enc) >= 30, len(rec_enc)
     assert all((b[3] - a[3]) & 0xFFFF == 1 for a, b in zip(rec_enc, rec_enc[1:])), "the recording has a gap"
 
     # The replay, received through the project's own CanTransport on vcan0 (the rig is gone: only the
