@@ -208,9 +208,10 @@ class HilLoop:
                               est.eps_d, est.rho_d, est.lam_d, link.sample, link.status_flags)
             compute = perf() - wake
             latency = sent - link.sample_rx_time
-            timing.add(late, compute, latency)
+            rig_latency = link.rig_latency_us * 1e-6
+            timing.add(late, compute, latency, rig_latency)
             if timing_log is not None:
-                timing_log.row(k, late, compute, latency, self.missed)
+                timing_log.row(k, late, compute, latency, rig_latency, self.missed)
             if overrun or late + compute > period:   # behind schedule: periods lost, or done past the next deadline
                 self.overruns += 1
             self.ticks += 1

@@ -74,21 +74,28 @@ def tracking_indices(t, e, u=None) -> dict[str, float]:
 
 
 class TimingRecorder:
-    """Per-tick lateness, compute time and latency in preallocated arrays (a ring once full)."""
+    """Per-tick lateness, compute time and latency in preallocated arrays (a ring once full).
+
+    ``latency``: host clock, from the encoder frame's arrival to the command frame sent.
+    ``rig_latency``: rig clock, from the encoder sample to the command applied, as the rig
+    reports it (RigStatus.latency, 50 Hz; the latest value each tick).
+    """
 
     def __init__(self, capacity: int) -> None:
         cap = max(16, min(int(capacity), 4_000_000))
         self.lateness = np.zeros(cap)
         self.compute = np.zeros(cap)
         self.latency = np.zeros(cap)
+        self.rig_latency = np.zeros(cap)   # seconds, as the rig measured it (RigStatus.latency)
         self.cap = cap
         self.n = 0
 
-    def add(self, lateness: float, compute: float, latency: float) -> None:
+    def add(self, lateness: float, compute: float, latency: float, rig_latency: float = 0.0) -> None:
         i = self.n % self.cap
         self.lateness[i] = lateness
         self.compute[i] = compute
         self.latency[i] = latency
+        self.rig_latency[i] = rig_latency
         self.n += 1
 
     def summary(self) -> dict:
@@ -96,6 +103,8 @@ class TimingRecorder:
         late = percentiles_us(self.lateness[:m])
         comp = percentiles_us(self.compute[:m])
         lat = percentiles_us(self.latency[:m])
+        rig = percentiles_us(self.rig_latency[:m])
         return {"lateness_us": {k: late[k] for k in ("p50", "p99", "p999", "max")},
                 "compute_us": {k: comp[k] for k in ("p50", "p99", "max")},
-                "latency_us": {k: lat[k] for k in ("p50", "p99", "max")}}
+                "latency_us": {k: lat[k] for k in ("p50", "p99", "max")},
+                "rig_latency_us": {k: rig[k] for k in ("p50", "p99", "max")}}

@@ -12,7 +12,7 @@ from pathlib import Path
 
 TELEMETRY_COLUMNS = ("t", "ref_elevation", "ref_pitch", "ref_travel", "elevation", "pitch", "travel",
                      "v_front", "v_back", "elevation_rate", "pitch_rate", "travel_rate", "sample", "rig_flags")
-TIMING_COLUMNS = ("tick", "lateness_us", "compute_us", "latency_us", "missed_total")
+TIMING_COLUMNS = ("tick", "lateness_us", "compute_us", "latency_us", "rig_latency_us", "missed_total")
 
 
 class CsvLog:
@@ -48,7 +48,8 @@ class TelemetryLog(CsvLog):
 
 class TimingLog(CsvLog):
     def __init__(self, path: Path, rate_hz: float) -> None:
-        super().__init__(path, TIMING_COLUMNS, "%d,%.1f,%.1f,%.1f,%d\n", int(rate_hz))
+        super().__init__(path, TIMING_COLUMNS, "%d,%.1f,%.1f,%.1f,%.0f,%d\n", int(rate_hz))
 
-    def row(self, tick: int, late_s: float, compute_s: float, latency_s: float, missed: int) -> None:
-        self._write((tick, late_s * 1e6, compute_s * 1e6, latency_s * 1e6, missed))
+    def row(self, tick: int, late_s: float, compute_s: float, latency_s: float, rig_latency_s: float,
+            missed: int) -> None:
+        self._write((tick, late_s * 1e6, compute_s * 1e6, latency_s * 1e6, rig_latency_s * 1e6, missed))
