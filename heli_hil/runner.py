@@ -56,7 +56,7 @@ def _can_listeners(cfg: RunConfig, log_dir: Path) -> tuple:
 class StatusLine:
     """Once a second on a terminal: time, rate, lateness p99, angles, faults so far."""
 
-    def __init__(self, stream=sys.stderr) -> None:
+    def __init__(self, stream) -> None:
         self.stream = stream
         self._last_ticks = 0
         self._last_wall = time.monotonic()
@@ -76,7 +76,9 @@ class StatusLine:
         self.stream.flush()
 
 
-def run(cfg: RunConfig, stdout=sys.stdout, stderr=sys.stderr) -> int:
+def run(cfg: RunConfig, stdout=None, stderr=None) -> int:
+    stdout = sys.stdout if stdout is None else stdout   # looked up now: a caller may have replaced them
+    stderr = sys.stderr if stderr is None else stderr
     log_dir = cfg.log_dir
     log_dir.mkdir(parents=True, exist_ok=True)
     clock_kind = cfg.effective_clock()
