@@ -85,9 +85,9 @@ def main(argv: list[str] | None = None) -> int:
     from .runner import run
     try:
         code = run(cfg)
-    except OSError as exc:  # e.g. the log directory cannot be written
+    except ConfigError as exc:  # found only when the run starts (the log directory cannot be made)
         print(f"heli-hil: {exc}", file=sys.stderr)
-        return 1
+        return EXIT_USAGE
     summary = json.loads((cfg.log_dir / "summary.json").read_text())
     _print_summary(summary, cfg.log_dir)
     return code

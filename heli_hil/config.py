@@ -21,6 +21,7 @@ Paths inside the file are relative to the file.  Tables::
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -106,6 +107,22 @@ class RunConfig:
 
     def effective_duration(self) -> float:
         return self.duration_s if self.duration_s is not None else self.scenario.duration_s
+
+
+def _check_can_interface(spec: str, where: str) -> None:
+    """A ``can:`` spec must name a python-can interface that can be loaded here (a typo is a usage error)."""
+    bs = parse_bus_spec(spec)
+    if bs.kind != "can":
+        return
+    import can
+    from can.interface import _get_class_for_interface  # what drivers.open_can_bus uses
+    try:
+        _get_class_for_interface(bs.interface)
+    except NotImplementedError:
+        raise ConfigError(f"{where}: python-can has no interface {bs.interface!r} "
+                          f"(known: {', '.join(sorted(can.VALID_INTERFACES))})") from None
+    except can.CanInterfaceNotImplementedError as exc:
+        raise ConfigError(f"{where}: python-can interface {bs.interface!r} cannot be loaded here: {exc}") from None
 
 
 def _path(t: Table, key: str, base: Path, required: bool) -> Path | None:
@@ -204,13 +221,17 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     options = bt.raw("options", {})
     if not isinstance(options, dict):
         raise ConfigError(f"{bt.where} options: expected a table of python-can keyword arguments")
+    reserved = sorted(set(options) & {"channel", "interface", "bustype", "can_listeners", "context"})
+    if reserved:
+        raise ConfigError(f"{bt.where} options.{reserved[0]}: set by the bus spec, not an option")
+    _check_can_interface(spec, "--bus" if bus is not None else bt.where + " spec")
     bt.done()
 
     lt = Table(doc.get("loop", {}), f"{f}: [loop]")
-    rate = lt.number("rate_hz", 500.0, min=10.0, max=10000.0)
+    rate = lt.number("rate_hz", 500.0, min=40.0, max=10000.0)   # 40 Hz: half the rig's default 50 ms watchdog
     if rate_hz is not None:
-        if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and 10.0 <= rate_hz <= 10000.0):
-            raise ConfigError(f"--rate: must be from 10 to 10000 Hz, got {rate_hz!r}")
+        if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and 40.0 <= rate_hz <= 10000.0):
+            raise ConfigError(f"--rate: must be from 40 to 10000 Hz, got {rate_hz!r}")
         rate = float(rate_hz)
     clk = lt.string("clock", "auto", choices=CLOCKS)
     if clock is not None:
@@ -224,6 +245,17 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
         dur = float(duration_s)
     prio = lt.integer("priority", 80, min=0, max=99)
     spin_us = lt.number("spin_us", 200.0, min=0.0, max=1e6)
+    if spin_us * 1e-6 > 0.5 / rate:
+        raise ConfigError(f"{lt.where} spin_us: {spin_us:g} us is more than half the period at {rate:g} Hz "
+                          f"(the loop would spin most of the time)")
+    if scenario.shaper_wn / rate >= 0.5:
+        raise ConfigError(f"{scenario.source} [scenario] shaper_wn: {scenario.shaper_wn:g} rad/s is too fast for "
+                          f"{rate:g} Hz (needs shaper_wn / rate < 0.5 for the shaper to be stable)")
+    if spec == "sim":
+        wd = sim_rig.firmware.watchdog_ms * 1e-3
+        if 1.0 / rate > 0.5 * wd:
+            raise ConfigError(f"{lt.where} rate_hz: {rate:g} Hz cannot feed the rig's {wd * 1e3:g} ms watchdog "
+                              f"(the period must be at most half of it: >= {2.0 / wd:g} Hz)")
     lock = lt.boolean("lock_memory", True)
     status = lt.string("status_line", "auto", choices=("auto", "on", "off"))
     lt.done()
@@ -255,9 +287,14 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     if log_dir is not None:
         ldir = Path(log_dir)
     gt.done()
+    where_dir = "--log-dir" if log_dir is not None else gt.where + " dir"
     if ldir.exists() and not ldir.is_dir():
-        raise ConfigError(f"{'--log-dir' if log_dir is not None else gt.where + ' dir'}: "
-                          f"{str(ldir)!r} exists and is not a directory")
+        raise ConfigError(f"{where_dir}: {str(ldir)!r} exists and is not a directory")
+    probe = ldir
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if not os.access(probe, os.W_OK) or (probe != ldir and not probe.is_dir()):
+        raise ConfigError(f"{where_dir}: {str(ldir)!r} cannot be written (no write permission on {str(probe)!r})")
 
     cfg = RunConfig(path=path, controller=controller, estimator=dict(estimator), rig_path=rig_path,
                     sim_rig_path=sim_rig_path, calibration=calibration, scenario=scenario, bus=spec,

@@ -13,7 +13,6 @@ person), sends the arm command and waits for the rig to say it is armed.
 from __future__ import annotations
 
 import math
-import signal
 import sys
 import time
 
@@ -27,6 +26,16 @@ from .rig_link import RigLink
 from .safety import Fault, Supervisor
 
 
+#: no RigStatus (the rig sends it at 50 Hz) for this long in flight is a fault
+STATUS_TIMEOUT_S = 0.25
+#: how often the arm command is repeated until the rig says it is armed (a frame may be lost)
+ARM_RESEND_S = 0.1
+
+
+class _NoStop:
+    signame = None
+
+
 class StopRequested(Exception):
     def __init__(self, signame: str) -> None:
         super().__init__(signame)
@@ -36,7 +45,7 @@ class StopRequested(Exception):
 class HilLoop:
     def __init__(self, *, link: RigLink, clock, controller, estimator: Estimator, supervisor: Supervisor,
                  scenario, rate_hz: float, duration_s: float, telemetry=None, timing_log=None,
-                 status=None) -> None:
+                 status=None, stop=None) -> None:
         self.link = link
         self.clock = clock
         self.ctrl = controller
@@ -57,35 +66,40 @@ class HilLoop:
         self.overruns = 0
         self.arming_ticks = 0
         self.flight_time = 0.0
-        self.stop_signal: str | None = None
+        self.arming_time = 0.0
+        self.phase = "arming"
+        #: anything with a ``signame`` attribute, set (by the runner's signal handler) to stop the run
+        self.stop = stop if stop is not None else _NoStop()
+        self.status_timeout_ticks = max(5, int(round(STATUS_TIMEOUT_S * rate_hz)))
         self.ref = Reference()
         dt = self.period
         sc = scenario
         self.shapers = {ax: Shaper(sc.shaper_wn, sc.rate_limit, dt) for ax in ("elevation", "pitch", "travel")}
 
-    # -- signals -------------------------------------------------------------------------
-    def install_signal_handlers(self) -> None:
-        def handler(signum, _frame):
-            self.stop_signal = signal.Signals(signum).name
-        signal.signal(signal.SIGINT, handler)
-        signal.signal(signal.SIGTERM, handler)
-
     def _check_signal(self) -> None:
-        if self.stop_signal is not None:
-            raise StopRequested(self.stop_signal)
+        if self.stop.signame is not None:
+            raise StopRequested(self.stop.signame)
+
+    def fault_time(self) -> float:
+        """The time of the tick a fault was raised in: flight time, or time since arming began."""
+        return self.flight_time if self.phase == "flight" else self.arming_time
 
     # -- arming ------------------------------------------------------------------------------
     def arm(self, timeout_s: float, startup_frames: int) -> None:
         link, clock, period = self.link, self.clock, self.period
         t = clock.now()
         deadline = t + timeout_s
+        t_start = t
         frames = 0
         sent_arm = False
         reset_sent = False
+        last_arm = -1e9
         k = 0
+        self.phase = "arming"
         while True:
             self._check_signal()
             t = clock.wait_until(t + period)
+            self.arming_time = t - t_start
             k += 1
             link.poll()
             if link.new_sample:
@@ -98,9 +112,11 @@ class HilLoop:
             if link.status_seen and link.status_flags & P.FLAG_WATCHDOG and not reset_sent:
                 link.send_enable(P.CMD_RESET)   # a trip left over from an earlier host: clear it once
                 reset_sent = True
-            if frames >= startup_frames and not sent_arm and not (link.status_flags & P.FLAG_WATCHDOG):
-                link.send_enable(P.CMD_ARM)
+            if (frames >= startup_frames and t - last_arm >= ARM_RESEND_S
+                    and not (link.status_flags & P.FLAG_WATCHDOG)):
+                link.send_enable(P.CMD_ARM)        # again every 100 ms until the rig says armed
                 sent_arm = True
+                last_arm = t
             if k % max(1, int(P.HOST_HEARTBEAT_PERIOD * self.rate)) == 0:
                 link.send_heartbeat(P.HOST_IDLE)
             if sent_arm and link.armed:
@@ -139,6 +155,7 @@ class HilLoop:
         sh_e.reset(est.eps)
         sh_p.reset(est.rho)
         sh_t.reset(est.lam)
+        self.phase = "flight"
         t0 = clock.now() + period   # the first flight tick is one period after the arming tick
         k = 0                      # index of the period whose deadline we wait for
         while k < n_expected:
@@ -158,16 +175,18 @@ class HilLoop:
                 deadline = t0 + k * period
                 late = now - deadline
             t = now - t0
-            if self.stop_signal is not None:
-                raise StopRequested(self.stop_signal)
+            self.flight_time = t
+            if self.stop.signame is not None:
+                raise StopRequested(self.stop.signame)
 
             # read
             link.poll()
             sup.check_sample(link.new_sample)
-            sup.check_rig(link.status_flags, link.status_fault)
-            # estimate
-            if link.new_sample:
-                est.update(link.counts)
+            sup.check_rig(link.status_flags, link.status_fault, link.status_age, self.status_timeout_ticks)
+            # estimate: every tick, the newest sample held (the zero-order hold the rate filter is
+            # discretised for); stepping it only on new samples would scale the rates by the
+            # ratio of the host's rate to the rig's
+            est.update(link.counts)
             sup.check_state(est.eps, est.rho, est.eps_d, est.rho_d, est.lam_d)
             # reference
             sh_e.step(raw_e.at(t))
@@ -215,22 +234,43 @@ class HilLoop:
             if overrun or late + compute > period:   # behind schedule: periods lost, or done past the next deadline
                 self.overruns += 1
             self.ticks += 1
-            self.flight_time = t
             if status is not None and k % status_every == 0:
                 status(self, t)
             k += 1
         return "duration"
 
-    def safe_stop(self) -> None:
-        """Zero volts, disarm, say we are stopping.  Never raises: it runs after any fault."""
-        link = self.link
-        for send in (lambda: link.send_motor(0.0, 0.0), lambda: link.send_enable(P.CMD_DISARM),
-                     lambda: link.send_heartbeat(P.HOST_STOPPING)):
-            try:
-                send()
-            except Exception as exc:  # the bus may be the fault; the rig's watchdog covers us then
-                print(f"heli-hil: safe stop could not reach the rig: {exc}", file=sys.stderr)
-                break
+    def safe_stop(self, confirm_s: float = 0.3) -> bool | None:
+        """Zero volts, disarm, and wait (up to ``confirm_s``) for the rig to say it is disarmed.
+
+        The disarm is repeated every 50 ms until the rig's status shows it, since a full queue or a
+        busy line may drop one frame.  Returns True when the rig confirmed, False when it did not
+        (the rig's own watchdog then stops the motors within its timeout), None when the link
+        itself had failed.  Never raises: it runs after any fault.
+        """
+        link, clock, period = self.link, self.clock, self.period
+        self.phase = "stopping"
+        try:
+            link.send_motor(0.0, 0.0)
+            link.send_enable(P.CMD_DISARM)
+            link.send_heartbeat(P.HOST_STOPPING)
+        except Exception as exc:  # the bus may be the fault; the rig's watchdog covers us then
+            print(f"heli-hil: safe stop could not reach the rig: {exc}", file=sys.stderr)
+            return None
+        try:
+            t = clock.now()
+            end, last = t + confirm_s, t
+            while t < end:
+                t = clock.wait_until(t + period)
+                link.poll()
+                if link.status_seen and not link.armed and link.status_age == 0:
+                    return True
+                if t - last >= 0.05:
+                    link.send_enable(P.CMD_DISARM)
+                    last = t
+        except Exception as exc:
+            print(f"heli-hil: safe stop: no confirmation from the rig: {exc}", file=sys.stderr)
+            return None
+        return False
 
     def tracking(self) -> dict:
         return {ax: a.result() for ax, a in self.acc.items()}

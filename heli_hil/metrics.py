@@ -1,6 +1,7 @@
 """Performance indices and timing statistics, accumulated as the run goes.
 
-Tracking, per axis, over the flight [t0, tf] with e = r - y (the seed paper's
+Tracking, per axis, over the axis' window [t0, tf] (the flight; for travel, from the moment the
+travel loop takes over) with e = r - y (the seed paper's
 eqs. 8-11, with its garbled RMSE read as sqrt(mean e^2)): ISE = int e^2 dt,
 IAE = int |e| dt, ITAE = int (t - t0)|e| dt, each by the trapezoid rule over
 the logged timestamps (the rectangle rule overstates ISE by 5 % at 50 Hz),
@@ -21,7 +22,7 @@ from .bench.timing import percentiles_us
 
 class AxisAccumulator:
     __slots__ = ("ise", "iae", "itae", "sum_e2", "n", "effort_u2", "total_variation",
-                 "_t", "_e", "_ae", "_u", "_started", "_recent", "_window")
+                 "_t", "_e", "_ae", "_u", "_started", "_recent", "_window", "_t0")
 
     def __init__(self, window: int = 500) -> None:
         # |e| of the last ``window`` ticks (one second at the loop rate): "settled at the end" in the summary
@@ -31,10 +32,14 @@ class AxisAccumulator:
         self.effort_u2 = self.total_variation = 0.0
         self.n = 0
         self._t = self._e = self._ae = self._u = 0.0
+        self._t0 = 0.0            # the window's start: ITAE weighs |e| by the time since it
         self._started = False
 
     def add(self, t: float, e: float, u: float) -> None:
         ae = abs(e)
+        if not self._started:
+            self._t0 = t
+        t -= self._t0
         if self._started:
             h = t - self._t
             e0 = self._e
@@ -52,6 +57,9 @@ class AxisAccumulator:
 
     def result(self) -> dict[str, float]:
         rmse = math.sqrt(self.sum_e2 / self.n) if self.n else float("nan")
+        if self.n < 2:   # no window to integrate over: no figure, not a perfect 0
+            return {k: None for k in ("ise", "iae", "itae", "rmse", "effort_u2", "total_variation",
+                                      "max_abs_error_last_s")} | {"samples": self.n}
         m = min(self.n, self._window)
         final = max(self._recent[:m]) if m else float("nan")
         return {"ise": self.ise, "iae": self.iae, "itae": self.itae, "rmse": rmse,

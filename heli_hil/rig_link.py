@@ -13,7 +13,7 @@ from drivers.transport import Transport
 
 class RigLink:
     __slots__ = ("transport", "have_sample", "counts", "sample", "sample_rx_time", "new_sample",
-                 "status_flags", "status_fault", "status_seen", "rig_latency_us", "rig_rejected",
+                 "status_flags", "status_fault", "status_seen", "status_age", "rig_latency_us", "rig_rejected",
                  "rig_replayed", "rig_time_us", "missed", "superseded", "encoder_frames", "encoder_span",
                  "_seq", "_enable_seq", "_hb_counter", "_last_sample")
 
@@ -27,6 +27,7 @@ class RigLink:
         self.status_flags = 0
         self.status_fault = 0
         self.status_seen = False
+        self.status_age = 0      # polls since the last RigStatus (0: one arrived in this poll)
         self.rig_latency_us = 0
         self.rig_rejected = 0
         self.rig_replayed = 0
@@ -44,6 +45,7 @@ class RigLink:
     def poll(self) -> None:
         recv = self.transport.recv
         self.new_sample = False
+        self.status_age += 1
         fresh = 0
         while True:
             fr = recv(0.0)
@@ -73,6 +75,7 @@ class RigLink:
                 (self.status_flags, self.status_fault, _seq, self.rig_latency_us,
                  self.rig_rejected, self.rig_replayed) = P.decode_rig_status(data)
                 self.status_seen = True
+                self.status_age = 0
             elif fid == P.RIG_HEARTBEAT:
                 self.rig_time_us = P.decode_rig_heartbeat(data)[0]
             # host->rig frames seen on a shared bus (our own echo, another host) are ignored

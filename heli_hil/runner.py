@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -23,6 +24,7 @@ from .estimator import Estimator
 from .loop import HilLoop, StopRequested
 from .rig_link import RigLink
 from .safety import Fault, Supervisor
+from .schema import ConfigError
 from .simbus import SimTransport
 from .telemetry import TelemetryLog, TimingLog
 
@@ -76,11 +78,41 @@ class StatusLine:
         self.stream.flush()
 
 
+class StopFlag:
+    """Set by SIGINT/SIGTERM from the first moment of a run; the loop looks at it every tick."""
+
+    def __init__(self) -> None:
+        self.signame: str | None = None
+
+    def __call__(self, signum, _frame) -> None:
+        self.signame = signal.Signals(signum).name
+
+
+def _fault(faults: list, loop, kind: str, detail: str) -> None:
+    faults.append({"t": loop.fault_time() if loop is not None else 0.0,
+                   "phase": loop.phase if loop is not None else "setup", "kind": kind, "detail": detail})
+
+
 def run(cfg: RunConfig, stdout=None, stderr=None) -> int:
+    """Fly; return the exit code.  summary.json is written whatever happens, even on an error
+    nobody anticipated (then named as an ``internal`` fault, exit 1)."""
     stdout = sys.stdout if stdout is None else stdout   # looked up now: a caller may have replaced them
     stderr = sys.stderr if stderr is None else stderr
+    stop = StopFlag()
+    old_handlers = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return _run(cfg, stop, stdout, stderr)
+    finally:
+        for s, h in old_handlers.items():
+            signal.signal(s, h)
+
+
+def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
     log_dir = cfg.log_dir
-    log_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        log_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"log directory {str(log_dir)!r}: cannot be created: {exc.strerror or exc}") from None
     clock_kind = cfg.effective_clock()
     clock = LockstepClock() if clock_kind == "lockstep" else RealtimeClock(cfg.spin_us * 1e-6)
     duration = cfg.effective_duration()
@@ -89,11 +121,11 @@ def run(cfg: RunConfig, stdout=None, stderr=None) -> int:
     exit_reason = "not started"
     code = EXIT_OK
     rt = RealtimeReport(scheduler="not requested (lockstep)" if clock_kind == "lockstep" else "SCHED_OTHER")
-
     bs = parse_bus_spec(cfg.bus)
     transport = None
     telemetry = timing_log = None
     loop = None
+    confirmed = None
     try:
         if bs.kind == "sim":
             transport = _open_sim(cfg, clock, log_dir)
@@ -110,8 +142,7 @@ def run(cfg: RunConfig, stdout=None, stderr=None) -> int:
                        estimator=Estimator(cfg.calibration, diffs),
                        supervisor=Supervisor(cfg.safety, 1.0 / cfg.rate_hz), scenario=cfg.scenario,
                        rate_hz=cfg.rate_hz, duration_s=duration, telemetry=telemetry, timing_log=timing_log,
-                       status=status)
-        loop.install_signal_handlers()
+                       status=status, stop=stop)
         if clock_kind == "realtime":
             rt = request_realtime(priority=cfg.priority, lock_memory=cfg.lock_memory)
         loop.arm(cfg.safety.arm_timeout_s, cfg.safety.startup_frames)
@@ -119,38 +150,49 @@ def run(cfg: RunConfig, stdout=None, stderr=None) -> int:
     except StopRequested as sig:
         exit_reason = f"stopped by {sig.signame}"
     except Fault as f:
-        t = loop.flight_time if loop else 0.0
-        faults.append({"t": t, "kind": f.kind, "detail": f.detail})
+        _fault(faults, loop, f.kind, f.detail)
         exit_reason = f"fault: {f.kind}"
         code = EXIT_FAULT
     except TransportError as exc:
-        t = loop.flight_time if loop else 0.0
-        faults.append({"t": t, "kind": "transport", "detail": str(exc)})
+        _fault(faults, loop, "transport", str(exc))
         exit_reason = "fault: transport"
         code = EXIT_FAULT
+    except OSError as exc:  # the logs could not be written (disk full, permissions)
+        _fault(faults, loop, "log_io", f"{type(exc).__name__}: {exc}")
+        exit_reason = "fault: log_io"
+        code = EXIT_FAULT
+    except BaseException as exc:  # a bug, not the user's: still a safe stop, a named fault and a summary
+        _fault(faults, loop, "internal", f"{type(exc).__name__}: {exc}")
+        exit_reason = "fault: internal"
+        code = EXIT_FAULT
     finally:
+        # Each step on its own: one failing must not skip the others (least of all the safe stop).
         if loop is not None:
-            loop.safe_stop()
-        release_realtime(rt)
-        if status_active := (loop is not None and loop.status is not None):
-            stderr.write("\n")
+            confirmed = _quietly(loop.safe_stop, stderr, "safe stop")
+        _quietly(lambda: release_realtime(rt), stderr, "releasing real-time settings")
+        if loop is not None and loop.status is not None:
+            _quietly(lambda: stderr.write("\n"), stderr, "status line")
         for log in (telemetry, timing_log):
             if log is not None:
-                log.close()
-        # Let the embedded rig see the stop frames before it closes (it logs what it applied).
-        if isinstance(transport, SimTransport):
-            transport.advance(clock.now() + 0.01)
+                _quietly(log.close, stderr, f"closing {log.path}")
         if transport is not None:
-            try:
-                transport.close()
-            except Exception as exc:
-                print(f"heli-hil: closing {cfg.bus}: {exc}", file=stderr)
-
-    summary = build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, duration)
-    (log_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False, default=_jsonable) + "\n")
+            _quietly(transport.close, stderr, f"closing {cfg.bus}")
+        summary = build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, duration)
+        summary["rig_confirmed_disarmed"] = confirmed
+        _quietly(lambda: (log_dir / "summary.json").write_text(
+            json.dumps(summary, indent=2, allow_nan=False, default=_jsonable) + "\n"), stderr, "writing summary.json")
     for f in faults:
-        print(f"heli-hil: fault at t={f['t']:.3f} s: {f['kind']}: {f['detail']}", file=stderr)
+        print(f"heli-hil: fault at t={f['t']:.3f} s ({f['phase']}): {f['kind']}: {f['detail']}", file=stderr)
     return code
+
+
+def _quietly(fn, stderr, what: str):
+    """Run one shutdown step; report, never raise: the steps after it must still run."""
+    try:
+        return fn()
+    except Exception as exc:
+        print(f"heli-hil: {what}: {type(exc).__name__}: {exc}", file=stderr)
+        return None
 
 
 def _jsonable(o):

@@ -63,14 +63,19 @@ class Supervisor:
             raise Fault("travel_rate_limit", f"travel rate {math.degrees(lam_d):.0f} deg/s beyond "
                                              f"+-{math.degrees(c.travel_rate_limit):.0f}")
 
-    @staticmethod
-    def check_rig(flags: int, fault: int) -> None:
+    def check_rig(self, flags: int, fault: int, status_age: int = 0, status_timeout: int = 1 << 30) -> None:
+        """In flight: the rig must say it is armed, say so regularly, and report no trip or fault."""
+        if status_age > status_timeout:
+            raise Fault("rig_status_lost", f"no RigStatus from the rig for {status_age} ticks "
+                                           f"({status_age * self.dt * 1e3:.0f} ms)")
         if flags & P.FLAG_ESTOP:
             raise Fault("rig_estop", "the rig reports its emergency stop latched")
         if flags & P.FLAG_WATCHDOG:
             raise Fault("rig_watchdog", "the rig's watchdog tripped (commands stopped reaching it)")
         if fault != P.FAULT_NONE and fault != P.FAULT_WATCHDOG and fault != P.FAULT_ESTOP:
             raise Fault("rig_fault", f"the rig reports fault {P.FAULT_NAMES.get(fault, fault)}")
+        if not flags & P.FLAG_ARMED:
+            raise Fault("rig_disarmed", "the rig disarmed itself or was disarmed by another node mid-flight")
 
     def command(self, v_front: float, v_back: float) -> tuple[float, float]:
         """The controller's voltages made safe: finite, clamped, slew-limited."""

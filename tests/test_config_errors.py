@@ -141,3 +141,28 @@ def test_good_config_passes_check(tmp_path, capsys):
     p = _write(tmp_path, BASE)
     assert main(["check-config", str(p)]) == 0
     assert "ok" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("extra,mention", [
+    ('[bus]\nspec = "can:nosuch:x"\n', "nosuch"),                       # a python-can interface that does not exist
+    ('[bus]\nspec = "can:virtual:x"\noptions = { channel = "y" }\n', "options.channel"),  # set by the spec
+    ("spin_us = 5000.0\n", "spin_us"),                                 # more than half a 2 ms period
+    ("rate_hz = 15.0\n", "rate_hz"),                                   # cannot feed a 50 ms watchdog
+])
+def test_bad_loop_and_bus_settings(tmp_path, capsys, extra, mention):
+    text = BASE.replace("rate_hz = 500.0\n", "rate_hz = 500.0\n" + extra) if not extra.startswith("[") else BASE + extra
+    if extra.startswith("rate_hz"):
+        text = BASE.replace("rate_hz = 500.0\n", extra)
+    p = _write(tmp_path, text)
+    _one_line_error(capsys, ["check-config", str(p)], mention)
+
+
+def test_shaper_too_fast_for_the_rate(tmp_path, capsys):
+    p = _write(tmp_path, BASE.replace(f'[scenario]\nfile = "{SCEN}"\n',
+                                      "[scenario]\nduration_s = 5.0\nshaper_wn = 400.0\n"))
+    _one_line_error(capsys, ["check-config", str(p)], "shaper_wn")
+
+
+def test_unwritable_log_dir_is_exit_2(tmp_path, capsys):
+    p = _write(tmp_path, BASE)
+    _one_line_error(capsys, ["run", str(p), "--log-dir", "/proc/heli-hil-logs"], "heli-hil-logs")

@@ -57,15 +57,16 @@ def test_elevation_rate_limit_stops(tmp_path):
     _assert_rig_left_safe(tmp_path / "l")
 
 
-def test_rig_watchdog_trip_stops(tmp_path):
-    # A rig whose watchdog (1 ms) is shorter than the host's period (2 ms) trips between two commands.
+def test_a_rate_the_rig_watchdog_cannot_live_with_is_refused(tmp_path, capsys):
+    """A 1 ms rig watchdog and a 2 ms host period would trip between any two commands: refused up
+    front (exit 2), not flown into a trip.  (The trip itself: test_stalled_host_trips_the_rig_watchdog.)"""
     rig = tmp_path / "rig.toml"
     rig.write_text((write_config.__globals__["RIGS"] / "quanser.toml").read_text()
                    + "\n[firmware]\nwatchdog_ms = 1.0\n")
     cfg = write_config(tmp_path, rig=rig)
-    assert _run(cfg, tmp_path / "l") == 1
-    _assert_safe_stop(tmp_path / "l", "rig_watchdog")
-    _assert_rig_left_safe(tmp_path / "l")
+    assert _run(cfg, tmp_path / "l") == 2
+    assert "watchdog" in capsys.readouterr().err
+    assert not (tmp_path / "l" / "summary.json").exists()
 
 
 class NanAfter:
@@ -219,3 +220,41 @@ def test_signal_stops_cleanly_with_exit_0(tmp_path, sig):
     rows = telemetry(tmp_path / "l")
     assert len(rows) == s["timing"]["ticks"]           # every tick flown is in the telemetry
     _assert_rig_left_safe(tmp_path / "l")
+
+
+class RaisesAfter(NanAfter):
+    """A controller double with a bug: it raises from tick ``n`` on."""
+
+    def update(self, *a):
+        self.k += 1
+        if self.k >= self.n:
+            raise ZeroDivisionError("a bug in a controller")
+        return self.inner.update(*a)
+
+
+def test_an_unanticipated_error_still_stops_safely_and_writes_the_summary(tmp_path, monkeypatch):
+    cfg = load_config(write_config(tmp_path), log_dir=str(tmp_path / "l"))
+    real_build = runner.build_controller
+    monkeypatch.setattr(runner, "build_controller",
+                        lambda c: (lambda ctrl, d: (RaisesAfter(ctrl, 500), d))(*real_build(c)))
+    assert runner.run(cfg) == 1
+    s = _assert_safe_stop(tmp_path / "l", "internal")
+    assert "ZeroDivisionError" in s["faults"][0]["detail"] and s["faults"][0]["phase"] == "flight"
+    assert s["rig_confirmed_disarmed"] is True             # the rig said so after the safe stop
+    _assert_rig_left_safe(tmp_path / "l")
+
+
+def test_rig_disarmed_by_another_node_mid_flight_stops_the_host(tmp_path, can_hub):
+    bus = f"can:remote:{can_hub}"
+    rig = Child([sys.executable, "-m", "firmware_sim", "--bus", bus, "--log-dir", str(tmp_path / "rig")])
+    rig.wait_for_line("ready", timeout=20)
+    try:
+        cfg = write_config(tmp_path, duration=30.0)
+        host = _start_host(cfg, tmp_path / "l", bus)
+        _wait_flying(tmp_path / "l")
+        with open_transport(bus) as other_node:
+            other_node.send(P.ENABLE, P.encode_enable(P.CMD_DISARM, 1))
+        assert host.proc.wait(timeout=20) == 1
+        _assert_safe_stop(tmp_path / "l", "rig_disarmed")
+    finally:
+        rig.terminate()

@@ -113,13 +113,13 @@ COMMON_PARAMS: dict[str, Param] = {
 
 
 def clip(v: float, limit: float) -> float:
-    """``v`` clipped to [-limit, limit]; NaN maps to 0 so that a controller never emits NaN."""
+    """``v`` clipped to [-limit, limit].  NaN stays NaN: a controller that has lost its numbers must
+    say so, so that the runtime's supervisor stops the flight (0 V here would let the beam fall while
+    the run reports a clean flight)."""
     if v > limit:
         return limit
     if v < -limit:
         return -limit
-    if v != v:
-        return 0.0
     return v
 
 
