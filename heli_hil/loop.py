@@ -174,6 +174,10 @@ class HilLoop:
                 k += skip
                 deadline = t0 + k * period
                 late = now - deadline
+                # the rate filters are discretised at the loop period: step them through the lost
+                # periods on the last sample held, or the next sample's change would count as one period's
+                for _ in range(skip if skip < 1000 else 1000):
+                    est.update(link.counts)
             t = now - t0
             self.flight_time = t
             if self.stop.signame is not None:

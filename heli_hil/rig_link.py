@@ -11,6 +11,10 @@ from drivers import protocol as P
 from drivers.transport import Transport
 
 
+#: frames taken from the transport per tick at the most (a 1 kHz rig sends ~1.1 a ms)
+MAX_DRAIN = 256
+
+
 class RigLink:
     __slots__ = ("transport", "have_sample", "counts", "sample", "sample_rx_time", "new_sample",
                  "status_flags", "status_fault", "status_seen", "status_age", "rig_latency_us", "rig_rejected",
@@ -47,7 +51,7 @@ class RigLink:
         self.new_sample = False
         self.status_age += 1
         fresh = 0
-        while True:
+        for _ in range(MAX_DRAIN):  # bounded: a flooded bus must not hold the tick forever
             fr = recv(0.0)
             if fr is None:
                 break
