@@ -46,7 +46,7 @@ def _section(name: str, fn, columns: list[str], title: str, results: dict) -> No
 
 
 def main(out: str | None = None, quick: bool = False, long: bool = False) -> int:
-    from . import codec, controllers, loop, plant, transports
+    from . import codec, controllers, loop, plant, replay, transports
 
     results: dict = {"machine": machine(), "quick": quick}
     print(f"heli-hil bench on {results['machine']['cpu']} ({results['machine']['cores']} cores), "
@@ -63,6 +63,9 @@ def main(out: str | None = None, quick: bool = False, long: bool = False) -> int
     _section("plant", lambda: [r for r in plant.measure(quick) if "median_us" in r],
              ["case", "median_us", "p99_us"], "plant step, one 1 kHz period (target full/1 sub-step <= 30 us)",
              results)
+    _section("replay", lambda: replay.measure(quick),
+             ["model", "rows", "recorded_s", "replay_s", "us_per_row", "x_realtime", "replay_60s_est_s"],
+             "heli-rig replay of a recorded run (target: 60 s at 1 kHz through full in <= 2 s)", results)
     _section("lockstep", lambda: loop.lockstep_speed(quick),
              ["rig", "model", "host_hz", "sim_s", "wall_s", "speed_x", "exit"],
              "lockstep speed, host at 1 kHz (target >= 50x with the full rig)", results)
