@@ -54,7 +54,8 @@ def _print_summary(summary: dict, log_dir, out=sys.stdout) -> None:
     if comp.get("p50") is not None:
         print(f"  compute p50 {comp['p50']:.1f} us, p99 {comp['p99']:.1f} us; "
               f"lateness p99 {late['p99']:.1f} us", file=out)
-    print(f"  logs: {log_dir}/summary.json, telemetry.csv, timing.csv", file=out)
+    rig_logs = ", rig_log.csv, rig_rx.csv, rig_summary.json (the embedded rig's)" if summary["bus"] == "sim" else ""
+    print(f"  logs: {log_dir}/ summary.json, telemetry.csv, timing.csv{rig_logs}", file=out)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -146,6 +146,7 @@ class HilLoop:
         mono = time.monotonic
         n_expected = self.n_expected
         travel_from = sc.travel_from_s
+        realtime = clock.realtime   # in lockstep the wall time a tick takes is no overrun: time waits for it
 
         # Start from where the rig is: the shapers begin at the measured angles.
         est.start(link.counts)
@@ -235,7 +236,7 @@ class HilLoop:
             timing.add(late, compute, latency, rig_latency)
             if timing_log is not None:
                 timing_log.row(k, late, compute, latency, rig_latency, self.missed)
-            if overrun or late + compute > period:   # behind schedule: periods lost, or done past the next deadline
+            if overrun or (realtime and late + compute > period):   # behind: periods lost, or done past the next deadline
                 self.overruns += 1
             self.ticks += 1
             if status is not None and k % status_every == 0:
