@@ -187,24 +187,6 @@ def test_stalled_host_trips_the_rig_watchdog(tmp_path):
     assert rs["counters"]["watchdog_trips"] >= 1
 
 
-def test_estop_from_a_third_party_stops_the_host(tmp_path, can_hub):
-    bus = f"can:remote:{can_hub}"
-    rig = Child([sys.executable, "-m", "firmware_sim", "--bus", bus, "--log-dir", str(tmp_path / "rig")])
-    rig.wait_for_line("ready", timeout=20)
-    try:
-        cfg = write_config(tmp_path, duration=30.0)
-        host = _start_host(cfg, tmp_path / "l", bus)
-        _wait_flying(tmp_path / "l")
-        with open_transport(bus) as panic_button:
-            panic_button.send(P.ESTOP, P.encode_estop(7))
-        assert host.proc.wait(timeout=20) == 1
-        _assert_safe_stop(tmp_path / "l", "rig_estop")
-    finally:
-        rig.terminate()
-    rs = __import__("json").loads((tmp_path / "rig" / "rig_summary.json").read_text())
-    assert rs["estop_latched"] is True and rs["voltages"] == [0.0, 0.0]
-
-
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_signal_stops_cleanly_with_exit_0(tmp_path, sig):
     cfg = write_config(tmp_path, duration=60.0)
@@ -244,7 +226,11 @@ def test_an_unanticipated_error_still_stops_safely_and_writes_the_summary(tmp_pa
     _assert_rig_left_safe(tmp_path / "l")
 
 
-def test_rig_disarmed_by_another_node_mid_flight_stops_the_host(tmp_path, can_hub):
+@pytest.mark.parametrize("frame,fault", [
+    ((P.ESTOP, P.encode_estop(7)), "rig_estop"),                        # somebody hit the e-stop
+    ((P.ENABLE, P.encode_enable(P.CMD_DISARM, 1)), "rig_disarmed"),     # another node disarmed the rig
+], ids=["estop", "disarm"])
+def test_a_third_party_on_the_bus_stops_the_host(tmp_path, can_hub, frame, fault):
     bus = f"can:remote:{can_hub}"
     rig = Child([sys.executable, "-m", "firmware_sim", "--bus", bus, "--log-dir", str(tmp_path / "rig")])
     rig.wait_for_line("ready", timeout=20)
@@ -253,8 +239,11 @@ def test_rig_disarmed_by_another_node_mid_flight_stops_the_host(tmp_path, can_hu
         host = _start_host(cfg, tmp_path / "l", bus)
         _wait_flying(tmp_path / "l")
         with open_transport(bus) as other_node:
-            other_node.send(P.ENABLE, P.encode_enable(P.CMD_DISARM, 1))
+            other_node.send(*frame)
         assert host.proc.wait(timeout=20) == 1
-        _assert_safe_stop(tmp_path / "l", "rig_disarmed")
+        _assert_safe_stop(tmp_path / "l", fault)
     finally:
         rig.terminate()
+    rs = __import__("json").loads((tmp_path / "rig" / "rig_summary.json").read_text())
+    assert rs["armed"] is False and rs["voltages"] == [0.0, 0.0]
+    assert rs["estop_latched"] is (fault == "rig_estop")
