@@ -21,6 +21,7 @@ from . import protocol
 from .transport import Frame, Transport, TransportError, TransportStats
 
 _OK, _ERR = b"\r", b"\a"
+_HEX = frozenset(b"0123456789abcdefABCDEF")
 MAX_LINE = 64  # the longest valid line is 'T' + 8 + 1 + 16 = 26 characters
 
 
@@ -78,8 +79,8 @@ class SlcanDeviceTransport(Transport):
 
     @staticmethod
     def _data_frame(line: bytes) -> Optional[tuple[int, bytes]]:
-        if len(line) < 5:
-            return None
+        if len(line) < 5 or not all(c in _HEX for c in line[1:4]) or not all(c in _HEX for c in line[5:]):
+            return None   # int() and bytes.fromhex() would accept '_' and spaces: an adapter does not
         try:
             can_id = int(line[1:4], 16)
             dlc = int(line[4:5])

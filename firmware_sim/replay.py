@@ -118,7 +118,11 @@ def replay_file(input_path: str | Path, out_path: str | Path, setup: RigSetup, m
     except PlantError as exc:
         raise ReplayError(f"model: {exc}") from None
     meas = np.column_stack([tel[a] for a in AXES])
-    initial = (float(meas[0, 0]), float(meas[0, 1]), float(meas[0, 2]))
+    # A real log may start a count or two outside the model's end stops (the table is not exactly at
+    # -27.5 deg): start the model on its stop rather than refuse the run.
+    p = params
+    initial = (min(max(float(meas[0, 0]), p.elevation_min), p.elevation_max),
+               min(max(float(meas[0, 1]), -p.pitch_limit), p.pitch_limit), float(meas[0, 2]))
     try:
         pred = replay_arrays(plant, tel["t"], tel["v_front"], tel["v_back"], initial, setup.firmware.v_limit)
     except PlantError as exc:

@@ -69,8 +69,11 @@ class FirmwareConfig:
         period_ms = 1000.0 / self.sample_rate_hz
         if not self.watchdog_ms >= period_ms:
             raise bad("watchdog_ms", f"must be at least one sample period ({period_ms:g} ms)")
-        if not 0.0 < self.v_limit <= 32.767:
-            raise bad("v_limit", "must be > 0 and <= 32.767 V (the wire's range)")
+        if not 0.0 < self.v_limit <= 24.0:
+            raise bad("v_limit", "must be > 0 and <= 24 V (the amplifier's limit, which the rig enforces)")
+        if not self.watchdog_ms <= 1000.0:
+            raise bad("watchdog_ms", "must be <= 1000 ms (a longer watchdog would leave the motors driven "
+                                     "long after the host is gone)")
         for key in ("status_period_ms", "heartbeat_period_ms"):
             if not getattr(self, key) >= period_ms:
                 raise bad(key, f"must be at least one sample period ({period_ms:g} ms)")

@@ -215,10 +215,22 @@ def test_unknown_and_wrong_length_frames_counted_rig_frames_ignored_silently():
     assert statuses(fw.advance(0.020))[-1][4] == 5  # RigStatus.rejected
 
 
+_host_frame = st.one_of(
+    st.tuples(st.integers(0, 0x7FF), st.binary(max_size=8)),                       # anything at all
+    st.tuples(st.just(P.MOTOR_COMMAND),                                             # commands up to the wire's range
+              st.builds(P.encode_motor_command, st.floats(-40, 40), st.floats(-40, 40),
+                        st.integers(0, 0xFFFF), st.integers(0, 0xFFFF))),
+    st.tuples(st.just(P.ENABLE), st.builds(P.encode_enable, st.sampled_from([0, 1, 2]), st.integers(0, 0xFFFF))),
+    st.tuples(st.just(P.HOST_HEARTBEAT), st.builds(P.encode_host_heartbeat, st.integers(0, 0xFFFF), st.integers(0, 2))),
+    st.tuples(st.just(P.ESTOP), st.just(P.encode_estop(1))),
+)
+
+
 @settings(max_examples=300, deadline=None)
-@given(st.lists(st.tuples(st.integers(0, 0x7FF), st.binary(max_size=8)), max_size=30))
+@given(st.lists(_host_frame, max_size=40))
 def test_any_frame_sequence_never_raises_and_voltages_stay_within_limit(frames):
     fw = make_fw()
+    fw.receive(P.ENABLE, P.encode_enable(P.CMD_ARM, 1), 0.0)   # armed from the start: the clamp is under test
     for i, (fid, payload) in enumerate(frames):
         fw.receive(fid, payload, i * 0.0005)
         fw.advance(i * 0.0005)

@@ -153,7 +153,7 @@ def test_full_energy_not_created_without_damping():
     worst = 0.0
     for _ in range(20000):                    # 20 s at 1 kHz, no input
         pl.step(0.0, 0.0, DT)
-        worst = max(worst, pl.energy() - e0)
+        worst = max(worst, abs(pl.energy() - e0))     # neither created nor lost
         for k in range(2):
             lo[k] = min(lo[k], pl.state[k])
             hi[k] = max(hi[k], pl.state[k])
@@ -161,7 +161,7 @@ def test_full_energy_not_created_without_damping():
     assert lo[0] > math.radians(-170) and hi[0] < math.radians(170) and max(-lo[1], hi[1]) < math.radians(170)
     assert lo[0] < -0.6   # the beam really swung (gravity exchanged energy)
     # RK4 at 1 ms errs ~1e-13 J here; a wrong coupling term creates > 1e-4 J over this run
-    assert worst < 1e-9
+    assert worst < 1e-9   # |E - E0|: a mis-derived coupling term also shows as energy lost
 
 
 def test_rk4_is_fourth_order():

@@ -124,3 +124,17 @@ def test_replay_missing_input_and_bad_model_are_usage_errors(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["replay", "--input", "x", "--out", "y", "--model", "nope"])
     assert exc.value.code == 2
+
+
+def test_a_log_starting_a_count_below_the_table_is_replayed_from_the_stop(tmp_path, telemetry):
+    """Real logs may start just outside the model's stop (-27.6 deg): replayed from the stop, not refused."""
+    path, _ = telemetry
+    lines = path.read_text().splitlines()
+    cols = lines[1].split(",")
+    cols[5] = f"{math.radians(-27.6):.9f}"
+    lines[1] = ",".join(cols)
+    path.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "pred.csv"
+    assert main(["replay", "--input", str(path), "--out", str(out)]) == 0
+    header, data = read_prediction(out)
+    assert data[0, header.index("pred_elevation")] == pytest.approx(math.radians(-27.5))

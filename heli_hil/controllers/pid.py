@@ -196,7 +196,8 @@ class PidController(Controller):
         return vf, vb
 
     def _unwind(self, pid: PID, u: float, u_applied: float) -> None:
-        pid.integral += self.dt * pid.kb * (u_applied - u)
+        if pid.ki != 0.0:   # no integral action: nothing to unwind, and an offset parked here would stay
+            pid.integral += self.dt * pid.kb * (u_applied - u)
 
     def design(self) -> dict[str, Any]:
         d = {"elevation": {"kp": self.elev.kp, "ki": self.elev.ki, "kd": self.elev.kd},
