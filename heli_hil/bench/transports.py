@@ -23,6 +23,8 @@ Run as ``python -m heli_hil.bench.transports [--quick] [-n N]``.
 """
 from __future__ import annotations
 
+import contextlib
+
 import gc
 import os
 import select
@@ -212,49 +214,37 @@ def round_trips(tr: Transport, n: int, warmup: int, peer: Optional["_Proc"] = No
             "round_trips": len(samples), "lost": lost, "stale": stale, "tx_errors": tr.stats.tx_errors}
 
 
+def _closing(stack: contextlib.ExitStack, thing, close: str):
+    """Register ``thing.<close>()`` to run when the measurement ends, whatever happens; return ``thing``."""
+    stack.callback(getattr(thing, close))
+    return thing
+
+
 def _serial(n: int, warmup: int) -> dict:
-    tr = echo = None
-    try:
+    with contextlib.ExitStack() as stack:
         tr, slave = open_pty_master()
-        echo = _spawn_echo(f"serial:{slave}")
+        _closing(stack, tr, "close")
+        echo = _closing(stack, _spawn_echo(f"serial:{slave}"), "stop")
         echo.wait_ready()
         return round_trips(tr, n, warmup, echo)
-    finally:
-        if tr is not None:
-            tr.close()
-        if echo is not None:
-            echo.stop()
 
 
 def _slcan(n: int, warmup: int) -> dict:
-    tr = echo = None
-    try:
-        echo = _spawn_echo("slcan-adapter")
+    with contextlib.ExitStack() as stack:
+        echo = _closing(stack, _spawn_echo("slcan-adapter"), "stop")
         slave = echo.wait_ready()
-        tr = open_transport(f"can:slcan:{slave}")
+        tr = _closing(stack, open_transport(f"can:slcan:{slave}"), "close")
         return round_trips(tr, n, warmup, echo)
-    finally:
-        if tr is not None:
-            tr.close()
-        if echo is not None:
-            echo.stop()
 
 
 def _remote(n: int, warmup: int) -> dict:
-    hub = tr = echo = None
-    try:
+    with contextlib.ExitStack() as stack:
         hub, url = _start_hub()
-        echo = _spawn_echo(f"can:remote:{url}")
+        _closing(stack, hub, "stop")
+        echo = _closing(stack, _spawn_echo(f"can:remote:{url}"), "stop")
         echo.wait_ready()
-        tr = open_transport(f"can:remote:{url}")
+        tr = _closing(stack, open_transport(f"can:remote:{url}"), "close")
         return round_trips(tr, n, warmup, echo)
-    finally:
-        if tr is not None:
-            tr.close()
-        if echo is not None:
-            echo.stop()
-        if hub is not None:
-            hub.stop()
 
 
 def _virtual(n: int, warmup: int) -> dict:
