@@ -47,3 +47,17 @@ def test_travel_loop_sign_and_limit():
     ref.travel = 100.0
     assert loop.update(ref, 0.0, 0.0, 0.0) == pytest.approx(-math.radians(p["pitch_ref_limit_deg"]))
     assert loop.r_d == 0.0     # limited: the reference is not moving
+
+
+def test_a_nan_measurement_comes_out_as_nan_and_leaves_the_integrator_alone():
+    """The runtime's supervisor stops on a non-finite command; a PID must not hide a NaN behind a limit."""
+    import math
+
+    from heli_hil.controllers.pid import PID
+    pid = PID(2.0, 1.0, 0.5, 0.002, -5.0, 5.0)
+    for _ in range(10):
+        pid.update(1.0, 0.0, 0.0)
+    integral = pid.integral
+    assert math.isnan(pid.update(1.0, float("nan"), 0.0))
+    assert pid.integral == integral
+    assert math.isfinite(pid.update(1.0, 0.5, 0.0))     # and it flies on when the measurement is back

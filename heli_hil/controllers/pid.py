@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping
 
-from .base import COMMON_PARAMS, Controller, Param, Reference, clip
+from .base import COMMON_PARAMS, Controller, Param, Reference
 
 
 class PID:
@@ -61,10 +61,14 @@ class PID:
         e = r - y
         self.d_state = self._af * self.d_state + (1.0 - self._af) * y_rate
         u = self.kp * e + self.integral - self.kd * self.d_state + ff
+        if u != u:
+            # NaN in: hold the integrator and pass the NaN on, so that the runtime's supervisor stops
+            # the flight (a clamped limit here would fly on, silently, on a broken measurement)
+            self.d_state = 0.0 if self.d_state != self.d_state else self.d_state
+            self.u = u
+            return u
         u_sat = u if self.u_min <= u <= self.u_max else (self.u_max if u > self.u_max else self.u_min)
-        if u_sat != u_sat:    # NaN from a NaN input: hold the integrator, output 0 within limits
-            u_sat = clip(0.0, min(-self.u_min, self.u_max))
-        elif self.ki != 0.0:
+        if self.ki != 0.0:
             # Without integral action there is no integrator to wind up, and back-calculation
             # would build an offset that nothing ever removes.
             self.integral += self.dt * (self.ki * e + self.kb * (u_sat - u))
