@@ -247,3 +247,15 @@ def test_a_third_party_on_the_bus_stops_the_host(tmp_path, can_hub, frame, fault
     rs = __import__("json").loads((tmp_path / "rig" / "rig_summary.json").read_text())
     assert rs["armed"] is False and rs["voltages"] == [0.0, 0.0]
     assert rs["estop_latched"] is (fault == "rig_estop")
+
+
+def test_a_rig_whose_status_falls_silent_stops_the_host(tmp_path):
+    """Encoders still arrive, but no RigStatus for 250 ms: the host cannot know the rig is still armed."""
+    rig = tmp_path / "rig.toml"
+    rig.write_text((write_config.__globals__["RIGS"] / "quanser.toml").read_text()
+                   + "\n[firmware]\nstatus_period_ms = 900.0\n")   # status only at 0.9 s intervals (and on change)
+    cfg = write_config(tmp_path, rig=rig)
+    assert _run(cfg, tmp_path / "l") == 1
+    s = _assert_safe_stop(tmp_path / "l", "rig_status_lost")
+    assert s["faults"][0]["phase"] == "flight" and s["faults"][0]["t"] < 0.9
+    _assert_rig_left_safe(tmp_path / "l")
