@@ -143,17 +143,15 @@ def test_good_config_passes_check(tmp_path, capsys):
     assert "ok" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("extra,mention", [
-    ('[bus]\nspec = "can:nosuch:x"\n', "nosuch"),                       # a python-can interface that does not exist
-    ('[bus]\nspec = "can:virtual:x"\noptions = { channel = "y" }\n', "options.channel"),  # set by the spec
-    ("spin_us = 5000.0\n", "spin_us"),                                 # more than half a 2 ms period
-    ("rate_hz = 15.0\n", "rate_hz"),                                   # cannot feed a 50 ms watchdog
+@pytest.mark.parametrize("loop_lines,extra,mention", [
+    ("rate_hz = 500.0\n", '[bus]\nspec = "can:nosuch:x"\n', "nosuch"),      # no such python-can interface
+    ("rate_hz = 500.0\n", '[bus]\nspec = "can:virtual:x"\noptions = { channel = "y" }\n',
+     "options.channel"),                                                    # set by the spec, not an option
+    ("rate_hz = 500.0\nspin_us = 5000.0\n", "", "spin_us"),                # more than half a 2 ms period
+    ("rate_hz = 15.0\n", "", "rate_hz"),                                   # cannot feed a 50 ms watchdog
 ])
-def test_bad_loop_and_bus_settings(tmp_path, capsys, extra, mention):
-    text = BASE.replace("rate_hz = 500.0\n", "rate_hz = 500.0\n" + extra) if not extra.startswith("[") else BASE + extra
-    if extra.startswith("rate_hz"):
-        text = BASE.replace("rate_hz = 500.0\n", extra)
-    p = _write(tmp_path, text)
+def test_bad_loop_and_bus_settings(tmp_path, capsys, loop_lines, extra, mention):
+    p = _write(tmp_path, BASE.replace("rate_hz = 500.0\n", loop_lines) + extra)
     _one_line_error(capsys, ["check-config", str(p)], mention)
 
 

@@ -93,11 +93,19 @@ class NanAfter:
         return (math.nan, vb) if self.k >= self.n else (vf, vb)
 
 
+def _fly_with_controller_double(monkeypatch, double, n: int) -> None:
+    """Make the runner wrap the configured (real) controller in ``double(controller, n)``."""
+    real_build = runner.build_controller
+
+    def build(cfg):
+        ctrl, diffs = real_build(cfg)
+        return double(ctrl, n), diffs
+    monkeypatch.setattr(runner, "build_controller", build)
+
+
 def test_nan_command_stops_and_never_reaches_the_rig(tmp_path, monkeypatch):
     cfg = load_config(write_config(tmp_path), log_dir=str(tmp_path / "l"))
-    real_build = runner.build_controller
-    monkeypatch.setattr(runner, "build_controller",
-                        lambda c: (lambda ctrl, d: (NanAfter(ctrl, 700), d))(*real_build(c)))
+    _fly_with_controller_double(monkeypatch, NanAfter, 700)
     assert runner.run(cfg) == 1
     s = _assert_safe_stop(tmp_path / "l", "nonfinite_command")
     assert s["timing"]["ticks"] == 699          # the NaN tick itself sends nothing
@@ -216,9 +224,7 @@ class RaisesAfter(NanAfter):
 
 def test_an_unanticipated_error_still_stops_safely_and_writes_the_summary(tmp_path, monkeypatch):
     cfg = load_config(write_config(tmp_path), log_dir=str(tmp_path / "l"))
-    real_build = runner.build_controller
-    monkeypatch.setattr(runner, "build_controller",
-                        lambda c: (lambda ctrl, d: (RaisesAfter(ctrl, 500), d))(*real_build(c)))
+    _fly_with_controller_double(monkeypatch, RaisesAfter, 500)
     assert runner.run(cfg) == 1
     s = _assert_safe_stop(tmp_path / "l", "internal")
     assert "ZeroDivisionError" in s["faults"][0]["detail"] and s["faults"][0]["phase"] == "flight"
