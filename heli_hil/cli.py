@@ -1,9 +1,10 @@
-"""``heli-hil``: run, check-config, bench.  Exit 0 done, 1 fault, 2 usage or configuration."""
+"""``heli-hil``: run, check-config, compare, bench.  Exit 0 done, 1 fault, 2 usage or configuration."""
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import os
 import sys
 
 EXIT_USAGE = 2
@@ -26,9 +27,21 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", type=float, help="flight time in s (default: the scenario's)")
     r.add_argument("--clock", choices=("lockstep", "realtime"))
     r.add_argument("--log-dir")
-    r.add_argument("--rig", help=argparse.SUPPRESS)  # used by compare/robustness runs
+    r.add_argument("--rig", help="rig file (or a name in configs/rigs) for both the design and the embedded rig")
+    r.add_argument("--scenario", help="scenario file (or a name in configs/scenarios) instead of the config's")
     c = sub.add_parser("check-config", help="validate a configuration without touching a bus")
     c.add_argument("config")
+    m = sub.add_parser("compare", help="every controller on the seed paper's experiments, beside its Table 4")
+    m.add_argument("--experiment", action="append", metavar="NAME",
+                   help="scenario name or file (repeatable; default: paper-attitude and paper-travel)")
+    m.add_argument("--rig", action="append", metavar="RIG.toml",
+                   help="rig file or name (repeatable; default: quanser-linear (paper-linear) and quanser (full))")
+    m.add_argument("--controller", action="append", metavar="NAME",
+                   help="controller config name or file (repeatable; default: adrc fuzzy fuzzy-narrow "
+                        "backstepping lqr pid)")
+    m.add_argument("--out", default="runs/compare", help="output directory (default: runs/compare)")
+    m.add_argument("--jobs", type=int, help="runs in parallel (default: one per core)")
+    m.add_argument("--duration", type=float, help=argparse.SUPPRESS)  # shorter flights, for tests
     b = sub.add_parser("bench", help="measure step, tick, loop, latency and simulation costs")
     b.add_argument("--out", help="write the figures as JSON here")
     b.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
@@ -59,8 +72,14 @@ def _print_summary(summary: dict, log_dir, out=sys.stdout) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # numpy's small matrices are slower and erratic with threaded BLAS on two cores; before numpy loads
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     args = _parser().parse_args(argv)
     from .schema import ConfigError
+
+    if args.cmd == "compare":
+        from .compare import main as compare_main
+        return compare_main(args)
 
     if args.cmd == "bench":
         from .bench.run_all import main as bench_main
@@ -78,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
             if v is not None and not math.isfinite(v):
                 raise ConfigError(f"{name}: {v!r} is not a finite number")
         cfg = load_config(args.config, bus=args.bus, rate_hz=args.rate, duration_s=args.duration,
-                          clock=args.clock, log_dir=args.log_dir, rig_override=args.rig)
+                          clock=args.clock, log_dir=args.log_dir, rig_override=args.rig,
+                          scenario_override=args.scenario)
     except ConfigError as exc:
         print(f"heli-hil: {exc}", file=sys.stderr)
         return EXIT_USAGE

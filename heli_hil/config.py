@@ -125,6 +125,24 @@ def _check_can_interface(spec: str, where: str) -> None:
         raise ConfigError(f"{where}: python-can interface {bs.interface!r} cannot be loaded here: {exc}") from None
 
 
+#: the shipped configuration tree (controller configs, rig files, scenarios)
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+RIG_DIR = CONFIG_DIR / "rigs"
+SCENARIO_DIR = CONFIG_DIR / "scenarios"
+
+
+def resolve_named_file(value: str, directory: Path, where: str, what: str) -> Path:
+    """A path to a TOML file, or the bare name of one shipped in ``directory`` (``paper-travel``)."""
+    p = Path(value)
+    if p.is_file():
+        return p
+    named = directory / f"{value}.toml"
+    if "/" not in value and named.is_file():
+        return named
+    known = ", ".join(sorted(q.stem for q in directory.glob("*.toml")))
+    raise ConfigError(f"{where}: no such {what} {value!r} (a file, or one of: {known})")
+
+
 def _path(t: Table, key: str, base: Path, required: bool) -> Path | None:
     if not t.has(key):
         if required:
@@ -143,8 +161,13 @@ def _read_toml(path: Path) -> dict:
 
 def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | None = None,
                 duration_s: float | None = None, clock: str | None = None,
-                log_dir: str | None = None, rig_override: str | None = None) -> RunConfig:
-    """Read and validate a run configuration; the keyword arguments are the command line's overrides."""
+                log_dir: str | None = None, rig_override: str | None = None,
+                scenario_override: str | None = None) -> RunConfig:
+    """Read and validate a run configuration; the keyword arguments are the command line's overrides.
+
+    ``rig_override`` (``--rig``) is a rig file that both the design and the embedded rig use;
+    ``scenario_override`` (``--scenario``) a scenario file, or the name of one shipped in
+    ``configs/scenarios``, flown instead of the config's."""
     path = Path(path)
     doc = _read_toml(path)
     base = path.parent
@@ -165,9 +188,7 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
 
     rt = Table(doc.get("rig", {}), f"{f}: [rig]")
     if rig_override is not None:
-        rig_path = Path(rig_override)
-        if not rig_path.is_file():
-            raise ConfigError(f"--rig: no such file {rig_override!r}")
+        rig_path = resolve_named_file(rig_override, RIG_DIR, "--rig", "rig file")
         rt.raw("config")
         sim_rig_path = rig_path
         rt.raw("sim_config")
@@ -198,9 +219,11 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     ct.done()
 
     sc = doc.get("scenario")
-    if sc is None:
+    if scenario_override is not None:
+        scenario = load_scenario(resolve_named_file(scenario_override, SCENARIO_DIR, "--scenario", "scenario"))
+    elif sc is None:
         raise ConfigError(f"{f}: [scenario]: missing (file = \"scenarios/....toml\" or the scenario inline)")
-    if isinstance(sc, dict) and "file" in sc:
+    elif isinstance(sc, dict) and "file" in sc:
         if set(sc) != {"file"}:
             raise ConfigError(f"{f}: [scenario] {sorted(set(sc) - {'file'})[0]}: "
                               "unknown key beside file (put the scenario in its file)")

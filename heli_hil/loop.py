@@ -146,6 +146,8 @@ class HilLoop:
         mono = time.monotonic
         n_expected = self.n_expected
         travel_from = sc.travel_from_s
+        index_from = sc.index_from_s
+        nan = math.nan
         realtime = clock.realtime   # in lockstep the wall time a tick takes is no overrun: time waits for it
 
         # Start from where the rig is: the shapers begin at the measured angles.
@@ -194,8 +196,10 @@ class HilLoop:
             est.update(link.counts)
             sup.check_state(est.eps, est.rho, est.eps_d, est.rho_d, est.lam_d)
             # reference
-            sh_e.step(raw_e.at(t))
-            sh_p.step(raw_p.at(t))
+            in_e = raw_e.at(t)
+            in_p = raw_p.at(t)
+            sh_e.step(in_e)
+            sh_p.step(in_p)
             if ref.track_travel:
                 sh_t.step(raw_t.at(t))
             else:
@@ -213,6 +217,7 @@ class HilLoop:
             vf, vb = ctrl.update(est.eps, est.rho, est.lam, est.eps_d, est.rho_d, est.lam_d, ref)
             # safety
             vf, vb = sup.command(vf, vb)
+            ctrl.applied(vf, vb)   # what goes out, told back: observers and anti-windup see the truth
             # write
             link.send_motor(vf, vb)
             sent = mono()
@@ -220,16 +225,22 @@ class HilLoop:
                 link.send_heartbeat(P.HOST_FLYING)
             # log
             pr = ctrl.pitch_ref
-            e_e = ref.elevation - est.eps
-            e_p = pr - est.rho
-            e_t = ref.travel - est.lam
-            acc_e.add(t, e_e, vf + vb - v_op2)
-            acc_p.add(t, e_p, vf - vb)
+            # the reference inputs (the paper's R) beside the shaped references; while the travel loop
+            # flies, the pitch reference is its output and there is no pitch input
             if ref.track_travel:
-                acc_t.add(t, e_t, pr)
+                in_p = pr
+                in_t = raw_t.at(t)
+            else:
+                in_t = nan
+            if t >= index_from:
+                acc_e.add(t, in_e - est.eps, vf + vb - v_op2, ref.elevation - est.eps)
+                acc_p.add(t, in_p - est.rho, vf - vb, pr - est.rho)
+                if ref.track_travel:
+                    acc_t.add(t, in_t - est.lam, pr, ref.travel - est.lam)
             if telemetry is not None:
                 telemetry.row(t, ref.elevation, pr, ref.travel, est.eps, est.rho, est.lam, vf, vb,
-                              est.eps_d, est.rho_d, est.lam_d, link.sample, link.status_flags)
+                              est.eps_d, est.rho_d, est.lam_d, link.sample, link.status_flags,
+                              in_e, in_p, in_t)
             compute = perf() - wake
             latency = sent - link.sample_rx_time
             rig_latency = link.rig_latency_us * 1e-6

@@ -1,15 +1,22 @@
 """Performance indices and timing statistics, accumulated as the run goes.
 
-Tracking, per axis, over the axis' window [t0, tf] (the flight; for travel, from the moment the
-travel loop takes over) with e = r - y (the seed paper's
-eqs. 8-11, with its garbled RMSE read as sqrt(mean e^2)): ISE = int e^2 dt,
-IAE = int |e| dt, ITAE = int (t - t0)|e| dt, each by the trapezoid rule over
-the logged timestamps (the rectangle rule overstates ISE by 5 % at 50 Hz),
-RMSE = sqrt(mean e_k^2); plus control effort int u^2 dt and total variation
-sum |u_k - u_{k-1}| of the axis' own input (elevation: Vs - 2 V_op; pitch: Vd;
-travel: the pitch reference the travel loop makes).  Constant memory: the
-sums are plain floats updated once per tick, so a day-long run costs what a
-ten-second one does.  ``tracking_indices`` computes the same from arrays.
+Tracking, per axis, over the axis' window [t0, tf] (from the scenario's ``index_from_s``; for
+travel, from the later of that and the moment the travel loop takes over), the seed paper's
+eqs. 8-11 with its garbled RMSE read as sqrt(mean e^2): ISE = int e^2 dt, IAE = int |e| dt,
+ITAE = int (t - t0)|e| dt, each by the trapezoid rule over the logged timestamps (the rectangle
+rule overstates ISE by 5 % at 50 Hz), RMSE = sqrt(mean e_k^2).  Two errors are integrated:
+
+* the paper's, ``e = R - y`` with R the scenario's *reference input* (the raw step or square
+  wave, before any shaping): ``ise``, ``iae``, ``itae``, ``rmse``;
+* against the *shaped* reference the controller was actually asked to follow (how well the
+  trajectory is followed, without the shaper's own lag): the same under ``shaped``.
+
+While the travel loop flies, the pitch reference is that loop's own output (there is no pitch
+reference input), so both pitch errors are taken against it.  Plus control effort int u^2 dt and
+total variation sum |u_k - u_{k-1}| of the axis' own input (elevation: Vs - 2 V_op; pitch: Vd;
+travel: the pitch reference the travel loop makes).  Constant memory: the sums are plain floats
+updated once per tick, so a day-long run costs what a ten-second one does.
+``tracking_indices`` computes the same from arrays.
 """
 from __future__ import annotations
 
@@ -19,52 +26,83 @@ import numpy as np
 
 from .bench.timing import percentiles_us
 
+INDEX_KEYS = ("ise", "iae", "itae", "rmse")
+
+
+class _Integrals:
+    """ISE, IAE, ITAE and the sum of e^2 of one error signal, by the trapezoid rule (plain floats)."""
+
+    __slots__ = ("ise", "iae", "itae", "sum_e2", "_e", "_ae")
+
+    def __init__(self) -> None:
+        self.ise = self.iae = self.itae = self.sum_e2 = 0.0
+        self._e = self._ae = 0.0
+
+    def add(self, h: float, t_prev: float, t: float, e: float, started: bool) -> None:
+        ae = abs(e)
+        if started:
+            e0 = self._e
+            self.ise += 0.5 * h * (e0 * e0 + e * e)
+            self.iae += 0.5 * h * (self._ae + ae)
+            self.itae += 0.5 * h * (t_prev * self._ae + t * ae)
+        self._e, self._ae = e, ae
+        self.sum_e2 += e * e
+
+    def result(self, n: int) -> dict[str, float]:
+        return {"ise": self.ise, "iae": self.iae, "itae": self.itae, "rmse": math.sqrt(self.sum_e2 / n)}
+
 
 class AxisAccumulator:
-    __slots__ = ("ise", "iae", "itae", "sum_e2", "n", "effort_u2", "total_variation",
-                 "_t", "_e", "_ae", "_u", "_started", "_recent", "_window", "_t0")
+    """One axis' indices: the paper's error (reference input - output) and the shaped-reference error."""
+
+    __slots__ = ("paper", "shaped", "n", "effort_u2", "total_variation",
+                 "_t", "_u", "_started", "_recent", "_window", "_t0", "_t_abs")
 
     def __init__(self, window: int = 500) -> None:
         # |e| of the last ``window`` ticks (one second at the loop rate): "settled at the end" in the summary
         self._window = max(1, int(window))
         self._recent = [0.0] * self._window
-        self.ise = self.iae = self.itae = self.sum_e2 = 0.0
+        self.paper = _Integrals()
+        self.shaped = _Integrals()
         self.effort_u2 = self.total_variation = 0.0
         self.n = 0
-        self._t = self._e = self._ae = self._u = 0.0
+        self._t = self._u = 0.0
         self._t0 = 0.0            # the window's start: ITAE weighs |e| by the time since it
+        self._t_abs = 0.0         # the last sample's time, as given
         self._started = False
 
-    def add(self, t: float, e: float, u: float) -> None:
-        ae = abs(e)
+    def add(self, t: float, e: float, u: float, e_shaped: float | None = None) -> None:
+        """One sample at time ``t``: the paper's error ``e``, the axis' input ``u`` and the error
+        against the shaped reference (``e`` itself when not given)."""
+        if e_shaped is None:
+            e_shaped = e
         if not self._started:
             self._t0 = t
+        self._t_abs = t
         t -= self._t0
-        if self._started:
-            h = t - self._t
-            e0 = self._e
-            self.ise += 0.5 * h * (e0 * e0 + e * e)
-            self.iae += 0.5 * h * (self._ae + ae)
-            self.itae += 0.5 * h * (self._t * self._ae + t * ae)
+        started = self._started
+        h = t - self._t
+        self.paper.add(h, self._t, t, e, started)
+        self.shaped.add(h, self._t, t, e_shaped, started)
+        if started:
             u0 = self._u
             self.effort_u2 += 0.5 * h * (u0 * u0 + u * u)
             self.total_variation += abs(u - u0)
         self._started = True
-        self._t, self._e, self._ae, self._u = t, e, ae, u
-        self.sum_e2 += e * e
-        self._recent[self.n % self._window] = ae
+        self._t, self._u = t, u
+        self._recent[self.n % self._window] = abs(e)
         self.n += 1
 
-    def result(self) -> dict[str, float]:
-        rmse = math.sqrt(self.sum_e2 / self.n) if self.n else float("nan")
+    def result(self) -> dict:
         if self.n < 2:   # no window to integrate over: no figure, not a perfect 0
-            return {k: None for k in ("ise", "iae", "itae", "rmse", "effort_u2", "total_variation",
-                                      "max_abs_error_last_s")} | {"samples": self.n}
+            return ({k: None for k in INDEX_KEYS + ("effort_u2", "total_variation", "max_abs_error_last_s")}
+                    | {"shaped": {k: None for k in INDEX_KEYS}, "window_s": None, "samples": self.n})
         m = min(self.n, self._window)
-        final = max(self._recent[:m]) if m else float("nan")
-        return {"ise": self.ise, "iae": self.iae, "itae": self.itae, "rmse": rmse,
-                "effort_u2": self.effort_u2, "total_variation": self.total_variation,
-                "max_abs_error_last_s": final, "samples": self.n}
+        final = max(self._recent[:m])
+        return (self.paper.result(self.n)
+                | {"window_s": [self._t0, self._t_abs], "shaped": self.shaped.result(self.n),
+                   "effort_u2": self.effort_u2, "total_variation": self.total_variation,
+                   "max_abs_error_last_s": final, "samples": self.n})
 
 
 def tracking_indices(t, e, u=None) -> dict[str, float]:

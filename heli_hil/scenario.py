@@ -6,6 +6,7 @@ A scenario file holds one ``[scenario]`` table::
     name = "paper"
     duration_s = 40.0
     travel_from_s = 20.0        # from here the travel PID makes the pitch reference
+    index_from_s = 5.0          # the performance indices' window opens here (after a take-off)
     shaper_wn = 3.0             # rad/s of the reference model (0 = pure rate limit)
     rate_limit_deg_s = 45.0     # the rig maker's reference rate limit
     [[scenario.elevation]]
@@ -15,6 +16,10 @@ A scenario file holds one ``[scenario]`` table::
     axis = "elevation"
     kind = "pulse"
     ...
+
+The indices (ISE, IAE, ITAE, RMSE) are taken from ``index_from_s`` (default 0)
+to the end: a scenario that takes off from the table and hovers first keeps
+the take-off out of the figures it is compared on.
 
 Travel references count from the travel angle at the moment the travel
 loop takes over (``travel_from_s``): travel is unlimited (slip ring) and
@@ -50,9 +55,11 @@ class Scenario:
     disturbances: list[dict] = field(default_factory=list)
     faults: list[dict] = field(default_factory=list)
     source: str = ""
+    index_from_s: float = 0.0
 
     def to_dict(self) -> dict:
         return {"name": self.name, "duration_s": self.duration_s, "travel_from_s": self.travel_from_s,
+                "index_from_s": self.index_from_s,
                 "shaper_wn": self.shaper_wn, "rate_limit_deg_s": math.degrees(self.rate_limit),
                 "segments": {ax: [s.__dict__ | {"end": (None if math.isinf(s.end) else s.end)}
                                   for s in r.segments] for ax, r in self.references.items()},
@@ -103,10 +110,15 @@ def scenario_from_table(data, where: str) -> Scenario:
         0.0 if not refs["pitch"].segments else min(s.start for s in refs["travel"].segments))
     travel_from = t.number("travel_from_s", default_travel_from if math.isfinite(default_travel_from) else 1e12,
                            min=0.0)
+    index_from = t.number("index_from_s", 0.0, min=0.0)
+    if index_from >= duration:
+        raise ConfigError(f"{t.where} index_from_s: {index_from:g} s leaves no window before the end "
+                          f"({duration:g} s)")
     disturbances = t.tables("disturbances")
     faults = t.tables("faults")
     t.done()
-    return Scenario(name, duration, travel_from, shaper_wn, rate_limit, refs, disturbances, faults, where)
+    return Scenario(name, duration, travel_from, shaper_wn, rate_limit, refs, disturbances, faults, where,
+                    index_from)
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -11,7 +11,11 @@ from __future__ import annotations
 from pathlib import Path
 
 TELEMETRY_COLUMNS = ("t", "ref_elevation", "ref_pitch", "ref_travel", "elevation", "pitch", "travel",
-                     "v_front", "v_back", "elevation_rate", "pitch_rate", "travel_rate", "sample", "rig_flags")
+                     "v_front", "v_back", "elevation_rate", "pitch_rate", "travel_rate", "sample", "rig_flags",
+                     "input_elevation", "input_pitch", "input_travel")
+#: ``ref_*`` are the shaped references the controller followed (``ref_pitch``: the pitch reference it
+#: tracked, the travel loop's output while that flies); ``input_*`` the scenario's reference inputs
+#: before shaping, what the seed paper's errors are taken against.
 TIMING_COLUMNS = ("tick", "lateness_us", "compute_us", "latency_us", "rig_latency_us", "missed_total")
 
 
@@ -39,7 +43,7 @@ class CsvLog:
 
 class TelemetryLog(CsvLog):
     def __init__(self, path: Path, rate_hz: float) -> None:
-        fmt = "%.6f," + ",".join(["%.7g"] * 8) + ",%.6g,%.6g,%.6g,%d,%d\n"
+        fmt = "%.6f," + ",".join(["%.7g"] * 8) + ",%.6g,%.6g,%.6g,%d,%d,%.7g,%.7g,%.7g\n"
         super().__init__(path, TELEMETRY_COLUMNS, fmt, int(rate_hz))
 
     def row(self, *values) -> None:

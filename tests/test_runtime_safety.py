@@ -87,6 +87,9 @@ class NanAfter:
     def design(self):
         return self.inner.design()
 
+    def applied(self, vf, vb):
+        self.inner.applied(vf, vb)
+
     def update(self, *a):
         self.k += 1
         vf, vb = self.inner.update(*a)

@@ -79,12 +79,17 @@ def test_summary_indices_equal_the_trapezoid_over_the_logged_telemetry(tmp_path)
     rows = telemetry(tmp_path / "l")
     t = np.array([r["t"] for r in rows])
     t = t - t[0]
-    for ax, ref, y in (("elevation", "ref_elevation", "elevation"), ("pitch", "ref_pitch", "pitch")):
-        e = np.array([r[ref] - r[y] for r in rows])
-        want = tracking_indices(t, e)
-        for k in ("ise", "iae", "itae", "rmse"):
-            # telemetry prints 7 significant digits: agree to 1e-4 relative
-            assert s["tracking"][ax][k] == pytest.approx(want[k], rel=1e-4, abs=1e-9), (ax, k)
+    for ax in ("elevation", "pitch"):
+        # the paper's error against the reference input, and the error against the shaped reference
+        for got, ref in ((s["tracking"][ax], f"input_{ax}"), (s["tracking"][ax]["shaped"], f"ref_{ax}")):
+            e = np.array([r[ref] - r[ax] for r in rows])
+            want = tracking_indices(t, e)
+            for k in ("ise", "iae", "itae", "rmse"):
+                # telemetry prints 7 significant digits: agree to 1e-4 relative
+                assert got[k] == pytest.approx(want[k], rel=1e-4, abs=1e-9), (ax, ref, k)
+        assert s["tracking"][ax]["window_s"] == pytest.approx([rows[0]["t"], rows[-1]["t"]], abs=1e-6)
+    # the two definitions differ where the shaper lags the step (the take-off from the table)
+    assert s["tracking"]["elevation"]["ise"] > 2 * s["tracking"]["elevation"]["shaped"]["ise"]
 
 
 def test_accumulator_matches_numpy_trapezoid_on_uneven_steps():

@@ -147,8 +147,10 @@ class Controller:
         #: Vs - 2 V_op and Vd.  Laws with an integrator or observer feed these back.
         self.u_sum_applied = 0.0
         self.u_diff_applied = 0.0
-        #: True when the last output was clipped
+        #: True when the last output was clipped (by the law's own limit or, once told through
+        #: ``applied``, by the supervisor)
         self.saturated = False
+        self._vf_raw = self._vb_raw = 0.0   # what the law asked for on the last tick, before any clip
 
     def _voltages(self, u_sum: float, u_diff: float) -> tuple[float, float]:
         """Paper eqs. 27-28 plus the hover feedforward: deviations -> clipped absolute (V_f, V_b).
@@ -163,10 +165,29 @@ class Controller:
         vb_raw = v_op + 0.5 * (u_sum - u_diff)
         vf = clip(vf_raw, lim)
         vb = clip(vb_raw, lim)
+        self._vf_raw, self._vb_raw = vf_raw, vb_raw
         self.saturated = vf != vf_raw or vb != vb_raw
         self.u_sum_applied = vf + vb - 2.0 * v_op
         self.u_diff_applied = vf - vb
         return vf, vb
+
+    def applied(self, v_front: float, v_back: float) -> None:
+        """The voltages that actually went to the rig this tick, after the runtime's supervisor.
+
+        The supervisor clamps to its own ``v_max`` and slew-limits, so what the rig applies can differ
+        from what the law asked for even when the law's own clip did not bite.  Observers and
+        anti-windup must be told the truth (an ESO told 24 V while 20 V went out estimates a
+        disturbance that is not there), so the loop calls this after every command; a controller
+        driven without a supervisor (a bare test) keeps what its own clip said.
+        """
+        v_op = self.lin.v_op
+        self.u_sum_applied = v_front + v_back - 2.0 * v_op
+        self.u_diff_applied = v_front - v_back
+        self.saturated = v_front != self._vf_raw or v_back != self._vb_raw
+        self._after_applied()
+
+    def _after_applied(self) -> None:
+        """Hook for laws whose anti-windup acts on the applied voltage at once (the PID's back-calculation)."""
 
     def reset(self) -> None:
         """Forget all internal state (integrators, observers, filters)."""

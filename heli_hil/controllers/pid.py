@@ -180,24 +180,35 @@ class PidController(Controller):
         self.pitch = PID(p["pitch_kp"], p["pitch_ki"], p["pitch_kd"], self.dt, -2.0 * lim, 2.0 * lim,
                          tf=p["pitch_tf"])
         self.travel = TravelLoop(p, self.lin.b3, self.dt)
+        self._u_s = self._u_d = 0.0
+        self._pre_unwind = (0.0, 0.0)
 
     def reset(self) -> None:
         self.elev.reset()
         self.pitch.reset()
         self.travel.reset()
         self.pitch_ref = 0.0
+        self._pre_unwind = (0.0, 0.0)
 
     def update(self, eps, rho, lam, eps_d, rho_d, lam_d, ref):
         r_rho = self.travel.update(ref, lam, lam_d, rho)
         self.pitch_ref = r_rho
         u_s = self.elev.update(ref.elevation, eps, eps_d)
         u_d = self.pitch.update(r_rho, rho, rho_d)
+        self._u_s, self._u_d = u_s, u_d
+        self._pre_unwind = (self.elev.integral, self.pitch.integral)
         vf, vb = self._voltages(u_s, u_d)
-        if self.saturated:
-            # Feed the motor clip back: the PID's own limits cannot see the split.
-            self._unwind(self.elev, u_s, self.u_sum_applied)
-            self._unwind(self.pitch, u_d, self.u_diff_applied)
+        self._after_applied()
         return vf, vb
+
+    def _after_applied(self) -> None:
+        # Feed the motor clip back (the PID's own limits cannot see the split), with the latest word
+        # on what was applied: the law's own clip first, then the supervisor's when the loop calls
+        # ``applied`` (which redoes the unwinding from the integrators as the law left them).
+        self.elev.integral, self.pitch.integral = self._pre_unwind
+        if self.saturated:
+            self._unwind(self.elev, self._u_s, self.u_sum_applied)
+            self._unwind(self.pitch, self._u_d, self.u_diff_applied)
 
     def _unwind(self, pid: PID, u: float, u_applied: float) -> None:
         if pid.ki != 0.0:   # no integral action: nothing to unwind, and an offset parked here would stay

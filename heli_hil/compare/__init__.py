@@ -1,0 +1,116 @@
+"""``heli-hil compare``: every controller on the seed paper's experiments and rigs, beside its Table 4.
+
+A room above the runtime: each job is a lockstep ``run`` through the same path as
+``heli-hil run`` (``runs.py``), flown in parallel worker processes; the report (``report.py``),
+the paper's table and its units (``table4.py``), step figures (``steps.py``) and plots
+(``plots.py``) are built from what the runs wrote.  Exit 0 when every run flew and held its
+references, 1 when one failed (after writing everything), 2 for bad usage.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+from ..schema import ConfigError
+from . import plots
+from .report import DEFINITIONS, markdown
+from .runs import Job, plan, run_job
+from .table4 import TABLE4, consistency, conventions
+
+
+def _work(job: Job, fig_path: str) -> dict:
+    res = run_job(job)
+    plots.run_figure(res, Path(fig_path))
+    return res
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out: {str(out)!r} exists and is not a directory")
+    probe = out
+    while not probe.exists() and probe.parent != probe:
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK):
+        raise ConfigError(f"--out: {str(out)!r} cannot be written (no write permission on {str(probe)!r})")
+
+
+def _progress(total: int):
+    """A bar on a terminal (tqdm); otherwise one line per finished run."""
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+        bar = tqdm(total=total, unit="run", file=sys.stderr)
+        return lambda line: (bar.set_postfix_str(line[-40:]), bar.update(1)), bar.close
+    return lambda line: print(line, flush=True), lambda: None
+
+
+def main(args) -> int:
+    out = Path(args.out)
+    try:
+        if args.jobs is not None and args.jobs < 1:
+            raise ConfigError(f"--jobs: must be at least 1, got {args.jobs}")
+        if args.duration is not None and not args.duration > 0:
+            raise ConfigError(f"--duration: must be > 0 s, got {args.duration!r}")
+        _check_out(out)
+        jobs = plan(args.experiment, args.rig, args.controller, out, args.duration)
+    except ConfigError as exc:
+        print(f"heli-hil compare: {exc}", file=sys.stderr)
+        return 2
+    t_start = time.monotonic()
+    out.mkdir(parents=True, exist_ok=True)
+    fig_dir = out / "figures"
+    n_workers = args.jobs or os.cpu_count() or 1
+    tick, close = _progress(len(jobs))
+    results: dict[str, dict] = {}
+    try:
+        with ProcessPoolExecutor(max_workers=min(n_workers, len(jobs))) as pool:
+            futs = {pool.submit(_work, j, str(fig_dir / j.rig / j.experiment / f"{j.controller}.png")): j
+                    for j in jobs}
+            for fut in as_completed(futs):
+                j = futs[fut]
+                try:
+                    res = fut.result()
+                except Exception as exc:   # a worker that died is a failed run, never a lost one
+                    res = {"job": j.__dict__ | {"key": j.key}, "exit_code": None,
+                           "failed": [f"worker error: {type(exc).__name__}: {exc}"], "summary": {},
+                           "steps": {}, "held": {}, "voltages": {}, "index_axes": [], "trace": {}, "scenario": {}}
+                results[j.key] = res
+                tick(f"{j.key}: " + ("; ".join(res["failed"]) if res["failed"] else "ok"))
+    except KeyboardInterrupt:
+        close()
+        print("heli-hil compare: interrupted; nothing written", file=sys.stderr)
+        return 130
+    close()
+    ordered = [results[j.key] for j in jobs]
+    rigs = list(dict.fromkeys(j.rig for j in jobs))
+    exps = list(dict.fromkeys(j.experiment for j in jobs))
+    complete = [r for r in ordered if r["trace"]]
+    plots.overlay_figures(complete, fig_dir)
+    dist = next((r["scenario"] for r in complete if r["scenario"].get("disturbances")), None)
+    if dist is not None:
+        plots.disturbance_figure(dist, fig_dir / "fig04-disturbance.png")
+    fig_paths = {}
+    for p in sorted(fig_dir.rglob("*.png")):
+        rel = p.relative_to(out)
+        if len(rel.parts) == 4:
+            fig_paths.setdefault((rel.parts[1], rel.parts[2]), []).append(str(rel))
+    (out / "comparison.md").write_text(markdown(ordered, rigs, exps, fig_paths))
+    doc = {"definitions": DEFINITIONS, "paper_table4": TABLE4, "table4_consistency": consistency(),
+           "table4_conventions": {rig: conventions(_ours(ordered, rig)) for rig in rigs},
+           "runs": [{k: v for k, v in r.items() if k != "trace"} for r in ordered],
+           "wall_s": time.monotonic() - t_start}
+    (out / "comparison.json").write_text(json.dumps(doc, indent=1, allow_nan=False, default=str) + "\n")
+    failed = [r for r in ordered if r["failed"]]
+    print(f"heli-hil compare: {len(ordered)} runs ({len(failed)} failed) in {doc['wall_s']:.1f} s; "
+          f"{out}/comparison.md, comparison.json, figures/")
+    for r in failed:
+        print(f"heli-hil compare: FAILED {r['job']['key']}: {'; '.join(r['failed'])}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _ours(results, rig):
+    from .report import ours_for_table4
+    return ours_for_table4(results, rig)

@@ -1,0 +1,198 @@
+"""``comparison.md`` and the findings: tables generated from the runs, beside the paper's Table 4."""
+from __future__ import annotations
+
+import math
+
+from .table4 import INDICES, PAPER_COLUMNS, TABLE4, consistency, conventions
+
+DEFINITIONS = {
+    "error": "e = R - y: R the experiment's reference input (the paper's definition, eqs. 8-11); "
+             "'shaped': R replaced by the shaped reference the controller followed",
+    "ise": "int e^2 dt (rad^2 s)", "iae": "int |e| dt (rad s)", "itae": "int (t - t0) |e| dt (rad s^2)",
+    "rmse": "sqrt(mean e_k^2) over the samples (rad)",
+    "integration": "trapezoid rule over the logged ticks",
+    "window": "from the experiment's index_from_s (the steps; the take-off and hover are not counted) to "
+              "the end; travel from when the travel loop takes over",
+    "pitch_while_travel_flies": "the pitch reference is the travel loop's own output (no pitch input exists)",
+    "overshoot_pct": "largest excursion past the new value, % of the step (steps of the reference input)",
+    "settling_s": "time from the step to the last exit from +-2 % of the step around the new value",
+    "total_variation_v": "sum |dV_f| + sum |dV_b| over the window",
+    "held": "over the last second, |R - y| within 10 % of the input's span + 0.01 rad",
+}
+
+
+def _f(v, digits: int = 4) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return f"{v:.{digits}g}"
+
+
+def _status(r: dict) -> str:
+    return "**FAILED**: " + "; ".join(r["failed"]) if r["failed"] else "ok"
+
+
+def _by(results, rig, exp):
+    return [r for r in results if r["job"]["rig"] == rig and r["job"]["experiment"] == exp]
+
+
+def _tr(r, axis, shaped=False):
+    t = (r["summary"].get("tracking") or {}).get(axis) or {}
+    return (t.get("shaped") or {}) if shaped else t
+
+
+def ours_for_table4(results, rig) -> dict:
+    """Paper column -> axis -> our indices on the attitude experiment of ``rig``."""
+    out = {}
+    for col, label in PAPER_COLUMNS.items():
+        for r in _by(results, rig, "paper-attitude"):
+            if r["job"]["controller"] == label and not r["failed"]:
+                out[col] = {ax: {k: _tr(r, ax).get(k) for k in INDICES} for ax in ("elevation", "pitch")}
+    return out
+
+
+def findings(results, rigs) -> list[str]:
+    """Statements generated from the numbers: do the paper's conclusions hold here, and where not, why."""
+    out = []
+    failed = [r["job"]["key"] + ": " + "; ".join(r["failed"]) for r in results if r["failed"]]
+    if failed:
+        out.append("Runs that failed (marked in every table and plot, never averaged in): " + "; ".join(failed) + ".")
+    paper_ratio = TABLE4["BSC"]["elevation"]["ise"] / TABLE4["ADRC"]["elevation"]["ise"]
+    for rig in rigs:
+        rs = {r["job"]["controller"]: r for r in _by(results, rig, "paper-attitude") if not r["failed"]}
+        if not rs:
+            continue
+        model = next(iter(rs.values()))["summary"].get("rig_model")
+        where = f"On `{rig}` ({model}), attitude experiment"
+        a, b = rs.get("adrc"), rs.get("backstepping")
+        if a and b:
+            ratio = _tr(b, "elevation")["ise"] / _tr(a, "elevation")["ise"]
+            pa, pb = a["summary"]["design"]["elevation"], b["summary"]["design"]["elevation"]
+            slow_b = max(p[0] for p in pb["error_poles"])
+            verdict = "holds" if ratio > 1.5 else ("is reversed" if ratio < 1 / 1.5 else "does not hold: they are close")
+            out.append(f"{where}: BSC/ADRC elevation ISE is {ratio:.2f} (the paper: {paper_ratio:.1f}); the paper's "
+                       f"'ADRC has smaller error energy than BSC' {verdict}. Why: both laws here are tuned to the same "
+                       f"rig; ADRC's closed-loop poles sit at {pa['controller_poles_s'][0]:.2g} rad/s (double), "
+                       f"backstepping's slowest error pole at {slow_b:.2g} rad/s, so the gap is the tuning's, "
+                       f"not the architecture's; the paper gives no gains to reproduce its gap.")
+        fl = rs.get("fuzzy-narrow") or rs.get("fuzzy")
+        if a and fl and b:
+            wins = sum(1 for ax in ("elevation", "pitch") for k in INDICES
+                       if min(_tr(a, ax)[k], _tr(fl, ax)[k]) < _tr(b, ax)[k])
+            out.append(f"{where}: ADRC or FLC beats BSC on {wins} of 8 measures (the paper: 'in most of cases'); "
+                       f"the paper's conclusion {'holds' if wins > 4 else 'does not hold'} here.")
+        w, n = rs.get("fuzzy"), rs.get("fuzzy-narrow")
+        if w and n:
+            better = [f"{ax} {k.upper()}" for ax in ("elevation", "pitch") for k in ("ise", "iae")
+                      if _tr(n, ax)[k] < _tr(w, ax)[k]]
+            ew, en = _tr(w, "elevation")["ise"], _tr(n, "elevation")["ise"]
+            out.append(f"{where}: narrow vs wide fuzzy sets, elevation ISE {en:.4g} vs {ew:.4g}; the narrow case is "
+                       f"better on {len(better)} of 4 (ISE, IAE on both axes){': ' + ', '.join(better) if better else ''}. "
+                       f"The paper finds the narrow case better; narrower sets are steeper maps (higher small-signal "
+                       f"gains: narrow {n['summary']['design']['elevation'].get('small_signal_kp_v_per_rad', float('nan')):.3g} "
+                       f"vs wide {w['summary']['design']['elevation'].get('small_signal_kp_v_per_rad', float('nan')):.3g} "
+                       f"V/rad in elevation), so which wins is a question of gain and noise, not of the sets' names.")
+        if a:
+            p, s = _tr(a, "elevation")["ise"], _tr(a, "elevation", shaped=True)["ise"]
+            out.append(f"{where}: against the reference input ADRC's elevation ISE is {p:.4g}, against the shaped "
+                       f"reference {s:.4g}: {100 * (1 - s / p):.0f} % of the paper-definition figure is the "
+                       f"shaper's own lag behind the step, the same for every controller.")
+        best = {ax: min(rs, key=lambda c: _tr(rs[c], ax)["ise"]) for ax in ("elevation", "pitch")}
+        out.append(f"{where}: lowest ISE: elevation {best['elevation']}, pitch {best['pitch']}.")
+    return out
+
+
+def markdown(results, rigs, experiments, fig_paths: dict) -> str:
+    L = ["# heli-hil compare: the seed paper's controllers, fairly compared", "",
+         "Every run is a lockstep `heli-hil run` of the same configs against the embedded virtual rig "
+         "(deterministic). Indices (the paper's eqs. 8-11): "
+         + "; ".join(f"**{k}** {v}" for k, v in DEFINITIONS.items() if k in ("ise", "iae", "itae", "rmse")) + ". "
+         f"Error: {DEFINITIONS['error']}. Window: {DEFINITIONS['window']}. "
+         f"{DEFINITIONS['integration'].capitalize()}. Ratios to ADRC are unit-free (below 1 is better than ADRC). "
+         f"A failed run (a fault, or an axis {DEFINITIONS['held']} not met) is marked **FAILED** everywhere.", ""]
+    for rig in rigs:
+        rs_rig = [r for r in results if r["job"]["rig"] == rig]
+        if not rs_rig:
+            continue
+        model = rs_rig[0]["summary"].get("rig_model")
+        L += [f"## Rig `{rig}` (model `{model}`)", ""]
+        for exp in experiments:
+            rs = _by(results, rig, exp)
+            if not rs:
+                continue
+            axes = rs[0]["index_axes"]
+            w = _tr(rs[0], axes[0]).get("window_s")
+            L += [f"### {exp}" + (f" (window {w[0]:.3g}-{w[1]:.3g} s)" if w else ""), ""]
+            for shaped in (False, True):
+                L.append("Against the " + ("shaped reference:" if shaped else "reference input (the paper's definition):"))
+                L.append("")
+                head = "| controller | " + " | ".join(f"{ax} {k.upper()}" for ax in axes for k in INDICES) + " | status |"
+                L += [head, "|" + "---|" * (len(axes) * 4 + 2)]
+                for r in rs:
+                    L.append(f"| {r['job']['controller']} | "
+                             + " | ".join(_f(_tr(r, ax, shaped).get(k)) for ax in axes for k in INDICES)
+                             + f" | {_status(r)} |")
+                L.append("")
+            base = next((r for r in rs if r["job"]["controller"] == "adrc" and not r["failed"]), None)
+            if base:
+                L += ["Ratio to ADRC (reference input):", "",
+                      "| controller | " + " | ".join(f"{ax} {k.upper()}" for ax in axes for k in INDICES) + " |",
+                      "|" + "---|" * (len(axes) * 4 + 1)]
+                for r in rs:
+                    cells = []
+                    for ax in axes:
+                        for k in INDICES:
+                            a, v = _tr(base, ax).get(k), _tr(r, ax).get(k)
+                            cells.append("-" if r["failed"] or not a or v is None else f"{v / a:.3g}")
+                    L.append(f"| {r['job']['controller']} | " + " | ".join(cells) + " |")
+                if exp == "paper-attitude" and axes[:2] == ["elevation", "pitch"]:
+                    for col in ("FLC", "BSC"):
+                        cells = [f"{TABLE4[col][ax][k] / TABLE4['ADRC'][ax][k]:.3g}" for ax in axes for k in INDICES]
+                        L.append(f"| *paper's {col}* | " + " | ".join(cells) + " |")
+                L.append("")
+            L += ["Step responses (reference input steps in the window), voltages:", "",
+                  "| controller | axis | steps | overshoot up / down % | 2 % settling up / down s | peak V | "
+                  "voltage total variation V | std(V_f + V_b) V | status |", "|---|---|---|---|---|---|---|---|---|"]
+            for r in rs:
+                v = r["voltages"]
+                for i, ax in enumerate(axes):
+                    s = (r["steps"].get(ax) or {}).get("summary") or {}
+                    volts = (f"{_f(v.get('peak_v'), 3)} | {_f(v.get('total_variation_v'), 4)} | "
+                             f"{_f(v.get('sum_std_v'), 3)}") if i == 0 else '" | " | "'
+                    L.append(f"| {r['job']['controller']} | {ax} | {s.get('steps', 0)} | "
+                             f"{_f(s.get('overshoot_up_pct'), 3)} / {_f(s.get('overshoot_down_pct'), 3)} | "
+                             f"{_f(s.get('settling_up_s'), 3)} / {_f(s.get('settling_down_s'), 3)} | "
+                             f"{volts} | {_status(r)} |")
+            L.append("")
+            figs = fig_paths.get((rig, exp), [])
+            if figs:
+                L.append("Figures: " + ", ".join(f"[{p}]({p})" for p in figs))
+                L.append("")
+    L += ["## The paper's Table 4, and its units", "",
+          "| index | " + " | ".join(f"{c} {ax}" for c in TABLE4 for ax in ("elevation", "pitch")) + " |",
+          "|---|" + "---|" * 6]
+    for k in INDICES:
+        L.append(f"| {k.upper()} | " + " | ".join(_f(TABLE4[c][ax][k]) for c in TABLE4 for ax in ("elevation", "pitch")) + " |")
+    L += ["", "The paper states neither units nor window nor step. Our attitude-experiment figures "
+          "(the paper's FLC column is our `fuzzy-narrow`) converted to each plausible convention, and how far "
+          "the paper's figures are from them (a factor; 1 is a match):", "",
+          "| rig | convention | cells within 2x | median factor | worst factor | reproduces? |",
+          "|---|---|---|---|---|---|"]
+    for rig in rigs:
+        ours = ours_for_table4(results, rig)
+        for c in conventions(ours):
+            L.append(f"| {rig} | {c['convention']} | {c['within_2x']} of {c['cells']} | {_f(c['median_factor'], 3)} | "
+                     f"{_f(c['worst_factor'], 3)} | {'yes' if c['reproduces'] else 'no'} |")
+    L += ["", "Table 4 checked against itself: one error signal over one window has RMSE^2 = ISE / T and "
+          "IAE <= sqrt(T ISE) = ISE / RMSE, in any units, for integrals and for sums alike:", "",
+          "| column | window ISE/RMSE^2 | IAE | largest IAE possible | consistent | ITAE/IAE (s) |",
+          "|---|---|---|---|---|---|"]
+    for c in consistency():
+        L.append(f"| {c['column']} | {_f(c['implied_window'], 3)} | {_f(c['iae'])} | {_f(c['iae_max'], 3)} | "
+                 f"{'yes' if c['consistent'] else '**no**'} | {_f(c['itae_over_iae_s'], 3)} |")
+    bad = [c["column"] for c in consistency() if not c["consistent"]]
+    L += ["", (f"{len(bad)} of 6 columns ({', '.join(bad)}) cannot come from one error signal over one window "
+               "in any convention: Table 4's magnitudes cannot be reproduced, only its ratios compared."
+               if bad else "Every column is self-consistent."), "", "## Findings", ""]
+    L += [f"- {s}" for s in findings(results, rigs)]
+    L.append("")
+    return "\n".join(L)

@@ -1,0 +1,172 @@
+"""What ``compare`` flies: one job per (rig, experiment, controller), each a lockstep ``run``.
+
+Every job goes through exactly what ``heli-hil run CONFIG --rig RIG --scenario EXPERIMENT
+--clock lockstep`` does (``config.load_config`` then ``runner.run``), so a comparison's numbers are
+those of single runs.  ``run_job`` is what a worker process executes; it returns the run's summary
+plus the figures read back from its telemetry (steps, voltages) and a decimated copy of the
+traces for the overlay plots.
+"""
+from __future__ import annotations
+
+import io
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config import CONFIG_DIR, RIG_DIR, SCENARIO_DIR, load_config, resolve_named_file
+from ..schema import ConfigError
+from .steps import step_responses, summarise
+
+DEFAULT_EXPERIMENTS = ("paper-attitude", "paper-travel")
+DEFAULT_RIGS = ("quanser-linear", "quanser")
+DEFAULT_CONTROLLERS = ("adrc", "fuzzy", "fuzzy-narrow", "backstepping", "lqr", "pid")
+AXES = ("elevation", "pitch", "travel")
+#: overlay traces are kept at this rate (the runs log at the loop rate)
+TRACE_HZ = 50.0
+#: "held": over the run's last second, |input - output| within this share of the largest input
+#: step, plus the encoder's resolution and more (the 2 % settling band is reported separately)
+HELD_SHARE, HELD_FLOOR_RAD = 0.10, 0.01
+#: the held check needs this long after the input's last change (a square wave may end mid-move)
+HELD_AFTER_S = 5.0
+
+
+@dataclass(frozen=True)
+class Job:
+    rig: str            # label (the rig file's stem)
+    rig_path: str
+    experiment: str     # label (the scenario file's stem)
+    experiment_path: str
+    controller: str     # label (the config file's stem)
+    config_path: str
+    log_dir: str
+    duration_s: float | None = None
+
+    @property
+    def key(self) -> str:
+        return f"{self.rig}/{self.experiment}/{self.controller}"
+
+
+def resolve(values, defaults, directory: Path, where: str, what: str) -> list[tuple[str, Path]]:
+    """Names or paths -> (label, path); labels must be unique (they name the output files)."""
+    out: list[tuple[str, Path]] = []
+    for v in values or defaults:
+        p = resolve_named_file(v, directory, where, what)
+        label = p.stem
+        if label in (x for x, _ in out):
+            raise ConfigError(f"{where}: {v!r} given twice (or two files named {label!r})")
+        out.append((label, p))
+    return out
+
+
+def plan(experiments, rigs, controllers, out: Path, duration_s: float | None = None) -> list[Job]:
+    """Every job, each configuration validated here (a bad one is a ConfigError before anything flies)."""
+    exps = resolve(experiments, DEFAULT_EXPERIMENTS, SCENARIO_DIR, "--experiment", "experiment")
+    rig_files = resolve(rigs, DEFAULT_RIGS, RIG_DIR, "--rig", "rig file")
+    ctrls = resolve(controllers, DEFAULT_CONTROLLERS, CONFIG_DIR, "--controller", "controller config")
+    jobs = []
+    for rig, rp in rig_files:
+        for exp, ep in exps:
+            for ctrl, cp in ctrls:
+                job = Job(rig, str(rp), exp, str(ep), ctrl, str(cp), str(out / "runs" / rig / exp / ctrl),
+                          duration_s)
+                load_job_config(job)
+                jobs.append(job)
+    return jobs
+
+
+def load_job_config(job: Job):
+    return load_config(job.config_path, bus="sim", clock="lockstep", rig_override=job.rig_path,
+                       scenario_override=job.experiment_path, log_dir=job.log_dir, duration_s=job.duration_s)
+
+
+def index_axes(scenario) -> list[str]:
+    """The axes an experiment is judged on: elevation always; pitch while tracked directly; travel."""
+    axes = ["elevation"]
+    travel_flies = bool(scenario.references["travel"].segments) and math.isfinite(scenario.travel_from_s) \
+        and scenario.travel_from_s < scenario.duration_s
+    if scenario.references["pitch"].segments and not travel_flies:
+        axes.append("pitch")
+    if travel_flies:
+        axes.append("travel")
+    return axes
+
+
+def read_telemetry(log_dir: Path) -> dict[str, np.ndarray]:
+    path = log_dir / "telemetry.csv"
+    with open(path) as fh:
+        header = fh.readline().strip().split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    if data.size == 0:
+        return {h: np.zeros(0) for h in header}
+    return {h: data[:, i] for i, h in enumerate(header)}
+
+
+def run_job(job: Job) -> dict:
+    """Fly one job (in a worker process); everything the report and the plots need, JSON-able."""
+    from ..runner import run
+
+    cfg = load_job_config(job)
+    err = io.StringIO()
+    code = run(cfg, stdout=io.StringIO(), stderr=err)
+    log_dir = Path(job.log_dir)
+    summary = json.loads((log_dir / "summary.json").read_text())
+    tel = read_telemetry(log_dir)
+    sc = cfg.scenario
+    axes = index_axes(sc)
+    breaks = sorted({float(d.get("start", 0.0)) for d in sc.disturbances})
+    t = tel.get("t", np.zeros(0))
+    w = t >= sc.index_from_s
+    steps, verdicts = {}, {}
+    for ax in AXES:
+        if len(t) and f"input_{ax}" in tel:
+            s = [x for x in step_responses(t, tel[f"input_{ax}"], tel[ax], breaks)
+                 if x["t"] >= sc.index_from_s - 1e-9]
+            steps[ax] = {"steps": s, "summary": summarise(s)}
+    failed = []
+    if code != 0 or summary["faults"]:
+        f = summary["faults"][0] if summary["faults"] else {"kind": summary["exit_reason"], "t": None}
+        failed.append(f"fault {f['kind']}" + (f" at {f['t']:.2f} s" if f.get("t") is not None else ""))
+    elif len(t):
+        for ax in axes:
+            verdicts[ax] = _held(t, tel[f"input_{ax}"], tel[ax], sc.index_from_s)
+            if verdicts[ax]["held"] is False:
+                failed.append(f"{ax} not held ({math.degrees(verdicts[ax]['error_rad']):.1f} deg off at the end)")
+    vf, vb = tel.get("v_front", np.zeros(0)), tel.get("v_back", np.zeros(0))
+    volts = {}
+    if len(t):
+        vf_w, vb_w = vf[w], vb[w]
+        volts = {"peak_v": float(max(np.max(np.abs(vf_w)), np.max(np.abs(vb_w)))) if len(vf_w) else None,
+                 "total_variation_v": float(np.sum(np.abs(np.diff(vf_w))) + np.sum(np.abs(np.diff(vb_w)))),
+                 "sum_std_v": float(np.std(vf_w + vb_w)) if len(vf_w) else None,
+                 "slewed_ticks": summary["timing"].get("supervisor", {}).get("slewed_ticks"),
+                 "clamped_ticks": summary["timing"].get("supervisor", {}).get("clamped_ticks")}
+    every = max(1, int(round(cfg.rate_hz / TRACE_HZ)))
+    trace = {k: _listed(v[::every]) for k, v in tel.items()
+             if k in ("t", "v_front", "v_back") or k in AXES or k.startswith(("ref_", "input_"))}
+    return {"job": job.__dict__ | {"key": job.key}, "exit_code": code, "failed": failed,
+            "stderr": err.getvalue().strip().splitlines()[-3:], "index_axes": axes,
+            "summary": summary, "steps": steps, "held": verdicts, "voltages": volts,
+            "scenario": sc.to_dict(), "trace": trace}
+
+
+def _held(t, r, y, t0: float) -> dict:
+    known = np.isfinite(r) & (t >= t0)
+    if not known.any():
+        return {"held": None, "why": "no reference input in the window"}
+    tk, rk, yk = t[known], r[known], y[known]
+    changes = np.nonzero(np.abs(np.diff(rk)) > 1e-9)[0]
+    last_change = tk[changes[-1] + 1] if len(changes) else tk[0]
+    if tk[-1] - last_change < HELD_AFTER_S:
+        return {"held": None, "why": f"the input last changed {tk[-1] - last_change:.1f} s before the end"}
+    span = max(float(np.max(rk) - np.min(rk)), abs(float(rk[0] - yk[0])))
+    last = tk >= tk[-1] - 1.0
+    err = float(np.max(np.abs(rk[last] - yk[last])))
+    bound = HELD_SHARE * span + HELD_FLOOR_RAD
+    return {"held": err <= bound, "error_rad": err, "bound_rad": bound}
+
+
+def _listed(a: np.ndarray) -> list:
+    return [None if not math.isfinite(v) else round(float(v), 6) for v in a]

@@ -1,0 +1,82 @@
+"""Every controller is told the voltage that was actually applied, not the one it asked for.
+
+The supervisor clamps to its own ``v_max`` (here 12 V, far inside the controllers' 24 V clip) and
+slew-limits; an observer or anti-windup told what the law asked for would estimate a disturbance
+that is not there (ADRC's ESO was told up to 8 V more than was applied).  The controller's own
+record of the applied voltages (``u_sum_applied``, ``u_diff_applied``) is held against what the
+loop sent (telemetry.csv) and against what the virtual rig applied (its own rig_log.csv).
+"""
+from __future__ import annotations
+
+import pytest
+
+from heli_hil import runner
+from heli_hil.cli import main
+from tests._runs import rig_log, summary, telemetry, write_config
+
+CONTROLLERS = ("adrc", "fuzzy", "backstepping", "lqr", "pid")
+V_MAX = 12.0
+
+
+class Recorder:
+    """Wraps the real controller; at each update it records what the controller believes was applied
+    on the tick before (the loop tells it through ``applied`` after the supervisor)."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.lin, self.name = inner, inner.lin, inner.name
+        self.beliefs: list[tuple[float, float]] = []
+
+    @property
+    def pitch_ref(self):
+        return self.inner.pitch_ref
+
+    def reset(self):
+        self.inner.reset()
+
+    def design(self):
+        return self.inner.design()
+
+    def applied(self, vf, vb):
+        self.inner.applied(vf, vb)
+        c = self.inner
+        v_op = c.lin.v_op
+        self.beliefs.append((v_op + 0.5 * (c.u_sum_applied + c.u_diff_applied),
+                             v_op + 0.5 * (c.u_sum_applied - c.u_diff_applied), c.saturated))
+
+    def update(self, *a):
+        return self.inner.update(*a)
+
+
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_the_controller_knows_the_voltage_the_rig_applied(tmp_path, monkeypatch, name):
+    made = []
+    real_build = runner.build_controller
+
+    def build(cfg):
+        ctrl, diffs = real_build(cfg)
+        made.append(Recorder(ctrl))
+        return made[-1], diffs
+    monkeypatch.setattr(runner, "build_controller", build)
+    cfg = write_config(tmp_path, name, duration=4.0, extra=f"[safety]\nv_max = {V_MAX}\n")
+    assert main(["run", str(cfg), "--log-dir", str(tmp_path / "l")]) == 0
+    s = summary(tmp_path / "l")
+    assert s["timing"]["supervisor"]["clamped_ticks"] > 0     # the take-off asks for more than 12 V
+    rows = telemetry(tmp_path / "l")
+    beliefs = made[0].beliefs
+    assert len(beliefs) == len(rows) == s["timing"]["ticks"]
+    for row, (bf, bb, _) in zip(rows, beliefs):
+        # telemetry prints 7 significant digits
+        assert bf == pytest.approx(row["v_front"], abs=1e-5) and bb == pytest.approx(row["v_back"], abs=1e-5)
+        assert abs(bf) <= V_MAX and abs(bb) <= V_MAX
+    # clamped ticks are seen as saturated by the law (its anti-windup acts on them)
+    assert any(sat for bf, bb, sat in beliefs if max(abs(bf), abs(bb)) >= V_MAX - 1e-9)
+    # the rig applied nothing the controller did not know of: every armed sample's voltage is one it
+    # believed applied (the frame carries millivolts)
+    believed = {round(v * 1000) for bf, bb, _ in beliefs for v in (bf, bb)}
+    believed.add(0)   # armed before the first flight command and after the safe stop's 0 V
+    armed = [r for r in rig_log(tmp_path / "l") if r["armed"]]
+    assert armed
+    for r in armed:
+        for v in (r["v_front"], r["v_back"]):
+            mv = round(v * 1000)
+            assert {mv - 1, mv, mv + 1} & believed, (r["t"], v)

@@ -1,0 +1,101 @@
+"""``heli-hil compare`` as a user runs it: its own process, real runs, what it writes and its exit codes."""
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests._procs import REPO, clean_env
+from tests._runs import summary
+
+DURATION = "9"   # s: the steps at 5 s and the elevation disturbance from 10 s are cut; enough to settle
+
+
+def _compare(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "heli_hil", "compare", *args], cwd=REPO, env=clean_env(),
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "heli_hil", "run", *args], cwd=REPO, env=clean_env(),
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_compare_writes_everything_and_its_numbers_are_those_of_single_runs(tmp_path):
+    out = tmp_path / "cmp"
+    p = _compare("--experiment", "paper-attitude", "--experiment", "paper-travel", "--rig", "quanser",
+                 "--controller", "adrc", "--controller", "lqr", "--duration", DURATION, "--jobs", "2",
+                 "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    assert "4 runs (0 failed)" in p.stdout
+    doc = json.loads((out / "comparison.json").read_text())
+    assert {r["job"]["key"] for r in doc["runs"]} == {f"quanser/{e}/{c}" for e in ("paper-attitude", "paper-travel")
+                                                      for c in ("adrc", "lqr")}
+    assert doc["paper_table4"]["BSC"]["elevation"]["ise"] == 20.83 and "error" in doc["definitions"]
+    md = (out / "comparison.md").read_text()
+    assert "Table 4" in md and "Findings" in md and "| adrc |" in md
+    figs = out / "figures"
+    for exp in ("paper-attitude", "paper-travel"):
+        for name in ("adrc", "lqr", "voltages"):
+            assert (figs / "quanser" / exp / f"{name}.png").stat().st_size > 10_000
+    assert (figs / "quanser" / "paper-attitude" / "overlay-elevation.png").is_file()
+    assert (figs / "quanser" / "paper-travel" / "overlay-travel.png").is_file()
+    assert (figs / "fig04-disturbance.png").is_file()
+    # every figure the markdown names exists
+    for link in re.findall(r"\]\((figures/[^)]+)\)", md):
+        assert (out / link).is_file(), link
+    # the same configs flown one by one by `heli-hil run` give the same numbers (lockstep is deterministic)
+    for r in doc["runs"]:
+        j = r["job"]
+        one = tmp_path / "single" / j["key"].replace("/", "-")
+        q = _run(j["config_path"], "--rig", j["rig_path"], "--scenario", j["experiment_path"],
+                 "--duration", DURATION, "--log-dir", str(one))
+        assert q.returncode == 0, q.stderr
+        assert summary(one)["tracking"] == r["summary"]["tracking"], j["key"]
+
+
+def test_a_sign_flipped_controller_is_reported_failed_and_compare_exits_1(tmp_path):
+    # The fixture: the shipped ADRC config with the elevation encoder's sign flipped (a wiring mistake),
+    # so the loop feeds back the wrong way.
+    text = (REPO / "configs" / "adrc.toml").read_text()
+    flipped = text.replace("elevation_sign = -1", "elevation_sign = 1")
+    assert flipped != text
+    cfg = tmp_path / "adrc-flipped.toml"
+    cfg.write_text(flipped)
+    out = tmp_path / "cmp"
+    p = _compare("--experiment", "paper-attitude", "--rig", "quanser", "--controller", "adrc",
+                 "--controller", str(cfg), "--duration", DURATION, "--out", str(out))
+    assert p.returncode == 1, p.stderr
+    doc = json.loads((out / "comparison.json").read_text())
+    runs = {r["job"]["controller"]: r for r in doc["runs"]}
+    assert runs["adrc"]["failed"] == []
+    assert runs["adrc-flipped"]["failed"], runs["adrc-flipped"]
+    md = (out / "comparison.md").read_text()
+    assert re.search(r"\| adrc-flipped \|[^\n]*\*\*FAILED\*\*", md)      # a marked row, not dropped
+    assert "FAILED quanser/paper-attitude/adrc-flipped" in p.stderr
+    assert (out / "figures" / "quanser" / "paper-attitude" / "adrc-flipped.png").is_file()
+
+
+@pytest.mark.parametrize("args,what", [
+    (["--experiment", "no-such-experiment"], "--experiment"),
+    (["--controller", "no-such-controller"], "--controller"),
+    (["--rig", "/nonexistent/rig.toml"], "--rig"),
+    (["--jobs", "0"], "--jobs"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, what):
+    p = _compare(*args, "--out", str(tmp_path / "o"))
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and what in lines[0] and "Traceback" not in p.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_unwritable_out_is_exit_2(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    p = _compare("--out", str(blocker / "sub"))
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "--out" in p.stderr
