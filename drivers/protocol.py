@@ -63,9 +63,14 @@ FLAG_ESTOP = 1 << 2
 FLAG_ELEVATION_LIMIT = 1 << 3
 FLAG_PITCH_LIMIT = 1 << 4
 FLAG_CLAMPED = 1 << 5
+#: the rig saw MotorCommands from more than one sender (a foreign sequence interleaved with the
+#: armed one, or one sequence number with two different payloads): motors off, latched until reset
+FLAG_SECOND_SENDER = 1 << 6
+FLAGS_MASK = 0x7F
 
 # RigStatus fault codes (VAL_ table of the DBC).
-FAULT_NONE, FAULT_WATCHDOG, FAULT_ESTOP, FAULT_BAD_COMMAND, FAULT_ENCODER, FAULT_OVERCURRENT = range(6)
+(FAULT_NONE, FAULT_WATCHDOG, FAULT_ESTOP, FAULT_BAD_COMMAND, FAULT_ENCODER, FAULT_OVERCURRENT,
+ FAULT_SECOND_SENDER) = range(7)
 FAULT_NAMES = {
     FAULT_NONE: "none",
     FAULT_WATCHDOG: "watchdog",
@@ -73,7 +78,17 @@ FAULT_NAMES = {
     FAULT_BAD_COMMAND: "bad_command",
     FAULT_ENCODER: "encoder",
     FAULT_OVERCURRENT: "overcurrent",
+    FAULT_SECOND_SENDER: "second_sender",
 }
+
+#: MotorCommand sequence window: the rig applies a command whose ``seq`` is 1..SEQ_WINDOW ahead of
+#: the last one it applied (the first after ARM sets it) and drops every other.  A run of more than
+#: SEQ_WINDOW lost commands would leave the rig dropping the rest of the flight, so the window must
+#: outlast the longest run the links see: at 50 % loss the longest run in n frames is about log2(n),
+#: 20 in an hour at 500 Hz (measured: 19-20) and 30 in 1000 hours; 32 (64 ms at 500 Hz, more than the 50 ms watchdog)
+#: is the smallest power of two above that, and a stray or replayed frame lands in it with a
+#: chance of 32 in 65536.  See docs/protocol.md.
+SEQ_WINDOW = 32
 
 # Nominal periods (s) of the periodic frames.
 HOST_HEARTBEAT_PERIOD = 0.020
@@ -212,7 +227,7 @@ def decode_encoders(data: bytes) -> tuple[int, int, int, int]:
 def encode_rig_status(flags: int, fault: int, applied_seq: int, latency_us: int,
                       rejected: int, replayed: int) -> bytes:
     lat = 0 if latency_us < 0 else (65535 if latency_us > 65535 else int(latency_us))
-    return _STATUS.pack(flags & 0x3F, fault & 0xFF, applied_seq & 0xFFFF, lat,
+    return _STATUS.pack(flags & FLAGS_MASK, fault & 0xFF, applied_seq & 0xFFFF, lat,
                         rejected & 0xFF, replayed & 0xFF)
 
 
@@ -242,6 +257,11 @@ def seq_ahead(new: int, last: int) -> bool:
     """True when 16-bit counter ``new`` is strictly ahead of ``last`` (serial-number arithmetic)."""
     d = (new - last) & 0xFFFF
     return 0 < d < 0x8000
+
+
+def seq_in_window(new: int, last: int, window: int = SEQ_WINDOW) -> bool:
+    """True when 16-bit counter ``new`` is 1 to ``window`` ahead of ``last`` (what the rig applies)."""
+    return 0 < ((new - last) & 0xFFFF) <= window
 
 
 def unwrap16(raw: int, previous_unwrapped: int) -> int:

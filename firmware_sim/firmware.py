@@ -18,6 +18,15 @@ from the sample just before it arrived (at most one period early).
 
 Frames queued by ``receive`` (a RigStatus on a state change) and by samples
 are returned by the next ``advance``, in order, in one reused list.
+
+One sender.  A MotorCommand is applied only when its sequence counter is 1 to
+``P.SEQ_WINDOW`` ahead of the last applied one (the first command after ARM
+sets it); every other is dropped and counted.  Only applied commands, and
+heartbeats in the flying state whose counter advances, feed the watchdog.  A
+second sender shows as commands dropped between applied ones: one sequence
+number with two payloads, or foreign counters that keep arriving interleaved
+with the armed one; either latches ``second_sender``: motors to 0 V, disarmed,
+re-arming refused until a reset.
 """
 from __future__ import annotations
 
@@ -33,6 +42,10 @@ from .models import Plant
 from .rig_config import FirmwareConfig
 
 _RING = 256  # sample publish times kept for RigStatus.latency (256 ms at 1 kHz)
+#: foreign MotorCommands, each dropped after an applied one, that make a second sender
+SECOND_SENDER_EVIDENCE = 3
+#: s: foreign commands further apart than this do not add up (a stray frame now and then is no sender)
+SECOND_SENDER_SPAN_S = 0.5
 
 
 @dataclass
@@ -40,11 +53,16 @@ class RigCounters:
     rx: int = 0                # frames given to receive (or rejected below it, see count_rejected)
     tx: int = 0                # frames queued for sending
     rejected: int = 0          # frames not understood (unknown id/length, bad key or magic, garbage)
-    replayed: int = 0          # motor commands dropped: sequence counter not ahead of the last accepted
+    replayed: int = 0          # motor commands dropped for their sequence counter (all kinds below)
+    duplicates: int = 0        # of replayed: the last applied command again, byte for byte (CAN double reception)
+    behind: int = 0            # of replayed: counter at or up to 32 behind the last applied one, new content
+    out_of_window: int = 0     # of replayed: counter more than 32 ahead or behind (a stray, foreign or old frame)
+    second_senders: int = 0    # times a second sender was detected (motors off, latched)
     applied: int = 0           # motor commands accepted and applied
     clamped: int = 0           # of applied: clamped to +-v_limit
     ignored_disarmed: int = 0  # motor commands received while disarmed (0 V held)
     heartbeats: int = 0        # host heartbeats received
+    heartbeat_feeds: int = 0   # of them: fed the watchdog (armed, flying, counter advancing)
     foreign: int = 0           # rig-to-host frames seen on a shared bus (ignored silently)
     arms: int = 0
     arm_refused: int = 0       # arm asked while a fault was latched
@@ -141,6 +159,13 @@ class RigFirmware:
         self._cmd_b = 0.0
         self._have_seq = False
         self._last_seq = 0
+        self._last_payload = b""      # the last applied MotorCommand, to tell a duplicate from a conflict
+        self._applied_since_foreign = False
+        self._foreign_score = 0
+        self._t_foreign = -1e9
+        self._have_hb = False
+        self._last_hb = 0
+        self.second_sender = False
         self._applied_seq = 0
         self._latency_us = 0
         self._t_feed = 0.0
@@ -168,6 +193,8 @@ class RigFirmware:
             f |= P.FLAG_ESTOP
         if self.clamping:
             f |= P.FLAG_CLAMPED
+        if self.second_sender:
+            f |= P.FLAG_SECOND_SENDER
         return f
 
     @property
@@ -176,6 +203,8 @@ class RigFirmware:
             return P.FAULT_ESTOP
         if self.watchdog_tripped:
             return P.FAULT_WATCHDOG
+        if self.second_sender:
+            return P.FAULT_SECOND_SENDER
         return P.FAULT_NONE
 
     @property
@@ -235,10 +264,19 @@ class RigFirmware:
         elif frame_id == P.HOST_HEARTBEAT:
             counter, state = P.decode_host_heartbeat(payload)
             c.heartbeats += 1
-            if self.armed:
-                self._t_feed = now
+            verdict = "heartbeat"
+            # feeds the watchdog only from a flying host whose counter advances: an idle or a
+            # stuck heartbeat (or one replayed) must not hold an armed rig at a voltage nobody sends
+            if self.armed and state == P.HOST_FLYING:
+                if self._have_hb and P.seq_in_window(counter, self._last_hb):
+                    self._t_feed = now
+                    c.heartbeat_feeds += 1
+                    verdict = "heartbeat_fed"
+                if not self._have_hb or P.seq_in_window(counter, self._last_hb):
+                    self._have_hb = True
+                    self._last_hb = counter
             if log:
-                log.received(now, frame_id, "heartbeat", counter, state)
+                log.received(now, frame_id, verdict, counter, state)
         elif frame_id == P.ENABLE:
             self._enable(payload, now)
         else:  # ESTOP
@@ -261,15 +299,30 @@ class RigFirmware:
         vf, vb, seq, ref = P.decode_motor_command(payload)
         self._cmd_f = vf
         self._cmd_b = vb
+        d = (seq - self._last_seq) & 0xFFFF
         if not self.armed:
             c.ignored_disarmed += 1
             verdict = "disarmed"
-        elif self._have_seq and not P.seq_ahead(seq, self._last_seq):
+        elif self._have_seq and not 0 < d <= P.SEQ_WINDOW:
             c.replayed += 1
-            verdict = "replayed"
+            if d == 0 and payload == self._last_payload:
+                c.duplicates += 1        # the same frame twice (CAN double reception): harmless
+                verdict = "duplicate"
+            else:
+                if d == 0 or d >= 0x10000 - P.SEQ_WINDOW:
+                    c.behind += 1
+                    verdict = "behind"
+                else:
+                    c.out_of_window += 1
+                    verdict = "out_of_window"
+                self._foreign(d == 0, now)
+                if self.second_sender:
+                    verdict = "second_sender"   # this frame made it one: motors off, latched
         else:
             self._have_seq = True
             self._last_seq = self._applied_seq = seq
+            self._last_payload = bytes(payload)
+            self._applied_since_foreign = True
             self._t_feed = now
             lim = self._v_limit
             clamped = False
@@ -293,6 +346,28 @@ class RigFirmware:
         if self.log:
             self.log.received(now, P.MOTOR_COMMAND, verdict, f"{vf:.3f}", f"{vb:.3f}", seq, ref)
 
+    def _foreign(self, conflict: bool, now: float) -> None:
+        """A dropped MotorCommand that is not a duplicate: evidence of a second sender.
+
+        One sequence number with two payloads (``conflict``) can only come from two senders (CAN and
+        the serial framing both carry a CRC): that is enough at once.  Otherwise the evidence is
+        foreign counters that keep arriving interleaved with applied ones: ``SECOND_SENDER_EVIDENCE``
+        drops, each after an applied command, none more than ``SECOND_SENDER_SPAN_S`` after the last.
+        A burst of stale frames with nothing applied between them counts once; a single stray frame
+        (however far its counter) never trips it.
+        """
+        if now - self._t_foreign > SECOND_SENDER_SPAN_S:
+            self._foreign_score = 0
+        self._t_foreign = now
+        if self._applied_since_foreign:
+            self._foreign_score += 1
+            self._applied_since_foreign = False
+        if conflict or self._foreign_score >= SECOND_SENDER_EVIDENCE:
+            self.second_sender = True
+            self.armed = False
+            self._zero()
+            self.counters.second_senders += 1
+
     def _latency(self, ref: int, now: float) -> int:
         """Rig time (us) from the publish of Encoders sample ``ref`` to ``now``; 65535 if not known."""
         last = self._k - 1
@@ -309,17 +384,20 @@ class RigFirmware:
             c.rejected += 1
             verdict = "rejected"
         elif command == P.CMD_ARM:
-            if self.estop_latched or self.watchdog_tripped:
+            if self.estop_latched or self.watchdog_tripped or self.second_sender:
                 c.arm_refused += 1
                 verdict = "arm_refused"
-            elif self.armed:
-                verdict = "already_armed"
             else:
-                self.armed = True
-                self._have_seq = False  # the first command after arm is accepted whatever its seq
-                self._t_feed = now
-                c.arms += 1
-                verdict = "armed"
+                # a fresh sequence window whether or not it was armed: the first command after
+                # arm is accepted whatever its seq, and sets the window from there
+                self._new_window()
+                if self.armed:
+                    verdict = "already_armed"
+                else:
+                    self.armed = True
+                    self._t_feed = now
+                    c.arms += 1
+                    verdict = "armed"
         elif command == P.CMD_DISARM:
             if self.armed:
                 c.disarms += 1
@@ -329,12 +407,21 @@ class RigFirmware:
         else:  # reset: clear latched faults, stay disarmed
             self.estop_latched = False
             self.watchdog_tripped = False
+            self.second_sender = False
+            self._new_window()
             self.armed = False
             self._zero()
             c.resets += 1
             verdict = "reset"
         if self.log:
             self.log.received(now, P.ENABLE, verdict, command, key, seq)
+
+    def _new_window(self) -> None:
+        self._have_seq = False
+        self._have_hb = False
+        self._foreign_score = 0
+        self._applied_since_foreign = False
+        self._t_foreign = -1e9
 
     # -- samples ----------------------------------------------------------------------
     def advance(self, now: float) -> list[tuple[int, bytes]]:
@@ -366,7 +453,7 @@ class RigFirmware:
                 plant.step(self._vf, self._vb, T, d_eps, d_rho)
             else:
                 plant.step(self._vf, self._vb, T)
-        # watchdog: only while armed; trips when no valid command/heartbeat for watchdog_ms
+        # watchdog: only while armed; trips when no applied command / advancing flying heartbeat for watchdog_ms
         if self.armed and t - self._t_feed + 1e-9 >= self._watchdog_s:
             self.armed = False
             self.watchdog_tripped = True
@@ -425,6 +512,7 @@ class RigFirmware:
             "fault": P.FAULT_NAMES.get(self.fault, str(self.fault)),
             "watchdog_tripped": self.watchdog_tripped,
             "estop_latched": self.estop_latched,
+            "second_sender": self.second_sender,
             "rig_time_s": self.now,
             "sample_rate_hz": self.config.sample_rate_hz,
             "model": self.plant.name,

@@ -183,15 +183,16 @@ def test_enable_with_wrong_key_or_unknown_command_is_rejected():
     assert not fw.armed and fw.counters.rejected == 2
 
 
-def test_backwards_seq_is_counted_as_replayed_and_dropped():
+def test_backwards_seq_and_duplicates_are_counted_as_replayed_and_dropped():
     fw = make_fw()
     arm(fw, 0.0)
     cmd(fw, 5.0, 5.0, 10, 0.001)
     cmd(fw, 9.0, 9.0, 9, 0.002)    # behind
-    cmd(fw, 9.0, 9.0, 10, 0.003)   # equal: not ahead
+    cmd(fw, 5.0, 5.0, 10, 0.003)   # the applied frame again, byte for byte (CAN double reception)
     assert fw.voltages == (5.0, 5.0) and fw.counters.replayed == 2
+    assert fw.counters.behind == 1 and fw.counters.duplicates == 1
     cmd(fw, 6.0, 6.0, 11, 0.004)
-    assert fw.voltages == (6.0, 6.0)
+    assert fw.voltages == (6.0, 6.0) and fw.armed and not fw.second_sender
     *_, rejected, replayed = statuses(fw.advance(0.020))[-1]
     assert replayed == 2 and rejected == 0
 
@@ -202,6 +203,157 @@ def test_seq_wraps_modulo_2_16():
     cmd(fw, 5.0, 5.0, 0xFFFF, 0.001)
     cmd(fw, 6.0, 6.0, 0, 0.002)  # ahead across the wrap
     assert fw.voltages == (6.0, 6.0) and fw.counters.replayed == 0
+
+
+def test_only_the_window_ahead_is_applied():
+    fw = make_fw()
+    arm(fw, 0.0)
+    cmd(fw, 5.0, 5.0, 100, 0.001)
+    cmd(fw, 6.0, 6.0, 100 + P.SEQ_WINDOW, 0.002)        # the far edge of the window: applied
+    assert fw.voltages == (6.0, 6.0)
+    cmd(fw, 7.0, 7.0, 100 + 2 * P.SEQ_WINDOW + 1, 0.003)  # one past it: dropped
+    assert fw.voltages == (6.0, 6.0) and fw.counters.out_of_window == 1 and fw.counters.applied == 2
+    cmd(fw, 7.5, 7.5, 100 + P.SEQ_WINDOW + 1, 0.004)      # the next one of the armed sequence
+    assert fw.voltages == (7.5, 7.5) and fw.armed
+
+
+def test_one_rogue_frame_30000_ahead_does_not_take_the_rig():
+    """The frame the issue measured: 15 V with a counter 30,000 ahead.  Dropped, and the host's own
+    commands keep being applied after it (with the half-range check they were all dropped)."""
+    fw = make_fw(model="full")
+    arm(fw, 0.0)
+    t = 0.0
+    for seq in range(1, 51):
+        t = seq * 0.002
+        cmd(fw, -2.0, -2.0, seq, t)
+        fw.advance(t)
+    cmd(fw, 15.0, 15.0, 50 + 30000, t + 0.001)
+    assert fw.voltages == (-2.0, -2.0) and fw.counters.out_of_window == 1
+    for seq in range(51, 200):
+        t = seq * 0.002
+        cmd(fw, -2.0, -3.0, seq, t)
+        fw.advance(t)
+        assert fw.voltages == (-2.0, -3.0)
+    assert fw.armed and not fw.second_sender and fw.counters.applied == 199
+    flags, fault, applied_seq, *_ , replayed = statuses(fw.advance(0.420))[-1]
+    assert applied_seq == 199 and replayed == 1 and fault == P.FAULT_NONE
+    assert not flags & P.FLAG_SECOND_SENDER
+
+
+def test_one_seq_with_two_payloads_is_a_second_sender_latched_until_reset():
+    fw = make_fw()
+    arm(fw, 0.0)
+    cmd(fw, 5.0, 5.0, 10, 0.001)
+    cmd(fw, 18.0, 18.0, 11, 0.0012)   # a rogue one ahead: nothing tells it from the host's yet
+    assert fw.voltages == (18.0, 18.0)
+    cmd(fw, 5.0, 5.0, 11, 0.003)      # the host's 11: the same counter, another payload
+    assert fw.second_sender and not fw.armed and fw.voltages == (0.0, 0.0)
+    flags, fault, *_ = statuses(fw.advance(0.003))[-1]   # said at once
+    assert flags & P.FLAG_SECOND_SENDER and not flags & P.FLAG_ARMED and fault == P.FAULT_SECOND_SENDER
+    cmd(fw, 18.0, 18.0, 12, 0.004)
+    assert fw.voltages == (0.0, 0.0)
+    arm(fw, 0.005)
+    assert not fw.armed and fw.counters.arm_refused == 1     # latched: re-arming needs a reset
+    fw.receive(P.ENABLE, P.encode_enable(P.CMD_RESET, 2), 0.006)
+    assert not fw.second_sender and not fw.flags & P.FLAG_SECOND_SENDER
+    arm(fw, 0.007)
+    cmd(fw, 4.0, 4.0, 500, 0.008)
+    assert fw.armed and fw.voltages == (4.0, 4.0) and fw.counters.second_senders == 1
+
+
+def test_foreign_counters_interleaved_with_the_armed_one_are_a_second_sender():
+    fw = make_fw()
+    arm(fw, 0.0)
+    for i in range(1, 10):
+        t = i * 0.002
+        cmd(fw, 6.0, 6.0, 100 + i, t)              # the host
+        cmd(fw, 12.0, 12.0, 40000 + i, t + 0.001)  # another sender's own sequence: always out of the window
+        assert fw.voltages != (12.0, 12.0)         # never applied
+        if i < 3:
+            assert fw.armed and not fw.second_sender and fw.voltages == (6.0, 6.0), i
+    assert fw.second_sender and not fw.armed and fw.voltages == (0.0, 0.0)
+    assert fw.counters.second_senders == 1 and fw.counters.out_of_window == 3
+
+
+def test_a_burst_of_stale_frames_or_rare_strays_is_no_second_sender():
+    fw = make_fw()
+    arm(fw, 0.0)
+    cmd(fw, 6.0, 6.0, 1000, 0.001)
+    for k, seq in enumerate((990, 995, 999, 20000, 5)):   # a burst, nothing applied between them
+        cmd(fw, 9.0, 9.0, seq, 0.002 + k * 1e-4)
+    seq, t = 1000, 0.01
+    for stray in range(5):                                # one stray frame a second among the host's
+        for _ in range(500):
+            seq += 1
+            t += 0.002
+            cmd(fw, 6.0, 6.0, seq, t)
+        cmd(fw, 9.0, 9.0, seq + 5000, t + 0.001)
+    assert fw.armed and not fw.second_sender and fw.counters.replayed == 10
+
+
+def test_arm_starts_a_fresh_sequence_window():
+    fw = make_fw()
+    arm(fw, 0.0)
+    cmd(fw, 5.0, 5.0, 30000, 0.001)
+    cmd(fw, 6.0, 6.0, 1, 0.002)           # out of the window
+    assert fw.voltages == (5.0, 5.0)
+    arm(fw, 0.003)                        # already armed: still a fresh window
+    assert fw.armed
+    cmd(fw, 6.0, 6.0, 1, 0.004)
+    assert fw.voltages == (6.0, 6.0) and fw.counters.applied == 2
+    fw.receive(P.ENABLE, P.encode_enable(P.CMD_DISARM, 2), 0.005)
+    arm(fw, 0.006)
+    cmd(fw, 7.0, 7.0, 50000, 0.007)       # after disarm and arm, too
+    assert fw.voltages == (7.0, 7.0)
+
+
+def test_idle_or_stuck_heartbeats_do_not_feed_the_watchdog():
+    """The issue's hole: a rig armed at 15 V, every command dropped, heartbeats coming: it must trip."""
+    for state, step in ((P.HOST_IDLE, 1), (P.HOST_FLYING, 0)):   # idle advancing; flying but stuck
+        fw = make_fw()
+        arm(fw, 0.0)
+        cmd(fw, 15.0, 15.0, 100, 0.010)
+        for i in range(1, 30):
+            t = 0.010 + i * 0.005
+            fw.receive(P.HOST_HEARTBEAT, P.encode_host_heartbeat(7 + i * step, state), t)
+            cmd(fw, -5.0, -5.0, 100 + 40 + i, t)                # out of the window: dropped, feeds nothing
+            fw.advance(t)
+            if fw.watchdog_tripped:
+                break
+        assert fw.watchdog_tripped and fw.voltages == (0.0, 0.0), state
+        assert fw.counters.watchdog_trips == 1 and fw.counters.heartbeat_feeds == 0
+        assert abs(fw.now - (0.010 + 0.050)) < 0.006              # at the watchdog time, not later
+
+
+def test_flying_heartbeats_that_advance_feed_the_watchdog_for_a_dropped_command():
+    fw = make_fw()
+    arm(fw, 0.0)
+    cmd(fw, 8.0, 8.0, 1, 0.0)
+    for i in range(1, 6):   # a flying host's heartbeat every 20 ms, counter advancing (the first sets it)
+        fw.receive(P.HOST_HEARTBEAT, P.encode_host_heartbeat(i, P.HOST_FLYING), i * 0.020)
+        fw.advance(i * 0.020)
+    assert fw.armed and fw.counters.heartbeat_feeds == 4
+
+
+def test_the_window_survives_50_percent_loss_at_500_hz():
+    """A minute at 500 Hz with every frame lost at random with probability 1/2: every command that
+    arrives is applied, nothing is dropped for its counter, no trip, no second sender."""
+    import random
+    rng = random.Random(10)
+    fw = make_fw()
+    arm(fw, 0.0)
+    arrived = 0
+    for k in range(1, 30001):
+        t = k * 0.002
+        if rng.random() >= 0.5:
+            cmd(fw, 6.0, 6.0, k & 0xFFFF, t)
+            arrived += 1
+        if k % 10 == 0 and rng.random() >= 0.5:
+            fw.receive(P.HOST_HEARTBEAT, P.encode_host_heartbeat(k // 10, P.HOST_FLYING), t)
+        if k % 50 == 0:
+            fw.advance(t)
+    assert fw.counters.applied == arrived and fw.counters.replayed == 0
+    assert fw.armed and not fw.watchdog_tripped and not fw.second_sender
 
 
 def test_unknown_and_wrong_length_frames_counted_rig_frames_ignored_silently():
@@ -303,6 +455,24 @@ def test_elevation_limit_flag_when_resting_on_the_table():
     assert not statuses(lin.advance(0.0))[-1][0] & (P.FLAG_ELEVATION_LIMIT | P.FLAG_PITCH_LIMIT)
 
 
+def test_pitch_limit_flag_when_driven_onto_the_pitch_stop():
+    """Front motor hard, back soft: the beam pitches up onto its stop (32 deg) and the rig says so."""
+    fw = make_fw(model="full", watchdog_ms=1000.0)
+    arm(fw, 0.0)
+    lim = math.radians(RigParams().pitch_limit_deg - FirmwareConfig().limit_margin_deg)
+    seen = None
+    for i in range(1, 400):
+        t = i * 0.005
+        cmd(fw, 12.0, 2.0, i, t)
+        st_ = statuses(fw.advance(t))
+        if fw.plant.angles[1] < lim - 1e-3:
+            assert not any(s_[0] & P.FLAG_PITCH_LIMIT for s_ in st_)
+        elif any(s_[0] & P.FLAG_PITCH_LIMIT for s_ in st_):
+            seen = t
+            break
+    assert seen is not None and fw.plant.angles[1] >= lim
+
+
 def test_zero_order_hold_matches_stepping_the_plant_directly():
     """Commands at sample instants act over the next period exactly (lockstep's discrete loop)."""
     fw = make_fw(model="full")
@@ -347,7 +517,7 @@ def test_log_rows_received_frames_and_summary(tmp_path):
     last = rows[-1].split(",")
     assert float(last[2]) == 3.0 and float(last[4]) == 24.0  # received 3 V (replayed), applied still 24 V
     rx = (tmp_path / "rig_rx.csv").read_text()
-    assert ",disarmed," in rx and ",armed," in rx and ",replayed," in rx and ",applied," in rx
+    assert ",disarmed," in rx and ",armed," in rx and ",behind," in rx and ",applied," in rx
     s = json.loads((tmp_path / "rig_summary.json").read_text())
     assert s["counters"]["replayed"] == 1 and s["counters"]["applied"] == 1 and s["counters"]["samples"] == 10
     assert s["voltages"] == [0.0, 0.0]     # close() stops the motors

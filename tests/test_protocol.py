@@ -50,6 +50,19 @@ def test_dbc_loads_in_cantools_and_decodes_a_frame_the_codec_wrote():
         p.FLAG_ARMED | p.FLAG_CLAMPED, p.FAULT_WATCHDOG, 7, 1234, 3, 4))
     assert status["armed"] == 1 and status["clamped"] == 1 and status["watchdog_tripped"] == 0
     assert str(status["fault"]) == "watchdog"
+    status = DB.decode_message(p.RIG_STATUS, p.encode_rig_status(p.FLAG_SECOND_SENDER, p.FAULT_SECOND_SENDER,
+                                                                 0, 0, 0, 0))
+    assert status["second_sender"] == 1 and status["armed"] == 0 and str(status["fault"]) == "second_sender"
+
+
+def test_flag_bits_and_fault_codes_equal_the_dbc():
+    sig = {s.name: s for s in MSG["RigStatus"].signals}
+    for name, bit in (("armed", p.FLAG_ARMED), ("watchdog_tripped", p.FLAG_WATCHDOG),
+                      ("estop_latched", p.FLAG_ESTOP), ("elevation_limit", p.FLAG_ELEVATION_LIMIT),
+                      ("pitch_limit", p.FLAG_PITCH_LIMIT), ("clamped", p.FLAG_CLAMPED),
+                      ("second_sender", p.FLAG_SECOND_SENDER)):
+        assert 1 << sig[name].start == bit and sig[name].length == 1, name
+    assert {int(k): str(v) for k, v in sig["fault"].choices.items()} == p.FAULT_NAMES
 
 
 # --- encode: ours == cantools, over each signal's full range ---------------------
@@ -91,10 +104,11 @@ def test_encoders_encode_equals_cantools(e, pi, t, sample):
 
 
 @HYP
-@given(flags=st.integers(0, 0x3F), fault=u8, seq=u16, lat=u16, rej=u8, rep=u8)
+@given(flags=st.integers(0, 0x7F), fault=u8, seq=u16, lat=u16, rej=u8, rep=u8)
 def test_rig_status_encode_equals_cantools(flags, fault, seq, lat, rej, rep):
     bits = {name: (flags >> i) & 1 for i, name in enumerate(
-        ("armed", "watchdog_tripped", "estop_latched", "elevation_limit", "pitch_limit", "clamped"))}
+        ("armed", "watchdog_tripped", "estop_latched", "elevation_limit", "pitch_limit", "clamped",
+         "second_sender"))}
     assert p.encode_rig_status(flags, fault, seq, lat, rej, rep) == cantools_encode(
         "RigStatus", {**bits, "flags_reserved": 0, "fault": fault, "applied_seq": seq, "latency": lat,
                       "rejected": rej, "replayed": rep})
@@ -125,7 +139,7 @@ def test_decoders_equal_cantools_on_random_payloads(data):
     assert p.decode_encoders(data) == (d["elevation"], d["pitch"], d["travel"], d["sample"])
     d = cantools_decode("RigStatus", data)
     flags = (d["armed"] | d["watchdog_tripped"] << 1 | d["estop_latched"] << 2 | d["elevation_limit"] << 3
-             | d["pitch_limit"] << 4 | d["clamped"] << 5 | d["flags_reserved"] << 6)
+             | d["pitch_limit"] << 4 | d["clamped"] << 5 | d["second_sender"] << 6 | d["flags_reserved"] << 7)
     assert p.decode_rig_status(data) == (flags, d["fault"], d["applied_seq"], d["latency"],
                                          d["rejected"], d["replayed"])
     d = cantools_decode("RigHeartbeat", data)
@@ -152,7 +166,7 @@ def test_encoders_wrap_mod_2_16_and_round_trip(e, pi, t, s):
 
 def test_rig_status_latency_saturates_and_flags_are_masked():
     flags, _, _, lat, _, _ = p.decode_rig_status(p.encode_rig_status(0xFF, 0, 0, 10**6, 0, 0))
-    assert lat == 65535 and flags == 0x3F
+    assert lat == 65535 and flags == 0x7F
     assert p.decode_rig_status(p.encode_rig_status(0, 0, 0, -5, 0, 0))[3] == 0
 
 
@@ -215,6 +229,12 @@ def test_seq_ahead_is_false_for_equal_and_half_way(last):
     assert not p.seq_ahead(last, last)
     half = (last + 0x8000) & 0xFFFF  # ambiguous: neither is ahead
     assert not p.seq_ahead(half, last) and not p.seq_ahead(last, half)
+
+
+@HYP
+@given(last=u16, d=st.integers(0, 0xFFFF))
+def test_seq_in_window_is_1_to_window_ahead(last, d):
+    assert p.seq_in_window((last + d) & 0xFFFF, last) == (1 <= d <= p.SEQ_WINDOW)
 
 
 @HYP

@@ -166,10 +166,12 @@ def test_pty_rig_estop_latched_replayed_and_rejected_counted(pty_rig):
     host.send(P.ENABLE, enable(P.CMD_ARM))
     host.wait_status(lambda s: armed(s) and not s[0] & P.FLAG_ESTOP, "armed after reset", volts=(8.0, 8.0))
 
-    host.command(8.0, 8.0, seq=1000)
-    for seq in (990, 999, 1000):  # behind or equal: replays
-        host.command(9.0, 9.0, seq=seq)
-    host.seq = 1000
+    s0 = (host.seq + 10) & 0xFFFF
+    host.command(8.0, 8.0, seq=s0)       # 10 ahead (frames lost, say): inside the window, applied
+    for seq in (s0 - 10, s0 - 1):        # behind: dropped
+        host.command(9.0, 9.0, seq=seq & 0xFFFF)
+    host.command(8.0, 8.0, seq=s0)       # the applied frame again, byte for byte: dropped
+    host.seq = s0
     host.wait_status(lambda s: s[5] == 3, "replayed == 3", volts=(8.0, 8.0))
 
     port = host.tr.port
@@ -185,6 +187,74 @@ def test_pty_rig_estop_latched_replayed_and_rejected_counted(pty_rig):
     assert code == 0
     c = summary["counters"]
     assert c["replayed"] == 3 and c["rejected"] == 5 and c["estops"] == 1 and c["arm_refused"] == 1
+    assert c["behind"] == 2 and c["duplicates"] == 1 and c["second_senders"] == 0
+
+
+def _applied_runs(rows, volts):
+    """Runs of consecutive rig samples (rig_log.csv rows) applying exactly ``volts``."""
+    runs, n = [], 0
+    for r in rows:
+        if (float(r["v_front"]), float(r["v_back"])) == volts:
+            n += 1
+        elif n:
+            runs.append(n)
+            n = 0
+    return runs + ([n] if n else [])
+
+
+def test_pty_rig_one_rogue_frame_30000_ahead_is_not_applied(pty_rig):
+    child, host, log_dir = pty_rig
+    host.send(P.ENABLE, enable(P.CMD_ARM))
+    host.wait_status(armed, "armed", volts=(-2.0, -2.0))
+    host.pump(0.3, volts=(-2.0, -2.0))
+    host.command(15.0, 15.0, seq=(host.seq + 30000) & 0xFFFF)   # one rogue frame; host.seq stays
+    host.pump(0.5, volts=(-2.0, -2.5))                          # the host's commands go on being applied
+    s = host.wait_status(lambda s: s[2] == host.seq, "applied_seq == the host's last", volts=(-2.0, -2.5))
+    assert armed(s) and not s[0] & P.FLAG_SECOND_SENDER and s[5] == 1
+    code, summary, rows = stop_and_read(child, log_dir)
+    c = summary["counters"]
+    assert c["out_of_window"] == 1 and c["second_senders"] == 0 and c["watchdog_trips"] == 0
+    assert not any(float(r["v_front"]) == 15.0 for r in rows)   # never applied, not for one sample
+    assert _applied_runs(rows, (-2.0, -2.5))                    # the host's commands after it were
+
+
+def test_pty_rig_idle_heartbeats_do_not_feed_the_watchdog(pty_rig):
+    """Armed at 15 V, then every command dropped (out of the window) and idle heartbeats advancing
+    every 20 ms: the watchdog (250 ms here) trips, and the rig's log shows 0 V from then on."""
+    child, host, log_dir = pty_rig
+    host.send(P.ENABLE, enable(P.CMD_ARM))
+    host.wait_status(armed, "armed", volts=(15.0, 15.0))
+    host.pump(0.2, volts=(15.0, 15.0))
+    last_applied = host.seq
+    counter, end = 0, time.monotonic() + 1.0
+    while time.monotonic() < end:
+        counter += 1
+        host.send(P.HOST_HEARTBEAT, P.encode_host_heartbeat(counter, P.HOST_IDLE))
+        host.command(-5.0, -5.0, seq=(last_applied + 1000 + counter) & 0xFFFF)
+        host.pump(0.02)
+    assert host.status[0] & P.FLAG_WATCHDOG and not armed(host.status) and host.status[2] == last_applied
+    code, summary, rows = stop_and_read(child, log_dir)
+    c = summary["counters"]
+    assert c["watchdog_trips"] == 1 and c["heartbeat_feeds"] == 0 and c["out_of_window"] >= 10
+    runs = _applied_runs(rows, (15.0, 15.0))
+    assert len(runs) == 1 and rows[-1]["v_front"] == "0.000"
+    # the 15 V lasted from arming to the trip: at most the host's 0.2 s and the 250 ms watchdog and a bit
+    assert runs[0] * summary["firmware"]["sample_rate_hz"] ** -1 < 0.2 + 0.25 + 0.3
+
+
+def test_pty_rig_arm_starts_a_fresh_sequence_window(pty_rig):
+    child, host, log_dir = pty_rig
+    host.send(P.ENABLE, enable(P.CMD_ARM))
+    host.wait_status(armed, "armed", volts=(5.0, 5.0))
+    host.seq = (host.seq + 20000) & 0xFFFF          # a new host, say, with a counter of its own
+    host.pump(0.2, volts=(6.0, 6.0))
+    s = host.wait_status(lambda s: True, "anything")
+    assert s[2] != host.seq                          # out of the window: not applied
+    host.send(P.ENABLE, enable(P.CMD_ARM))           # armed already: the arm still starts a fresh window
+    s = host.wait_status(lambda s: s[2] == host.seq, "the new counter applied", volts=(6.0, 6.0))
+    assert armed(s) and not s[0] & P.FLAG_SECOND_SENDER
+    code, summary, rows = stop_and_read(child, log_dir)
+    assert _applied_runs(rows, (6.0, 6.0))
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
