@@ -46,7 +46,7 @@ def _section(name: str, fn, columns: list[str], title: str, results: dict) -> No
 
 
 def main(out: str | None = None, quick: bool = False, long: bool = False) -> int:
-    from . import codec, controllers, loop, plant, replay, transports
+    from . import codec, compare, controllers, loop, plant, replay, transports
 
     results: dict = {"machine": machine(), "quick": quick}
     print(f"heli-hil bench on {results['machine']['cpu']} ({results['machine']['cores']} cores), "
@@ -66,6 +66,9 @@ def main(out: str | None = None, quick: bool = False, long: bool = False) -> int
     _section("replay", lambda: replay.measure(quick),
              ["model", "rows", "recorded_s", "replay_s", "us_per_row", "x_realtime", "replay_60s_est_s"],
              "heli-rig replay of a recorded run (target: 60 s at 1 kHz through full in <= 2 s)", results)
+    _section("compare", lambda: compare.measure(quick),
+             ["what", "runs", "failed", "wall_s", "flights_and_figures_s", "target_s", "jobs", "exit"],
+             "heli-hil compare, the whole comparison as its own process (target <= 20 s wall)", results)
     _section("lockstep", lambda: loop.lockstep_speed(quick),
              ["rig", "model", "host_hz", "sim_s", "wall_s", "speed_x", "exit"],
              "lockstep speed, host at 1 kHz (target >= 50x with the full rig)", results)

@@ -51,54 +51,100 @@ def ours_for_table4(results, rig) -> dict:
 
 
 def findings(results, rigs) -> list[str]:
-    """Statements generated from the numbers: do the paper's conclusions hold here, and where not, why."""
-    out = []
+    """Statements generated from the numbers: do the paper's conclusions hold here, and where not, why.
+
+    A statement whose figures do not all exist (an empty window, a missing controller) is left out."""
+    return [line for make in _FINDINGS for line in make(results, rigs)]
+
+
+def _failed_runs(results, rigs) -> list[str]:
     failed = [r["job"]["key"] + ": " + "; ".join(r["failed"]) for r in results if r["failed"]]
-    if failed:
-        out.append("Runs that failed (marked in every table and plot, never averaged in): " + "; ".join(failed) + ".")
-    paper_ratio = TABLE4["BSC"]["elevation"]["ise"] / TABLE4["ADRC"]["elevation"]["ise"]
+    return ["Runs that failed (marked in every table and plot, never averaged in): " + "; ".join(failed) + "."] \
+        if failed else []
+
+
+_PAPER_BSC_OVER_ADRC = TABLE4["BSC"]["elevation"]["ise"] / TABLE4["ADRC"]["elevation"]["ise"]
+
+
+def _bsc_vs_adrc(where, rs):
+    a, b = rs["adrc"], rs["backstepping"]
+    ratio = _tr(b, "elevation")["ise"] / _tr(a, "elevation")["ise"]
+    pa, pb = a["summary"]["design"]["elevation"], b["summary"]["design"]["elevation"]
+    slow_b = max(p[0] for p in pb["error_poles"])
+    verdict = "holds" if ratio > 1.5 else ("is reversed" if ratio < 1 / 1.5 else "does not hold: they are close")
+    return (f"{where}: BSC/ADRC elevation ISE is {ratio:.2f} (the paper: {_PAPER_BSC_OVER_ADRC:.1f}); the paper's "
+            f"'ADRC has smaller error energy than BSC' {verdict}. Why: both laws here are tuned to the same "
+            f"rig; ADRC's closed-loop poles sit at {pa['controller_poles_s'][0]:.2g} rad/s (double), "
+            f"backstepping's slowest error pole at {slow_b:.2g} rad/s, so the gap is the tuning's, "
+            f"not the architecture's; the paper gives no gains to reproduce its gap.")
+
+
+def _adrc_flc_vs_bsc(where, rs):
+    a, b = rs["adrc"], rs["backstepping"]
+    fl = rs.get("fuzzy-narrow") or rs["fuzzy"]
+    wins = sum(1 for ax in ("elevation", "pitch") for k in INDICES
+               if min(_tr(a, ax)[k], _tr(fl, ax)[k]) < _tr(b, ax)[k])
+    return (f"{where}: ADRC or FLC beats BSC on {wins} of 8 measures (the paper: 'in most of cases'); "
+            f"the paper's conclusion {'holds' if wins > 4 else 'does not hold'} here.")
+
+
+def _narrow_vs_wide(where, rs):
+    w, n = rs["fuzzy"], rs["fuzzy-narrow"]
+    better = [f"{ax} {k.upper()}" for ax in ("elevation", "pitch") for k in ("ise", "iae")
+              if _tr(n, ax)[k] < _tr(w, ax)[k]]
+    ew, en = _tr(w, "elevation")["ise"], _tr(n, "elevation")["ise"]
+    gains = ""
+    kw, kn = (_fuzzy_kp(x) for x in (w, n))
+    if kw is not None and kn is not None:
+        gains = (f" Narrower sets make a steeper map (small-signal elevation gain narrow {kn:.3g} vs wide "
+                 f"{kw:.3g} V/rad), so which wins is a question of gain against noise, not of the sets' names.")
+    return (f"{where}: narrow vs wide fuzzy sets, elevation ISE {en:.4g} vs {ew:.4g}; the narrow case is better "
+            f"on {len(better)} of 4 (ISE, IAE on both axes){': ' + ', '.join(better) if better else ''}; the paper "
+            f"finds the narrow case better.{gains}")
+
+
+def _fuzzy_kp(r):
+    d = r["summary"]["design"]["elevation"]
+    for k in ("small_signal_kp_v_per_rad", "kp_v_per_rad"):
+        if isinstance(d.get(k), (int, float)):
+            return d[k]
+    return None
+
+
+def _shaper_share(where, rs):
+    a = rs["adrc"]
+    p, s = _tr(a, "elevation")["ise"], _tr(a, "elevation", shaped=True)["ise"]
+    return (f"{where}: against the reference input ADRC's elevation ISE is {p:.4g}, against the shaped "
+            f"reference {s:.4g}: {100 * (1 - s / p):.0f} % of the paper-definition figure is the "
+            f"shaper's own lag behind the step, the same for every controller.")
+
+
+def _best(where, rs):
+    def rank(ax, shaped):
+        order = sorted(rs, key=lambda c: _tr(rs[c], ax, shaped)["ise"])
+        return " < ".join(order)
+    return (f"{where}: ISE ranking, reference input: elevation {rank('elevation', False)}; pitch "
+            f"{rank('pitch', False)}. Against the shaped reference: elevation {rank('elevation', True)}; "
+            f"pitch {rank('pitch', True)}.")
+
+
+def _per_rig(results, rigs) -> list[str]:
+    out = []
     for rig in rigs:
         rs = {r["job"]["controller"]: r for r in _by(results, rig, "paper-attitude") if not r["failed"]}
         if not rs:
             continue
         model = next(iter(rs.values()))["summary"].get("rig_model")
         where = f"On `{rig}` ({model}), attitude experiment"
-        a, b = rs.get("adrc"), rs.get("backstepping")
-        if a and b:
-            ratio = _tr(b, "elevation")["ise"] / _tr(a, "elevation")["ise"]
-            pa, pb = a["summary"]["design"]["elevation"], b["summary"]["design"]["elevation"]
-            slow_b = max(p[0] for p in pb["error_poles"])
-            verdict = "holds" if ratio > 1.5 else ("is reversed" if ratio < 1 / 1.5 else "does not hold: they are close")
-            out.append(f"{where}: BSC/ADRC elevation ISE is {ratio:.2f} (the paper: {paper_ratio:.1f}); the paper's "
-                       f"'ADRC has smaller error energy than BSC' {verdict}. Why: both laws here are tuned to the same "
-                       f"rig; ADRC's closed-loop poles sit at {pa['controller_poles_s'][0]:.2g} rad/s (double), "
-                       f"backstepping's slowest error pole at {slow_b:.2g} rad/s, so the gap is the tuning's, "
-                       f"not the architecture's; the paper gives no gains to reproduce its gap.")
-        fl = rs.get("fuzzy-narrow") or rs.get("fuzzy")
-        if a and fl and b:
-            wins = sum(1 for ax in ("elevation", "pitch") for k in INDICES
-                       if min(_tr(a, ax)[k], _tr(fl, ax)[k]) < _tr(b, ax)[k])
-            out.append(f"{where}: ADRC or FLC beats BSC on {wins} of 8 measures (the paper: 'in most of cases'); "
-                       f"the paper's conclusion {'holds' if wins > 4 else 'does not hold'} here.")
-        w, n = rs.get("fuzzy"), rs.get("fuzzy-narrow")
-        if w and n:
-            better = [f"{ax} {k.upper()}" for ax in ("elevation", "pitch") for k in ("ise", "iae")
-                      if _tr(n, ax)[k] < _tr(w, ax)[k]]
-            ew, en = _tr(w, "elevation")["ise"], _tr(n, "elevation")["ise"]
-            out.append(f"{where}: narrow vs wide fuzzy sets, elevation ISE {en:.4g} vs {ew:.4g}; the narrow case is "
-                       f"better on {len(better)} of 4 (ISE, IAE on both axes){': ' + ', '.join(better) if better else ''}. "
-                       f"The paper finds the narrow case better; narrower sets are steeper maps (higher small-signal "
-                       f"gains: narrow {n['summary']['design']['elevation'].get('small_signal_kp_v_per_rad', float('nan')):.3g} "
-                       f"vs wide {w['summary']['design']['elevation'].get('small_signal_kp_v_per_rad', float('nan')):.3g} "
-                       f"V/rad in elevation), so which wins is a question of gain and noise, not of the sets' names.")
-        if a:
-            p, s = _tr(a, "elevation")["ise"], _tr(a, "elevation", shaped=True)["ise"]
-            out.append(f"{where}: against the reference input ADRC's elevation ISE is {p:.4g}, against the shaped "
-                       f"reference {s:.4g}: {100 * (1 - s / p):.0f} % of the paper-definition figure is the "
-                       f"shaper's own lag behind the step, the same for every controller.")
-        best = {ax: min(rs, key=lambda c: _tr(rs[c], ax)["ise"]) for ax in ("elevation", "pitch")}
-        out.append(f"{where}: lowest ISE: elevation {best['elevation']}, pitch {best['pitch']}.")
+        for make in (_bsc_vs_adrc, _adrc_flc_vs_bsc, _narrow_vs_wide, _shaper_share, _best):
+            try:
+                out.append(make(where, rs))
+            except (TypeError, KeyError, ZeroDivisionError, ValueError, IndexError):
+                continue   # a figure it needs does not exist here (a controller not flown, an empty window)
     return out
+
+
+_FINDINGS = (_failed_runs, _per_rig)
 
 
 def markdown(results, rigs, experiments, fig_paths: dict) -> str:

@@ -72,7 +72,10 @@ def plan(experiments, rigs, controllers, out: Path, duration_s: float | None = N
             for ctrl, cp in ctrls:
                 job = Job(rig, str(rp), exp, str(ep), ctrl, str(cp), str(out / "runs" / rig / exp / ctrl),
                           duration_s)
-                load_job_config(job)
+                cfg = load_job_config(job)
+                if cfg.effective_duration() <= cfg.scenario.index_from_s:
+                    raise ConfigError(f"--duration: {cfg.effective_duration():g} s ends before {exp}'s index "
+                                      f"window opens ({cfg.scenario.index_from_s:g} s)")
                 jobs.append(job)
     return jobs
 
