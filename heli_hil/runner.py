@@ -252,7 +252,11 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
         "rig_model": cfg.sim_rig.params.model if cfg.bus == "sim" else None,
         "bus": cfg.bus,
         "scenario": cfg.scenario.name,
-        "design": controller.design(),
+        # the law's inputs stated beside its design, so that a comparison shows where it is fair
+        "design": controller.design() | {"inputs": getattr(controller, "INPUTS", None),
+                                         "applied_voltage": "the supervisor's output, told back every tick"},
+        "estimator": {"rate_filter_hz": loop.est.d_eps.cutoff_hz, "rate_filter_zeta": loop.est.d_eps.zeta,
+                      "kind": "2nd-order filtered derivative, exact ZOH, one per axis"} if loop is not None else None,
         "rate_hz": cfg.rate_hz,
         "duration_s": duration,
         "tracking": tracking,

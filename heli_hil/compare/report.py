@@ -213,7 +213,20 @@ def markdown(results, rigs, experiments, fig_paths: dict) -> str:
             if figs:
                 L.append("Figures: " + ", ".join(f"[{p}]({p})" for p in figs))
                 L.append("")
-    L += ["## The paper's Table 4, and its units", "",
+    L += ["## What each controller reads (is the comparison fair?)", "",
+          "Every controller flies the same loop, rate, shaped references, supervisor (clamp, slew) and rig; each is "
+          "told the voltage actually applied. What differs is what each law reads:", "",
+          "| controller | inputs | rate filter |", "|---|---|---|"]
+    seen = set()
+    for r in results:
+        c = r["job"]["controller"]
+        if c in seen or not r["summary"]:
+            continue
+        seen.add(c)
+        est = r["summary"].get("estimator") or {}
+        L.append(f"| {c} | {r['summary']['design'].get('inputs')} | "
+                 f"{_f(est.get('rate_filter_hz'), 3)} Hz, zeta {_f(est.get('rate_filter_zeta'), 3)} |")
+    L += ["", "## The paper's Table 4, and its units", "",
           "| index | " + " | ".join(f"{c} {ax}" for c in TABLE4 for ax in ("elevation", "pitch")) + " |",
           "|---|" + "---|" * 6]
     for k in INDICES:

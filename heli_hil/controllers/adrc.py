@@ -68,6 +68,9 @@ class AdrcController(Controller):
     """ADRC on elevation and pitch, travel PID -> pitch reference, hover voltage feedforward."""
 
     name = "adrc"
+    INPUTS = ("angles only: each ESO estimates its axis' rate and total disturbance (the shared rate "
+              "estimates are not used, except the travel rate in the travel loop); shaped references with "
+              "their derivatives")
     PARAMS = with_travel({
         "omega_c_elevation": Param(2.0, float, 0.0, 200.0, lo_open=True, doc="rad/s, closed-loop bandwidth"),
         "omega_o_elevation": Param(12.0, float, 0.0, 2000.0, lo_open=True, doc="rad/s, observer bandwidth"),

@@ -131,6 +131,9 @@ class Controller:
 
     name = "base"
     PARAMS: Mapping[str, Param] = COMMON_PARAMS
+    #: what the law reads each tick, stated in its design so a comparison shows where it is fair
+    INPUTS = ("angles (encoder counts to rad); angle rates from the shared 2nd-order differentiator "
+              "([estimator]); shaped references with their derivatives")
 
     def __init__(self, config: Mapping[str, Any], rig: RigParams, dt: float) -> None:
         if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not dt > 0 or not math.isfinite(dt):

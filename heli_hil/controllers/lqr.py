@@ -36,6 +36,9 @@ class LqrController(Controller):
     """u = -K (x - x_ref) + V_op on both motors."""
 
     name = "lqr"
+    INPUTS = ("angles and their integrals; rates from the shared 2nd-order differentiator ([estimator]); "
+              "shaped references and their first derivatives (state errors); travel by its own state, "
+              "not the travel PID")
     PARAMS = dict(COMMON_PARAMS, **{
         "q": Param(list(_Q_LAB), list, 0.0, 1e6,
                    doc="diag Q over [eps, rho, lam, eps', rho', lam', int eps, int lam]"),

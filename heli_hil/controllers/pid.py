@@ -159,6 +159,9 @@ class PidController(Controller):
     """Elevation PID on V_s, pitch PID on V_d, travel PID -> pitch reference; hover feedforward added."""
 
     name = "pid"
+    INPUTS = ("angles; rates from the shared 2nd-order differentiator ([estimator]) through each loop's "
+              "extra first-order filter (elevation_tf, pitch_tf; derivative on measurement); references "
+              "(shaped values only: no derivative feedforward)")
     PARAMS = with_travel({
         "elevation_kp": Param(90.0, float, 0.0, 1000.0, doc="V/rad on V_s"),
         "elevation_ki": Param(50.0, float, 0.0, 1000.0, doc="V/(rad s)"),
