@@ -28,19 +28,19 @@ def _run(*args: str) -> subprocess.CompletedProcess:
 def test_compare_writes_everything_and_its_numbers_are_those_of_single_runs(tmp_path):
     out = tmp_path / "cmp"
     p = _compare("--experiment", "paper-attitude", "--experiment", "paper-travel", "--rig", "quanser",
-                 "--controller", "adrc", "--controller", "lqr", "--duration", DURATION, "--jobs", "2",
+                 "--controller", "adrc", "--controller", "pid", "--duration", DURATION, "--jobs", "2",
                  "--out", str(out))
     assert p.returncode == 0, p.stderr
     assert "4 runs (0 failed)" in p.stdout
     doc = json.loads((out / "comparison.json").read_text())
     assert {r["job"]["key"] for r in doc["runs"]} == {f"quanser/{e}/{c}" for e in ("paper-attitude", "paper-travel")
-                                                      for c in ("adrc", "lqr")}
+                                                      for c in ("adrc", "pid")}
     assert doc["paper_table4"]["BSC"]["elevation"]["ise"] == 20.83 and "error" in doc["definitions"]
     md = (out / "comparison.md").read_text()
     assert "Table 4" in md and "Findings" in md and "| adrc |" in md
     figs = out / "figures"
     for exp in ("paper-attitude", "paper-travel"):
-        for name in ("adrc", "lqr", "voltages"):
+        for name in ("adrc", "pid", "voltages"):
             assert (figs / "quanser" / exp / f"{name}.png").stat().st_size > 10_000
     assert (figs / "quanser" / "paper-attitude" / "overlay-elevation.png").is_file()
     assert (figs / "quanser" / "paper-travel" / "overlay-travel.png").is_file()
