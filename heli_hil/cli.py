@@ -6,6 +6,7 @@ import json
 import math
 import os
 import sys
+from pathlib import Path
 
 EXIT_USAGE = 2
 
@@ -42,6 +43,9 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--out", default="runs/compare", help="output directory (default: runs/compare)")
     m.add_argument("--jobs", type=int, help="runs in parallel (default: one per core)")
     m.add_argument("--duration", type=float, help=argparse.SUPPRESS)  # shorter flights, for tests
+    pl = sub.add_parser("plot", help="draw a finished run (references, outputs, voltages, lateness, faults)")
+    pl.add_argument("log_dir")
+    pl.add_argument("--out", help="FILE.png or FILE.html (default: <log-dir>/plot.png)")
     b = sub.add_parser("bench", help="measure step, tick, loop, latency and simulation costs")
     b.add_argument("--out", help="write the figures as JSON here")
     b.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
@@ -68,7 +72,9 @@ def _print_summary(summary: dict, log_dir, out=sys.stdout) -> None:
         print(f"  compute p50 {comp['p50']:.1f} us, p99 {comp['p99']:.1f} us; "
               f"lateness p99 {late['p99']:.1f} us", file=out)
     rig_logs = ", rig_log.csv, rig_rx.csv, rig_summary.json (the embedded rig's)" if summary["bus"] == "sim" else ""
-    print(f"  logs: {log_dir}/ summary.json, telemetry.csv, timing.csv{rig_logs}", file=out)
+    mcap = ", telemetry.mcap" if (Path(log_dir) / "telemetry.mcap").is_file() else ""
+    print(f"  logs: {log_dir}/ summary.json, telemetry.csv, timing.csv{mcap}{rig_logs}", file=out)
+    print(f"  plot: heli-hil plot {log_dir}", file=out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,6 +82,15 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     args = _parser().parse_args(argv)
     from .schema import ConfigError
+
+    if args.cmd == "plot":
+        from .plot import plot
+        try:
+            print(plot(args.log_dir, args.out))
+        except ConfigError as exc:
+            print(f"heli-hil plot: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        return 0
 
     if args.cmd == "compare":
         from .compare import main as compare_main

@@ -16,7 +16,7 @@ Paths inside the file are relative to the file.  Tables::
     [bus]          spec = "sim" | "can:<interface>:<channel>" | "serial:<port>[@baud]"; can_log; options
     [loop]         rate_hz, clock, duration_s, priority, spin_us, lock_memory, status_line
     [safety]       soft limits, voltage and slew limits, stale-data ticks, arming timeout
-    [log]          dir
+    [log]          dir, mcap (telemetry.mcap after the flight; default true)
 """
 from __future__ import annotations
 
@@ -46,17 +46,29 @@ class Calibration:
     travel_sign: int = 1
 
 
+#: deg the default soft limits sit inside the rig file's stops.  The rig flags a stop 0.5 deg from it
+#: (``[firmware] limit_margin_deg``); 2 deg (23 encoder counts) is well clear of that and of the
+#: estimate's noise, so the host names the crossing (``pitch_limit``, ``elevation_limit``) with the
+#: beam still off the stop, and it leaves the beam all but 2 deg of its travel.
+SOFT_LIMIT_MARGIN_DEG = 2.0
+
+
 @dataclass(frozen=True)
 class SafetyConfig:
-    elevation_min: float = math.radians(-32.0)   # soft limits: outside them something is wrong
-    elevation_max: float = math.radians(40.0)
-    pitch_limit: float = math.radians(40.0)
+    # Soft limits: crossing one is a fault.  load_config derives those [safety] does not set from the
+    # rig file's stops (SOFT_LIMIT_MARGIN_DEG inside them); these are the default rig's (pitch stops
+    # +-32 deg, elevation -27.5..+36 deg).  elevation_min lies below the bottom stop, because the beam
+    # rests on it (the table) when a flight starts: a reading below it means a wrong calibration.
+    elevation_min: float = math.radians(-29.5)
+    elevation_max: float = math.radians(34.0)
+    pitch_limit: float = math.radians(30.0)
     elevation_rate_limit: float = math.radians(150.0)
     pitch_rate_limit: float = math.radians(400.0)
     travel_rate_limit: float = math.radians(200.0)
     v_max: float = 20.0                          # host-side voltage limit (the rig clamps at 24 V itself)
     slew_v_per_s: float = 2000.0                 # 4 V per 2 ms tick
-    stale_ticks: int = 25                        # ticks without a new encoder sample -> safe stop (50 ms at 500 Hz)
+    stale_ticks: int = 25                        # periods' time without a new encoder sample -> safe stop
+                                                 # (a time: 25 at 500 Hz is 50 ms, however many ticks ran)
     arm_timeout_s: float = 2.0                   # valid encoders and an armed rig within this, or stop
     startup_frames: int = 3                      # valid encoder frames before arming
 
@@ -92,6 +104,7 @@ class RunConfig:
     status_line: str
     safety: SafetyConfig
     log_dir: Path
+    mcap: bool = True        # [log] mcap: telemetry.mcap written after the flight
     rig: Any = None          # firmware_sim.rig_config.RigSetup of rig_path
     sim_rig: Any = None      # RigSetup of the embedded plant
     extra: dict = field(default_factory=dict)
@@ -141,6 +154,89 @@ def resolve_named_file(value: str, directory: Path, where: str, what: str) -> Pa
         return named
     known = ", ".join(sorted(q.stem for q in directory.glob("*.toml")))
     raise ConfigError(f"{where}: no such {what} {value!r} (a file, or one of: {known})")
+
+
+@dataclass(frozen=True)
+class _Stops:
+    """The mechanical stops soft limits must lie within (deg), and the rig file(s) that say so."""
+    elevation_min: float
+    elevation_max: float
+    pitch: float
+    source: str
+
+
+def _rig_stops(rig, rig_path, sim_rig=None, sim_rig_path=None) -> _Stops:
+    """The rig file's stops; on ``sim`` with another embedded rig, the tighter of the two."""
+    p = rig.params
+    lo, hi, pitch = p.elevation_min_deg, p.elevation_max_deg, p.pitch_limit_deg
+    names = [str(rig_path) if rig_path else "the default rig"]
+    if sim_rig is not None and sim_rig is not rig:
+        q = sim_rig.params
+        lo, hi, pitch = min(lo, q.elevation_min_deg), min(hi, q.elevation_max_deg), min(pitch, q.pitch_limit_deg)
+        names.append(str(sim_rig_path))
+    return _Stops(lo, hi, pitch, " and ".join(names))
+
+
+def _check_soft_limits(safety: "SafetyConfig", stops: _Stops, where: str) -> None:
+    """A soft limit beyond the stops could never trip; one above the bottom stop would trip at once."""
+    deg = math.degrees
+    eps = 1e-9
+    if deg(safety.pitch_limit) > stops.pitch + eps:
+        raise ConfigError(f"{where} pitch_limit_deg: {deg(safety.pitch_limit):g} deg is beyond the rig's pitch "
+                          f"stops (+-{stops.pitch:g} deg, {stops.source}): it could never trip")
+    if deg(safety.elevation_max) > stops.elevation_max + eps:
+        raise ConfigError(f"{where} elevation_max_deg: {deg(safety.elevation_max):g} deg is beyond the rig's top "
+                          f"stop ({stops.elevation_max:g} deg, {stops.source}): it could never trip")
+    if deg(safety.elevation_min) > stops.elevation_min + eps:
+        raise ConfigError(f"{where} elevation_min_deg: {deg(safety.elevation_min):g} deg is above the rig's bottom "
+                          f"stop ({stops.elevation_min:g} deg, {stops.source}), where the beam rests when a "
+                          f"flight starts: every flight would stop at once")
+
+
+def _segment_bounds(sg) -> tuple[float, float, str]:
+    """(lowest, highest) value one reference segment takes (rad), and the key that sets it."""
+    if sg.kind in ("square", "sine"):
+        a = abs(sg.amplitude)
+        return sg.offset - a, sg.offset + a, "amplitude"
+    if sg.kind == "ramp":
+        return min(0.0, sg.value), max(0.0, sg.value), "value"
+    return sg.value, sg.value, "value"
+
+
+def _check_references(scenario, safety: "SafetyConfig", where_safety: str) -> None:
+    """Every elevation and pitch reference the scenario asks for lies within the soft limits.
+
+    Each segment's peak on its own, then what the segments active together add up to (at each
+    segment's start, where the set of active segments changes, each at its own peak: a bound).
+    The pitch reference the travel loop makes is the controller's, not the scenario's: not checked.
+    """
+    deg = math.degrees
+    limits = {"elevation": (safety.elevation_min, safety.elevation_max,
+                            f"[{deg(safety.elevation_min):g}, {deg(safety.elevation_max):g}] deg",
+                            "elevation_min_deg / elevation_max_deg"),
+              "pitch": (-safety.pitch_limit, safety.pitch_limit, f"+-{deg(safety.pitch_limit):g} deg",
+                        "pitch_limit_deg")}
+    eps = 1e-12
+    for axis, (lo, hi, text, keys) in limits.items():
+        segs = scenario.references[axis].segments
+        bounds = [_segment_bounds(sg) for sg in segs]
+        for i, (b_lo, b_hi, key) in enumerate(bounds):
+            peak = b_hi if b_hi > hi + eps else (b_lo if b_lo < lo - eps else None)
+            if peak is not None:
+                raise ConfigError(f"{scenario.source} [[scenario.{axis}]] #{i + 1} {key}: asks for "
+                                  f"{deg(peak):.1f} deg of {axis}, beyond the soft limits {text} "
+                                  f"({where_safety} {keys})")
+        for t in sorted({sg.start for sg in segs}):
+            active = [i for i, sg in enumerate(segs)
+                      if sg.start <= t and (t < sg.end or sg.kind == "ramp")]
+            s_lo = sum(bounds[i][0] for i in active)
+            s_hi = sum(bounds[i][1] for i in active)
+            peak = s_hi if s_hi > hi + eps else (s_lo if s_lo < lo - eps else None)
+            if peak is not None:
+                which = ", ".join(f"#{i + 1}" for i in active)
+                raise ConfigError(f"{scenario.source} [[scenario.{axis}]] {which}: together ask for up to "
+                                  f"{deg(peak):.1f} deg of {axis} from t = {t:g} s, beyond the soft limits "
+                                  f"{text} ({where_safety} {keys})")
 
 
 def _path(t: Table, key: str, base: Path, required: bool) -> Path | None:
@@ -284,7 +380,11 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     lt.done()
 
     s = Table(doc.get("safety", {}), f"{f}: [safety]")
-    d = SafetyConfig()
+    stops = _rig_stops(rig, rig_path, sim_rig if spec == "sim" else None, sim_rig_path)
+    m = SOFT_LIMIT_MARGIN_DEG
+    d = SafetyConfig(elevation_min=math.radians(stops.elevation_min - m),
+                     elevation_max=math.radians(stops.elevation_max - m),
+                     pitch_limit=math.radians(stops.pitch - m))
     safety = SafetyConfig(
         elevation_min=math.radians(s.number("elevation_min_deg", math.degrees(d.elevation_min), min=-90, max=90)),
         elevation_max=math.radians(s.number("elevation_max_deg", math.degrees(d.elevation_max), min=-90, max=90)),
@@ -303,12 +403,15 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
         startup_frames=s.integer("startup_frames", d.startup_frames, min=1, max=10000))
     if not safety.elevation_min < safety.elevation_max:
         raise ConfigError(f"{s.where} elevation_min_deg: must be below elevation_max_deg")
+    _check_soft_limits(safety, stops, s.where)
     s.done()
+    _check_references(scenario, safety, s.where)
 
     gt = Table(doc.get("log", {}), f"{f}: [log]")
     ldir = Path(gt.string("dir", str(Path("runs") / path.stem)))
     if log_dir is not None:
         ldir = Path(log_dir)
+    mcap = gt.boolean("mcap", True)
     gt.done()
     where_dir = "--log-dir" if log_dir is not None else gt.where + " dir"
     if ldir.exists() and not ldir.is_dir():
@@ -323,7 +426,7 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
                     sim_rig_path=sim_rig_path, calibration=calibration, scenario=scenario, bus=spec,
                     can_log=can_log, bus_options=dict(options), rate_hz=rate, clock=clk, duration_s=dur,
                     priority=prio, spin_us=spin_us, lock_memory=lock, status_line=status, safety=safety, log_dir=ldir,
-                    rig=rig, sim_rig=sim_rig)
+                    mcap=mcap, rig=rig, sim_rig=sim_rig)
     if cfg.effective_clock() == "lockstep" and spec != "sim":
         raise ConfigError(f"--clock lockstep: only the embedded rig (bus sim) can run in simulated time, "
                           f"not {spec!r}")

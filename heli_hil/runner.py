@@ -181,6 +181,9 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
         summary["rig_confirmed_disarmed"] = confirmed
         _quietly(lambda: (log_dir / "summary.json").write_text(
             json.dumps(summary, indent=2, allow_nan=False, default=_jsonable) + "\n"), stderr, "writing summary.json")
+        if cfg.mcap and telemetry is not None:
+            from .mcap_log import write_mcap   # after the flight, from the CSV logs: never in the loop
+            _quietly(lambda: write_mcap(log_dir, faults), stderr, "writing telemetry.mcap")
     for f in faults:
         print(f"heli-hil: fault at t={f['t']:.3f} s ({f['phase']}): {f['kind']}: {f['detail']}", file=stderr)
     return code
@@ -224,7 +227,7 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
     timing = {"ticks": 0, "missed": 0, "expected": 0, "overruns": 0,
               "lateness_us": {}, "compute_us": {}, "latency_us": {}}
     tracking = {}
-    frames = {"rx": 0, "tx": 0, "rejected": 0, "missed": 0}
+    frames = {"rx": 0, "tx": 0, "rejected": 0, "tx_errors": 0, "missed": 0}
     if loop is not None:
         timing.update(loop.timing.summary())
         timing.update({"ticks": loop.ticks, "missed": loop.missed, "expected": loop.n_expected,
@@ -234,10 +237,12 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
         link = loop.link
         frames.update({"missed": link.missed, "superseded": link.superseded,
                        "encoder": link.encoder_frames, "encoder_span": link.encoder_span, "rig_rejected_mod256": link.rig_rejected,
-                       "rig_replayed_mod256": link.rig_replayed, "rig_latency_us_last": link.rig_latency_us})
+                       "rig_replayed_mod256": link.rig_replayed, "rig_latency_us_last": link.rig_latency_us,
+                       "foreign_host_frames": link.foreign_frames, "rig_applied_seq_last": link.applied_seq,
+                       "commands_sent": link.commands_sent})
     if transport is not None:
         st = transport.stats
-        frames.update({"rx": st.rx, "tx": st.tx, "rejected": st.rejected})
+        frames.update({"rx": st.rx, "tx": st.tx, "rejected": st.rejected, "tx_errors": st.tx_errors})
     rtd = rt.to_dict()
     timing["scheduler"] = rtd["scheduler"]
     timing["memory_locked"] = rtd["memory_locked"]

@@ -14,14 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..plot import draw_axis, draw_voltages, pyplot as _plt
+
 _DEG = 180.0 / math.pi
-
-
-def _plt():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
 
 
 def _arr(trace: dict, key: str) -> np.ndarray:
@@ -47,19 +42,11 @@ def run_figure(result: dict, path: Path) -> None:
     t = _arr(tr, "t")
     a1, a2 = _axes_of(result)
     fig, axs = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
+    tel = {k: _arr(tr, k) for k in tr}
     for ax, name in zip(axs, (a1, a2)):
-        ax.plot(t, _arr(tr, f"input_{name}") * _DEG, "k--", lw=1, label="reference input")
-        ax.plot(t, _arr(tr, f"ref_{name}") * _DEG, color="0.6", lw=1, label="shaped reference")
-        ax.plot(t, _arr(tr, name) * _DEG, "C0", lw=1.4, label="output")
-        ax.set_ylabel(f"{name} (deg)")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-    axs[2].plot(t, _arr(tr, "v_front"), "C3", lw=1, label="V_f")
-    axs[2].plot(t, _arr(tr, "v_back"), "C2", lw=1, label="V_b")
-    axs[2].set_ylabel("motor voltage (V)")
+        draw_axis(ax, t, name, tel)
+    draw_voltages(axs[2], t, tel["v_front"], tel["v_back"])
     axs[2].set_xlabel("t (s)")
-    axs[2].grid(alpha=0.3)
-    axs[2].legend(loc="best", fontsize=8)
     t0 = result["scenario"]["index_from_s"]
     for ax in axs:
         ax.axvline(t0, color="0.8", lw=0.8)

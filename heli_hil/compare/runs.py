@@ -81,8 +81,10 @@ def plan(experiments, rigs, controllers, out: Path, duration_s: float | None = N
 
 
 def load_job_config(job: Job):
-    return load_config(job.config_path, bus="sim", clock="lockstep", rig_override=job.rig_path,
-                       scenario_override=job.experiment_path, log_dir=job.log_dir, duration_s=job.duration_s)
+    cfg = load_config(job.config_path, bus="sim", clock="lockstep", rig_override=job.rig_path,
+                      scenario_override=job.experiment_path, log_dir=job.log_dir, duration_s=job.duration_s)
+    cfg.mcap = False   # the comparison reads the CSV logs; an MCAP per run would double its time
+    return cfg
 
 
 def index_axes(scenario) -> list[str]:

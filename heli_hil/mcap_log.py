@@ -1,0 +1,86 @@
+"""``telemetry.mcap``: a finished run's logs for the robotics tools (Foxglove, Lichtblick, PlotJuggler).
+
+Written after the flight from what the loop already wrote (telemetry.csv, timing.csv and the
+faults), never in the loop: the hot path keeps its one formatted CSV row a tick.  JSON-encoded
+messages with a JSON Schema per channel (the tools' well-known ``jsonschema`` encoding):
+
+* ``/heli/state``: angles, rates, the shaped references and the reference inputs (rad, rad/s),
+  the encoder sample counter and the rig's status flags;
+* ``/heli/command``: the motor voltages sent (V);
+* ``/heli/timing``: lateness, compute, latency (us) and the missed periods so far;
+* ``/heli/faults``: each fault of the run (time, phase, kind, detail).
+
+Log and publish time are the sample's own time (the flight clock, in ns), so a lockstep run
+reads in simulated time.  A value the CSV holds as ``nan`` (no reference input yet) is ``null``.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+STATE_FIELDS = ("t", "elevation", "pitch", "travel", "elevation_rate", "pitch_rate", "travel_rate",
+                "ref_elevation", "ref_pitch", "ref_travel", "input_elevation", "input_pitch", "input_travel",
+                "sample", "rig_flags")
+COMMAND_FIELDS = ("t", "v_front", "v_back")
+INTEGER_FIELDS = {"sample", "rig_flags", "tick", "missed_total"}
+
+
+def _schema(title: str, fields) -> bytes:
+    props = {f: ({"type": "integer"} if f in INTEGER_FIELDS else {"type": ["number", "null"]}) for f in fields}
+    return json.dumps({"title": title, "type": "object", "properties": props}).encode()
+
+
+def _value(field: str, text: str):
+    v = float(text)
+    if field in INTEGER_FIELDS:
+        return int(v)
+    return v if math.isfinite(v) else None
+
+
+def write_mcap(log_dir: str | Path, faults: list[dict] | None = None) -> Path:
+    """Write ``log_dir/telemetry.mcap`` from the run's CSV logs; returns its path."""
+    from mcap.writer import Writer
+
+    log_dir = Path(log_dir)
+    out = log_dir / "telemetry.mcap"
+    with open(log_dir / "telemetry.csv", newline="") as tf, open(out, "wb") as fh:
+        tel = csv.reader(tf)
+        header = next(tel)
+        timing_path = log_dir / "timing.csv"
+        timing = csv.reader(open(timing_path, newline="")) if timing_path.is_file() else None
+        theader = next(timing) if timing is not None else []
+        w = Writer(fh)
+        w.start(profile="", library="heli-hil")
+        state_fields = [f for f in STATE_FIELDS if f in header]
+        ch = {}
+        for topic, title, fields in (("/heli/state", "heli.State", state_fields),
+                                     ("/heli/command", "heli.Command", [f for f in COMMAND_FIELDS if f in header]),
+                                     ("/heli/timing", "heli.Timing", theader),
+                                     ("/heli/faults", "heli.Fault", ("t", "phase", "kind", "detail"))):
+            sid = w.register_schema(name=title, encoding="jsonschema", data=_schema(title, fields))
+            ch[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        idx = {f: header.index(f) for f in header}
+        seq = 0
+        dumps = json.dumps
+        for row in tel:
+            t = float(row[0])
+            ns = int(round(t * 1e9))
+            state = {f: _value(f, row[idx[f]]) for f in state_fields}
+            w.add_message(ch["/heli/state"], log_time=ns, publish_time=ns, sequence=seq, data=dumps(state).encode())
+            cmd = {f: _value(f, row[idx[f]]) for f in COMMAND_FIELDS if f in idx}
+            w.add_message(ch["/heli/command"], log_time=ns, publish_time=ns, sequence=seq, data=dumps(cmd).encode())
+            if timing is not None:
+                trow = next(timing, None)
+                if trow is not None:
+                    tm = {f: _value(f, v) for f, v in zip(theader, trow)}
+                    w.add_message(ch["/heli/timing"], log_time=ns, publish_time=ns, sequence=seq,
+                                  data=dumps(tm).encode())
+            seq += 1
+        for i, f in enumerate(faults or []):
+            ns = int(round(max(0.0, float(f.get("t") or 0.0)) * 1e9))
+            msg = {k: f.get(k) for k in ("t", "phase", "kind", "detail")}
+            w.add_message(ch["/heli/faults"], log_time=ns, publish_time=ns, sequence=i, data=dumps(msg).encode())
+        w.finish()
+    return out
