@@ -30,6 +30,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--log-dir")
     r.add_argument("--rig", help="rig file (or a name in configs/rigs) for both the design and the embedded rig")
     r.add_argument("--scenario", help="scenario file (or a name in configs/scenarios) instead of the config's")
+    r.add_argument("--scope", nargs="?", const="", metavar="HOST:PORT",
+                   help="live scopes in a browser while it flies (default 127.0.0.1:8765; see docs/scope.md)")
     c = sub.add_parser("check-config", help="validate a configuration without touching a bus")
     c.add_argument("config")
     m = sub.add_parser("compare", help="every controller on the seed paper's experiments, beside its Table 4")
@@ -114,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
         cfg = load_config(args.config, bus=args.bus, rate_hz=args.rate, duration_s=args.duration,
                           clock=args.clock, log_dir=args.log_dir, rig_override=args.rig,
                           scenario_override=args.scenario)
+        if args.scope is not None:
+            from .scope.config import parse_scope_arg
+            cfg.scope = parse_scope_arg(args.scope, cfg.scope)
     except ConfigError as exc:
         print(f"heli-hil: {exc}", file=sys.stderr)
         return EXIT_USAGE

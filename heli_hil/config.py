@@ -32,7 +32,7 @@ from firmware_sim.params import RigConfigError, read_toml
 from .scenario import Scenario, load_scenario, scenario_from_table
 from .schema import ConfigError, Table
 
-TABLES = ("controller", "estimator", "rig", "calibration", "scenario", "bus", "loop", "safety", "log")
+TABLES = ("controller", "estimator", "rig", "calibration", "scenario", "bus", "loop", "safety", "log", "scope")
 CLOCKS = ("auto", "lockstep", "realtime")
 CAN_LOG_FORMATS = ("asc", "blf", "log", "none")
 
@@ -107,6 +107,7 @@ class RunConfig:
     mcap: bool = True        # [log] mcap: telemetry.mcap written after the flight
     rig: Any = None          # firmware_sim.rig_config.RigSetup of rig_path
     sim_rig: Any = None      # RigSetup of the embedded plant
+    scope: Any = None        # heli_hil.scope.ScopeConfig of [scope] (and --scope)
     extra: dict = field(default_factory=dict)
 
     @property
@@ -427,6 +428,8 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
                     can_log=can_log, bus_options=dict(options), rate_hz=rate, clock=clk, duration_s=dur,
                     priority=prio, spin_us=spin_us, lock_memory=lock, status_line=status, safety=safety, log_dir=ldir,
                     mcap=mcap, rig=rig, sim_rig=sim_rig)
+    from .scope.config import scope_from_table
+    cfg.scope = scope_from_table(doc.get("scope", {}), f"{f}: [scope]")
     if cfg.effective_clock() == "lockstep" and spec != "sim":
         raise ConfigError(f"--clock lockstep: only the embedded rig (bus sim) can run in simulated time, "
                           f"not {spec!r}")

@@ -126,6 +126,10 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
     telemetry = timing_log = None
     loop = None
     confirmed = None
+    scope = None
+    if getattr(cfg, "scope", None) is not None and cfg.scope.enabled:
+        from .scope import start_scope   # before the flight: a scope that cannot come up is exit 2, no flight
+        scope = start_scope(cfg, stdout)
     try:
         if bs.kind == "sim":
             transport = _open_sim(cfg, clock, log_dir)
@@ -135,6 +139,8 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
         link = RigLink(transport)
         telemetry = TelemetryLog(log_dir / "telemetry.csv", cfg.rate_hz)
         timing_log = TimingLog(log_dir / "timing.csv", cfg.rate_hz)
+        if scope is not None:   # each row also into the scope's ring (no system call, no allocation, no lock)
+            telemetry, timing_log = scope.tee(telemetry, timing_log)
         status = None
         if cfg.status_line == "on" or (cfg.status_line == "auto" and stderr.isatty()):
             status = StatusLine(stderr)
@@ -143,6 +149,8 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
                        supervisor=Supervisor(cfg.safety, 1.0 / cfg.rate_hz), scenario=cfg.scenario,
                        rate_hz=cfg.rate_hz, duration_s=duration, telemetry=telemetry, timing_log=timing_log,
                        status=status, stop=stop)
+        if scope is not None:
+            scope.attach(loop)
         if clock_kind == "realtime":
             rt = request_realtime(priority=cfg.priority, lock_memory=cfg.lock_memory)
         loop.arm(cfg.safety.arm_timeout_s, cfg.safety.startup_frames)
@@ -179,6 +187,8 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
             _quietly(transport.close, stderr, f"closing {cfg.bus}")
         summary = build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, duration)
         summary["rig_confirmed_disarmed"] = confirmed
+        if scope is not None:
+            summary["scope"] = _quietly(lambda: scope.finish(exit_reason, faults), stderr, "stopping the scope")
         _quietly(lambda: (log_dir / "summary.json").write_text(
             json.dumps(summary, indent=2, allow_nan=False, default=_jsonable) + "\n"), stderr, "writing summary.json")
         if cfg.mcap and telemetry is not None:
