@@ -21,21 +21,80 @@ implementation does.
 Output scaling (the paper's u_eps up to +-810 and u_rho up to +-90 cannot be
 volts): the defuzzified value is read as an angular *acceleration demand* in
 deg/s^2 and divided by the linear model's b1 (elevation) or b2 (pitch):
-``volts = output_scale * radians(u) / b``.  Near zero the map is then about
-the PD ``u = (s_u / s_e) e + (s_u / s_de) e'``, e.g. kp = 18 1/s^2, kd = 9 1/s
-for the wide elevation case: a sensible acceleration loop, which is why this
-reading was chosen (``output_scale_elevation`` = 1).  The paper's pitch
-universes read the same way give kp = kd = 1 (wide): a 1 rad/s loop, too slow
-to be the inner loop of travel, so ``output_scale_pitch`` defaults to 9
-(wide: kp = kd = 9, narrow: 18, 18), tuned on the ``full`` model.
+``volts = output_scale * radians(u) / b``.  One scale per axis for both
+cases: the paper's output universes are the same in Tables 1 and 2, so the
+cases differ only by their input sets, as in the paper.
 
-A fuzzy PD has no integral action.  With the hover voltage V_op added as
-feedforward (as in every architecture) it holds the 2 % band on the ``full``
-model too (the gravity torque ~ cos eps leaves about 0.002 rad of offset at
-eps = 0.2 rad), so the default stays the pure fuzzy PD.  For rigs where the
-hover voltage is further off, an integral term *outside* the fuzzy map is
-available (``ki_elevation``, ``ki_pitch``, V/(rad s); default 0), frozen while
-the output is clipped.
+True small-signal gains.  The sets' step ratios s_u/s_e, s_u/s_de are *not*
+the map's slope: near the origin the centroid of a clipped Z plus a sliver of
+PL moves 1.46 times faster (1.5 in the continuum limit; the 201-point table's
+first cell gives 1.4614).  ``design()`` reports per axis the table's own slope
+at the origin (``FuzzyMap.origin_slopes``: central differences over one cell,
+exactly what the bilinear table applies there) in V/rad and V s/rad as
+``small_signal_kp_v_per_rad`` / ``small_signal_kd_v_s_per_rad``, the sets'
+ratios as ``nominal_kp_v_per_rad`` / ``nominal_kd_v_s_per_rad``, their ratio
+``slope_over_nominal``, and the linear-model PD loop's ``small_signal_wn_rad_s``
+and ``small_signal_zeta`` (rate filter and integral left out).  With the
+former default ``output_scale_elevation = 1`` the narrow elevation loop was
+kp 460 V/rad, kd 307 V s/rad (designed as 315 / 210), the wide one 307 / 153.
+
+Chatter and overshoot (the issue), cause by measurement.  Narrow case, before:
+held-elevation V_s standard deviation 5.1 V on ``full`` and 12.0 V on
+``paper-linear`` (ADRC 0.33 / 0.62 V), V_front 2.6 / 5.8 V, elevation total
+variation 13,518 / 68,125 V over the paper scenario (ADRC 448 / 715), 472 /
+4,477 slew-limited ticks; on the elevation square wave every downward step
+overshot 129 % (wide) and 133 % (narrow) on ``full``: the beam fell onto the
+table.  The cause is the derivative gain against encoder quantisation, not the
+map: with exact angles (``fly(..., quantise=False)``) the same controller
+holds with 0.02 V of V_s standard deviation.  One encoder count (1.53e-3 rad)
+through the shared 20 Hz differentiator is a 4.35 deg/s rate spike; times the
+true 307 V s/rad that is 23 V on V_s, so at hover the beam limit-cycles across
+one count, the slew limiter (4 V a tick) clipping it.  The same excess gain
+drops the beam: a 15 deg downward step asks for far more than the amplifier
+has, the law sits at -20 V on both motors for 0.2-0.25 s, the beam falls at
+65 deg/s and upward braking is only b1 (2 x 20 - 2 V_op) = 2.15 rad/s^2 (behind a 0.1 s
+rotor lag): it cannot stop in the 15 deg it has.  Not the cause: the map's
+resolution (exact angles are clean), the e' saturation at +-2 s_de (the spikes
+are 4.35 deg/s, well inside +-30), the missing integral (it holds within one
+count at hover).  And higher gain buys nothing: the tables fix kd/kp = T =
+s_e/s_de (0.5 s wide, 0.67 s narrow elevation), and for e'' = -K (e + T e')
+the slowest pole is fastest at critical damping, K = 4/T^2; at the old K =
+39.5 1/s^2 the narrow loop had poles -1.7 and -24.6 rad/s (slower than
+critical's double -3, with 4.4 x the derivative noise).
+
+The fix (tables, rules and centroid unchanged):
+``output_scale_elevation`` 0.23 puts the narrow case at critical damping on
+the true slope (kp 106 V/rad, kd 71 V s/rad, wn 3.0 rad/s, zeta 1.00); the
+wide case gets kp 71, kd 35, zeta 0.61, less damped, which is the paper's own
+verdict ("the elevation motion response is not satisfactory" in the first
+case).  ``rate_tf_elevation`` 0.05 s and ``rate_tf_pitch`` 0.02 s: a
+first-order filter on the measured rate fed to the map (the reference rate
+R' from the shaper is clean and bypasses it); 0.05 s is 8.5 deg of lag at the
+3 rad/s loop; on pitch (kept at scale 9, kp = kd = 45 V/rad narrow, for its
+stiffness against the paper's 0.6 rad/s^2 pitch disturbance and as travel's
+inner loop) 0.03 s already costs damping on ``full``.  ``ki_elevation`` 12
+V/(rad s), outside the map, frozen while ``saturated`` (the law's clip, or the
+supervisor's once the loop calls ``applied``): at the lower gain a hover
+voltage that is off must not leave an offset (the kf-0.22 rig: 0.10-0.15 rad
+for ever without it, 0.001 rad after 20 s with it; 23 would add overshoot).
+
+After, same runs (narrow / wide): held V_s std 0.53 / 0.28 V on ``full``,
+0.90 / 0.27 V on ``paper-linear``; V_front 0.31 / 0.21 V and 0.67 / 0.22 V;
+elevation total variation 592 / 347 V and 1,233 / 585 V; slew-limited ticks
+4 / 2 and 8 / 7.  Square wave on ``full``: downward overshoot 17-19 % / 43 %
+(ADRC 42 %), the beam's lowest point -10.3 / -14.0 deg, never at -20 V;
+on ``paper-linear`` 9 % / 31 %.
+
+Measured with ``heli-hil run`` (lockstep, 500 Hz) on configs/fuzzy-narrow.toml
+and configs/fuzzy.toml, "before" being the former defaults
+(``output_scale_elevation = 1.0``, ``ki_elevation = 0``, ``rate_tf_* = 0``):
+scenario paper (V_s std over t = 6-10 s, V_front over 7-8 s, total variation
+= summary.json tracking.elevation.total_variation, slew hits =
+timing.supervisor.slewed_ticks); paper-linear with a copy whose [rig] config
+is rigs/quanser-linear.toml; the square wave with a copy whose [scenario]
+file is scenarios/quanser-elevation-square.toml (overshoot = how far the
+elevation goes past each new level, over the 15 deg step).  docs/fuzzy.md has
+the tables and the procedure.
 
 Per tick nothing calls a fuzzy library: the static map is computed once with
 numpy at construction (201 x 201 grid over the saturated inputs, cached per
@@ -147,22 +206,44 @@ class FuzzyMap:
         d = t[k + GRID + 1]
         return (a + (b - a) * fy) * (1.0 - fx) + (c + (d - c) * fy) * fx
 
+    def origin_slopes(self) -> tuple[float, float]:
+        """(du/de in level per deg, du/de' in level per deg/s): the table's own slopes at the origin.
+
+        Central differences over one table cell either side of the origin (a lattice node: GRID is
+        odd).  The table is bilinear, so this is exactly the gain the controller applies to any
+        error within one cell of zero (0.2 deg and 0.3 deg/s for the narrow elevation map); the
+        centroid's slope falls off with amplitude (about 1.41 s_u/s_e at 0.05 s_e, 1.33 at 0.1 s_e).
+        """
+        he = 2.0 * self.e_max / (GRID - 1)
+        hd = 2.0 * self.de_max / (GRID - 1)
+        return ((self(he, 0.0) - self(-he, 0.0)) / (2.0 * he),
+                (self(0.0, hd) - self(0.0, -hd)) / (2.0 * hd))
+
 
 _DEG = 180.0 / math.pi
 
 
 class FuzzyController(Controller):
-    """Fuzzy PD on elevation and pitch (+ small elevation integral), travel PID -> pitch reference."""
+    """Fuzzy PD on elevation and pitch (+ elevation integral outside the map), travel PID -> pitch reference."""
 
     name = "fuzzy"
+    INPUTS = ("angles; rates from the shared 2nd-order differentiator ([estimator]) through the law's own "
+              "first-order filter (rate_tf_elevation, rate_tf_pitch; on the measured rate only); shaped "
+              "references with their first derivatives (e' = R' - filtered y')")
     PARAMS = with_travel({
         "case": Param("wide", ("wide", "narrow"), doc="membership ranges: Table 1 (wide) or Table 2 (narrow)"),
-        "output_scale_elevation": Param(1.0, float, 0.0, 100.0, lo_open=True,
-                                        doc="volts = scale * radians(u_level) / b1"),
+        "output_scale_elevation": Param(0.23, float, 0.0, 100.0, lo_open=True,
+                                        doc="volts = scale * radians(u_level) / b1 (0.23: narrow case "
+                                            "critically damped at the map's true slope)"),
         "output_scale_pitch": Param(9.0, float, 0.0, 100.0, lo_open=True,
                                     doc="volts = scale * radians(u_level) / b2"),
-        "ki_elevation": Param(0.0, float, 0.0, 1000.0, doc="V/(rad s), integral outside the fuzzy map"),
+        "ki_elevation": Param(12.0, float, 0.0, 1000.0,
+                              doc="V/(rad s), integral outside the fuzzy map, frozen while the output is clipped"),
         "ki_pitch": Param(0.0, float, 0.0, 1000.0, doc="V/(rad s)"),
+        "rate_tf_elevation": Param(0.05, float, 0.0, 1.0,
+                                   doc="s, first-order filter on the measured elevation rate fed to the map"),
+        "rate_tf_pitch": Param(0.02, float, 0.0, 1.0,
+                               doc="s, first-order filter on the measured pitch rate fed to the map"),
     })
 
     def __init__(self, config: Mapping[str, Any], rig, dt: float) -> None:
@@ -177,10 +258,16 @@ class FuzzyController(Controller):
         self.ki_p = p["ki_pitch"]
         self.int_e = 0.0
         self.int_p = 0.0
+        # Backward-Euler first-order filters on the measured rates (the PID's ``tf`` form).
+        self.af_e = p["rate_tf_elevation"] / (p["rate_tf_elevation"] + self.dt)
+        self.af_p = p["rate_tf_pitch"] / (p["rate_tf_pitch"] + self.dt)
+        self.rate_e = 0.0
+        self.rate_p = 0.0
         self.travel = TravelLoop(p, self.lin.b3, self.dt)
 
     def reset(self) -> None:
         self.int_e = self.int_p = 0.0
+        self.rate_e = self.rate_p = 0.0
         self.travel.reset()
         self.pitch_ref = 0.0
         self.saturated = False
@@ -192,10 +279,24 @@ class FuzzyController(Controller):
         e_e = ref.elevation - eps
         e_p = tl.r - rho
         if not self.saturated:
+            # Conditional integration: ``saturated`` is the law's own clip, or the supervisor's once the
+            # loop has told ``applied`` what went out.
             self.int_e += self.dt * e_e
             self.int_p += self.dt * e_p
-        u_s = self.gain_e * self.map_e(e_e * _DEG, (ref.elevation_d - eps_d) * _DEG) + self.ki_e * self.int_e
-        u_d = self.gain_p * self.map_p(e_p * _DEG, (tl.r_d - rho_d) * _DEG) + self.ki_p * self.int_p
+        a = self.af_e
+        self.rate_e = a * self.rate_e + (1.0 - a) * eps_d
+        a = self.af_p
+        self.rate_p = a * self.rate_p + (1.0 - a) * rho_d
+        de_e = ref.elevation_d - self.rate_e
+        de_p = tl.r_d - self.rate_p
+        u_s = self.gain_e * self.map_e(e_e * _DEG, de_e * _DEG) + self.ki_e * self.int_e
+        u_d = self.gain_p * self.map_p(e_p * _DEG, de_p * _DEG) + self.ki_p * self.int_p
+        # The map reads a NaN input as 0 (a hole-free table); a NaN rate must not fly on without its D
+        # term: pass it on, so that the runtime's supervisor stops the flight.
+        if de_e != de_e:
+            u_s = de_e
+        if de_p != de_p:
+            u_d = de_p
         return self._voltages(u_s, u_d)
 
     def design(self) -> dict[str, Any]:
@@ -203,12 +304,26 @@ class FuzzyController(Controller):
                              "sets": SET_NAMES, "table": f"{GRID}x{GRID} bilinear",
                              "output": "u_level deg/s^2 -> volts = scale * radians(u) / b",
                              "v_op": self.lin.v_op, "v_limit": self.v_limit}
-        for axis, m, g, ki in (("elevation", self.map_e, self.gain_e, self.ki_e),
-                               ("pitch", self.map_p, self.gain_p, self.ki_p)):
+        for axis, m, g, ki, tf, b in (
+                ("elevation", self.map_e, self.gain_e, self.ki_e, self.p["rate_tf_elevation"], self.lin.b1),
+                ("pitch", self.map_p, self.gain_p, self.ki_p, self.p["rate_tf_pitch"], self.lin.b2)):
             s_e, s_de, s_u = CASES[self.p["case"]][axis]
+            slope_e, slope_de = m.origin_slopes()
+            kp = g * slope_e * _DEG          # V/rad: d(volts)/d(e in rad) at the origin, as applied
+            kd = g * slope_de * _DEG         # V s/rad
+            acc_kp, acc_kd = kp * b, kd * b  # 1/s^2, 1/s on the linear model (e'' = -b u)
             d[axis] = {"error_step_deg": s_e, "rate_step_deg_s": s_de, "output_step": s_u,
-                       "volts_per_level": g, "ki": ki,
-                       "small_signal_kp_v_per_rad": g * s_u / s_e * _DEG,
-                       "small_signal_kd_v_s_per_rad": g * s_u / s_de * _DEG}
+                       "output_scale": self.p[f"output_scale_{axis}"], "volts_per_level": g,
+                       "ki": ki, "rate_tf_s": tf,
+                       # the true small-signal gains: the tabulated centroid map's slope at the origin
+                       "small_signal_kp_v_per_rad": kp,
+                       "small_signal_kd_v_s_per_rad": kd,
+                       # the sets' step ratios s_u/s_e, s_u/s_de: what a linear PD with these sets would be
+                       "nominal_kp_v_per_rad": g * s_u / s_e * _DEG,
+                       "nominal_kd_v_s_per_rad": g * s_u / s_de * _DEG,
+                       "slope_over_nominal": slope_e * s_e / s_u,
+                       # the PD loop on the linear model, rate filter and integral left out
+                       "small_signal_wn_rad_s": math.sqrt(acc_kp),
+                       "small_signal_zeta": acc_kd / (2.0 * math.sqrt(acc_kp))}
         d.update(self.travel.design())
         return d
