@@ -146,6 +146,7 @@ class RigFirmware:
         self._eps_hi = p.elevation_max - margin
         self._rho_lim = p.pitch_limit - margin
         self._eps0 = plant.angles[0]  # power-on position: encoders count from here
+        self._enc_off = (math.radians(p.elevation_offset_deg), math.radians(p.pitch_offset_deg))  # rig's offsets
         self._T = T
         # state
         self.armed = False
@@ -472,8 +473,10 @@ class RigFirmware:
         else:
             m_eps, m_rho, m_lam = eps, rho, lam
         r2c = P.rad_to_counts
-        self._emit(P.ENCODERS, P.encode_encoders(r2c(self._sign * (m_eps - self._eps0), P.COUNTS_PER_REV_ELEVATION),
-                                                 r2c(m_rho, P.COUNTS_PER_REV_PITCH),
+        off = self._enc_off
+        self._emit(P.ENCODERS, P.encode_encoders(r2c(self._sign * (m_eps - self._eps0 + off[0]),
+                                                     P.COUNTS_PER_REV_ELEVATION),
+                                                 r2c(m_rho + off[1], P.COUNTS_PER_REV_PITCH),
                                                  r2c(m_lam, P.COUNTS_PER_REV_TRAVEL), k))
         self._ring[k % _RING] = now
         state = self.flags | (self.fault << 8)

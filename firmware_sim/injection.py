@@ -240,7 +240,7 @@ class Injection:
         """
         if not self._plant_faults:
             return
-        tf = tb = 1.0
+        tf, tb = plant.params.kf_front_scale, plant.params.kf_back_scale   # the rig's own, then the faults
         for rotor, factor, start, end in self._thrust:
             if start <= t < end:
                 if rotor == 0:

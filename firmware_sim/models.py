@@ -8,7 +8,7 @@ enter as angular accelerations (rad/s^2) on elevation and pitch, the seed
 paper's D_eps and D_rho.
 
 Fault hooks every model honours (``firmware_sim.injection`` sets them):
-``thrust_front`` / ``thrust_back`` multiply each rotor's thrust (default 1.0),
+``thrust_front`` / ``thrust_back`` multiply each rotor's thrust (default the rig's kf_front_scale / kf_back_scale),
 ``extra_viscous`` / ``extra_coulomb`` add friction torques per axis
 (elevation, pitch, travel; N m s and N m; default zeros).  Torques are turned
 into accelerations with each model's own inertias.
@@ -53,8 +53,8 @@ class Plant:
         self._vmax = p.v_max
         self._emin, self._emax, self._plim = p.elevation_min, p.elevation_max, p.pitch_limit
         # Fault hooks (firmware_sim.injection sets them; defaults: healthy rig).
-        self.thrust_front = 1.0
-        self.thrust_back = 1.0
+        self.thrust_front = p.kf_front_scale   # the rig's own per-rotor thrust (1.0 each unless drawn)
+        self.thrust_back = p.kf_back_scale
         self.extra_viscous = (0.0, 0.0, 0.0)
         self.extra_coulomb = (0.0, 0.0, 0.0)
         self._fric_key = None

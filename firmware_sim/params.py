@@ -60,6 +60,11 @@ class RigParams:
     coulomb_t: float = 0.0
     friction_smoothing: float = 0.01   # rad/s: Coulomb term is c*tanh(v/this), smooth for RK4
     rotor_tau: float = 0.1      # s first-order rotor lag; 0 = none
+    # How one rig differs from its nominal twin (robustness sweeps draw these; the host's design reads none).
+    kf_front_scale: float = 1.0  # front rotor's thrust constant is kf times this (a rotor weaker than its twin)
+    kf_back_scale: float = 1.0   # back rotor's
+    elevation_offset_deg: float = 0.0  # encoder offsets: the rig's encoders report the true angle plus this
+    pitch_offset_deg: float = 0.0      # (a beam zeroed off where the host's calibration assumes it)
     v_max: float = 24.0         # V amplifier saturation
     elevation_min_deg: float = -27.5   # resting on the table
     elevation_max_deg: float = 36.0
@@ -106,7 +111,7 @@ def linear_coefficients(p: RigParams) -> LinearCoefficients:
 # --- validation ------------------------------------------------------------------
 
 _POSITIVE = {"kf", "m_f", "m_b", "m_w", "l_h", "l_a", "l_w", "g", "j_e", "j_p", "j_t", "v_max",
-             "pitch_limit_deg", "friction_smoothing"}
+             "pitch_limit_deg", "friction_smoothing", "kf_front_scale", "kf_back_scale"}
 _NON_NEGATIVE = {"mu_e", "mu_p", "mu_t", "coulomb_e", "coulomb_p", "coulomb_t", "rotor_tau"}
 
 

@@ -259,12 +259,13 @@ def _read_toml(path: Path) -> dict:
 def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | None = None,
                 duration_s: float | None = None, clock: str | None = None,
                 log_dir: str | None = None, rig_override: str | None = None,
-                scenario_override: str | None = None) -> RunConfig:
+                scenario_override: str | None = None, sim_rig_override: str | None = None) -> RunConfig:
     """Read and validate a run configuration; the keyword arguments are the command line's overrides.
 
     ``rig_override`` (``--rig``) is a rig file that both the design and the embedded rig use;
     ``scenario_override`` (``--scenario``) a scenario file, or the name of one shipped in
-    ``configs/scenarios``, flown instead of the config's."""
+    ``configs/scenarios``, flown instead of the config's; ``sim_rig_override`` (``--sim-rig``) a rig
+    file the embedded rig flies instead of ``[rig] sim_config`` (the design keeps its rig)."""
     path = Path(path)
     doc = _read_toml(path)
     base = path.parent
@@ -292,6 +293,9 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     else:
         rig_path = _path(rt, "config", base, required=False)
         sim_rig_path = _path(rt, "sim_config", base, required=False) or rig_path
+    if sim_rig_override is not None:
+        sim_rig_path = resolve_named_file(sim_rig_override, RIG_DIR, "--sim-rig", "rig file")
+        rt.raw("sim_config")
     rt.done()
 
     from firmware_sim.rig_config import load_rig_config  # the rig's own loader and its checks

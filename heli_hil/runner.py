@@ -10,6 +10,7 @@ import json
 import math
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -99,7 +100,9 @@ def run(cfg: RunConfig, stdout=None, stderr=None) -> int:
     stdout = sys.stdout if stdout is None else stdout   # looked up now: a caller may have replaced them
     stderr = sys.stderr if stderr is None else stderr
     stop = StopFlag()
-    old_handlers = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    # Off the main thread (a task on a Dask worker) no handler can be installed: the process's own stands.
+    on_main = threading.current_thread() is threading.main_thread()
+    old_handlers = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)} if on_main else {}
     try:
         return _run(cfg, stop, stdout, stderr)
     finally:

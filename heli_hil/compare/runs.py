@@ -43,6 +43,7 @@ class Job:
     config_path: str
     log_dir: str
     duration_s: float | None = None
+    sim_rig_path: str | None = None   # the embedded rig, when it is not rig_path (a sweep's drawn rig)
 
     @property
     def key(self) -> str:
@@ -82,7 +83,8 @@ def plan(experiments, rigs, controllers, out: Path, duration_s: float | None = N
 
 def load_job_config(job: Job):
     cfg = load_config(job.config_path, bus="sim", clock="lockstep", rig_override=job.rig_path,
-                      scenario_override=job.experiment_path, log_dir=job.log_dir, duration_s=job.duration_s)
+                      scenario_override=job.experiment_path, log_dir=job.log_dir, duration_s=job.duration_s,
+                      sim_rig_override=job.sim_rig_path)
     cfg.mcap = False   # the comparison reads the CSV logs; an MCAP per run would double its time
     return cfg
 
