@@ -252,6 +252,15 @@ def _path(t: Table, key: str, base: Path, required: bool) -> Path | None:
     return p
 
 
+def _rest_elevation_deg(setup) -> float:
+    """Where the beam rests at power-on (deg): its bottom stop, or level for a model without stops
+    (the seed paper's linear model starts at its linearisation point)."""
+    from firmware_sim.models import MODEL_CLASSES
+    p = setup.params
+    cls = MODEL_CLASSES.get(p.model)
+    return p.elevation_min_deg if cls is None or cls.has_stops else 0.0
+
+
 def _read_toml(path: Path) -> dict:
     return read_toml(path, ConfigError, "configuration file")
 
@@ -305,6 +314,8 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     except (RigConfigError, ValueError) as exc:
         raise ConfigError(str(exc)) from None
 
+    # the encoders count from where the beam rests at power-on: the bottom stop on a rig that has stops
+    spec_is_sim = (bus if bus is not None else Table(doc.get("bus", {}), f"{f}: [bus]").raw("spec", "sim")) == "sim"
     ct = Table(doc.get("calibration", {}), f"{f}: [calibration]")
     def _sign(key: str, default: int) -> int:
         v = ct.integer(key, default)
@@ -313,7 +324,7 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
         return v
     calibration = Calibration(
         elevation_sign=_sign("elevation_sign", -1),
-        elevation_zero=math.radians(ct.number("elevation_zero_deg", rig.params.elevation_min_deg,
+        elevation_zero=math.radians(ct.number("elevation_zero_deg", _rest_elevation_deg(sim_rig if spec_is_sim else rig),
                                               min=-90.0, max=90.0)),
         pitch_sign=_sign("pitch_sign", 1),
         travel_sign=_sign("travel_sign", 1))

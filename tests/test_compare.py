@@ -99,3 +99,19 @@ def test_an_unwritable_out_is_exit_2(tmp_path):
     blocker.write_text("")
     p = _compare("--out", str(blocker / "sub"))
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "--out" in p.stderr
+
+
+def test_the_linear_rig_starts_at_its_linearisation_point_and_the_host_reads_the_true_elevation(tmp_path):
+    # A model without end stops powers on level (the paper simulates from the linearisation point);
+    # the host's encoder zero must be that, not the real rig's table at -27.5 deg, or every flight on
+    # `paper-linear` flies 27.5 deg above where the host believes (and hits the rig's top stop).
+    from tests._runs import rig_log, telemetry
+    q = _run(str(REPO / "configs" / "adrc.toml"), "--rig", "quanser-linear", "--scenario", "paper-attitude",
+             "--duration", "8", "--log-dir", str(tmp_path / "l"))
+    assert q.returncode == 0, q.stderr
+    truth = rig_log(tmp_path / "l")
+    assert truth[0]["elevation"] == 0.0
+    host = telemetry(tmp_path / "l")
+    t_end = host[-1]["t"]
+    true_end = [r for r in truth if r["armed"]][-1]["elevation"]
+    assert abs(host[-1]["elevation"] - true_end) < 2e-3, (t_end, host[-1]["elevation"], true_end)  # ~1 count
