@@ -353,14 +353,16 @@ def test_page_and_stream_are_served_on_127_0_0_1_only_by_default(tmp_path, fligh
     assert request(f.base + "/static/../server.py")[0] == 404
     # a page of another site reaching us by DNS rebinding names another Host: refused
     assert request(f.base + "/", headers={"Host": f"evil.example:{port}"})[0] == 403
-    events = sse(f.host, port, "/stream", lambda ev: len(rows_of(ev)) >= 100 and any(n == "status" for n, _ in ev))
+    events = sse(f.host, port, "/stream", lambda ev: len(rows_of(ev)) >= 100 and any(
+        n == "status" and e["loop"]["frames_rx"] > 0 for n, e in ev))
     hello = events[0][1]
     assert events[0][0] == "hello" and hello["rate_hz"] == 500.0 and hello["clock"] == "realtime"
     rows = rows_of(events)
     ts = [r["t"] for r in rows]
     assert ts == sorted(ts) and ts[-1] > ts[0]
-    status = next(e for n, e in events if n == "status")
-    assert status["phase"] == "flight" and status["loop"]["frames_rx"] > 0
+    status = [e for n, e in events if n == "status"][-1]      # the loop's and the link's counters
+    assert status["phase"] == "flight" and status["loop"]["frames_rx"] > 0 and status["loop"]["ticks"] > 0
+    assert "armed" in status["rig_flags"]
     os.kill(f.child.pid, signal.SIGINT)
     assert f.wait() == 0
     s = assert_complete_stop(f.log_dir)

@@ -79,6 +79,9 @@ def main(out: str | None = None, quick: bool = False, long: bool = False) -> int
     _section("transports", lambda: transports.measure(quick),
              ["transport", "median_us", "p99_us", "max_us", "round_trips", "lost", "note", "error"],
              "transport round trip, send -> echo in another process -> receive", results)
+    from . import scope as scope_bench
+    _section("scope", lambda: scope_bench.measure(quick), scope_bench.COLUMNS,
+             "live scope, the loop's cost scope on vs off (target <= 2 us median added at 1 kHz)", results)
     results["total_seconds"] = time.perf_counter() - t0
     print(f"bench: {results['total_seconds']:.0f} s in all")
     if out:

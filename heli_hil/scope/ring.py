@@ -72,7 +72,8 @@ STARTING, ARMING, FLIGHT, ENDED = range(4)
 STATUS = ("ticks", "missed_ticks", "overruns", "frames_rx", "frames_rejected", "tx_errors",
           "encoder_missed", "encoder_superseded", "rig_flags", "rig_fault", "clamped_ticks", "slewed_ticks",
           "foreign_frames", "commands_sent", "flight_time", "status_age")
-STATUS_EVERY = 64
+STATUS_EVERY = 128
+_STATUS_PACK = struct.Struct("<%dd" % len(STATUS)).pack_into
 
 
 def capacity_for(rate_hz: float, seconds: float = 4.0) -> int:
@@ -154,10 +155,9 @@ class Ring:
         return dict(zip(STATUS, vals))
 
     def write_status(self, values) -> None:
-        q, d = self.q, self.d
-        q[W_STATUS_SEQ] += 1
-        for i, v in enumerate(values):
-            d[W_STATUS + i] = float(v)
+        q = self.q
+        q[W_STATUS_SEQ] += 1                          # odd: being written
+        _STATUS_PACK(self.buf, 8 * W_STATUS, *values)
         q[W_STATUS_SEQ] += 1
 
     def write_final(self, obj: dict) -> None:
