@@ -30,6 +30,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--log-dir")
     r.add_argument("--rig", help="rig file (or a name in configs/rigs) for both the design and the embedded rig")
     r.add_argument("--scenario", help="scenario file (or a name in configs/scenarios) instead of the config's")
+    r.add_argument("--sim-rig", help="rig file the embedded rig flies instead of [rig] sim_config (the design "
+                                     "keeps its rig)")
     r.add_argument("--scope", nargs="?", const="", metavar="HOST:PORT",
                    help="live scopes in a browser while it flies (default 127.0.0.1:8765; see docs/scope.md)")
     c = sub.add_parser("check-config", help="validate a configuration without touching a bus")
@@ -48,6 +50,24 @@ def _parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("plot", help="draw a finished run (references, outputs, voltages, lateness, faults)")
     pl.add_argument("log_dir")
     pl.add_argument("--out", help="FILE.png or FILE.html (default: <log-dir>/plot.png)")
+    sw = sub.add_parser("sweep", help="robustness and tuning sweeps of lockstep runs, on Dask")
+    sw.add_argument("sweep", nargs="?", metavar="SWEEP.toml",
+                    help="sweep file or a name in configs/sweeps (default: a robustness sweep of every controller)")
+    sw.add_argument("--controller", action="extend", nargs="+", metavar="NAME",
+                    help="controller config names or files (instead of the sweep file's)")
+    sw.add_argument("--draws", type=int, metavar="N", help="rigs drawn around the nominal one (0: nominal only)")
+    sw.add_argument("--spread", type=float, metavar="FRAC", help="every relative spread at once (0.05 = 5 %%)")
+    sw.add_argument("--seed", type=int, metavar="S", help="seed of the draws (and of random tuning points)")
+    sw.add_argument("--experiment", metavar="NAME", help="scenario name or file (default: paper-attitude)")
+    sw.add_argument("--duration", type=float, metavar="S", help="flight time in s (default: the experiment's)")
+    swx = sw.add_mutually_exclusive_group()
+    swx.add_argument("--workers", type=int, metavar="N",
+                     help="a LocalCluster of N worker processes (default: one per core; 0: no cluster, in this "
+                          "process one after another)")
+    swx.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="an existing Dask scheduler and its workers")
+    sw.add_argument("--out", metavar="DIR", help="output directory (default: runs/sweeps/<name>)")
+    sw.add_argument("--keep-logs", action="store_true",
+                    help="keep every run's logs in DIR/runs/ (needs DIR on the workers' file system)")
     b = sub.add_parser("bench", help="measure step, tick, loop, latency and simulation costs")
     b.add_argument("--out", help="write the figures as JSON here")
     b.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
@@ -98,6 +118,10 @@ def main(argv: list[str] | None = None) -> int:
         from .compare import main as compare_main
         return compare_main(args)
 
+    if args.cmd == "sweep":
+        from .sweep import main as sweep_main
+        return sweep_main(args)
+
     if args.cmd == "bench":
         from .bench.run_all import main as bench_main
         return bench_main(out=args.out, quick=args.quick, long=args.long)
@@ -115,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"{name}: {v!r} is not a finite number")
         cfg = load_config(args.config, bus=args.bus, rate_hz=args.rate, duration_s=args.duration,
                           clock=args.clock, log_dir=args.log_dir, rig_override=args.rig,
-                          scenario_override=args.scenario)
+                          scenario_override=args.scenario, sim_rig_override=args.sim_rig)
         if args.scope is not None:
             from .scope.config import parse_scope_arg
             cfg.scope = parse_scope_arg(args.scope, cfg.scope)

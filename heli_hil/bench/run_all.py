@@ -69,6 +69,9 @@ def main(out: str | None = None, quick: bool = False, long: bool = False) -> int
     _section("compare", lambda: compare.measure(quick),
              ["what", "runs", "failed", "wall_s", "flights_and_figures_s", "target_s", "jobs", "exit"],
              "heli-hil compare, the whole comparison as its own process (target <= 20 s wall)", results)
+    from . import sweep as sweep_bench
+    _section("sweep", lambda: sweep_bench.measure(quick), sweep_bench.COLUMNS,
+             "heli-hil sweep, 10 s flights on a LocalCluster: 2 workers vs 1 (target >= 1.8x, overhead <= 5 %)", results)
     _section("lockstep", lambda: loop.lockstep_speed(quick),
              ["rig", "model", "host_hz", "sim_s", "wall_s", "speed_x", "exit"],
              "lockstep speed, host at 1 kHz (target >= 50x with the full rig)", results)
