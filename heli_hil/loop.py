@@ -102,6 +102,7 @@ class HilLoop:
             self.arming_time = t - t_start
             k += 1
             link.poll()
+            self.sup.check_senders(link)   # another node commanding the rig: no flight
             if link.new_sample:
                 frames += 1
             if link.status_seen and link.status_flags & P.FLAG_ESTOP:
@@ -188,8 +189,7 @@ class HilLoop:
 
             # read
             link.poll()
-            sup.check_sample(link.new_sample)
-            sup.check_rig(link.status_flags, link.status_fault, link.status_age, self.status_timeout_ticks)
+            sup.check_link(link, now)   # senders, stale encoders and status (in time), rig state, commands landing
             # estimate: every tick, the newest sample held (the zero-order hold the rate filter is
             # discretised for); stepping it only on new samples would scale the rates by the
             # ratio of the host's rate to the rig's

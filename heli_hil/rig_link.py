@@ -4,6 +4,12 @@
 the same tick are counted as superseded, gaps in the rig's sample counter as
 missed) and keeps the latest rig status.  The send side numbers motor
 commands and says which encoder sample each was computed from.
+
+One sender: a MotorCommand, Enable or HostHeartbeat that arrives and is not an
+echo of one this link sent (CAN shows every node every frame; a host does not
+receive its own unless asked to) is counted in ``foreign_frames``, for the
+supervisor to stop on.  Send errors the transport counts stay in its
+``stats.tx_errors``, which the supervisor watches too.
 """
 from __future__ import annotations
 
@@ -13,12 +19,17 @@ from drivers.transport import Transport
 
 #: frames taken from the transport per tick at the most (a 1 kHz rig sends ~1.1 a ms)
 MAX_DRAIN = 256
+#: frames this link sent that it remembers, to recognise an echo of its own (receive_own_messages)
+OWN_MEMORY = 256
+#: host->rig frames only one host may send: seen from anyone else, a second sender
+HOST_COMMAND_IDS = frozenset((P.MOTOR_COMMAND, P.ENABLE, P.HOST_HEARTBEAT))
 
 
 class RigLink:
     __slots__ = ("transport", "have_sample", "counts", "sample", "sample_rx_time", "new_sample",
                  "status_flags", "status_fault", "status_seen", "status_age", "rig_latency_us", "rig_rejected",
                  "rig_replayed", "rig_time_us", "missed", "superseded", "encoder_frames", "encoder_span",
+                 "applied_seq", "commands_sent", "foreign_frames", "foreign_last", "_own",
                  "_seq", "_enable_seq", "_hb_counter", "_last_sample")
 
     def __init__(self, transport: Transport) -> None:
@@ -40,6 +51,11 @@ class RigLink:
         self.superseded = 0      # encoder samples that arrived but a newer one in the same tick won
         self.encoder_frames = 0
         self.encoder_span = 0    # samples the rig numbered from the first one received to the last
+        self.applied_seq = 0     # RigStatus.applied_seq: the last MotorCommand the rig applied
+        self.commands_sent = 0   # MotorCommands sent
+        self.foreign_frames = 0  # host->rig command frames received that this link did not send
+        self.foreign_last = None # (frame id, payload) of the last of them
+        self._own: dict = {}     # (frame id, payload) of the last OWN_MEMORY frames sent, oldest first
         self._seq = 0
         self._enable_seq = 0
         self._hb_counter = 0
@@ -76,13 +92,16 @@ class RigLink:
                 self.new_sample = True
                 self.have_sample = True
             elif fid == P.RIG_STATUS:
-                (self.status_flags, self.status_fault, _seq, self.rig_latency_us,
+                (self.status_flags, self.status_fault, self.applied_seq, self.rig_latency_us,
                  self.rig_rejected, self.rig_replayed) = P.decode_rig_status(data)
                 self.status_seen = True
                 self.status_age = 0
             elif fid == P.RIG_HEARTBEAT:
                 self.rig_time_us = P.decode_rig_heartbeat(data)[0]
-            # host->rig frames seen on a shared bus (our own echo, another host) are ignored
+            elif fid in HOST_COMMAND_IDS and (fid, bytes(data)) not in self._own:
+                self.foreign_frames += 1            # another node sending what only this host may
+                self.foreign_last = (fid, bytes(data))
+            # an EStop from another node (a lab's e-stop button) is the rig's business: it latches
         if fresh > 1:
             self.superseded += fresh - 1
 
@@ -90,18 +109,31 @@ class RigLink:
     def armed(self) -> bool:
         return bool(self.status_flags & P.FLAG_ARMED)
 
+    @property
+    def seq(self) -> int:
+        """The sequence counter of the last MotorCommand sent."""
+        return self._seq
+
     # -- send ------------------------------------------------------------------------
+    def _send(self, frame_id: int, payload: bytes) -> None:
+        own = self._own
+        own[(frame_id, payload)] = None
+        if len(own) > OWN_MEMORY:
+            del own[next(iter(own))]
+        self.transport.send(frame_id, payload)
+
     def send_motor(self, v_front: float, v_back: float) -> None:
         self._seq = (self._seq + 1) & 0xFFFF
-        self.transport.send(P.MOTOR_COMMAND, P.encode_motor_command(v_front, v_back, self._seq, self.sample))
+        self.commands_sent += 1
+        self._send(P.MOTOR_COMMAND, P.encode_motor_command(v_front, v_back, self._seq, self.sample))
 
     def send_enable(self, command: int) -> None:
         self._enable_seq = (self._enable_seq + 1) & 0xFFFF
-        self.transport.send(P.ENABLE, P.encode_enable(command, self._enable_seq))
+        self._send(P.ENABLE, P.encode_enable(command, self._enable_seq))
 
     def send_heartbeat(self, state: int) -> None:
         self._hb_counter = (self._hb_counter + 1) & 0xFFFF
-        self.transport.send(P.HOST_HEARTBEAT, P.encode_host_heartbeat(self._hb_counter, state))
+        self._send(P.HOST_HEARTBEAT, P.encode_host_heartbeat(self._hb_counter, state))
 
     def send_estop(self, reason: int = 0) -> None:
         self.transport.send(P.ESTOP, P.encode_estop(reason))

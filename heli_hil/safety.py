@@ -1,17 +1,30 @@
 """The safety supervisor: independent of the controller, it decides what reaches the motors.
 
 Limits (voltage clamp, slew) shape every command; faults (soft angle or rate
-limits crossed, stale encoders, a non-finite command, the rig reporting a
-trip or an e-stop) end the flight with a safe stop: zero volts, rig disarmed,
-logs flushed, the fault named, exit 1.
+limits crossed, the rig on a stop, stale encoders, a silent rig, a non-finite
+command, the rig reporting a trip or an e-stop, a second sender on the bus,
+commands that do not land, a transport that cannot send) end the flight with a
+safe stop: zero volts, rig disarmed, logs flushed, the fault named, exit 1.
+
+Every time limit is measured in the loop's time (``now`` of the tick), never in
+ticks executed: when the loop skips lost periods, a 50 ms limit is still 50 ms.
 """
 from __future__ import annotations
 
 import math
+from collections import deque
 
 from drivers import protocol as P
 
 from .config import SafetyConfig
+
+#: s without a RigStatus (the rig sends one every 20 ms) in flight: a fault
+STATUS_TIMEOUT_S = 0.25
+#: s: a RigStatus must say applied (``applied_seq``) every command sent this long before it arrived
+APPLY_TIMEOUT_S = 0.1
+#: more sends than this refused by the transport within TX_ERROR_WINDOW_S: a fault
+TX_ERROR_LIMIT = 10
+TX_ERROR_WINDOW_S = 1.0
 
 
 class Fault(Exception):
@@ -24,7 +37,8 @@ class Fault(Exception):
 
 
 class Supervisor:
-    __slots__ = ("cfg", "dt", "v_front", "v_back", "stale", "clamped_ticks", "slewed_ticks", "_max_step")
+    __slots__ = ("cfg", "dt", "v_front", "v_back", "stale", "clamped_ticks", "slewed_ticks", "_max_step",
+                 "stale_s", "_t_sample", "_t_status", "_t_prev", "_sent", "_tx_times", "_tx_seen", "_rig_flags")
 
     def __init__(self, cfg: SafetyConfig, dt: float) -> None:
         self.cfg = cfg
@@ -35,9 +49,20 @@ class Supervisor:
         self.clamped_ticks = 0
         self.slewed_ticks = 0
         self._max_step = cfg.slew_v_per_s * dt
+        #: the stale-encoder limit as a time: ``stale_ticks`` periods at the configured rate
+        self.stale_s = cfg.stale_ticks * dt
+        self._t_sample = None     # loop time of the last tick with a new encoder sample
+        self._t_status = None     # loop time of the last tick with a RigStatus
+        self._t_prev = None       # loop time of the previous check_link (the last command went out after it)
+        self._sent = deque()      # (loop time, seq) of the commands sent, APPLY_TIMEOUT_S back
+        self._tx_times = deque()  # loop times of transport send errors, TX_ERROR_WINDOW_S back
+        self._tx_seen = 0
+        self._rig_flags = 0
 
     def check_sample(self, new_sample: bool) -> None:
-        """Count ticks without a fresh encoder sample; too many in a row is a fault."""
+        """Count ticks without a fresh encoder sample; too many in a row is a fault.
+
+        Kept for callers that have no clock; the loop uses ``check_link``, which measures time."""
         if new_sample:
             self.stale = 0
             return
@@ -46,8 +71,88 @@ class Supervisor:
             raise Fault("stale_encoder", f"no new encoder sample for {self.stale} ticks "
                                          f"({self.stale * self.dt * 1e3:.0f} ms)")
 
+    # -- the link, every tick in flight ------------------------------------------------------
+    def check_senders(self, link) -> None:
+        """One sender: a host->rig frame this host did not send, or the rig saying it saw one, is a fault.
+
+        On a CAN bus every node sees every frame and the host does not receive its own, so any
+        MotorCommand, Enable or HostHeartbeat it receives was sent by someone else (an echo of its own
+        is recognised and ignored).  An EStop from another node is not: a lab's e-stop button may be one.
+        """
+        if link.foreign_frames:
+            fid, data = link.foreign_last
+            raise Fault("second_sender", f"a {P.FRAME_NAMES.get(fid, hex(fid))} frame (0x{fid:03X} {data.hex()}) "
+                                         f"this host did not send, on {link.transport.spec}: another node is "
+                                         f"commanding the rig ({link.foreign_frames} such frames)")
+        if link.status_flags & P.FLAG_SECOND_SENDER:
+            raise Fault("second_sender", "the rig reports MotorCommands from a second sender (it has stopped "
+                                         "its motors, latched until a reset): find the other node")
+
+    def check_link(self, link, now: float) -> None:
+        """In flight, once a tick after ``link.poll()`` at loop time ``now``: senders, fresh encoders and
+        status (in time), the rig's state, commands landing, the transport sending."""
+        self.check_senders(link)
+        if self._t_sample is None:       # the first flight tick: the arming ticks just saw both
+            self._t_sample = self._t_status = now
+        if link.new_sample:
+            self._t_sample = now
+        elif now - self._t_sample >= self.stale_s - 1e-9:
+            raise Fault("stale_encoder", f"no new encoder sample for {(now - self._t_sample) * 1e3:.0f} ms "
+                                         f"(limit {self.stale_s * 1e3:.0f} ms)")
+        if link.status_age == 0:
+            self._t_status = now
+        elif now - self._t_status > STATUS_TIMEOUT_S:
+            raise Fault("rig_status_lost", f"no RigStatus from the rig for {(now - self._t_status) * 1e3:.0f} ms "
+                                           f"(limit {STATUS_TIMEOUT_S * 1e3:.0f} ms)")
+        self.check_rig(link.status_flags, link.status_fault)
+        self._check_applied(link, now)
+        self._check_tx(link.transport.stats.tx_errors, now)
+        self._t_prev = now
+
+    def _check_applied(self, link, now: float) -> None:
+        """Each RigStatus must report applied the commands sent APPLY_TIMEOUT_S before it arrived, and
+        never one this host has not sent."""
+        sent = self._sent
+        seq = link.seq
+        if self._t_prev is not None and link.commands_sent and (not sent or sent[-1][1] != seq):
+            sent.append((self._t_prev, seq))   # the last command went out just after the previous check
+        if link.status_age != 0 or not sent:
+            return
+        horizon = now - APPLY_TIMEOUT_S
+        while len(sent) > 1 and sent[1][0] <= horizon:
+            sent.popleft()
+        t_due, due = sent[0]
+        if t_due > horizon:
+            return                               # nothing sent long enough ago to judge yet
+        applied = link.applied_seq
+        if 0 < ((applied - seq) & 0xFFFF) < 0x8000:
+            raise Fault("second_sender", f"the rig reports command {applied} applied, which this host has not "
+                                         f"sent (its last is {seq}): another node's command reached the motors")
+        if 0 < ((due - applied) & 0xFFFF) < 0x8000:
+            raise Fault("commands_not_applied", f"the rig's last applied command is {applied}, but {due} went out "
+                                                f"{(now - t_due) * 1e3:.0f} ms ago (limit "
+                                                f"{APPLY_TIMEOUT_S * 1e3:.0f} ms): commands are not landing")
+
+    def _check_tx(self, tx_errors: int, now: float) -> None:
+        """Sends the transport refused (full queue, bus off, a line with no room): a few are lost frames,
+        more than TX_ERROR_LIMIT within TX_ERROR_WINDOW_S is a link that is not carrying the commands."""
+        times = self._tx_times
+        new = tx_errors - self._tx_seen
+        if new > 0:
+            self._tx_seen = tx_errors
+            times.extend((now,) * min(new, TX_ERROR_LIMIT + 1))
+        while times and times[0] < now - TX_ERROR_WINDOW_S:
+            times.popleft()
+        if len(times) > TX_ERROR_LIMIT:
+            raise Fault("tx_errors", f"the transport refused more than {TX_ERROR_LIMIT} sends within "
+                                     f"{TX_ERROR_WINDOW_S:g} s ({tx_errors} in all)")
+
     def check_state(self, eps: float, rho: float, eps_d: float, rho_d: float, lam_d: float) -> None:
         c = self.cfg
+        if self._rig_flags & P.FLAG_ELEVATION_LIMIT and eps > 0.5 * (c.elevation_min + c.elevation_max):
+            # the rig flags both elevation stops; the bottom one is the table the beam starts from
+            raise Fault("rig_limit", f"the rig reports the beam on its top elevation stop "
+                                     f"(elevation {math.degrees(eps):.1f} deg)")
         if not c.elevation_min <= eps <= c.elevation_max:
             raise Fault("elevation_limit", f"elevation {math.degrees(eps):.1f} deg outside "
                                            f"[{math.degrees(c.elevation_min):.1f}, {math.degrees(c.elevation_max):.1f}]")
@@ -64,10 +169,17 @@ class Supervisor:
                                              f"+-{math.degrees(c.travel_rate_limit):.0f}")
 
     def check_rig(self, flags: int, fault: int, status_age: int = 0, status_timeout: int = 1 << 30) -> None:
-        """In flight: the rig must say it is armed, say so regularly, and report no trip or fault."""
+        """In flight: the rig must say it is armed and report no trip, fault, second sender or stop.
+
+        (``status_age``/``status_timeout`` count polls, for callers without a clock; ``check_link``
+        measures the status timeout in time.)"""
         if status_age > status_timeout:
             raise Fault("rig_status_lost", f"no RigStatus from the rig for {status_age} ticks "
                                            f"({status_age * self.dt * 1e3:.0f} ms)")
+        self._rig_flags = flags
+        if flags & P.FLAG_SECOND_SENDER:
+            raise Fault("second_sender", "the rig reports MotorCommands from a second sender (it has stopped "
+                                         "its motors, latched until a reset): find the other node")
         if flags & P.FLAG_ESTOP:
             raise Fault("rig_estop", "the rig reports its emergency stop latched")
         if flags & P.FLAG_WATCHDOG:
@@ -76,6 +188,8 @@ class Supervisor:
             raise Fault("rig_fault", f"the rig reports fault {P.FAULT_NAMES.get(fault, fault)}")
         if not flags & P.FLAG_ARMED:
             raise Fault("rig_disarmed", "the rig disarmed itself or was disarmed by another node mid-flight")
+        if flags & P.FLAG_PITCH_LIMIT:
+            raise Fault("rig_limit", "the rig reports the beam on its pitch stop")
 
     def command(self, v_front: float, v_back: float) -> tuple[float, float]:
         """The controller's voltages made safe: finite, clamped, slew-limited."""

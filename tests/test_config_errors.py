@@ -164,3 +164,65 @@ def test_shaper_too_fast_for_the_rate(tmp_path, capsys):
 def test_unwritable_log_dir_is_exit_2(tmp_path, capsys):
     p = _write(tmp_path, BASE)
     _one_line_error(capsys, ["run", str(p), "--log-dir", "/proc/heli-hil-logs"], "heli-hil-logs")
+
+
+# --- soft limits inside the rig's stops (issue 10) ---------------------------------------------
+
+INLINE = BASE.replace(f'[scenario]\nfile = "{SCEN}"\n', "[scenario]\nduration_s = 5.0\n{segments}")
+
+
+@pytest.mark.parametrize("text,keys", [
+    # a [safety] limit beyond the rig file's stops (+-32 deg pitch, -27.5..+36 deg elevation): never trips
+    (BASE + "[safety]\npitch_limit_deg = 40.0\n", ["[safety] pitch_limit_deg", "40", "32", str(RIG)]),
+    (BASE + "[safety]\nelevation_max_deg = 38.0\n", ["[safety] elevation_max_deg", "38", "36", str(RIG)]),
+    # above the bottom stop the beam starts on: every flight would stop at once
+    (BASE + "[safety]\nelevation_min_deg = -20.0\n", ["[safety] elevation_min_deg", "-20", "-27.5"]),
+    # scenario references beyond the soft limits (default: the stops less 2 deg)
+    (INLINE.format(segments='[[scenario.pitch]]\nkind = "step"\nvalue_deg = 38.0\n'),
+     ["[[scenario.pitch]] #1 value", "38.0 deg of pitch", "+-30 deg", "[safety] pitch_limit_deg"]),
+    (INLINE.format(segments='[[scenario.elevation]]\nkind = "step"\nvalue = 0.2\n'
+                            '[[scenario.elevation]]\nkind = "sine"\noffset_deg = 20.0\namplitude_deg = 15.0\n'
+                            'frequency_hz = 0.1\n'),
+     ["[[scenario.elevation]] #2 amplitude", "35.0 deg of elevation", "[-29.5, 34] deg"]),
+    (INLINE.format(segments='[[scenario.elevation]]\nkind = "step"\nvalue_deg = -31.0\n'),
+     ["[[scenario.elevation]] #1 value", "-31.0 deg"]),
+    # each segment inside, together beyond: 20 + 15 deg of pitch from t = 2 s
+    (INLINE.format(segments='[[scenario.pitch]]\nkind = "step"\nvalue_deg = 20.0\n'
+                            '[[scenario.pitch]]\nkind = "step"\nstart = 2.0\nend = 3.0\nvalue_deg = 15.0\n'),
+     ["[[scenario.pitch]] #1, #2", "together", "35.0 deg of pitch", "t = 2 s"]),
+    # a reference inside the stops but beyond a soft limit set tighter
+    (INLINE.format(segments='[[scenario.pitch]]\nkind = "step"\nvalue_deg = 12.0\n') + "[safety]\npitch_limit_deg = 10\n",
+     ["[[scenario.pitch]] #1 value", "+-10 deg"]),
+], ids=["pitch-limit-beyond-stop", "elevation-max-beyond-stop", "elevation-min-above-bottom-stop",
+        "scenario-pitch-38-deg", "scenario-elevation-sine-peak", "scenario-elevation-below-table",
+        "scenario-pitch-segments-together", "scenario-beyond-a-tighter-limit"])
+def test_limits_beyond_the_stops_and_references_beyond_the_limits_are_refused(tmp_path, capsys, text, keys):
+    p = _write(tmp_path, text)
+    for argv in (["check-config", str(p)], ["run", str(p), "--log-dir", str(tmp_path / "logs")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert len(lines) == 1 and "Traceback" not in err, lines
+        assert str(p) in lines[0], lines[0]              # the file
+        for k in keys:                                    # the key and the problem
+            assert k in lines[0], (k, lines[0])
+    assert not (tmp_path / "logs" / "summary.json").exists()
+
+
+def test_soft_limits_default_to_the_rig_files_stops_less_2_deg(tmp_path, capsys):
+    from heli_hil.config import load_config
+    rig = _write(tmp_path, RIG.read_text().replace("elevation_max_deg = 36.0", "elevation_max_deg = 30.0")
+                 .replace("pitch_limit_deg = 32.0", "pitch_limit_deg = 25.0"), "rig.toml")
+    assert "pitch_limit_deg = 25.0" in rig.read_text(), "the rig file's stop lines moved: update this test"
+    p = _write(tmp_path, BASE.replace(str(RIG), str(rig)))
+    s = load_config(p).safety.to_dict()
+    assert s["pitch_limit_deg"] == pytest.approx(23.0) and s["elevation_max_deg"] == pytest.approx(28.0)
+    assert s["elevation_min_deg"] == pytest.approx(-29.5)
+    d = load_config(_write(tmp_path, BASE, "default.toml")).safety.to_dict()   # rigs/quanser.toml
+    assert (d["pitch_limit_deg"], d["elevation_max_deg"]) == pytest.approx((30.0, 34.0))
+    # the paper's references (0.2 rad elevation, 0.1 rad pitch) fit; 24 deg of pitch on this rig does not
+    q = _write(tmp_path, INLINE.replace(str(RIG), str(rig)).format(
+        segments='[[scenario.pitch]]\nkind = "step"\nvalue_deg = 24.0\n'), "pitch24.toml")
+    _one_line_error(capsys, ["check-config", str(q)], "+-23 deg")
+    # a limit at the stop itself is allowed (the rig's own stop flag then trips first: rig_limit)
+    assert main(["check-config", str(_write(tmp_path, BASE + "[safety]\npitch_limit_deg = 32.0\n", "at.toml"))]) == 0

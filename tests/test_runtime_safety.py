@@ -40,12 +40,35 @@ def _assert_rig_left_safe(log_dir) -> None:
     assert last["armed"] == 0
 
 
-def test_pitch_soft_limit_stops_with_exit_1(tmp_path):
-    # the short scenario asks 0.1 rad (5.7 deg) of pitch: a 3 deg soft limit must trip on the way there
-    cfg = write_config(tmp_path, extra="[safety]\npitch_limit_deg = 3.0\n")
-    assert _run(cfg, tmp_path / "l") == 1
+def test_pitch_soft_limit_stops_with_exit_1(tmp_path, monkeypatch):
+    """A controller that pitches the beam hard from t = 3 s: the default soft limit (the rig file's
+    32 deg stop less 2) trips before the beam reaches the stop.  (A scenario asking for more pitch
+    than the limit is refused before flying: test_config_errors.)"""
+    cfg = load_config(write_config(tmp_path), log_dir=str(tmp_path / "l"))
+    assert math.degrees(cfg.safety.pitch_limit) == pytest.approx(30.0)
+    _fly_with_controller_double(monkeypatch, PitchHardAfter, 1500)
+    assert runner.run(cfg) == 1
     s = _assert_safe_stop(tmp_path / "l", "pitch_limit")
-    assert 1.0 < s["faults"][0]["t"] < 6.0       # pitch is only asked for from t = 1 s
+    assert 3.0 < s["faults"][0]["t"] < 5.0 and "beyond +-30.0" in s["faults"][0]["detail"]
+    assert max(abs(r["pitch"]) for r in rig_log(tmp_path / "l")) < math.radians(31.5)   # never on the stop
+    _assert_rig_left_safe(tmp_path / "l")
+
+
+def test_the_rigs_pitch_limit_flag_stops_the_host(tmp_path, monkeypatch):
+    """Soft limit at the stop itself (allowed): the beam reaches the rig's own pitch-limit zone (0.5 deg
+    from the stop) first, the rig sets FLAG_PITCH_LIMIT, and the host stops on it (rig_limit).  Fails
+    if the rig never sets the flag: then the soft limit at 32 deg, or nothing, would stop the flight."""
+    cfg = load_config(write_config(tmp_path, extra="[safety]\npitch_limit_deg = 32.0\n"), log_dir=str(tmp_path / "l"))
+    _fly_with_controller_double(monkeypatch, PitchHardAfter, 1500)
+    assert runner.run(cfg) == 1
+    s = _assert_safe_stop(tmp_path / "l", "rig_limit")
+    assert "pitch stop" in s["faults"][0]["detail"]
+    rows = rig_log(tmp_path / "l")
+    flagged = [r for r in rows if int(r["flags"]) & P.FLAG_PITCH_LIMIT and r["armed"]]
+    assert flagged and all(abs(r["pitch"]) >= math.radians(31.5) - 1e-9 for r in flagged)
+    t_flag = flagged[0]["t"]
+    # the host stopped within a few periods of the rig's first flagged sample (it reads a status a tick)
+    assert [r for r in rows if r["t"] >= t_flag and not r["armed"]][0]["t"] - t_flag < 0.025
     _assert_rig_left_safe(tmp_path / "l")
 
 
@@ -215,6 +238,15 @@ def test_signal_stops_cleanly_with_exit_0(tmp_path, sig):
     _assert_rig_left_safe(tmp_path / "l")
 
 
+class PitchHardAfter(NanAfter):
+    """A controller double: from tick ``n`` on, front motor hard and back soft, whatever the beam does."""
+
+    def update(self, *a):
+        self.k += 1
+        vf, vb = self.inner.update(*a)
+        return (14.0, 2.0) if self.k >= self.n else (vf, vb)
+
+
 class RaisesAfter(NanAfter):
     """A controller double with a bug: it raises from tick ``n`` on."""
 
@@ -237,8 +269,8 @@ def test_an_unanticipated_error_still_stops_safely_and_writes_the_summary(tmp_pa
 
 @pytest.mark.parametrize("frame,fault", [
     ((P.ESTOP, P.encode_estop(7)), "rig_estop"),                        # somebody hit the e-stop
-    ((P.ENABLE, P.encode_enable(P.CMD_DISARM, 1)), "rig_disarmed"),     # another node disarmed the rig
-], ids=["estop", "disarm"])
+    ((P.ENABLE, P.encode_enable(P.CMD_DISARM, 1)), "second_sender"),    # another node disarmed the rig: an
+], ids=["estop", "disarm"])                                            # Enable this host did not send
 def test_a_third_party_on_the_bus_stops_the_host(tmp_path, can_hub, frame, fault):
     bus = f"can:remote:{can_hub}"
     rig = Child([sys.executable, "-m", "firmware_sim", "--bus", bus, "--log-dir", str(tmp_path / "rig")])
