@@ -35,3 +35,47 @@ def test_default_weights_are_the_lab_values_and_gains_are_symmetric_in_elevation
     k = np.array(d["K"])
     # Both motors lift equally for elevation, and oppose each other for pitch (V_s / V_d structure).
     assert np.isclose(k[0, 0], k[1, 0]) and np.isclose(k[0, 1], -k[1, 1])
+
+
+# -- the rig maker's published figures, reproduced ----------------------------------------------
+# rig-facts: Quanser's LQR on the linear model at 2 ms with the 45 deg/s reference limiter gives
+# 18.5 % overshoot and 7.8 s to 2 % on an elevation step, 16 % and 22 s on a 30 deg travel step.
+# Flown here through the whole runtime (lockstep, encoder quantisation, the shared rate filter),
+# so the bounds leave a few percent and about a second for those differences.
+
+def _step_run(tmp_path, axis: str, value_deg: float, duration: float):
+    import subprocess
+    import sys
+
+    from heli_hil.compare.steps import step_responses
+    from tests._procs import REPO, clean_env
+    from tests._runs import telemetry
+
+    travel = axis == "travel"
+    sc = tmp_path / "step.toml"
+    sc.write_text(f'[scenario]\nname = "step"\nduration_s = {duration}\nindex_from_s = 5.0\nshaper_wn = 0.0\n'
+                  f'rate_limit_deg_s = 45.0\n' + ('travel_from_s = 5.0\n' if travel else '')
+                  + f'[[scenario.{axis}]]\nkind = "step"\nstart = 5.0\nvalue_deg = {value_deg}\n')
+    p = subprocess.run([sys.executable, "-m", "heli_hil", "run", str(REPO / "configs" / "lqr.toml"), "--rig",
+                        "quanser-linear", "--scenario", str(sc), "--log-dir", str(tmp_path / "l")],
+                       cwd=REPO, env=clean_env(), capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    rows = telemetry(tmp_path / "l")
+    t = np.array([r["t"] for r in rows])
+    steps = step_responses(t, np.array([r[f"input_{axis}"] for r in rows]), np.array([r[axis] for r in rows]))
+    assert len(steps) == 1
+    return steps[0]
+
+
+def test_the_rig_makers_elevation_step_figures(tmp_path):
+    s = _step_run(tmp_path, "elevation", 7.5, 20.0)
+    print("elevation step", s)
+    assert 15.0 <= s["overshoot_pct"] <= 22.0, s
+    assert s["settling_s"] is not None and 6.5 <= s["settling_s"] <= 9.5, s
+
+
+def test_the_rig_makers_travel_step_figures(tmp_path):
+    s = _step_run(tmp_path, "travel", 30.0, 35.0)
+    print("travel step", s)
+    assert 13.0 <= s["overshoot_pct"] <= 19.0, s
+    assert s["settling_s"] is not None and 19.0 <= s["settling_s"] <= 25.0, s

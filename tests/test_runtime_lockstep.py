@@ -18,7 +18,7 @@ from tests._runs import rig_log, summary, telemetry
 
 CONFIGS = sorted(p for p in (REPO / "configs").glob("*.toml"))
 R_EPS, R_RHO, R_LAM = 0.2, 0.1, 0.5      # the seed paper's references (rad)
-PITCH_PHASE_END, TRAVEL_FROM = 25.0, 25.0  # configs/scenarios/paper.toml
+PITCH_PHASE_END, TRAVEL_FROM = 25.0, 35.0  # configs/scenarios/paper.toml
 
 
 def test_every_controller_has_a_config():

@@ -10,6 +10,14 @@ Anti-windup: the lab convention, the integrators' share of each motor voltage
 is held within +-``integrator_limit_v`` (7.5 V), and an integration step that
 would push a clipped output further is skipped.
 
+Reference structure, as the rig maker's: the angle states are errors from the references, the
+rate states are the measured rates (``rate_reference = "zero"``, the default).  With it the
+closed loop reproduces the rig maker's published figures on the linear model with its 45 deg/s
+rate limiter (elevation 15 deg steps: 18 % overshoot, 8.4 s to 2 %, against 18.5 % and 7.8 s;
+travel 60 deg steps: 16 % against 16 %; ``tests/test_controllers_lqr.py``).  Feeding the shaped
+reference's rates into the rate states (``"shaped"``) is a different, much more aggressive
+controller: on the travel steps it pitched past the 32 deg stops within 0.4 s.
+
 Travel: the LQR handles it through its state, not through the travel PID.
 With ``ref.track_travel`` False the pitch reference is tracked directly and
 travel is left free (travel columns of K and the travel integrator off): a
@@ -37,14 +45,17 @@ class LqrController(Controller):
 
     name = "lqr"
     INPUTS = ("angles and their integrals; rates from the shared 2nd-order differentiator ([estimator]); "
-              "shaped references and their first derivatives (state errors); travel by its own state, "
-              "not the travel PID")
+              "shaped references (angle-state errors; the rate states are the measured rates, as the rig "
+              "maker's); travel by its own state, not the travel PID")
     PARAMS = dict(COMMON_PARAMS, **{
         "q": Param(list(_Q_LAB), list, 0.0, 1e6,
                    doc="diag Q over [eps, rho, lam, eps', rho', lam', int eps, int lam]"),
         "r": Param(list(_R_LAB), list, 0.0, 1e6, lo_open=True, doc="diag R over [V_f, V_b]"),
         "integrator_limit_v": Param(7.5, float, 0.0, 100.0, doc="V, integrators' share of each motor voltage"),
         "pitch_ref_limit_deg": Param(20.0, float, 0.0, 32.0, lo_open=True, doc="deg, direct pitch reference limit"),
+        "rate_reference": Param("zero", ("zero", "shaped"),
+                                doc="rate states: measured rates (zero, the rig maker's) or errors from the "
+                                    "shaped reference's rates (shaped)"),
     })
 
     def __init__(self, config: Mapping[str, Any], rig, dt: float) -> None:
@@ -73,6 +84,7 @@ class LqrController(Controller):
         self.kf = tuple(float(v) for v in k[0])
         self.kb = tuple(float(v) for v in k[1])
         self.int_limit = self.p["integrator_limit_v"]
+        self.rate_ff = 1.0 if self.p["rate_reference"] == "shaped" else 0.0
         self.pitch_limit = math.radians(self.p["pitch_ref_limit_deg"])
         self.ie = 0.0
         self.il = 0.0
@@ -85,11 +97,12 @@ class LqrController(Controller):
     def update(self, eps, rho, lam, eps_d, rho_d, lam_d, ref):
         kf, kb = self.kf, self.kb
         x0 = eps - ref.elevation
-        x3 = eps_d - ref.elevation_d
+        ff = self.rate_ff
+        x3 = eps_d - ff * ref.elevation_d
         if ref.track_travel:
             r_rho = 0.0
             x2 = lam - ref.travel
-            x5 = lam_d - ref.travel_d
+            x5 = lam_d - ff * ref.travel_d
             x4 = rho_d
         else:
             r_rho = ref.pitch
@@ -98,7 +111,7 @@ class LqrController(Controller):
             elif r_rho < -self.pitch_limit:
                 r_rho = -self.pitch_limit
             x2 = x5 = 0.0
-            x4 = rho_d - ref.pitch_d
+            x4 = rho_d - ff * ref.pitch_d
         self.pitch_ref = r_rho
         x1 = rho - r_rho
         # Integrators with the lab's anti-windup.
@@ -124,4 +137,5 @@ class LqrController(Controller):
                 "Q_diag": list(self.p["q"]), "R_diag": list(self.p["r"]),
                 "K": [[float(v) for v in row] for row in self.k],
                 "poles": [[float(z.real), float(z.imag)] for z in sorted(self.poles, key=lambda z: z.real)],
-                "integrator_limit_v": self.int_limit, "v_op": self.lin.v_op, "v_limit": self.v_limit}
+                "integrator_limit_v": self.int_limit, "rate_reference": self.p["rate_reference"],
+                "v_op": self.lin.v_op, "v_limit": self.v_limit}
