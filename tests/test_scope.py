@@ -469,6 +469,27 @@ def test_lockstep_stream_follows_simulated_time(tmp_path, flights):
     assert s["scope"]["missed"] == 0 and s["scope"]["records"] == 15000
 
 
+def test_the_scope_on_a_rig_in_another_process_over_a_pty(tmp_path, flights):
+    """Any bus: the tees see the loop's rows, whatever brought the samples (here heli-rig on a pty)."""
+    rig = Child([sys.executable, "-m", "firmware_sim", "--bus", "serial:pty", "--log-dir", str(tmp_path / "rig")])
+    try:
+        pty = rig.wait_for_line("serial port", timeout=20).split()[-1]
+        rig.wait_for_line("ready", timeout=20)
+        f = Flight(tmp_path, f"127.0.0.1:{free_port()}", args=("--bus", f"serial:{pty}"))
+        flights.append(f)
+        f.wait_flying()
+        events = sse(f.host, f.port, "/stream", lambda ev: len(rows_of(ev)) >= 50 and any(
+            n == "status" and e["loop"]["frames_rx"] > 0 for n, e in ev))
+        os.kill(f.child.pid, signal.SIGINT)
+        assert f.wait() == 0
+        s = summary(f.log_dir)
+        assert s["bus"] == f"serial:{pty}" and s["exit_reason"] == "stopped by SIGINT"
+        assert assert_matches_telemetry(rows_of(events), f.log_dir) >= 50
+        assert s["scope"]["missed"] == 0 and s["scope"]["records"] == s["timing"]["ticks"]
+    finally:
+        rig.terminate()
+
+
 # -- a real browser -------------------------------------------------------------------------------
 def _browser():
     """Debian's chromium and chromium-driver under selenium, or a skip saying what is missing
@@ -527,16 +548,17 @@ def test_the_page_in_a_real_browser(tmp_path, flights):
         t1 = _js(drv, "heliScope.lastDrawn.t")
         time.sleep(1.5)
         t2 = _js(drv, "heliScope.lastDrawn.t")
-        assert t2 > t1 + 0.5, (t1, t2)
+        assert t2 > t1 + 0.5, f"the drawn sample time went from {t1} to {t2} s in 1.5 s"
         assert "flying" in drv.find_element("id", "phase").text
         # >= 30 frames a second while data flows
-        _wait_js(drv, "heliScope.fpsHistory.length >= 3", timeout=10)
-        fps = _js(drv, "heliScope.fpsHistory")
-        assert sorted(fps[1:])[len(fps[1:]) // 2] >= 30, fps
+        _wait_js(drv, "heliScope.fpsHistory.length >= 5", timeout=15)
+        fps = _js(drv, "heliScope.fpsHistory")[1:]     # each second's frames (the first: partly loading)
+        (tmp_path / "fps.json").write_text(json.dumps(fps))
+        assert sorted(fps)[len(fps) // 2] >= 30, f"frames a second while flying: {fps}"
         # the window is selectable, 10..60 s
         from selenium.webdriver.support.ui import Select
         Select(drv.find_element("id", "window")).select_by_value("10")
-        assert _js(drv, "heliScope.window") == 10
+        assert _js(drv, "heliScope.window") == 10, _js(drv, "heliScope.window")
         time.sleep(0.3)
         samples = _js(drv, "heliScope.drawnSamples")
         drv.save_screenshot(str(f.log_dir / "scope.png"))

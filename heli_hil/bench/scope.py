@@ -56,6 +56,7 @@ def _pct(xs: list[float], q: float) -> float:
 
 # -- the sinks, bare and teed -------------------------------------------------------------------
 def sink_cost(quick: bool = False) -> dict:
+    from drivers.realtime import release_realtime, request_realtime
     from heli_hil.scope.host import start_scope
     from heli_hil.scope.config import ScopeConfig
     from heli_hil.telemetry import TelemetryLog, TimingLog
@@ -72,20 +73,30 @@ def sink_cost(quick: bool = False) -> dict:
             bare = (TelemetryLog(tmp / "off.csv", rate), TimingLog(tmp / "off_t.csv", rate))
             tel, tim = scope.tee(TelemetryLog(tmp / "on.csv", rate), TimingLog(tmp / "on_t.csv", rate))
             teed = (tel, tim)
-            samples = {"off": [], "on": []}
+            n = batches * per_batch
+            samples = {"off": [0] * n, "on": [0] * n}
             perf = time.perf_counter_ns
             k = 0
-            for b in range(batches):
-                for name in (("off", "on") if b % 2 == 0 else ("on", "off")):
-                    t_row, g_row = (bare if name == "off" else teed)[0].row, (bare if name == "off" else teed)[1].row
-                    out = samples[name]
-                    for _ in range(per_batch):
-                        t0 = perf()
-                        t_row(k * 1e-3, 0.2, 0.01, 0.5, 0.199, 0.011, 0.49, 7.1, 7.2, 0.01, 0.02, 0.03, k, 33,
-                              0.2, 0.01, 0.5)
-                        g_row(k, 2.1e-6, 4.4e-5, 1.2e-4, 9e-5, 0)
-                        out.append(perf() - t0)
-                        k += 1
+            fill = {"off": 0, "on": 0}
+            # as the loop runs: SCHED_FIFO where it may be had, the collector frozen
+            rt = request_realtime(priority=80, lock_memory=False)
+            try:
+                for b in range(batches):
+                    for name in (("off", "on") if b % 2 == 0 else ("on", "off")):
+                        t_row, g_row = (bare if name == "off" else teed)[0].row, (bare if name == "off" else teed)[1].row
+                        out = samples[name]
+                        i = fill[name]
+                        for _ in range(per_batch):
+                            t0 = perf()
+                            t_row(k * 1e-3, 0.2, 0.01, 0.5, 0.199, 0.011, 0.49, 7.1, 7.2, 0.01, 0.02, 0.03, k, 33,
+                                  0.2, 0.01, 0.5)
+                            g_row(k, 2.1e-6, 4.4e-5, 1.2e-4, 9e-5, 0)
+                            out[i] = perf() - t0
+                            i += 1
+                            k += 1
+                        fill[name] = i
+            finally:
+                release_realtime(rt)
             for s in (*bare, *teed):
                 s.close()
             result = scope.finish("bench", [])
@@ -93,7 +104,7 @@ def sink_cost(quick: bool = False) -> dict:
             scope.close()
     off = [x / 1000 for x in samples["off"]]
     on = [x / 1000 for x in samples["on"]]
-    return {"off_p50": statistics.median(off), "on_p50": statistics.median(on),
+    return {"off_p50": statistics.median(off), "on_p50": statistics.median(on), "scheduler": rt.scheduler,
             "off_p99": _pct(off, 0.99), "on_p99": _pct(on, 0.99), "ticks": len(on),
             "scope_missed": result["missed"], "scope_records": result["records"]}
 
@@ -219,7 +230,7 @@ def flights(quick: bool = False) -> tuple[list[dict], list[dict]]:
 
 
 def _sink_rows(sc: dict) -> list[dict]:
-    return [{"what": f"sinks per tick, median (us), {sc['ticks']} ticks", "off": sc["off_p50"], "on": sc["on_p50"],
+    return [{"what": f"sinks per tick, median (us), {sc['ticks']} ticks, {sc['scheduler']}", "off": sc["off_p50"], "on": sc["on_p50"],
              "added": sc["on_p50"] - sc["off_p50"], "noise": "", "target": "added <= 2"},
             {"what": "sinks per tick, p99 (us)", "off": sc["off_p99"], "on": sc["on_p99"],
              "added": sc["on_p99"] - sc["off_p99"], "noise": "", "target": ""}]

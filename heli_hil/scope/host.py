@@ -201,12 +201,14 @@ def start_scope(cfg, out=None) -> Scope:
                 raise ConfigError(f"scope {_url_host(host)}:{port}: the scope server did not come up "
                                   f"within {READY_TIMEOUT_S:g} s")
             time.sleep(0.01)
-    except BaseException:
+    except BaseException as exc:
         if proc is not None and proc.poll() is None:
             proc.kill()
             proc.wait()
         if ring is not None:
             ring.close()
+        if isinstance(exc, OSError):   # no shared memory, no process: still one line, no flight
+            raise ConfigError(f"scope {_url_host(host)}:{port}: cannot start the scope server: {exc}") from None
         raise
     finally:
         sock.close()   # the server has its own copy

@@ -193,7 +193,10 @@ class Hub:
             return 409, {"ok": False, "why": "the flight has ended"}
         if os.getppid() != self.parent:
             return 409, {"ok": False, "why": "the flying process is gone"}
-        os.kill(self.parent, signal.SIGINT)   # the loop's own signal path: the safe stop, nothing else
+        try:
+            os.kill(self.parent, signal.SIGINT)   # the loop's own signal path: the safe stop, nothing else
+        except ProcessLookupError:
+            return 409, {"ok": False, "why": "the flying process is gone"}
         self.stopping = True
         self.stop_requests += 1
         self.ring.q[W_STOPS] = self.stop_requests
