@@ -157,13 +157,21 @@ def mamdani(e: np.ndarray, de: np.ndarray, s_e: float, s_de: float, s_u: float) 
     return out
 
 
+@lru_cache(maxsize=1)
+def _unit_table() -> tuple[float, ...]:
+    e = np.linspace(-2.0, 2.0, GRID)
+    ee, dd = np.meshgrid(e, e, indexing="ij")
+    return tuple(float(v) for v in mamdani(ee, dd, 1.0, 1.0, 1.0))
+
+
 @lru_cache(maxsize=8)
 def fuzzy_table(s_e: float, s_de: float, s_u: float) -> tuple[float, ...]:
-    """The map on a GRID x GRID lattice over [-2 s_e, 2 s_e] x [-2 s_de, 2 s_de], row-major in e."""
-    e = np.linspace(-2.0 * s_e, 2.0 * s_e, GRID)
-    de = np.linspace(-2.0 * s_de, 2.0 * s_de, GRID)
-    ee, dd = np.meshgrid(e, de, indexing="ij")
-    return tuple(float(v) for v in mamdani(ee, dd, s_e, s_de, s_u))
+    """The map on a GRID x GRID lattice over [-2 s_e, 2 s_e] x [-2 s_de, 2 s_de], row-major in e.
+
+    Every set is a triangle of the variable's step, so the map is scale-free: map(e, e'; s_e, s_de,
+    s_u) = s_u map(e / s_e, e' / s_de; 1, 1, 1).  One unit table (about a second of numpy at
+    start-up) serves every case and axis, scaled (equal to computing each to 1e-12 relative)."""
+    return tuple(s_u * v for v in _unit_table())
 
 
 class FuzzyMap:
