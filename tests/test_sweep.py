@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -235,7 +236,7 @@ def test_ctrl_c_cancels_the_sweep_and_writes_what_finished(sweep_file, tmp_path)
                    "--duration", DURATION, "--out", str(out)])
     try:
         sweep.wait_for_line("[2/8]", timeout=90)
-        sweep.send_signal(signal.SIGINT)
+        os.killpg(sweep.pid, signal.SIGINT)     # a Ctrl-C on the terminal: the whole process group
         assert sweep.wait(timeout=60) == 130, sweep.stderr_text()
     finally:
         sweep.terminate()
@@ -383,3 +384,24 @@ def test_a_rig_file_says_a_rotor_is_weaker_and_an_encoder_is_offset():
     assert off[1] - base[1] == P.rad_to_counts(math.radians(-2.0), P.COUNTS_PER_REV_PITCH)
     # elevation counts negative going up (the rig maker's wiring): +1.5 deg reads as -1.5 deg of counts
     assert off[0] - base[0] == P.rad_to_counts(-math.radians(1.5), P.COUNTS_PER_REV_ELEVATION)
+
+
+def test_random_tuning_points_are_seeded_and_within_their_ranges(tmp_path):
+    from heli_hil.sweep.plan import make_plan
+    from heli_hil.sweep.spec import load_spec
+
+    f = tmp_path / "r.toml"
+    f.write_text('[sweep]\ncontrollers = ["pid"]\nrig = "quanser"\n[tuning]\nmode = "random"\npoints = 6\n'
+                 '[tuning.parameters]\nelevation_kp = { min = 60.0, max = 120.0 }\n'
+                 'elevation_kd = { min = 20.0, max = 60.0, scale = "log" }\npitch_tf = [0.0, 0.01]\n')
+
+    def points(seed):
+        plan = make_plan(load_spec(str(f), seed=seed), tmp_path / "o")
+        return [p.values for p in plan.points], plan
+
+    a, plan = points(1)
+    assert a == points(1)[0] and a != points(2)[0]
+    assert all(60 <= v["elevation_kp"] <= 120 and 20 <= v["elevation_kd"] <= 60 and v["pitch_tf"] in (0.0, 0.01)
+               for v in a)
+    assert [r.id for r in plan.runs] == [f"pid/p{j:03d}/nominal" for j in range(6)]   # no draws unless asked
+    assert not (tmp_path / "o").exists()                                               # planning writes nothing

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import sys
 import time
 import uuid
@@ -91,8 +92,15 @@ def connect(workers: int | None, scheduler: str | None):
             raise ConfigError(f"--scheduler: {scheduler} has had no worker for {WORKER_WAIT_S:g} s") from None
         return client, None, f"scheduler {scheduler}"
     n = workers if workers is not None else (os.cpu_count() or 1)
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=None, silence_logs=logging.CRITICAL, scheduler_port=0)
+    # The worker processes start with SIGINT ignored (an ignored signal stays ignored across exec): a
+    # Ctrl-C on the terminal reaches the whole process group, and it is this process that decides
+    # (cancel, write what finished, close the cluster), not each worker with a traceback of its own.
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, silence_logs=logging.CRITICAL, scheduler_port=0)
+    finally:
+        signal.signal(signal.SIGINT, old)
     client = Client(cluster, set_as_default=False)
     return client, cluster, f"LocalCluster of {n} worker process{'es' if n != 1 else ''}"
 

@@ -206,7 +206,7 @@ class SweepSpec:
 
 def _resolve(value: str, directory: Path, where: str, what: str, base: Path | None) -> tuple[str, Path]:
     """A name shipped in ``directory`` or a file (relative to the sweep file's directory, then to here)."""
-    if base is not None and "/" in value and not Path(value).is_absolute() and (base / value).is_file():
+    if base is not None and not Path(value).is_absolute() and (base / value).is_file():
         value = str(base / value)
     p = resolve_named_file(value, directory, where, what)
     return p.stem, p.resolve()
