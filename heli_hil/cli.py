@@ -54,11 +54,11 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("sweep", nargs="?", metavar="SWEEP.toml",
                     help="sweep file or a name in configs/sweeps (default: a robustness sweep of every controller)")
     sw.add_argument("--controller", action="extend", nargs="+", metavar="NAME",
-                    help="controller config names or files (instead of the sweep file's)")
+                    help="controller config names or files, instead of the sweep file's (put SWEEP.toml first)")
     sw.add_argument("--draws", type=int, metavar="N", help="rigs drawn around the nominal one (0: nominal only)")
     sw.add_argument("--spread", type=float, metavar="FRAC", help="every relative spread at once (0.05 = 5 %%)")
     sw.add_argument("--seed", type=int, metavar="S", help="seed of the draws (and of random tuning points)")
-    sw.add_argument("--experiment", metavar="NAME", help="scenario name or file (default: paper-attitude)")
+    sw.add_argument("--experiment", metavar="NAME", help="scenario name or file (default: the sweep file's, else paper-attitude)")
     sw.add_argument("--duration", type=float, metavar="S", help="flight time in s (default: the experiment's)")
     swx = sw.add_mutually_exclusive_group()
     swx.add_argument("--workers", type=int, metavar="N",

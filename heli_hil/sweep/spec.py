@@ -183,7 +183,8 @@ class SweepSpec:
     index: str
     n_draws: int
     params: list[ParamSpec] = field(default_factory=list)   # nominal values filled in by ``bind``
-    raw_params: dict[str, dict] = field(default_factory=dict)
+    raw_params: dict[str, dict] = field(default_factory=dict)   # [draws.parameters] as read
+    params_defaulted: bool = False         # no [draws.parameters]: DEFAULT_PARAMETERS
     default_spread: float = DEFAULT_SPREAD
     default_distribution: str = "normal"
     spread_override: float | None = None
@@ -294,7 +295,7 @@ def load_spec(sweep: str | None, *, controllers=None, draws=None, spread=None, s
     spec = SweepSpec(name=name, source=source, text=text, controllers=ctrls, experiment=exp, rig=rig,
                      duration_s=dur, seed=sd, index=index, n_draws=n, default_spread=d_spread,
                      default_distribution=d_dist, spread_override=spread)
-    spec.raw_params = {"__defaulted__": defaulted, **raw_params}   # checked against the nominal rig by bind
+    spec.raw_params, spec.params_defaulted = raw_params, defaulted   # checked against the nominal rig by bind
 
     if "tuning" in doc:
         tt = Table(doc["tuning"], f"{f}: [tuning]")
@@ -346,8 +347,8 @@ def load_spec(sweep: str | None, *, controllers=None, draws=None, spread=None, s
 
 def bind(spec: SweepSpec, nominal: RigParams, rig_where: str) -> None:
     """Check the drawn parameters against the nominal rig (fills in ``spec.params``)."""
-    raw = dict(spec.raw_params)
-    defaulted = raw.pop("__defaulted__", False)
+    raw = spec.raw_params
+    defaulted = spec.params_defaulted
     f = spec.source or "defaults"
     not_read = NOT_READ.get(nominal.model, set())
     params = []
