@@ -18,9 +18,12 @@ from drivers import protocol as P
 
 from .config import SafetyConfig
 
-#: s without a RigStatus (the rig sends one every 20 ms) in flight: a fault
+#: s without a RigStatus (the rig sends one every 20 ms) in flight: a fault (or the stale-encoder
+#: limit, if longer: see APPLY_TIMEOUT_S)
 STATUS_TIMEOUT_S = 0.25
 #: s: a RigStatus must say applied (``applied_seq``) every command sent this long before it arrived
+#: (or the stale-encoder limit, if longer: a configuration that allows the rig's frames a slow way
+#: back, as an emulated guest's does, allows the commands' round trip as much)
 APPLY_TIMEOUT_S = 0.1
 #: more sends than this refused by the transport within TX_ERROR_WINDOW_S: a fault
 TX_ERROR_LIMIT = 10
@@ -38,7 +41,7 @@ class Fault(Exception):
 
 class Supervisor:
     __slots__ = ("cfg", "dt", "v_front", "v_back", "stale", "clamped_ticks", "slewed_ticks", "_max_step",
-                 "stale_s", "_t_sample", "_t_status", "_t_prev", "_sent", "_tx_times", "_tx_seen", "_rig_flags")
+                 "stale_s", "apply_s", "status_s", "_t_sample", "_t_status", "_t_prev", "_sent", "_tx_times", "_tx_seen", "_rig_flags")
 
     def __init__(self, cfg: SafetyConfig, dt: float) -> None:
         self.cfg = cfg
@@ -51,6 +54,8 @@ class Supervisor:
         self._max_step = cfg.slew_v_per_s * dt
         #: the stale-encoder limit as a time: ``stale_ticks`` periods at the configured rate
         self.stale_s = cfg.stale_ticks * dt
+        self.apply_s = max(APPLY_TIMEOUT_S, self.stale_s)
+        self.status_s = max(STATUS_TIMEOUT_S, self.stale_s)
         self._t_sample = None     # loop time of the last tick with a new encoder sample
         self._t_status = None     # loop time of the last tick with a RigStatus
         self._t_prev = None       # loop time of the previous check_link (the last command went out after it)
@@ -101,24 +106,24 @@ class Supervisor:
                                          f"(limit {self.stale_s * 1e3:.0f} ms)")
         if link.status_age == 0:
             self._t_status = now
-        elif now - self._t_status > STATUS_TIMEOUT_S:
+        elif now - self._t_status > self.status_s:
             raise Fault("rig_status_lost", f"no RigStatus from the rig for {(now - self._t_status) * 1e3:.0f} ms "
-                                           f"(limit {STATUS_TIMEOUT_S * 1e3:.0f} ms)")
+                                           f"(limit {self.status_s * 1e3:.0f} ms)")
         self.check_rig(link.status_flags, link.status_fault)
         self._check_applied(link, now)
         self._check_tx(link.transport.stats.tx_errors, now)
         self._t_prev = now
 
     def _check_applied(self, link, now: float) -> None:
-        """Each RigStatus must report applied the commands sent APPLY_TIMEOUT_S before it arrived, and
-        never one this host has not sent."""
+        """Each RigStatus must report applied the commands sent ``apply_s`` (100 ms) before it arrived,
+        and never one this host has not sent."""
         sent = self._sent
         seq = link.seq
         if self._t_prev is not None and link.commands_sent and (not sent or sent[-1][1] != seq):
             sent.append((self._t_prev, seq))   # the last command went out just after the previous check
         if link.status_age != 0 or not sent:
             return
-        horizon = now - APPLY_TIMEOUT_S
+        horizon = now - self.apply_s
         while len(sent) > 1 and sent[1][0] <= horizon:
             sent.popleft()
         t_due, due = sent[0]
@@ -131,7 +136,7 @@ class Supervisor:
         if 0 < ((due - applied) & 0xFFFF) < 0x8000:
             raise Fault("commands_not_applied", f"the rig's last applied command is {applied}, but {due} went out "
                                                 f"{(now - t_due) * 1e3:.0f} ms ago (limit "
-                                                f"{APPLY_TIMEOUT_S * 1e3:.0f} ms): commands are not landing")
+                                                f"{self.apply_s * 1e3:.0f} ms): commands are not landing")
 
     def _check_tx(self, tx_errors: int, now: float) -> None:
         """Sends the transport refused (full queue, bus off, a line with no room): a few are lost frames,

@@ -7,9 +7,9 @@ its sends.  The bus cases run heli-rig in another process on a python-can-remote
 node on it; the rest run in lockstep on the embedded rig, with the fault put into the transport.
 Every case checks the rig's own log: the rogue's voltage never held, 0 V and disarmed at the end.
 
-The second-process tests give the rig a 1 s watchdog and the host a 200 ms stale limit (as
-test_runtime_realtime does) and generous rate limits: a loaded machine stalling either process
-must not turn the fault under test into another one.
+The second-process tests give the rig a 1 s watchdog and the host a 1 s stale limit (as
+test_runtime_realtime does, more so) and generous rate limits: a loaded machine stalling either
+process must not turn the fault under test into another one.
 """
 from __future__ import annotations
 
@@ -31,9 +31,10 @@ from tests._procs import Child
 from tests._runs import RIGS, rig_log, summary, write_config
 from tests.test_runtime_safety import _assert_rig_left_safe, _assert_safe_stop, _start_host, _wait_flying
 
-#: a hub on a loaded machine delivers encoder frames in bunches, and the rates estimated from a bunch
-#: spike: rate limits are not under test here, so they are generous too (as in test_socketcan)
-HOST_EXTRA = ("[safety]\nstale_ticks = 100\nelevation_rate_limit_deg_s = 1000.0\n"
+#: 500 periods (1 s at 500 Hz; the status and applied-command limits follow it): a shared 2-core
+#: machine has held a hub's frames for 200 ms.  A hub on a loaded machine delivers encoder frames in
+#: bunches, and the rates estimated from a bunch spike: rate limits are not under test here either.
+HOST_EXTRA = ("[safety]\nstale_ticks = 500\nelevation_rate_limit_deg_s = 1000.0\n"
               "pitch_rate_limit_deg_s = 2000.0\ntravel_rate_limit_deg_s = 2000.0\n")
 ROGUE_V = (17.777, 18.333)   # no command of the host's slew ramp (steps of 2 or 4 V from 0)
 

@@ -197,6 +197,7 @@ def test_stalled_rig_gives_stale_encoder_fault(tmp_path):
     finally:
         rig.proc.send_signal(signal.SIGCONT)
         rig.terminate()
+    _assert_rig_left_safe(tmp_path / "rig")          # the rig's own log: 0 V and disarmed at its last sample
 
 
 def test_stalled_host_trips_the_rig_watchdog(tmp_path):
@@ -219,6 +220,7 @@ def test_stalled_host_trips_the_rig_watchdog(tmp_path):
         rig.terminate()
     rs = __import__("json").loads((tmp_path / "rig" / "rig_summary.json").read_text())
     assert rs["counters"]["watchdog_trips"] >= 1
+    _assert_rig_left_safe(tmp_path / "rig")
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
@@ -273,10 +275,18 @@ def test_an_unanticipated_error_still_stops_safely_and_writes_the_summary(tmp_pa
 ], ids=["estop", "disarm"])                                            # Enable this host did not send
 def test_a_third_party_on_the_bus_stops_the_host(tmp_path, can_hub, frame, fault):
     bus = f"can:remote:{can_hub}"
-    rig = Child([sys.executable, "-m", "firmware_sim", "--bus", bus, "--log-dir", str(tmp_path / "rig")])
+    # generous rig watchdog, stale and rate limits (as test_runtime_realtime): a loaded machine stalling
+    # a process must not turn the fault under test into another one
+    rig_cfg = tmp_path / "rig.toml"
+    rig_cfg.write_text((write_config.__globals__["RIGS"] / "quanser.toml").read_text()
+                       + "\n[firmware]\nwatchdog_ms = 1000.0\n")
+    rig = Child([sys.executable, "-m", "firmware_sim", "--config", str(rig_cfg), "--bus", bus,
+                 "--log-dir", str(tmp_path / "rig")])
     rig.wait_for_line("ready", timeout=20)
     try:
-        cfg = write_config(tmp_path, duration=30.0)
+        cfg = write_config(tmp_path, duration=30.0, extra="[safety]\nstale_ticks = 500\n"
+                           "elevation_rate_limit_deg_s = 1000.0\npitch_rate_limit_deg_s = 2000.0\n"
+                           "travel_rate_limit_deg_s = 2000.0\n")
         host = _start_host(cfg, tmp_path / "l", bus)
         _wait_flying(tmp_path / "l")
         with open_transport(bus) as other_node:
@@ -288,6 +298,7 @@ def test_a_third_party_on_the_bus_stops_the_host(tmp_path, can_hub, frame, fault
     rs = __import__("json").loads((tmp_path / "rig" / "rig_summary.json").read_text())
     assert rs["armed"] is False and rs["voltages"] == [0.0, 0.0]
     assert rs["estop_latched"] is (fault == "rig_estop")
+    _assert_rig_left_safe(tmp_path / "rig")          # the rig's own log: 0 V and disarmed at its last sample
 
 
 def test_a_rig_whose_status_falls_silent_stops_the_host(tmp_path):
