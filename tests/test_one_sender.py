@@ -394,3 +394,17 @@ def test_time_limits_hold_in_a_flight_that_skips_periods(tmp_path, monkeypatch, 
     after = s["faults"][0]["t"] - 1.5
     slack = 2 * period + (0.020 if drop == P.RIG_STATUS else 0.0)   # one executed tick; a status every 20 ms
     assert limit - slack <= after <= limit + 2 * period, after
+
+
+def test_a_second_sender_latched_on_the_rig_stops_the_host_while_arming(tmp_path, monkeypatch):
+    """A rig that latched second_sender in an earlier flight refuses to arm; the host says why (not an
+    arming timeout) and never flies."""
+    def wrap(sim, _clock):
+        sim.firmware.second_sender = True
+    _patch_sim(monkeypatch, wrap)
+    cfg = load_config(write_config(tmp_path), log_dir=str(tmp_path / "l"))
+    assert runner.run(cfg) == 1
+    s = _assert_safe_stop(tmp_path / "l", "second_sender")
+    assert s["faults"][0]["phase"] == "arming" and "latched" in s["faults"][0]["detail"]
+    assert s["timing"]["ticks"] == 0
+    _assert_rig_left_safe(tmp_path / "l")
