@@ -34,11 +34,18 @@ def _check_voltages(run):
     assert np.all(np.isfinite(run.vf)) and np.all(np.isfinite(run.vb))
 
 
+#: flight lengths (elevation and pitch, travel): the rig maker's LQR is the slow one by design: its
+#: published figures are 7.8 s to 2 % on an elevation step and 22 s on a travel step (rig-facts),
+#: which the runtime reproduces (test_controllers_lqr.py); the others settle well inside 12 / 25 s
+DURATIONS = {"lqr": (16.0, 35.0)}
+
+
 @pytest.mark.parametrize("model", MODELS)
 @pytest.mark.parametrize("ctl", list(TABLES))
 def test_elevation_and_pitch_references_reached_and_held_within_2_percent(ctl, model):
     _needs(model)
-    run = fly(TABLES[ctl], model, R_EPS, R_RHO, 0.0, track_travel=False, duration=12.0)
+    run = fly(TABLES[ctl], model, R_EPS, R_RHO, 0.0, track_travel=False,
+              duration=DURATIONS.get(ctl, (12.0, 25.0))[0])
     w = run.final_window(HOLD_S)
     err_e, band_e = band_error(run.eps[w], R_EPS, run.start[0])
     err_p, band_p = band_error(run.rho[w], R_RHO, run.start[1])
@@ -51,7 +58,7 @@ def test_elevation_and_pitch_references_reached_and_held_within_2_percent(ctl, m
 @pytest.mark.parametrize("ctl", list(TABLES))
 def test_travel_reference_reached_and_held_within_2_percent(ctl, model):
     _needs(model)
-    run = fly(TABLES[ctl], model, R_EPS, 0.0, R_LAM, track_travel=True, duration=25.0)
+    run = fly(TABLES[ctl], model, R_EPS, 0.0, R_LAM, track_travel=True, duration=DURATIONS.get(ctl, (12.0, 25.0))[1])
     w = run.final_window(HOLD_S)
     err_l, band_l = band_error(run.lam[w], R_LAM, run.start[2])
     err_e, band_e = band_error(run.eps[w], R_EPS, run.start[0])
