@@ -2,6 +2,8 @@
 
     heli-rig [--config RIG.toml] --bus SPEC [--log-dir DIR] [--duration S]
     heli-rig replay --input telemetry.csv --out predicted.csv [--config RIG.toml] [--model NAME]
+    heli-rig identify --input RUN.csv [--input ...] [--model NAME] [--config START.toml] [--free P,...]
+                      [--validate HELD_OUT.csv] --out RIG.toml [--report DIR]
 
 Exit codes as the contract's: 0 done (or stopped by SIGINT/SIGTERM), 1 the bus
 failed, 2 bad usage or configuration -- one line on stderr, never a traceback.
@@ -45,17 +47,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", metavar="S", type=_seconds, help="stop after S seconds of rig time")
     p.add_argument("--slcan", action="store_true", help="with --bus serial:pty: be an SLCAN (LAWICEL) "
                    "USB-CAN adapter on the pty, for a host on can:slcan:<pty>")
-    sub = p.add_subparsers(dest="command", metavar="{replay}", parser_class=_Parser)
+    sub = p.add_subparsers(dest="command", metavar="{replay,identify}", parser_class=_Parser)
     r = sub.add_parser("replay", help="open-loop replay of a recorded run's voltages through a model")
     r.add_argument("--input", required=True, metavar="telemetry.csv", help="a recorded run's telemetry")
     r.add_argument("--out", required=True, metavar="predicted.csv", help="where to write the predicted angles")
     r.add_argument("--config", dest="replay_config", metavar="RIG.toml", help="rig file (its [rig] model)")
     r.add_argument("--model", choices=MODELS, help="override the rig file's model")
+    from .identify import add_arguments as _identify_arguments
+    _identify_arguments(sub.add_parser("identify", help="fit a model's parameters to recorded runs; write a rig file"))
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "identify":
+        from .identify import run_cli
+
+        return run_cli(args, f"{PROG} identify")
     config = getattr(args, "replay_config", None) or args.config
     try:
         setup = load_rig_config(config)
