@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import sys
 import threading
@@ -30,6 +31,9 @@ from .simbus import SimTransport
 from .telemetry import TelemetryLog, TimingLog
 
 EXIT_OK, EXIT_FAULT = 0, 1
+#: % of the rig's Encoders frames lost (gaps in its sample counter) above which a finished flight
+#: warns on stderr: a healthy link (a pty, SocketCAN, a USB adapter) loses none
+LOSS_WARN_PCT = 2.0
 
 
 def _open_sim(cfg: RunConfig, clock, log_dir: Path):
@@ -40,7 +44,7 @@ def _open_sim(cfg: RunConfig, clock, log_dir: Path):
     setup = cfg.sim_rig
     sc = cfg.scenario
     inj = setup.injection
-    if sc.disturbances or sc.faults:
+    if (sc.disturbances or sc.faults) and getattr(cfg, "disturbances_on", None) != "none":
         # A scenario that injects something replaces what the rig file injects: one place says what a run does.
         inj = Injection.from_tables(sc.disturbances, sc.faults, f"{sc.source} [scenario]")
     fw = RigFirmware(make_plant(setup.params), setup.firmware, inj, RigLog(log_dir))
@@ -56,8 +60,14 @@ def _can_listeners(cfg: RunConfig, log_dir: Path) -> tuple:
     return (can.Logger(str(log_dir / f"frames.{cfg.can_log}")),)
 
 
+def link_quality(link, stats) -> tuple[float, int, int]:
+    """(% of the rig's Encoders frames lost, frames rejected, sends refused) so far."""
+    span = link.encoder_span
+    return (100.0 * link.missed / span if span else 0.0), stats.rejected, stats.tx_errors
+
+
 class StatusLine:
-    """Once a second on a terminal: time, rate, lateness p99, angles, faults so far."""
+    """Once a second on a terminal: time, rate, lateness p99, angles, link quality, faults so far."""
 
     def __init__(self, stream) -> None:
         self.stream = stream
@@ -73,9 +83,11 @@ class StatusLine:
         recent = loop.timing.lateness[max(0, m - int(loop.rate)):m]
         p99 = float(np.percentile(recent, 99)) * 1e6 if len(recent) else 0.0
         e = loop.est
+        lost, rejected, tx_errors = link_quality(loop.link, loop.link.transport.stats)
         self.stream.write(f"\rt {t:7.1f} s  rate {rate:7.1f} Hz  late p99 {p99:7.0f} us  "
                           f"elev {math.degrees(e.eps):6.1f}  pitch {math.degrees(e.rho):6.1f}  "
-                          f"travel {math.degrees(e.lam):7.1f} deg  missed {loop.missed}  ")
+                          f"travel {math.degrees(e.lam):7.1f} deg  missed {loop.missed}  "
+                          f"lost {lost:4.1f} %  rej {rejected}  txerr {tx_errors}  ")
         self.stream.flush()
 
 
@@ -192,14 +204,42 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
         summary["rig_confirmed_disarmed"] = confirmed
         if scope is not None:
             summary["scope"] = _quietly(lambda: scope.finish(exit_reason, faults), stderr, "stopping the scope")
-        _quietly(lambda: (log_dir / "summary.json").write_text(
-            json.dumps(summary, indent=2, allow_nan=False, default=_jsonable) + "\n"), stderr, "writing summary.json")
+        _write_summary(summary, log_dir, stderr)
         if cfg.mcap and telemetry is not None:
             from .mcap_log import write_mcap   # after the flight, from the CSV logs: never in the loop
             _quietly(lambda: write_mcap(log_dir, faults), stderr, "writing telemetry.mcap")
     for f in faults:
         print(f"heli-hil: fault at t={f['t']:.3f} s ({f['phase']}): {f['kind']}: {f['detail']}", file=stderr)
+    fr = summary["frames"]
+    if fr.get("lost_pct") is not None and fr["lost_pct"] > LOSS_WARN_PCT:
+        print(f"heli-hil: warning: the link lost {fr['lost_pct']:.1f} % of the rig's encoder frames "
+              f"({fr['missed']} of {fr['encoder_span']}; more than {LOSS_WARN_PCT:g} %), rejected "
+              f"{fr['rejected']}, send errors {fr['tx_errors']}: check the bus before trusting the figures",
+              file=stderr)
     return code
+
+
+def _write_summary(summary: dict, log_dir: Path, stderr) -> Path | None:
+    """summary.json in the log directory, or (a full disk, a lost mount) in the temp directory, said on
+    stderr; None when it could be written nowhere (then it goes to stderr itself)."""
+    text = json.dumps(summary, indent=2, allow_nan=False, default=_jsonable) + "\n"
+    path = log_dir / "summary.json"
+    try:
+        path.write_text(text)
+        return path
+    except OSError as exc:
+        first = f"{type(exc).__name__}: {exc}"
+    import tempfile
+    alt = Path(tempfile.gettempdir()) / f"heli-hil-summary-{log_dir.name}-{os.getpid()}.json"
+    try:
+        alt.write_text(text)
+    except OSError as exc:
+        print(f"heli-hil: summary.json: cannot be written in {log_dir} ({first}) nor {alt} ({exc}); "
+              f"here it is:\n{text}", file=stderr)
+        return None
+    print(f"heli-hil: summary.json: cannot be written in {log_dir} ({first}): written to {alt} instead",
+          file=stderr)
+    return alt
 
 
 def _quietly(fn, stderr, what: str):
@@ -236,6 +276,17 @@ def _finite(x):
     return x
 
 
+def _injection(cfg) -> dict | None:
+    sc = cfg.scenario
+    n = len(sc.disturbances) + len(sc.faults)
+    if not n:
+        return None
+    on = getattr(cfg, "disturbances_on", None)
+    by = ("none: disturbances_on = \"none\"" if on == "none" else
+          "the embedded rig" if cfg.bus == "sim" else "the rig process (disturbances_on = \"rig\", not checked)")
+    return {"disturbances": len(sc.disturbances), "faults": len(sc.faults), "injected_by": by}
+
+
 def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, duration) -> dict:
     timing = {"ticks": 0, "missed": 0, "expected": 0, "overruns": 0,
               "lateness_us": {}, "compute_us": {}, "latency_us": {}}
@@ -248,14 +299,19 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
                        "flight_s": loop.flight_time})
         tracking = loop.tracking()
         link = loop.link
-        frames.update({"missed": link.missed, "superseded": link.superseded,
+        lost_pct = link_quality(link, transport.stats)[0] if transport is not None else None
+        frames.update({"lost_pct": None if lost_pct is None else round(lost_pct, 3),
+                       "encoder_first": link.encoder_first, "encoder_last": link.sample if link.have_sample else None,
+                       "stale_samples": link.stale_samples,
+                       "missed": link.missed, "superseded": link.superseded,
                        "encoder": link.encoder_frames, "encoder_span": link.encoder_span, "rig_rejected_mod256": link.rig_rejected,
                        "rig_replayed_mod256": link.rig_replayed, "rig_latency_us_last": link.rig_latency_us,
                        "foreign_host_frames": link.foreign_frames, "rig_applied_seq_last": link.applied_seq,
                        "commands_sent": link.commands_sent})
     if transport is not None:
         st = transport.stats
-        frames.update({"rx": st.rx, "tx": st.tx, "rejected": st.rejected, "tx_errors": st.tx_errors})
+        frames.update({"rx": st.rx, "tx": st.tx, "rejected": st.rejected, "tx_errors": st.tx_errors,
+                       "stamp_fallbacks": getattr(st, "stamp_fallbacks", 0)})
     rtd = rt.to_dict()
     timing["scheduler"] = rtd["scheduler"]
     timing["memory_locked"] = rtd["memory_locked"]
@@ -270,11 +326,15 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
         "rig_model": cfg.sim_rig.params.model if cfg.bus == "sim" else None,
         "bus": cfg.bus,
         "scenario": cfg.scenario.name,
+        # where the scenario's [[disturbances]] / [[faults]] were injected: the embedded rig, the rig
+        # process (acknowledged by disturbances_on = "rig": the host cannot see it), or nowhere
+        "injection": _injection(cfg),
         # the law's inputs stated beside its design, so that a comparison shows where it is fair
         "design": controller.design() | {"inputs": getattr(controller, "INPUTS", None),
                                          "applied_voltage": "the supervisor's output, told back every tick"},
         "estimator": {"rate_filter_hz": loop.est.d_eps.cutoff_hz, "rate_filter_zeta": loop.est.d_eps.zeta,
                       "kind": "2nd-order filtered derivative, exact ZOH, one per axis"} if loop is not None else None,
+        "safety": cfg.safety.to_dict(),
         "rate_hz": cfg.rate_hz,
         "duration_s": duration,
         "tracking": tracking,

@@ -98,9 +98,10 @@ def _narrow_vs_wide(where, rs):
     if kw is not None and kn is not None:
         gains = (f" Narrower sets make a steeper map (small-signal elevation gain narrow {kn:.3g} vs wide "
                  f"{kw:.3g} V/rad), so which wins is a question of gain against noise, not of the sets' names.")
+    verdict = "holds here" if len(better) >= 3 else ("is reversed here" if len(better) <= 1 else "is a draw here")
     return (f"{where}: narrow vs wide fuzzy sets, elevation ISE {en:.4g} vs {ew:.4g}; the narrow case is better "
-            f"on {len(better)} of 4 (ISE, IAE on both axes){': ' + ', '.join(better) if better else ''}; the paper "
-            f"finds the narrow case better.{gains}")
+            f"on {len(better)} of 4 (ISE, IAE on both axes){': ' + ', '.join(better) if better else ''}; the paper's "
+            f"finding that the narrow case is better {verdict}.{gains}")
 
 
 def _fuzzy_kp(r):
@@ -144,7 +145,27 @@ def _per_rig(results, rigs) -> list[str]:
     return out
 
 
-_FINDINGS = (_failed_runs, _per_rig)
+def _step_asymmetry(results, rigs) -> list[str]:
+    """Elevation steps that overshoot much more going down than up, with the actuator headroom that explains it."""
+    out = []
+    for r in results:
+        s = ((r.get("steps") or {}).get("elevation") or {}).get("summary") or {}
+        up, down = s.get("overshoot_up_pct"), s.get("overshoot_down_pct")
+        if r["failed"] or up is None or down is None or not (down > 20.0 and down > 1.5 * up):
+            continue
+        try:
+            v_op = r["summary"]["design"]["v_op"]
+            v_max = r["summary"]["safety"]["v_max"]
+        except (KeyError, TypeError):
+            continue
+        out.append(f"`{r['job']['key']}`: elevation steps overshoot {down:.0f} % going down against {up:.0f} % going "
+                   f"up. The supervisor's +-{v_max:g} V leaves {v_max - v_op:.1f} V above the {v_op:.2f} V hover to "
+                   f"brake a fall, against {v_max + v_op:.1f} V below it to brake a rise (peak command "
+                   f"{_f(r['voltages'].get('peak_v'), 3)} V): a fall is braked with less than half the authority.")
+    return out
+
+
+_FINDINGS = (_failed_runs, _per_rig, _step_asymmetry)
 
 
 def markdown(results, rigs, experiments, fig_paths: dict) -> str:
@@ -238,6 +259,9 @@ def markdown(results, rigs, experiments, fig_paths: dict) -> str:
           "|---|---|---|---|---|---|"]
     for rig in rigs:
         ours = ours_for_table4(results, rig)
+        if not ours:
+            L.append(f"| {rig} | (no paper-attitude runs in this comparison) | | | | |")
+            continue
         for c in conventions(ours):
             L.append(f"| {rig} | {c['convention']} | {c['within_2x']} of {c['cells']} | {_f(c['median_factor'], 3)} | "
                      f"{_f(c['worst_factor'], 3)} | {'yes' if c['reproduces'] else 'no'} |")

@@ -127,7 +127,7 @@ def run_job(job: Job) -> dict:
     t = tel.get("t", np.zeros(0))
     w = t >= sc.index_from_s
     steps, verdicts = {}, {}
-    for ax in AXES:
+    for ax in axes:   # not pitch while the travel loop flies: its "input" is that loop's output, no step
         if len(t) and f"input_{ax}" in tel:
             s = [x for x in step_responses(t, tel[f"input_{ax}"], tel[ax], breaks)
                  if x["t"] >= sc.index_from_s - 1e-9]
@@ -137,8 +137,10 @@ def run_job(job: Job) -> dict:
         f = summary["faults"][0] if summary["faults"] else {"kind": summary["exit_reason"], "t": None}
         failed.append(f"fault {f['kind']}" + (f" at {f['t']:.2f} s" if f.get("t") is not None else ""))
     elif len(t):
+        # a move on one axis disturbs the others: judge every axis after the last input change of any
+        settled_from = max(_last_change(t, tel[f"input_{ax}"], sc.index_from_s) for ax in axes)
         for ax in axes:
-            verdicts[ax] = _held(t, tel[f"input_{ax}"], tel[ax], sc.index_from_s)
+            verdicts[ax] = _held(t, tel[f"input_{ax}"], tel[ax], sc.index_from_s, settled_from)
             if verdicts[ax]["held"] is False:
                 failed.append(f"{ax} not held ({math.degrees(verdicts[ax]['error_rad']):.1f} deg off at the end)")
     vf, vb = tel.get("v_front", np.zeros(0)), tel.get("v_back", np.zeros(0))
@@ -159,13 +161,23 @@ def run_job(job: Job) -> dict:
             "scenario": sc.to_dict(), "trace": trace}
 
 
-def _held(t, r, y, t0: float) -> dict:
+def _last_change(t, r, t0: float) -> float:
+    """When the input last changed (or appeared) in the window; the window's start if never."""
+    known = np.isfinite(r) & (t >= t0)
+    if not known.any():
+        return t0
+    tk, rk = t[known], r[known]
+    changes = np.nonzero(np.abs(np.diff(rk)) > 1e-9)[0]
+    return float(tk[changes[-1] + 1]) if len(changes) else float(tk[0])
+
+
+def _held(t, r, y, t0: float, last_change: float | None = None) -> dict:
     known = np.isfinite(r) & (t >= t0)
     if not known.any():
         return {"held": None, "why": "no reference input in the window"}
     tk, rk, yk = t[known], r[known], y[known]
-    changes = np.nonzero(np.abs(np.diff(rk)) > 1e-9)[0]
-    last_change = tk[changes[-1] + 1] if len(changes) else tk[0]
+    if last_change is None:
+        last_change = _last_change(t, r, t0)
     if tk[-1] - last_change < HELD_AFTER_S:
         return {"held": None, "why": f"the input last changed {tk[-1] - last_change:.1f} s before the end"}
     span = max(float(np.max(rk) - np.min(rk)), abs(float(rk[0] - yk[0])))

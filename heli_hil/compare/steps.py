@@ -59,13 +59,20 @@ def step_responses(t, r, y, breaks=()) -> list[dict]:
         out.append({"t": float(t0), "from": r0, "to": r1, "size": size,
                     "direction": "up" if size > 0 else "down",
                     "overshoot_pct": overshoot, "settling_s": settling,
-                    "window_s": float(ts[-1] - t0) if len(ts) else 0.0})
+                    "window_s": float(ts[-1] - t0) if len(ts) else 0.0,
+                    # the run ended before the next change: an unsettled last step may only be cut short
+                    "cut_by_end": i_next == len(t) and not cut})
     return out
 
 
 def summarise(steps: list[dict]) -> dict:
-    """Worst overshoot and settling over the steps, per direction and overall (None: none settled)."""
+    """Worst overshoot and settling over the steps, per direction and overall.
+
+    Settling is None when a step never settled within its window; a last step the end of the run
+    cut short before it settled is left out of the settling figure (counted in ``cut_short``)."""
     def worst(items, key):
+        if key == "settling_s":
+            items = [s for s in items if not (s["settling_s"] is None and s.get("cut_by_end"))]
         vals = [s[key] for s in items]
         if not vals:
             return None
@@ -74,7 +81,8 @@ def summarise(steps: list[dict]) -> dict:
         return max(vals)
     res = {"steps": len(steps), "overshoot_pct": worst(steps, "overshoot_pct"),
            "settling_s": worst(steps, "settling_s"),
-           "unsettled": sum(1 for s in steps if s["settling_s"] is None)}
+           "unsettled": sum(1 for s in steps if s["settling_s"] is None and not s.get("cut_by_end")),
+           "cut_short": sum(1 for s in steps if s["settling_s"] is None and s.get("cut_by_end"))}
     for d in ("up", "down"):
         sel = [s for s in steps if s["direction"] == d]
         res[f"overshoot_{d}_pct"] = worst(sel, "overshoot_pct")
