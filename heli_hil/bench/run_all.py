@@ -66,6 +66,10 @@ def main(out: str | None = None, quick: bool = False, long: bool = False) -> int
     _section("replay", lambda: replay.measure(quick),
              ["model", "rows", "recorded_s", "replay_s", "us_per_row", "x_realtime", "replay_60s_est_s"],
              "heli-rig replay of a recorded run (target: 60 s at 1 kHz through full in <= 2 s)", results)
+    from . import identify as identify_bench
+    _section("identify", lambda: identify_bench.measure(quick), identify_bench.COLUMNS,
+             "heli-rig identify, a flight's telemetry from the nominal file (target: 60 s at 500 Hz, full, <= 30 s)",
+             results)
     _section("compare", lambda: compare.measure(quick),
              ["what", "runs", "failed", "wall_s", "flights_and_figures_s", "target_s", "jobs", "exit"],
              "heli-hil compare, the whole comparison as its own process (target <= 20 s wall)", results)
