@@ -77,7 +77,9 @@ STOP_MARGIN_DEG = 2.0          # rows this close to an end stop are left out
 FIT_WINDOW_S = 0.04            # +- s of the local cubic fit that gives each segment's initial state
 RESIDUAL_HZ = 100.0            # residuals at most this often (the dynamics are far slower)
 FIRST_SEGMENT_S = 0.5          # the first pass's segments
-QUANT_RMS = 2 * math.pi / 4096 / math.sqrt(12)   # rad: an elevation/pitch encoder count's quantisation, RMS
+COUNT_RAD = 2 * math.pi / 4096                   # rad: an elevation/pitch encoder count
+QUANT_RMS = COUNT_RAD / math.sqrt(12)             # rad: its quantisation error, RMS
+POOR_RMS = 5 * COUNT_RAD                          # a replay error beyond this after the fit is worth a warning
 REL_LIMIT = 0.2                # a parameter less certain than this (relative 1 sigma) is not identifiable
 #: units of the segments' initial-state corrections: 1 mrad on the angles, 10 mrad/s on the rates
 STATE_SCALE = np.array([1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2])
@@ -222,8 +224,7 @@ class FullSpec(ModelSpec):
     default_free = ("kf_front", "kf_back", "t_g", "j_e", "mu_e", "mu_p", "mu_t", "coulomb_e", "coulomb_p",
                     "coulomb_t", "rotor_tau", "elevation_offset_deg", "pitch_offset_deg")
     anchors = {"j_p": "the scale anchor: motion fixes torques only relative to inertias "
-                      "(weigh the rotor assemblies: j_p = (m_f + m_b) l_h^2)",
-               "kf": "kf_front and kf_back are fitted instead"}
+                      "(weigh the rotor assemblies: j_p = (m_f + m_b) l_h^2)"}
     exclusive = (("kf", ("kf_front", "kf_back")),)
 
     def values(self, p: RigParams) -> dict[str, float]:
@@ -452,9 +453,7 @@ def usable_rows(run: Run, p: RigParams, offsets_deg: tuple[float, float]) -> np.
     m = math.radians(STOP_MARGIN_DEG)
     e = run.meas[:, 0] - math.radians(offsets_deg[0])
     r = run.meas[:, 1] - math.radians(offsets_deg[1])
-    ok = np.abs(r) < p.pitch_limit - m
-    if p.model != "brentari":   # brentari has no stops; the rig's are still there
-        pass
+    ok = np.abs(r) < p.pitch_limit - m          # (brentari has no stops, but the rig it models has)
     ok &= (e > p.elevation_min + m) & (e < p.elevation_max - m)
     return ok
 
@@ -470,8 +469,11 @@ def _local_fit(t: np.ndarray, y: np.ndarray, i: int, w: int) -> tuple[np.ndarray
 def make_batch(runs: list[Run], p: RigParams, v_limit: float, segment_s: float,
                offsets_deg: tuple[float, float]) -> Batch:
     """Cut every run's usable rows into segments of ``segment_s`` and lay them side by side."""
-    dts = np.concatenate([np.diff(r.t) for r in runs])
-    dt = float(np.median(dts))
+    rates = [1.0 / float(np.median(np.diff(r.t))) for r in runs]
+    if max(rates) > 1.01 * min(rates):
+        raise IdentifyError(f"{runs[int(np.argmax(rates))].path}: logged at {max(rates):.0f} Hz, "
+                            f"{runs[int(np.argmin(rates))].path} at {min(rates):.0f} Hz: give runs of one rate")
+    dt = float(np.median(np.concatenate([np.diff(r.t) for r in runs])))
     L = max(3, int(round(segment_s / dt)) + 1)
     w = max(3, int(round(FIT_WINDOW_S / dt)))
     step = max(1, int(round(1.0 / RESIDUAL_HZ / dt)))
@@ -1018,18 +1020,25 @@ def unidentifiable(prob: Problem, J: np.ndarray, current: dict[str, float], nois
 
     The least certain parameter (``identifiability``) beyond ``REL_LIMIT`` is taken out, and the
     rest judged again without it: a trade-off between several (a near-singular direction shared
-    by a group) takes out only as many as it must.  Each comes with what it trades off against."""
+    by a group) takes out only as many as it must.  A model's anchor (``j_p`` of ``full``: the
+    scale every thrust, gravity, inertia and friction term shares) goes first when it is among
+    them, so a freed scale is held where the rig's weighed masses put it, not on whichever member
+    of the group happens to be the least certain.  Each comes with what it trades off against."""
     free = list(prob.free)
     keep = list(range(len(free)))
     found: dict[str, dict] = {}
-    while len(keep) > 1:
+    while keep:
         sub = Problem(prob.spec, prob.start, prob.start_values, [free[k] for k in keep], prob.scale[keep],
                       prob.lower[keep], prob.upper[keep], prob.held)
         Js = J[:, keep]
         rel = identifiability(sub, Js, current, noise, tau)
-        j = int(np.argmax(np.where(np.isfinite(rel), rel, np.inf)))
+        rel = np.where(np.isfinite(rel), rel, np.inf)
+        j = int(np.argmax(rel))
         if rel[j] <= REL_LIMIT:
             break
+        anchors = [k for k, n in enumerate(sub.free) if n in prob.spec.anchors and rel[k] > REL_LIMIT]
+        if anchors:
+            j = anchors[0]
         found[sub.free[j]] = {"relative_sigma": float(rel[j]) if np.isfinite(rel[j]) else None,
                               "trades_off_with": trade_offs(sub, Js, j)}
         del keep[j]
@@ -1109,6 +1118,7 @@ class Outcome:
     autocorr_rows: float
     inputs: list[Run]
     validate: list[Run]
+    warnings: list[str]
     batches: dict = field(default_factory=dict)
 
 
@@ -1128,11 +1138,9 @@ def identify(inputs: list[Run], start: RigParams, v_limit: float, free: list[str
     cur = dict(sv)
     offs = (sv["elevation_offset_deg"], sv["pitch_offset_deg"])
     held_why = {n: spec.anchors.get(n, "not in --free") for n in spec.names() if n not in free}
-    if start.model == "full":
-        if "kf" in free:
-            held_why.pop("kf_front", None), held_why.pop("kf_back", None)
-        else:
-            held_why.pop("kf", None)
+    if start.model == "full":     # kf and the per-rotor gains are one thing said two ways
+        for n in (("kf_front", "kf_back") if "kf" in free else ("kf",)):
+            held_why.pop(n, None)
     unident: dict[str, dict] = {}
     passes: list[dict] = []
     fitted = list(free)
@@ -1180,6 +1188,9 @@ def identify(inputs: list[Run], start: RigParams, v_limit: float, free: list[str
             unident[name] = {**info, "found_at": stage}
             cur[name] = sv[name]                      # back to the start file's value
         fitted = [n for n in prob.free if n not in found]
+        if not fitted:
+            raise IdentifyError("nothing is identifiable from these runs: " + "; ".join(
+                _unident_text(n, u) for n, u in found.items()) + " (fly the identification scenario)")
         cur = spec.resolve(cur, fitted, sv)
         prob = make_problem(spec, start, fitted, cur)
         return prob, np.array([cur[n] for n in fitted]) / prob.scale, True
@@ -1213,6 +1224,11 @@ def identify(inputs: list[Run], start: RigParams, v_limit: float, free: list[str
     sigma = {n: float(sig[j]) for j, n in enumerate(prob.free)}
     sens = identifiability(prob, J, cur, math.sqrt(float(np.mean(r ** 2))), tau_int)
     sensitivity = {n: float(sens[j]) for j, n in enumerate(prob.free)}
+    for j, n in enumerate(prob.free):     # 1e-27 N m is a Coulomb friction of 0 that least_squares kept inside
+        lo = prob.lower[j] * prob.scale[j]
+        if math.isfinite(lo) and abs(cur[n] - lo) < 1e-9 * prob.scale[j]:
+            cur[n] = lo
+    cur = spec.resolve(cur, prob.free, sv)
     rig = spec.rig(start, cur)
 
     # figures of merit: segment replays with the start and the identified parameters, each segment's
@@ -1236,6 +1252,18 @@ def identify(inputs: list[Run], start: RigParams, v_limit: float, free: list[str
 
     fit_rmse, fit_pred = both(inputs)
     val_rmse, val_pred = both(validate)
+    warnings = []
+    for j, n in enumerate(prob.free):
+        for side, bound in (("lower", prob.lower[j]), ("upper", prob.upper[j])):
+            b = bound * prob.scale[j]
+            if math.isfinite(b) and b != 0.0 and abs(cur[n] - b) <= 1e-6 * prob.scale[j]:
+                warnings.append(f"{n} ended on its {side} bound ({b:.6g} {spec.param(n).unit}): the fit wanted "
+                                "it further; the model or the free set is missing something")
+    worst = max((f["after"][ax], f["path"], ax) for f in fit_rmse if "after" in f for ax in AXES)
+    if worst[0] > POOR_RMS:
+        warnings.append(f"the identified model does not follow {worst[1]}: {worst[2]} replays to "
+                        f"{math.degrees(worst[0]):.3g} deg RMS, the encoders resolve {math.degrees(COUNT_RAD):.3g} "
+                        "deg (a structure the model lacks, a parameter held wrong, or a disturbance)")
     ol = []
     if open_loop:
         for run in list(inputs) + list(validate):
@@ -1243,7 +1271,7 @@ def identify(inputs: list[Run], start: RigParams, v_limit: float, free: list[str
                        "after": open_loop_rmse(run, rig, v_limit)})
     return Outcome(spec, start, rig, sv, cur, list(prob.free), unident, held_why, sigma, sensitivity,
                    batch.nseg, segment_s, fit_rmse, val_rmse, ol, time.perf_counter() - t_begin, passes,
-                   result.cost, tau_int, list(inputs), list(validate),
+                   result.cost, tau_int, list(inputs), list(validate), warnings,
                    {"fit": fit_pred, "validate": val_pred, "J": J, "r": r, "batch": batch, "scale": prob.scale})
 
 
@@ -1299,7 +1327,7 @@ def rig_toml(p: RigParams, header: Sequence[str] = (), firmware: dict | None = N
 
 
 def _deg(x: float) -> str:
-    return f"{math.degrees(x):.4f}"
+    return f"{math.degrees(x):.4g}"
 
 
 def header_lines(o: Outcome, start_path: str | None, when: str) -> list[str]:
@@ -1318,6 +1346,8 @@ def header_lines(o: Outcome, start_path: str | None, when: str) -> list[str]:
     if o.unidentifiable:
         h.append("NOT IDENTIFIABLE from these runs (held at the start file's values): "
                  + "; ".join(_unident_text(n, u) for n, u in o.unidentifiable.items()))
+    for w in o.warnings:
+        h.append(f"WARNING: {w}")
     h.append("estimate +- 1 sigma (start value):")
     for n in o.free:
         p = o.spec.param(n)
@@ -1357,7 +1387,7 @@ def report_dict(o: Outcome, start_path: str | None, out_path: str) -> dict:
                            "held": o.held.get(n), "relative_sigma_at_resolution": o.sensitivity.get(n),
                            "doc": o.spec.param(n).doc}
                        for n in o.spec.names()},
-        "unidentifiable": o.unidentifiable,
+        "unidentifiable": o.unidentifiable, "warnings": o.warnings,
         "identifiability": {"relative_sigma_limit": REL_LIMIT, "quantisation_rms_rad": QUANT_RMS},
         "residual_autocorrelation_rows": o.autocorr_rows,
         "rmse_rad": {"fit": o.fit_rmse, "validate": o.validate_rmse, "open_loop": o.open_loop},
@@ -1520,6 +1550,8 @@ def _run(args, prog) -> int:
         names = "; ".join(_unident_text(n, u) for n, u in o.unidentifiable.items())
         print(f"{prog}: not identifiable from these runs, held at the start file's values: {names}",
               file=sys.stderr)
+    for w in o.warnings:
+        print(f"{prog}: warning: {w}", file=sys.stderr)
     if args.report:
         rp = Path(args.report)
         (rp / "report.json").write_text(json.dumps(report_dict(o, start_path, args.out), indent=2) + "\n")

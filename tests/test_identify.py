@@ -417,11 +417,9 @@ def test_the_scale_is_named_when_every_inertia_is_freed(flights):
     z = np.array([values[n] for n in free]) / prob.scale
     _, Jp, D = I.jacobians(prob, b, z, None, states=True)
     found = I.unidentifiable(prob, I.project_states(Jp, D, b), values)
-    scale_group = {"kf_front", "kf_back", "t_g", "j_e", "j_p", "mu_e", "mu_p", "mu_t", "coulomb_e",
-                   "coulomb_p", "coulomb_t"}
-    first = next(iter(found))
-    assert first in scale_group, found
-    assert len(set(found[first]["trades_off_with"]) & scale_group) >= 3, found
+    # the anchor is held (where the rig's weighed masses put it), named with the group it trades off with
+    assert list(found) == ["j_p"], found
+    assert {"kf_front", "kf_back", "t_g"} <= set(found["j_p"]["trades_off_with"]), found
 
 
 # --- bad input -------------------------------------------------------------------------------------
