@@ -534,7 +534,10 @@ def _simulate_full(b: Batch, th: dict[str, np.ndarray], dx: np.ndarray | None = 
     mu = [_col(th, k) for k in ("mu_e", "mu_p", "mu_t")]
     cc = [_col(th, k) for k in ("coulomb_e", "coulomb_p", "coulomb_t")]
     tau = np.asarray(th["rotor_tau"], dtype=float)
-    itau = 1.0 / tau[None, :]
+    lag = bool(np.all(tau > 0.0))      # rotor_tau = 0: no lag, the voltages act at once (as models.Full)
+    if not lag and np.any(tau > 0.0):
+        raise IdentifyError("rotor_tau: some parameter sets have rotor lag and some none")
+    itau = 1.0 / np.where(tau > 0.0, tau, 1.0)[None, :]
     off_e = np.radians(_col(th, "elevation_offset_deg"))
     off_r = np.radians(_col(th, "pitch_offset_deg"))
     K = tau.size
@@ -550,7 +553,8 @@ def _simulate_full(b: Batch, th: dict[str, np.ndarray], dx: np.ndarray | None = 
     X[:6] = b.initial(K, dx)
     X[0] -= off_e
     X[1] -= off_r
-    for k, tk in enumerate(tau.tolist()):
+    X[6:8] = 0.0
+    for k, tk in enumerate(tau.tolist() if lag else ()):
         uf, ub = b.rotor_start(tk)
         X[6, :, k] = uf
         X[7, :, k] = ub
@@ -574,13 +578,18 @@ def _simulate_full(b: Batch, th: dict[str, np.ndarray], dx: np.ndarray | None = 
     def f(X, V, k):
         """The derivatives of Full (models.Full.derivatives, the same terms rearranged) into ``k``."""
         k[0:3] = X[3:6]
-        np.subtract(V, X[6:8], out=k[6:8])
-        k[6:8] *= itau
+        if lag:
+            np.subtract(V, X[6:8], out=k[6:8])
+            k[6:8] *= itau
+            uf, ub = X[6], X[7]
+        else:
+            k[6:8] = 0.0
+            uf, ub = V[0], V[1]
         S = sin(X[0:2])
         C = cos(X[0:2])
         se, sr = S[0], S[1]
         ce, cr = C[0], C[1]
-        de, dr, dl, uf, ub = X[3], X[4], X[5], X[6], X[7]
+        de, dr, dl = X[3], X[4], X[5]
         F = mu3 * X[3:6]
         if coulomb:
             F += c3 * tanh(X[3:6] * iw3)
@@ -1259,7 +1268,8 @@ def identify(inputs: list[Run], start: RigParams, v_limit: float, free: list[str
             if math.isfinite(b) and b != 0.0 and abs(cur[n] - b) <= 1e-6 * prob.scale[j]:
                 warnings.append(f"{n} ended on its {side} bound ({b:.6g} {spec.param(n).unit}): the fit wanted "
                                 "it further; the model or the free set is missing something")
-    worst = max((f["after"][ax], f["path"], ax) for f in fit_rmse if "after" in f for ax in AXES)
+    worst = max(((f["after"][ax], f["path"], ax) for f in fit_rmse if "after" in f for ax in AXES),
+                default=(0.0, "", ""))
     if worst[0] > POOR_RMS:
         warnings.append(f"the identified model does not follow {worst[1]}: {worst[2]} replays to "
                         f"{math.degrees(worst[0]):.3g} deg RMS, the encoders resolve {math.degrees(COUNT_RAD):.3g} "

@@ -209,14 +209,14 @@ def _synthetic_run(p: RigParams, seconds: float = 4.0, rate: float = 500.0) -> I
     return I.Run("synthetic", t, meas, vf, vb)
 
 
-@pytest.mark.parametrize("model", ["full", "brentari"])
-def test_the_vectorised_replay_is_the_plant_models_own(model):
+@pytest.mark.parametrize("model, tau", [("full", 0.1), ("full", 0.0), ("brentari", 0.1)])
+def test_the_vectorised_replay_is_the_plant_models_own(model, tau):
     """Identify integrates all segments and parameter sets side by side in numpy; it must be the same
     model and integrator as ``firmware_sim.models`` (RK4 at the log's step, saturation, rotor lag,
     smoothed Coulomb friction, thrust factors, stops), not an approximation of it: equal to 1e-9 rad
     from the same initial state (the rest is floating-point rounding)."""
     p = RigParams(model=model, coulomb_e=0.02, coulomb_p=0.003, coulomb_t=0.03, kf_back_scale=0.93,
-                  elevation_offset_deg=0.7, pitch_offset_deg=-0.4, substeps=2)
+                  elevation_offset_deg=0.7, pitch_offset_deg=-0.4, substeps=2, rotor_tau=tau)
     spec = I.spec_for(model)
     spec.prepare(p)
     v = spec.values(p)
@@ -278,6 +278,33 @@ def test_a_rig_file_written_from_its_own_parameters_is_itself(tmp_path):
         out.write_text(I.rig_toml(back, ["a comment"]))
         again = load_rig_config(out).params
         assert spec.values(again) == pytest.approx(spec.values(p), rel=1e-6)
+
+
+def test_free_lists_replace_or_change_the_defaults():
+    spec = I.spec_for("full")
+    assert I.parse_free(spec, None) == list(spec.default_free)
+    assert I.parse_free(spec, "kf_front,t_g") == ["kf_front", "t_g"]
+    plus = I.parse_free(spec, "+j_p,-coulomb_p")
+    assert "j_p" in plus and "coulomb_p" not in plus and "kf_front" in plus
+    common = I.parse_free(spec, "+kf")          # one common gain replaces the per-rotor ones
+    assert "kf" in common and "kf_front" not in common and "kf_back" not in common
+    for bad, why in (("kf,kf_front", "overlap"), ("+j_p,t_g", "not both"), (",", "empty"),
+                     ("-" + ",-".join(spec.default_free), "nothing left")):
+        with pytest.raises(I.IdentifyError, match=why):
+            I.parse_free(spec, bad)
+
+
+def test_segments_come_from_every_run_and_keep_off_the_stops():
+    p = RigParams()
+    a, b = _synthetic_run(p, seconds=3.0), _synthetic_run(p, seconds=2.2)
+    b.meas[500:, 0] = p.elevation_min          # the second run lands on its table at 1 s
+    batch = I.make_batch([a, b], p, 24.0, 0.5, (0.0, 0.0))
+    assert set(batch.seg_run.tolist()) == {0, 1}
+    ends = batch.seg_start + batch.seg_rows
+    assert (ends[batch.seg_run == 1] <= 500).all()
+    with pytest.raises(I.IdentifyError, match="one rate"):
+        fast = I.Run("fast", a.t / 2, a.meas, a.vf, a.vb)
+        I.make_batch([a, fast], p, 24.0, 0.5, (0.0, 0.0))
 
 
 # --- identification from the flights ---------------------------------------------------------------
