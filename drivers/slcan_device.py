@@ -34,7 +34,8 @@ class SlcanDeviceTransport(Transport):
         self.stats = TransportStats()
         self.channel_open = False
         self._buf = bytearray()
-        self._pending: list[tuple[int, bytes]] = []
+        self._pending: list[tuple[int, bytes, float]] = []   # with the time of the read that brought them
+        self._t_read = 0.0
         self._answers = bytearray()
         try:
             self._fd = port.fileno()
@@ -53,7 +54,7 @@ class SlcanDeviceTransport(Transport):
                 self.stats.rejected += 1
                 self._answers += _ERR
             elif self.channel_open:
-                self._pending.append(frame)
+                self._pending.append((frame[0], frame[1], self._t_read))
             return
         if c in (b"O", b"L") and len(line) == 1:
             self.channel_open = True
@@ -101,6 +102,7 @@ class SlcanDeviceTransport(Transport):
             raise TransportError(f"{self.spec}: read failed: {exc}") from exc
         if not data:
             return
+        self._t_read = time.monotonic()   # the frames' arrival (an upper bound: a tty keeps no times)
         buf = self._buf
         buf += data
         while True:
@@ -147,9 +149,8 @@ class SlcanDeviceTransport(Transport):
                     self._read()
             if not self._pending:
                 return None
-        fid, data = self._pending.pop(0)
         self.stats.rx += 1
-        return fid, data, time.monotonic()
+        return self._pending.pop(0)
 
     def close(self) -> None:
         try:

@@ -5,6 +5,25 @@ what they mean.  ``recv`` returns one frame or ``None`` once ``timeout`` has
 passed; ``recv(0)`` never blocks, so a loop drains with ``while recv(0)``.
 Frames that are not protocol frames (unknown ID, wrong length, bad serial
 framing) are counted in ``stats.rejected`` and never returned.
+
+Every frame carries its arrival time on ``time.monotonic`` (the third element of
+a ``Frame``), not the time it was taken off the queue, so that what waited in a
+buffer is counted in a latency:
+
+- CAN: python-can's ``msg.timestamp``.  Most interfaces stamp on ``time.time``'s
+  clock (SocketCAN: the kernel's receive time, SO_TIMESTAMP; ``virtual``,
+  ``slcan`` and python-can-remote: the wall clock when the frame was received,
+  for the remote hub when *the hub* relayed it).  It is moved onto
+  ``time.monotonic`` with the offset between the two clocks read at that
+  ``recv`` (two clock reads, ~0.1 us; an NTP slew changes the offset by
+  microseconds an hour).  A stamp that cannot be on that clock (missing, in the
+  future by more than 1 ms, or older than ``MAX_STAMP_AGE_S``: a hardware
+  timestamp on a device's own clock, a wall clock that was stepped) is replaced
+  by the receive time and counted in ``stats.stamp_fallbacks``.
+- Serial (and the SLCAN device side): the time of the ``read`` that brought the
+  frame's last byte in.  A tty keeps no arrival times, so this is an upper bound:
+  bytes that sat in the kernel's buffer before the read are not counted.  A reader
+  that reads once a tick (the host) stamps a frame up to a tick late.
 """
 from __future__ import annotations
 
@@ -23,7 +42,10 @@ from .serial_framing import FrameDecoder, encode_frame
 
 _HANGUP = select.POLLHUP | select.POLLERR | select.POLLNVAL
 
-Frame = tuple[int, bytes, float]  # (frame_id, payload, receive time on time.monotonic)
+Frame = tuple[int, bytes, float]  # (frame_id, payload, arrival time on time.monotonic)
+
+#: s: a CAN frame's own timestamp older than this (or in the future) is taken to be on another clock
+MAX_STAMP_AGE_S = 2.0
 
 
 @dataclass
@@ -32,6 +54,7 @@ class TransportStats:
     tx: int = 0        # frames sent
     rejected: int = 0  # frames received and dropped as not understood
     tx_errors: int = 0 # sends the backend refused (buffer full, bus off)
+    stamp_fallbacks: int = 0  # frames whose own timestamp was unusable: stamped at the receive instead
 
 
 class TransportError(OSError):
@@ -120,7 +143,7 @@ class CanTransport(Transport):
                 if not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame
                         or not protocol.is_known(msg.arbitration_id, msg.dlc)):
                     self.stats.rx += 1
-                    return msg.arbitration_id, bytes(msg.data), monotonic()
+                    return msg.arbitration_id, bytes(msg.data), self._arrival(msg.timestamp)
                 self.stats.rejected += 1
             if deadline is None:
                 continue
@@ -132,6 +155,18 @@ class CanTransport(Transport):
                 if drained > self.MAX_DRAIN_REJECTS:
                     return None
                 wait = 0.0  # past the deadline: take what is queued, never block
+
+    def _arrival(self, stamp) -> float:
+        """``msg.timestamp`` (time.time's clock) on time.monotonic; the receive time if it cannot be."""
+        now = self._monotonic()
+        if stamp:
+            t = stamp - (time.time() - now)
+            if now - MAX_STAMP_AGE_S <= t <= now:
+                return t
+            if now < t <= now + 1e-3:   # the two clock reads a few hundred ns apart, a coarse stamp
+                return now
+        self.stats.stamp_fallbacks += 1
+        return now
 
     def close(self) -> None:
         for lst in self._listeners:
@@ -241,7 +276,7 @@ class SerialTransport(Transport):
         self.spec = spec or f"serial:{getattr(port, 'slave_path', None) or getattr(port, 'port', '?')}"
         self.stats = TransportStats()
         self.decoder = FrameDecoder()
-        self._pending: deque[tuple[int, bytes]] = deque()
+        self._pending: deque[tuple[int, bytes, float]] = deque()   # decoded, with the time of their read
         self._monotonic = time.monotonic
         self._port_timeout = None
         try:
@@ -315,8 +350,13 @@ class SerialTransport(Transport):
         except Exception as exc:
             raise TransportError(f"{self.spec}: read failed: {type(exc).__name__}: {exc}") from exc
         if data:
+            t = self._monotonic()   # the read that brought these bytes in: their arrival (an upper bound)
             before = self.decoder.stats.rejected_frames
-            self._pending.extend(self.decoder.feed(data))
+            frames = self.decoder.feed(data)
+            if frames:
+                pending = self._pending
+                for fid, payload in frames:
+                    pending.append((fid, payload, t))
             self.stats.rejected += self.decoder.stats.rejected_frames - before
 
     def recv(self, timeout: float = 0.0) -> Optional[Frame]:
@@ -333,9 +373,8 @@ class SerialTransport(Transport):
                     self._read_available(left)
             if not pending:
                 return None
-        frame_id, payload = pending.popleft()
         self.stats.rx += 1
-        return frame_id, payload, self._monotonic()
+        return pending.popleft()
 
     def close(self) -> None:
         try:

@@ -1,6 +1,6 @@
 """``heli-rig``: the virtual rig as its own process, and ``heli-rig replay``.
 
-    heli-rig [--config RIG.toml] --bus SPEC [--log-dir DIR] [--duration S]
+    heli-rig [--config RIG.toml] --bus SPEC [--log-dir DIR] [--duration S] [--scenario FILE]
     heli-rig replay --input telemetry.csv --out predicted.csv [--config RIG.toml] [--model NAME]
     heli-rig identify --input RUN.csv [--input ...] [--model NAME] [--config START.toml] [--free P,...]
                       [--validate HELD_OUT.csv] --out RIG.toml [--report DIR]
@@ -47,6 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", metavar="S", type=_seconds, help="stop after S seconds of rig time")
     p.add_argument("--slcan", action="store_true", help="with --bus serial:pty: be an SLCAN (LAWICEL) "
                    "USB-CAN adapter on the pty, for a host on can:slcan:<pty>")
+    p.add_argument("--scenario", metavar="FILE", help="inject this scenario's [[scenario.disturbances]] and "
+                   "[[scenario.faults]] (instead of the rig file's), timed from each arming: what the embedded "
+                   "rig does on bus sim (a scenario file, a name in configs/scenarios, or a run config)")
     sub = p.add_subparsers(dest="command", metavar="{replay,identify}", parser_class=_Parser)
     r = sub.add_parser("replay", help="open-loop replay of a recorded run's voltages through a model")
     r.add_argument("--input", required=True, metavar="telemetry.csv", help="a recorded run's telemetry")
@@ -82,6 +85,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{PROG} replay: {exc}", file=sys.stderr)
             return 2
         return 0
+    if args.scenario:
+        from dataclasses import replace
+
+        from .scenario_injection import ScenarioError, load_scenario_injection
+        try:
+            setup = replace(setup, injection=load_scenario_injection(args.scenario))
+        except ScenarioError as exc:
+            print(f"{PROG}: --scenario {exc}", file=sys.stderr)
+            return 2
     if not args.bus:
         print(f"{PROG}: error: --bus is required: the rig process needs a bus "
               "(serial:pty, serial:<port>, can:<interface>:<channel>)", file=sys.stderr)
@@ -89,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     from .rig_process import run_rig
 
     return run_rig(setup, args.bus, args.log_dir, args.duration, config_name=config or "default rig",
-                   slcan=args.slcan)
+                   slcan=args.slcan, injection_clock="arm" if args.scenario else "power_on")
 
 
 if __name__ == "__main__":  # pragma: no cover

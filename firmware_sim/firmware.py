@@ -27,6 +27,33 @@ second sender shows as commands dropped between applied ones: one sequence
 number with two payloads, or foreign counters that keep arriving interleaved
 with the armed one; either latches ``second_sender``: motors to 0 V, disarmed,
 re-arming refused until a reset.
+
+Latched faults.  Three more conditions stop the motors (0 V, disarmed) and latch
+their RigStatus fault code until a reset, arming refused meanwhile, as a rig's
+microcontroller would:
+
+- ``bad_command``: a MotorCommand of the armed sequence (one it would apply)
+  whose ``sample_ref`` names an Encoders sample the rig has not published yet:
+  a command computed from a measurement that does not exist is a broken sender,
+  not a late one;
+- ``encoder``: an encoder reading that moved more in one sample than the beam
+  can (``[firmware] encoder_max_rate_deg_s`` times the period, plus one count):
+  a jumping encoder (a slipped disc, a noisy line; injected as an
+  ``encoder_bias`` that starts mid-run).  A stuck encoder reads like a beam at
+  rest and is the host's business (its rate and stale checks);
+- ``overcurrent``: a motor's current above ``overcurrent_a`` for
+  ``overcurrent_ms``.  The virtual rig has no motor-current model beyond this: a
+  turning rotor is taken to draw less than the limit (its back-EMF), a stalled
+  one (an injected ``rotor_stall``) draws ``|V| / motor_resistance_ohm``.
+
+Injection clock.  Disturbances and faults run on the rig clock (from power-on)
+by default, as a rig file's own; ``injection_clock="arm"`` (``heli-rig
+--scenario``) runs them from each arming instead, so that a scenario's times
+are the flight's (within the few ms between the arm and the host's first tick).
+
+A plant model that fails (a state that is no longer finite: a simulator fault,
+never a physical one) stops the motors, disarms and is never stepped again; the
+PlantError goes to the caller once.
 """
 from __future__ import annotations
 
@@ -38,7 +65,7 @@ from pathlib import Path
 
 from drivers import protocol as P
 
-from .models import Plant
+from .models import Plant, PlantError
 from .rig_config import FirmwareConfig
 
 _RING = 256  # sample publish times kept for RigStatus.latency (256 ms at 1 kHz)
@@ -46,6 +73,8 @@ _RING = 256  # sample publish times kept for RigStatus.latency (256 ms at 1 kHz)
 SECOND_SENDER_EVIDENCE = 3
 #: s: foreign commands further apart than this do not add up (a stray frame now and then is no sender)
 SECOND_SENDER_SPAN_S = 0.5
+#: fault codes that latch (besides watchdog, e-stop and second sender), cleared only by a reset
+LATCHED_FAULTS = (P.FAULT_BAD_COMMAND, P.FAULT_ENCODER, P.FAULT_OVERCURRENT)
 
 
 @dataclass
@@ -58,6 +87,9 @@ class RigCounters:
     behind: int = 0            # of replayed: counter at or up to 32 behind the last applied one, new content
     out_of_window: int = 0     # of replayed: counter more than 32 ahead or behind (a stray, foreign or old frame)
     second_senders: int = 0    # times a second sender was detected (motors off, latched)
+    bad_commands: int = 0      # commands of the armed sequence naming a sample not yet published (latched)
+    encoder_faults: int = 0    # encoder readings that jumped further than the beam can move (latched)
+    overcurrents: int = 0      # motor current over the limit for its time (latched)
     applied: int = 0           # motor commands accepted and applied
     clamped: int = 0           # of applied: clamped to +-v_limit
     ignored_disarmed: int = 0  # motor commands received while disarmed (0 V held)
@@ -127,11 +159,17 @@ class RigFirmware:
     """The rig microcontroller's rules (see the DBC comments) around ``plant``."""
 
     def __init__(self, plant: Plant, config: FirmwareConfig | None = None, injection=None,
-                 log: RigLog | None = None) -> None:
+                 log: RigLog | None = None, injection_clock: str = "power_on") -> None:
         self.plant = plant
         self.config = config = (config or FirmwareConfig()).validated()
         self.injection = injection
         self._inj = injection if injection else None  # Injection is falsy when nothing is injected
+        if injection_clock not in ("power_on", "arm"):
+            raise ValueError(f"injection_clock: {injection_clock!r} is not 'power_on' or 'arm'")
+        self.injection_clock = injection_clock
+        #: rig time the injection's t = 0 is at: power-on, or the last arming (None: not armed yet)
+        self._inj_t0 = 0.0 if injection_clock == "power_on" else None
+        self._stalls = bool(self._inj is not None and self._inj.has_stalls)
         self.log = log
         self.counters = RigCounters()
         self.sample_period = T = config.sample_period
@@ -147,6 +185,13 @@ class RigFirmware:
         self._rho_lim = p.pitch_limit - margin
         self._eps0 = plant.angles[0]  # power-on position: encoders count from here
         self._enc_off = (math.radians(p.elevation_offset_deg), math.radians(p.pitch_offset_deg))  # rig's offsets
+        #: rad an encoder may move in one sample: the beam's fastest plus one count (a jump beyond is a fault)
+        self._enc_step = math.radians(config.encoder_max_rate_deg_s) * T + 2.0 * math.pi / P.COUNTS_PER_REV_ELEVATION
+        self._enc_prev = None        # the previous sample's measured angles
+        self._oc_limit = config.overcurrent_a
+        self._oc_s = config.overcurrent_ms / 1000.0
+        self._r_motor = config.motor_resistance_ohm
+        self._oc_since = [None, None]   # rig time each motor's current went over the limit
         self._T = T
         # state
         self.armed = False
@@ -167,6 +212,8 @@ class RigFirmware:
         self._have_hb = False
         self._last_hb = 0
         self.second_sender = False
+        self.latched_fault = P.FAULT_NONE   # bad_command, encoder or overcurrent, until a reset
+        self.plant_failed = None            # the PlantError's message once the model has failed
         self._applied_seq = 0
         self._latency_us = 0
         self._t_feed = 0.0
@@ -206,7 +253,7 @@ class RigFirmware:
             return P.FAULT_WATCHDOG
         if self.second_sender:
             return P.FAULT_SECOND_SENDER
-        return P.FAULT_NONE
+        return self.latched_fault
 
     @property
     def sample(self) -> int:
@@ -237,6 +284,13 @@ class RigFirmware:
         self._vf = self._vb = 0.0
         self.voltages = (0.0, 0.0)
         self.clamping = False
+
+    def _latch(self, code: int) -> None:
+        """A latched fault: motors to 0 V at once, disarmed, arming refused until a reset."""
+        if self.latched_fault == P.FAULT_NONE:
+            self.latched_fault = code
+        self.armed = False
+        self._zero()
 
     # -- host -> rig ----------------------------------------------------------------
     def count_rejected(self, n: int) -> None:
@@ -319,6 +373,12 @@ class RigFirmware:
                 self._foreign(d == 0, now)
                 if self.second_sender:
                     verdict = "second_sender"   # this frame made it one: motors off, latched
+        elif (ref - self._k + 1) & 0xFFFF and ((ref - self._k + 1) & 0xFFFF) < 0x8000:
+            # computed from sample ``ref``, which the rig has not published (its last is k - 1): no sender
+            # that reads this rig's encoders can have sent it
+            c.bad_commands += 1
+            self._latch(P.FAULT_BAD_COMMAND)
+            verdict = "bad_command"
         else:
             self._have_seq = True
             self._last_seq = self._applied_seq = seq
@@ -385,7 +445,7 @@ class RigFirmware:
             c.rejected += 1
             verdict = "rejected"
         elif command == P.CMD_ARM:
-            if self.estop_latched or self.watchdog_tripped or self.second_sender:
+            if self.estop_latched or self.watchdog_tripped or self.second_sender or self.latched_fault:
                 c.arm_refused += 1
                 verdict = "arm_refused"
             else:
@@ -399,6 +459,8 @@ class RigFirmware:
                     self._t_feed = now
                     c.arms += 1
                     verdict = "armed"
+                    if self.injection_clock == "arm":
+                        self._inj_t0 = now   # the scenario's t = 0: this arming
         elif command == P.CMD_DISARM:
             if self.armed:
                 c.disarms += 1
@@ -409,6 +471,8 @@ class RigFirmware:
             self.estop_latched = False
             self.watchdog_tripped = False
             self.second_sender = False
+            self.latched_fault = P.FAULT_NONE
+            self._oc_since = [None, None]
             self._new_window()
             self.armed = False
             self._zero()
@@ -446,14 +510,27 @@ class RigFirmware:
         plant = self.plant
         inj = self._inj
         T = self._T
-        if k > 0:
-            t0 = t - T
-            if inj is not None:
-                inj.apply_plant_faults(plant, t0)
-                d_eps, d_rho = inj.disturbance(t0)
-                plant.step(self._vf, self._vb, T, d_eps, d_rho)
+        ti = t   # the injection's clock: rig time, or time since arming (nothing injected before it)
+        if inj is not None:
+            if self._inj_t0 is None:
+                inj = None
             else:
-                plant.step(self._vf, self._vb, T)
+                ti = t - self._inj_t0
+        if k > 0 and self.plant_failed is None:
+            t0 = ti - T
+            try:
+                if inj is not None:
+                    inj.apply_plant_faults(plant, t0)
+                    d_eps, d_rho = inj.disturbance(t0)
+                    plant.step(self._vf, self._vb, T, d_eps, d_rho)
+                else:
+                    plant.step(self._vf, self._vb, T)
+            except PlantError as exc:
+                self.plant_failed = str(exc)
+                self.armed = False
+                self._zero()
+                self._status_if_changed()
+                raise
         # watchdog: only while armed; trips when no applied command / advancing flying heartbeat for watchdog_ms
         if self.armed and t - self._t_feed + 1e-9 >= self._watchdog_s:
             self.armed = False
@@ -469,9 +546,19 @@ class RigFirmware:
             lf |= P.FLAG_PITCH_LIMIT
         self._limit_flags = lf
         if inj is not None:
-            m_eps, m_rho, m_lam = inj.measure(t, eps, rho, lam)
+            m_eps, m_rho, m_lam = inj.measure(ti, eps, rho, lam)
+            if self._stalls:
+                self._current(inj.stalled(ti - T), t)   # the period that just ended
         else:
             m_eps, m_rho, m_lam = eps, rho, lam
+        prev = self._enc_prev
+        if prev is not None:
+            step = self._enc_step
+            if (abs(m_eps - prev[0]) > step or abs(m_rho - prev[1]) > step or abs(m_lam - prev[2]) > step) \
+                    and self.latched_fault == P.FAULT_NONE:
+                self.counters.encoder_faults += 1
+                self._latch(P.FAULT_ENCODER)
+        self._enc_prev = (m_eps, m_rho, m_lam)
         r2c = P.rad_to_counts
         off = self._enc_off
         self._emit(P.ENCODERS, P.encode_encoders(r2c(self._sign * (m_eps - self._eps0 + off[0]),
@@ -497,6 +584,19 @@ class RigFirmware:
             self.log.sample(t, k, self._cmd_f, self._cmd_b, self._vf, self._vb, self.armed, state & 0xFF,
                             state >> 8, eps, rho, lam)
 
+    def _current(self, stalled: tuple[bool, bool], t: float) -> None:
+        """The motors' current sense: a stalled rotor draws |V| / R; over the limit for its time trips."""
+        since = self._oc_since
+        for i, (st, v) in enumerate(zip(stalled, (self._vf, self._vb))):
+            if st and abs(v) / self._r_motor > self._oc_limit:
+                if since[i] is None:
+                    since[i] = t
+                if t - since[i] + 1e-9 >= self._oc_s and self.latched_fault == P.FAULT_NONE:
+                    self.counters.overcurrents += 1
+                    self._latch(P.FAULT_OVERCURRENT)
+            else:
+                since[i] = None
+
     # -- shutdown ------------------------------------------------------------------------
     def stop_motors(self) -> None:
         """Motors to 0 V and disarmed (the process is going away); queues a RigStatus saying so."""
@@ -516,6 +616,10 @@ class RigFirmware:
             "watchdog_tripped": self.watchdog_tripped,
             "estop_latched": self.estop_latched,
             "second_sender": self.second_sender,
+            "latched_fault": P.FAULT_NAMES.get(self.latched_fault, str(self.latched_fault)),
+            "plant_failed": self.plant_failed,
+            "injection": self.injection.to_dict() if self.injection else None,
+            "injection_clock": self.injection_clock,
             "rig_time_s": self.now,
             "sample_rate_hz": self.config.sample_rate_hz,
             "model": self.plant.name,

@@ -20,6 +20,8 @@ Faults change the plant or what the encoders report::
     kind = "encoder_stuck" axis = "elevation"|"pitch"|"travel"     (holds the value at fault start)
     kind = "encoder_bias"  axis = ...  bias_deg = 2.0              (adds)
     kind = "friction"      axis = ...  viscous = 0.05 (N m s)  coulomb = 0.02 (N m)
+    kind = "rotor_stall"   rotor = "front"|"back"   (the rotor stops: no thrust, and its motor draws
+                                                     the stall current the rig's firmware trips on)
     start = 3.0 (default 0), end = 8.0 (optional) on every fault
 
 Every window is ``start <= t < end``.  ``Injection`` precomputes everything so
@@ -34,7 +36,7 @@ from typing import Any, Mapping, Sequence
 AXES3 = ("elevation", "pitch", "travel")
 _DIST_AXES = ("elevation", "pitch")
 _DIST_KINDS = ("step", "pulse", "sine")
-_FAULT_KINDS = ("thrust_loss", "encoder_stuck", "encoder_bias", "friction")
+_FAULT_KINDS = ("thrust_loss", "encoder_stuck", "encoder_bias", "friction", "rotor_stall")
 _ROTORS = ("front", "back")
 
 _DIST_KEYS = {
@@ -47,6 +49,7 @@ _FAULT_KEYS = {
     "encoder_stuck": {"kind", "axis", "start", "end"},
     "encoder_bias": {"kind", "axis", "bias_deg", "start", "end"},
     "friction": {"kind", "axis", "viscous", "coulomb", "start", "end"},
+    "rotor_stall": {"kind", "rotor", "start", "end"},
 }
 
 _INF = math.inf
@@ -116,7 +119,7 @@ def _as_list(tables: Any, where: str, name: str) -> list:
 class Injection:
     """Precomputed disturbances and faults; query with the simulated time ``t`` (s)."""
 
-    __slots__ = ("_dist", "_thrust", "_friction", "_stuck", "_bias", "_plant_faults",
+    __slots__ = ("_dist", "_thrust", "_friction", "_stuck", "_bias", "_stall", "_plant_faults",
                  "_encoder_faults", "_described")
 
     def __init__(self) -> None:
@@ -126,6 +129,7 @@ class Injection:
         self._friction: tuple = ()    # (axis 0..2, viscous, coulomb, start, end)
         self._stuck: list = []        # [axis, start, end, held value or None]
         self._bias: tuple = ()        # (axis, bias rad, start, end)
+        self._stall: tuple = ()       # (rotor 0|1, start, end)
         self._plant_faults = False
         self._encoder_faults = False
         self._described: dict = {"disturbances": [], "faults": []}
@@ -172,7 +176,7 @@ class Injection:
                 desc["end"] = end
             dist.append((_DIST_AXES.index(axis), _DIST_KINDS.index(kind), start, stop, amp, omega, phase))
             d_desc.append(desc)
-        thrust, friction, stuck, bias, f_desc = [], [], [], [], []
+        thrust, friction, stuck, bias, stall, f_desc = [], [], [], [], [], []
         for i, tab in enumerate(_as_list(faults, where, "faults")):
             at = f"{where}: faults[{i}]"
             kind = _check_table(tab, at, _FAULT_KINDS, _FAULT_KEYS)
@@ -185,6 +189,10 @@ class Injection:
                     raise InjectionError(f"{at}: factor: must be from 0 to 1 (a thrust multiplier), got {factor!r}")
                 thrust.append((_ROTORS.index(rotor), factor, start, end))
                 desc.update(rotor=rotor, factor=factor)
+            elif kind == "rotor_stall":
+                rotor = _choice(tab, "rotor", at, _ROTORS)
+                stall.append((_ROTORS.index(rotor), start, end))
+                desc["rotor"] = rotor
             else:
                 axis = _choice(tab, "axis", at, AXES3)
                 ax = AXES3.index(axis)
@@ -213,7 +221,8 @@ class Injection:
         inj._friction = tuple(friction)
         inj._stuck = stuck
         inj._bias = tuple(bias)
-        inj._plant_faults = bool(thrust or friction)
+        inj._stall = tuple(stall)
+        inj._plant_faults = bool(thrust or friction or stall)
         inj._encoder_faults = bool(stuck or bias)
         inj._described = {"disturbances": d_desc, "faults": f_desc}
         return inj
@@ -247,6 +256,12 @@ class Injection:
                     tf *= factor
                 else:
                     tb *= factor
+        for rotor, start, end in self._stall:
+            if start <= t < end:
+                if rotor == 0:
+                    tf = 0.0
+                else:
+                    tb = 0.0
         plant.thrust_front = tf
         plant.thrust_back = tb
         if self._friction:
@@ -269,6 +284,21 @@ class Injection:
                 plant.extra_viscous = xv
             if plant.extra_coulomb != xc:
                 plant.extra_coulomb = xc
+
+    @property
+    def has_stalls(self) -> bool:
+        return bool(self._stall)
+
+    def stalled(self, t: float) -> tuple[bool, bool]:
+        """(front, back): is each rotor stalled at ``t``."""
+        f = b = False
+        for rotor, start, end in self._stall:
+            if start <= t < end:
+                if rotor == 0:
+                    f = True
+                else:
+                    b = True
+        return f, b
 
     def measure(self, t: float, eps: float, rho: float, lam: float) -> tuple[float, float, float]:
         """What the encoders report at ``t`` for the true angles: stuck holds, bias adds."""

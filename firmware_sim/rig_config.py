@@ -29,6 +29,10 @@ class FirmwareConfig:
     elevation_sign: int = -1           # the rig maker wires elevation negative going up (DBC comment)
     limit_margin_deg: float = 0.5      # within this of an end stop counts as sitting on it
     log_flush_rows: int = 1000         # rig log rows between explicit flushes (off the per-sample path)
+    encoder_max_rate_deg_s: float = 3000.0  # an encoder moving faster than this in one sample: FAULT_ENCODER
+    overcurrent_a: float = 5.0         # a motor's current above this for overcurrent_ms: FAULT_OVERCURRENT
+    overcurrent_ms: float = 20.0
+    motor_resistance_ohm: float = 2.0  # what a stalled rotor's current is |V| / this (assumed: not in rig-facts)
 
     @property
     def sample_period(self) -> float:
@@ -83,6 +87,14 @@ class FirmwareConfig:
             raise bad("limit_margin_deg", "must be from 0 to 10 deg")
         if not 1 <= self.log_flush_rows <= 1_000_000:
             raise bad("log_flush_rows", "must be from 1 to 1000000")
+        if not 100.0 <= self.encoder_max_rate_deg_s <= 1e6:
+            raise bad("encoder_max_rate_deg_s", "must be from 100 to 1e6 deg/s (the beam moves up to a few hundred)")
+        if not self.overcurrent_a > 0:
+            raise bad("overcurrent_a", "must be > 0 A")
+        if not self.overcurrent_ms >= period_ms:
+            raise bad("overcurrent_ms", f"must be at least one sample period ({period_ms:g} ms)")
+        if not self.motor_resistance_ohm > 0:
+            raise bad("motor_resistance_ohm", "must be > 0 ohm")
         return self
 
 

@@ -82,8 +82,10 @@ class _Stop:
 
 def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: float | None = None,
             out: TextIO = sys.stdout, err: TextIO = sys.stderr, config_name: str = "default rig",
-            slcan: bool = False) -> int:
-    """Run the rig until ``duration`` runs out or a signal; the process exit code (0, 1 or 2)."""
+            slcan: bool = False, injection_clock: str = "power_on") -> int:
+    """Run the rig until ``duration`` runs out or a signal; the process exit code (0, 1 or 2).
+
+    ``injection_clock="arm"`` (``heli-rig --scenario``): the injections run from each arming."""
     try:
         plant = make_plant(setup.params)
     except (PlantError, RigConfigError) as exc:
@@ -109,7 +111,7 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
     rt = realtime.request_realtime(priority=RIG_PRIORITY)
     mono = time.monotonic
     t0 = mono()
-    fw = RigFirmware(plant, setup.firmware, setup.injection, log)
+    fw = RigFirmware(plant, setup.firmware, setup.injection, log, injection_clock=injection_clock)
     T = fw.sample_period
     code, reason = 0, "duration"
     late = 0
@@ -149,14 +151,22 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
         code, reason = 1, f"plant failure: {exc}"
     finally:
         fw.stop_motors()
+        # run (and log) the sample after the stop, whatever ended the run: the rig's own log then ends on
+        # the motors at 0 V and disarmed (at most one period past the clock; a failed plant is not stepped)
+        try:
+            final = advance(max(mono() - t0, (fw.sample + 1) * T))
+        except PlantError:
+            final = []
         if code == 0:
             try:  # tell the host the motors are off, if the line still carries it
-                for fid, payload in advance(mono() - t0):
+                for fid, payload in final:
                     send(fid, payload)
                 time.sleep(FINAL_LINGER)
             except TransportError:
                 pass
-        fw.close({"bus": bus, "exit_reason": reason, "late_periods": late,
+        # clock_t0_monotonic: rig time 0 on time.monotonic (CLOCK_MONOTONIC, shared by the processes of
+        # one machine), so that another process can put its own instants on the rig's clock
+        fw.close({"bus": bus, "exit_reason": reason, "late_periods": late, "clock_t0_monotonic": t0,
                   "transport": asdict(tr.stats), "realtime": rt.to_dict()})
         tr.close()
         realtime.release_realtime(rt)

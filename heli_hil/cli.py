@@ -32,6 +32,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--scenario", help="scenario file (or a name in configs/scenarios) instead of the config's")
     r.add_argument("--sim-rig", help="rig file the embedded rig flies instead of [rig] sim_config (the design "
                                      "keeps its rig)")
+    r.add_argument("--disturbances-on", choices=("rig", "none"),
+                   help="off the sim bus: the scenario's disturbances are injected by the rig process "
+                        "(heli-rig --scenario FILE), or not flown (default: refused; see docs/safety.md)")
     r.add_argument("--scope", nargs="?", const="", metavar="HOST:PORT",
                    help="live scopes in a browser while it flies (default 127.0.0.1:8765; see docs/scope.md)")
     c = sub.add_parser("check-config", help="validate a configuration without touching a bus")
@@ -139,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"{name}: {v!r} is not a finite number")
         cfg = load_config(args.config, bus=args.bus, rate_hz=args.rate, duration_s=args.duration,
                           clock=args.clock, log_dir=args.log_dir, rig_override=args.rig,
-                          scenario_override=args.scenario, sim_rig_override=args.sim_rig)
+                          scenario_override=args.scenario, sim_rig_override=args.sim_rig,
+                          disturbances_on=args.disturbances_on)
         if args.scope is not None:
             from .scope.config import parse_scope_arg
             cfg.scope = parse_scope_arg(args.scope, cfg.scope)
@@ -153,7 +157,10 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:  # found only when the run starts (the log directory cannot be made)
         print(f"heli-hil: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    summary = json.loads((cfg.log_dir / "summary.json").read_text())
+    try:
+        summary = json.loads((cfg.log_dir / "summary.json").read_text())
+    except (OSError, ValueError):   # not written there (a full disk): the run said where it went
+        return code
     _print_summary(summary, cfg.log_dir)
     return code
 

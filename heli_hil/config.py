@@ -12,7 +12,8 @@ Paths inside the file are relative to the file.  Tables::
     [rig]          config = "rigs/quanser.toml"  the rig the controller designs from
                    sim_config = "..."            the embedded rig's plant, if different (robustness runs)
     [calibration]  encoder counts to radians: elevation_sign, elevation_zero_deg, pitch_sign, travel_sign
-    [scenario]     file = "scenarios/paper.toml", or the scenario inline
+    [scenario]     file = "scenarios/paper.toml", or the scenario inline; disturbances_on = "rig" | "none"
+                   (off the sim bus a scenario's disturbances need one: see DISTURBANCES_ON)
     [bus]          spec = "sim" | "can:<interface>:<channel>" | "serial:<port>[@baud]"; can_log; options
     [loop]         rate_hz, clock, duration_s, priority, spin_us, lock_memory, status_line
     [safety]       soft limits, voltage and slew limits, stale-data ticks, arming timeout
@@ -35,6 +36,11 @@ from .schema import ConfigError, Table
 TABLES = ("controller", "estimator", "rig", "calibration", "scenario", "bus", "loop", "safety", "log", "scope")
 CLOCKS = ("auto", "lockstep", "realtime")
 CAN_LOG_FORMATS = ("asc", "blf", "log", "none")
+#: [scenario] disturbances_on (and --disturbances-on): who injects a scenario's [[disturbances]] and
+#: [[faults]].  Only the embedded rig (bus sim) injects them by itself.  Off sim the run is refused
+#: unless the user says "rig" (the rig process injects them: ``heli-rig --scenario FILE``, which the
+#: host cannot check) or "none" (fly the scenario without them).
+DISTURBANCES_ON = ("rig", "none")
 
 
 @dataclass(frozen=True)
@@ -109,6 +115,7 @@ class RunConfig:
     sim_rig: Any = None      # RigSetup of the embedded plant
     scope: Any = None        # heli_hil.scope.ScopeConfig of [scope] (and --scope)
     extra: dict = field(default_factory=dict)
+    disturbances_on: str | None = None   # [scenario] disturbances_on: "rig", "none" or unset
 
     @property
     def controller_name(self) -> str:
@@ -268,13 +275,15 @@ def _read_toml(path: Path) -> dict:
 def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | None = None,
                 duration_s: float | None = None, clock: str | None = None,
                 log_dir: str | None = None, rig_override: str | None = None,
-                scenario_override: str | None = None, sim_rig_override: str | None = None) -> RunConfig:
+                scenario_override: str | None = None, sim_rig_override: str | None = None,
+                disturbances_on: str | None = None) -> RunConfig:
     """Read and validate a run configuration; the keyword arguments are the command line's overrides.
 
     ``rig_override`` (``--rig``) is a rig file that both the design and the embedded rig use;
     ``scenario_override`` (``--scenario``) a scenario file, or the name of one shipped in
     ``configs/scenarios``, flown instead of the config's; ``sim_rig_override`` (``--sim-rig``) a rig
-    file the embedded rig flies instead of ``[rig] sim_config`` (the design keeps its rig)."""
+    file the embedded rig flies instead of ``[rig] sim_config`` (the design keeps its rig);
+    ``disturbances_on`` (``--disturbances-on``) overrides ``[scenario] disturbances_on``."""
     path = Path(path)
     doc = _read_toml(path)
     base = path.parent
@@ -331,6 +340,15 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     ct.done()
 
     sc = doc.get("scenario")
+    don_where = f"{f}: [scenario] disturbances_on"
+    don = None
+    if isinstance(sc, dict) and "disturbances_on" in sc:   # the run's business, not the scenario's
+        sc = dict(sc)
+        don = sc.pop("disturbances_on")
+    if disturbances_on is not None:
+        don, don_where = disturbances_on, "--disturbances-on"
+    if don is not None and don not in DISTURBANCES_ON:
+        raise ConfigError(f"{don_where}: {don!r} is not one of {', '.join(map(repr, DISTURBANCES_ON))}")
     if scenario_override is not None:
         scenario = load_scenario(resolve_named_file(scenario_override, SCENARIO_DIR, "--scenario", "scenario"))
     elif sc is None:
@@ -448,6 +466,14 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     if cfg.effective_clock() == "lockstep" and spec != "sim":
         raise ConfigError(f"--clock lockstep: only the embedded rig (bus sim) can run in simulated time, "
                           f"not {spec!r}")
+    cfg.disturbances_on = don
+    n_inj = len(scenario.disturbances) + len(scenario.faults)
+    if n_inj and spec != "sim" and don is None:
+        raise ConfigError(f"{scenario.source}: the scenario injects {len(scenario.disturbances)} disturbances and "
+                          f"{len(scenario.faults)} faults, which only the embedded rig (bus sim) injects by itself; "
+                          f"on {spec} nothing would: run the rig as `heli-rig --scenario {scenario.source}` and set "
+                          f"[scenario] disturbances_on = \"rig\" (or --disturbances-on rig), or fly without them: "
+                          f"disturbances_on = \"none\"")
     # Injection of the scenario's disturbances must be valid too (it is the embedded rig's business).
     if scenario.disturbances or scenario.faults:
         from firmware_sim.injection import Injection, InjectionError

@@ -107,6 +107,9 @@ class HilLoop:
                 frames += 1
             if link.status_seen and link.status_flags & P.FLAG_ESTOP:
                 raise Fault("rig_estop", "the rig's emergency stop is latched: reset it on the rig before flying")
+            if link.status_seen and link.status_fault in (P.FAULT_BAD_COMMAND, P.FAULT_ENCODER, P.FAULT_OVERCURRENT):
+                raise Fault("rig_fault", f"the rig reports fault {P.FAULT_NAMES[link.status_fault]} latched (it refuses "
+                                         f"to arm): find the cause, then reset it on the rig before flying")
             if sent_arm and link.status_flags & P.FLAG_WATCHDOG:
                 raise Fault("rig_watchdog", "the rig's watchdog tripped while arming (commands not reaching it "
                                             "within its watchdog time)")
@@ -242,6 +245,8 @@ class HilLoop:
                               est.eps_d, est.rho_d, est.lam_d, link.sample, link.status_flags,
                               in_e, in_p, in_t)
             compute = perf() - wake
+            # from the sample's arrival (the transport's stamp, not this tick's read) to the command sent,
+            # both on time.monotonic (drivers.transport says how each bus stamps)
             latency = sent - link.sample_rx_time
             rig_latency = link.rig_latency_us * 1e-6
             timing.add(late, compute, latency, rig_latency)

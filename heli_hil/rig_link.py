@@ -2,7 +2,11 @@
 
 ``poll()`` drains what has arrived (newest encoder sample wins, older ones of
 the same tick are counted as superseded, gaps in the rig's sample counter as
-missed) and keeps the latest rig status.  The send side numbers motor
+missed, a sample at or behind the newest one already taken -- a repeat, a
+stale frame -- is dropped and counted in ``stale_samples``, never taken) and
+keeps the latest rig status.  ``sample_rx_time`` is the newest sample's
+arrival time as the transport stamped it (``time.monotonic``: see
+drivers.transport), not the time this poll took it off the queue.  The send side numbers motor
 commands and says which encoder sample each was computed from.
 
 One sender: a MotorCommand, Enable or HostHeartbeat that arrives and is not an
@@ -29,6 +33,7 @@ class RigLink:
     __slots__ = ("transport", "have_sample", "counts", "sample", "sample_rx_time", "new_sample",
                  "status_flags", "status_fault", "status_seen", "status_age", "rig_latency_us", "rig_rejected",
                  "rig_replayed", "rig_time_us", "missed", "superseded", "encoder_frames", "encoder_span",
+                 "encoder_first", "stale_samples",
                  "applied_seq", "commands_sent", "foreign_frames", "foreign_last", "_own",
                  "_seq", "_enable_seq", "_hb_counter", "_last_sample")
 
@@ -51,6 +56,8 @@ class RigLink:
         self.superseded = 0      # encoder samples that arrived but a newer one in the same tick won
         self.encoder_frames = 0
         self.encoder_span = 0    # samples the rig numbered from the first one received to the last
+        self.encoder_first = None  # the rig's sample counter of the first Encoders frame taken
+        self.stale_samples = 0   # Encoders frames dropped: at or behind the newest sample already taken
         self.applied_seq = 0     # RigStatus.applied_seq: the last MotorCommand the rig applied
         self.commands_sent = 0   # MotorCommands sent
         self.foreign_frames = 0  # host->rig command frames received that this link did not send
@@ -77,12 +84,14 @@ class RigLink:
                 last = self._last_sample
                 if last is not None:
                     if not P.seq_ahead(sample, last):
+                        self.stale_samples += 1
                         continue  # a stale or repeated sample: never let it win
                     gap = (sample - last) & 0xFFFF
                     self.missed += gap - 1
                     self.encoder_span += gap
                 else:
                     self.encoder_span = 1
+                    self.encoder_first = sample
                 self._last_sample = sample
                 self.encoder_frames += 1
                 fresh += 1

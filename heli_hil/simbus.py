@@ -10,6 +10,15 @@ import time
 from collections import deque
 
 from drivers.transport import Transport, TransportStats
+from firmware_sim.models import PlantError
+
+from .safety import Fault
+
+
+def _plant_fault(exc: PlantError) -> Fault:
+    # the embedded rig's model failed (a state no longer finite): it has stopped its motors and disarmed,
+    # as a heli-rig process exits on one; the host stops on it by name, not as an internal error
+    return Fault("rig_plant", f"the embedded rig's plant model failed: {exc}")
 
 
 class SimTransport(Transport):
@@ -24,11 +33,18 @@ class SimTransport(Transport):
         """Run the rig up to ``now``; what it publishes becomes readable."""
         self._now = now
         stamp = time.monotonic()
-        for frame_id, payload in self.firmware.advance(now):
+        try:
+            out = self.firmware.advance(now)
+        except PlantError as exc:
+            raise _plant_fault(exc) from None
+        for frame_id, payload in out:
             self._rx.append((frame_id, payload, stamp))
 
     def send(self, frame_id: int, payload: bytes) -> None:
-        self.firmware.receive(frame_id, payload, self._now)
+        try:
+            self.firmware.receive(frame_id, payload, self._now)
+        except PlantError as exc:
+            raise _plant_fault(exc) from None
         self.stats.tx += 1
 
     def recv(self, timeout: float = 0.0):

@@ -346,7 +346,9 @@ def test_the_window_survives_50_percent_loss_at_500_hz():
     for k in range(1, 30001):
         t = k * 0.002
         if rng.random() >= 0.5:
-            cmd(fw, 6.0, 6.0, k & 0xFFFF, t)
+            # computed from the last sample published (a minute of samples: a constant ref 0 would be
+            # 30 s and more "ahead" in 16-bit arithmetic: a bad command)
+            cmd(fw, 6.0, 6.0, k & 0xFFFF, t, ref=max(fw.sample, 0) & 0xFFFF)
             arrived += 1
         if k % 10 == 0 and rng.random() >= 0.5:
             fw.receive(P.HOST_HEARTBEAT, P.encode_host_heartbeat(k // 10, P.HOST_FLYING), t)

@@ -4,12 +4,16 @@ that runs here (SocketCAN has its own suite in a guest kernel: tests/test_socket
 - a pty with the project's serial framing; a python-can-remote hub on 127.0.0.1 (two clients);
   SLCAN: heli-rig emulating a LAWICEL adapter on a pty, the host on python-can's `slcan` interface;
 - 10 s flights at 500 Hz (issue 6) and 5 s at 1 kHz (issue 5; 500 Hz is covered by the 10 s ones).
-Checked: every tick accounted for (ticks + missed = expected), overruns reported, references
+Checked against the rig's own logs (rig_rx.csv, rig_log.csv), not the host's counters against
+themselves: every tick flown is a command at the rig and the commands span the periods the host
+says it flew or skipped; the overruns are what the host's per-tick log and the rig's view of the
+commands' arrivals say; every encoder sample the host counted is one the rig logged; references
 reached, frames counted on both sides equal.  How late the ticks were is `heli-hil bench`'s
 business, never asserted here: these machines are noisy.
 """
 from __future__ import annotations
 
+import csv
 import json
 import sys
 
@@ -61,10 +65,34 @@ def test_flight_against_heli_rig_in_another_process(tmp_path, can_hub, kind, rat
 
     tm = s["timing"]
     expected = round(duration * rate)
+    period = 1.0 / rate
     assert tm["expected"] == expected
-    assert tm["ticks"] + tm["missed"] == expected            # no tick unaccounted for
     assert tm["ticks"] > 0.5 * expected                        # it did fly (a starved run is a failure)
-    assert isinstance(tm["overruns"], int) and 0 <= tm["overruns"] <= tm["ticks"]
+    # every tick accounted for, on the rig's clock: one MotorCommand at the rig a tick flown, and the safe
+    # stop's 0 V; the first and the last flight command are as many periods apart as the host says it
+    # flew and skipped (within the rig's once-a-period reads and a hub's jitter)
+    with open(tmp_path / "rig" / "rig_rx.csv", newline="") as fh:
+        cmds = [float(r["t"]) for r in csv.DictReader(fh) if r["frame"] == "MotorCommand"]
+    assert len(cmds) == tm["ticks"] + 1
+    slack = (0.005 if kind != "hub" else 0.05) * rate
+    span = (cmds[-2] - cmds[0]) * rate
+    assert tm["ticks"] - 1 - slack <= span <= tm["ticks"] + tm["missed"] - 1 + slack, (span, tm)
+    # overruns: recounted from the host's per-tick log (a tick after skipped periods, or late + compute past
+    # the period; the log rounds to 0.1 us), and at least every gap the rig saw of more than 2.5 periods
+    # between two commands (the rig's own stalls, its late periods, may add such gaps)
+    with open(tmp_path / "host" / "timing.csv", newline="") as fh:
+        trows = list(csv.DictReader(fh))
+    recount = borderline = 0
+    prev = -1
+    for r in trows:
+        k, lc = int(r["tick"]), float(r["lateness_us"]) + float(r["compute_us"])
+        recount += k - prev > 1 or lc > period * 1e6
+        borderline += abs(lc - period * 1e6) <= 0.2
+        prev = k
+    assert abs(recount - tm["overruns"]) <= borderline, (recount, tm["overruns"])
+    if kind != "hub":                                          # a hub delivers in bunches: no such view there
+        gaps = sum(1 for a, b in zip(cmds[:-1], cmds[1:-1]) if b - a > 2.5 * period + 0.002)
+        assert gaps <= tm["overruns"] + rs["late_periods"], (gaps, tm["overruns"], rs["late_periods"])
     assert all(tm["lateness_us"][k] is not None for k in ("p50", "p99", "p999", "max"))
     assert tm["clock"] == "realtime" and tm["scheduler"]
     assert s["exit_reason"] == "duration" and s["faults"] == []
@@ -83,7 +111,10 @@ def test_flight_against_heli_rig_in_another_process(tmp_path, can_hub, kind, rat
     fr, rc = s["frames"], rs["counters"]
     assert fr["rejected"] == 0 and rc["rejected"] == 0
     assert rc["rx"] == fr["tx"]                                # every frame the host sent reached the rig
-    assert fr["encoder"] + fr["missed"] == fr["encoder_span"]  # every rig sample in the span arrived or was counted
+    # every rig sample from the host's first to its last arrived or was counted missed, as the rig logged them
+    with open(tmp_path / "rig" / "rig_log.csv", newline="") as fh:
+        rig_samples = sum(1 for r in csv.DictReader(fh) if fr["encoder_first"] <= int(r["sample"]) <= fr["encoder_last"])
+    assert fr["encoder"] + fr["missed"] == rig_samples, (fr, rig_samples)
     assert fr["encoder"] >= tm["ticks"] * min(1.0, 1000.0 / rate) * 0.5
     if kind != "hub":                                          # a hub relays; a point-to-point line drops nothing
         assert fr["missed"] == 0

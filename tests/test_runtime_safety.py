@@ -143,6 +143,7 @@ def test_nan_command_stops_and_never_reaches_the_rig(tmp_path, monkeypatch):
 def test_voltage_clamp_and_slew_limit_shape_every_command(tmp_path):
     cfg = write_config(tmp_path, extra="[safety]\nv_max = 9.0\nslew_v_per_s = 500.0\n")
     assert _run(cfg, tmp_path / "l") == 0
+    _assert_rig_left_safe(tmp_path / "l")
     rows = telemetry(tmp_path / "l")
     s = summary(tmp_path / "l")
     assert max(max(abs(r["v_front"]), abs(r["v_back"])) for r in rows) <= 9.0 + 1e-6
@@ -193,10 +194,17 @@ def test_stalled_rig_gives_stale_encoder_fault(tmp_path):
         rig.proc.send_signal(signal.SIGSTOP)           # the rig freezes: no more encoder frames
         assert host.proc.wait(timeout=20) == 1
         rig.proc.send_signal(signal.SIGCONT)
-        _assert_safe_stop(tmp_path / "l", "stale_encoder")
+        s = _assert_safe_stop(tmp_path / "l", "stale_encoder")
     finally:
         rig.proc.send_signal(signal.SIGCONT)
         rig.terminate()
+    # within the configured time (stale_ticks 25 at 500 Hz: 50 ms) of the last fresh sample the host took
+    rows = telemetry(tmp_path / "l")
+    t_fresh = next(b["t"] for a, b in zip(rows[::-1][1:], rows[::-1]) if b["sample"] != a["sample"])
+    assert 0.050 - 0.002 <= s["faults"][0]["t"] - t_fresh <= 0.050 + 0.006
+    assert s["rig_confirmed_disarmed"] is False      # a stopped rig cannot say it disarmed: no confirmation
+    print(f"rig SIGSTOPped: stale_encoder {(s['faults'][0]['t'] - t_fresh) * 1e3:.1f} ms after the last fresh "
+          f"sample (limit 50 ms)")
     _assert_rig_left_safe(tmp_path / "rig")          # the rig's own log: 0 V and disarmed at its last sample
 
 
@@ -213,13 +221,19 @@ def test_stalled_host_trips_the_rig_watchdog(tmp_path):
         host.proc.send_signal(signal.SIGCONT)
         assert host.proc.wait(timeout=20) == 1
         s = _assert_safe_stop(tmp_path / "l", "rig_watchdog")
-        assert s["timing"]["missed"] > 0               # the frozen periods are accounted, not bunched
-        assert s["timing"]["ticks"] + s["timing"]["missed"] <= s["timing"]["expected"]
     finally:
         host.proc.send_signal(signal.SIGCONT)
         rig.terminate()
     rs = __import__("json").loads((tmp_path / "rig" / "rig_summary.json").read_text())
     assert rs["counters"]["watchdog_trips"] >= 1
+    # the frozen periods are accounted, not bunched: the rig saw no command for the 0.4 s the host was
+    # stopped, and the host counted at least that many periods as missed (the rig's clock, not the host's)
+    import csv
+    with open(tmp_path / "rig" / "rig_rx.csv", newline="") as fh:
+        cmds = [float(r["t"]) for r in csv.DictReader(fh) if r["frame"] == "MotorCommand"]
+    gap = max(b - a for a, b in zip(cmds, cmds[1:]))
+    period = 1.0 / s["rate_hz"]
+    assert 0.4 - 0.01 <= gap <= (s["timing"]["missed"] + 1) * period + 0.005, (gap, s["timing"]["missed"])
     _assert_rig_left_safe(tmp_path / "rig")
 
 

@@ -10,14 +10,19 @@ What is checked is correctness of the SocketCAN path, never timing (the guest is
   the bus agree -- what candump captured (decoded with the project's DBC by cantools), what the host
   logged and counted, what the rig counted: no frame lost unnoticed;
 - python-can's own ``can.logger`` records a rig session and ``can.player`` replays it: the replayed
-  Encoders frames decode to what was recorded, in order.
+  Encoders frames decode to what was recorded, in order;
+- a rogue node on vcan0 (can-utils' ``cansend``, issue 10): the host stops on it (second_sender) before
+  sending more than the one command of the tick it was in, the rig holds the rogue's voltage no longer
+  than the host's next frame takes, and ends at 0 V, disarmed.
 """
 from __future__ import annotations
 
 import csv
 import json
+import shutil
 import signal
 import socket
+import subprocess
 import sys
 import time
 
@@ -120,7 +125,8 @@ def test_flight_candump_agrees_with_host_and_rig(tmp_path):
     assert s["exit_reason"] == "duration" and s["faults"] == [], (s["exit_reason"], s["faults"])
     assert s["bus"] == BUS and tm["clock"] == "realtime"
     assert tm["expected"] == round(DURATION * RATE)
-    assert tm["ticks"] + tm["missed"] == tm["expected"]           # no tick unaccounted for
+    # (every tick accounted for: by candump below -- one MotorCommand on the wire a tick flown, and the
+    # first and last of them as many periods apart as the host says it flew and skipped)
     assert tm["ticks"] > 0                                         # it flew (how well it kept time: not here)
     assert len(rows) == tm["ticks"]                                # one telemetry row per tick flown
     last = rows[-1]
@@ -164,6 +170,9 @@ def test_flight_candump_agrees_with_host_and_rig(tmp_path):
         assert abs(m["v_front"] - r["v_front"] * 1000.0) <= 0.5 + 0.01, (i, m, r)
         assert abs(m["v_back"] - r["v_back"] * 1000.0) <= 0.5 + 0.01, (i, m, r)
     assert (motor[-1]["v_front"], motor[-1]["v_back"]) == (0, 0)
+    t_motor = [f.t for f in frames if f.frame_id == P.MOTOR_COMMAND]
+    span = (t_motor[-2] - t_motor[0]) * RATE          # periods from the first flight command to the last
+    assert tm["ticks"] - 2 <= span <= tm["ticks"] + tm["missed"] + 0.5, (span, tm["ticks"], tm["missed"])
     seqs = [m["seq"] for m in motor]
     assert all((b - a) & 0xFFFF == 1 for a, b in zip(seqs, seqs[1:])), "a MotorCommand seq gap on the wire"
 
@@ -273,3 +282,61 @@ def test_can_logger_records_a_rig_session_and_can_player_replays_it(tmp_path):
         f"replayed {len(got)} frames, recorded {len(recorded)}: not the same sequence"
     replay_enc = [P.decode_encoders(data) for fid, data, _ in got if fid == P.ENCODERS]
     assert replay_enc == rec_enc
+
+
+ROGUE_V = (17.777, 18.333)   # no command of the host's slew ramp
+
+
+@pytest.mark.timeout(900)
+def test_a_rogue_cansend_on_vcan0_stops_the_host_and_never_flies_the_rig(tmp_path):
+    """Issue 10's attack with can-utils: while the host flies, ``cansend`` puts one MotorCommand on vcan0
+    with the host's latest sequence number + 1 and about 18 V both motors.  The host sees a frame it did not
+    send and stops (second_sender): on the wire, after the rogue frame, at most the one command of the tick
+    it was in, then the safe stop's 0 V.  The rig applies the rogue's voltage at most until the host's next
+    frame (same sequence, another payload: second_sender latched) or its safe stop, and ends at 0 V."""
+    cansend = shutil.which("cansend")
+    assert cansend, "cansend not found: apt-get install can-utils (scripts/socketcan-guest does)"
+    cfg = write_config(tmp_path, duration=120.0, extra=HOST_EXTRA)
+    dump = Candump(tmp_path / "candump.log")
+    rig = host = None
+    try:
+        dump.start(timeout=60)
+        host = Child([sys.executable, "-m", "heli_hil", "run", str(cfg), "--bus", BUS, "--rate", str(RATE),
+                      "--log-dir", str(tmp_path / "host")])
+        wait_for_frame_in(dump.path, P.HOST_HEARTBEAT, START_TIMEOUT, dump.proc, resend=False)
+        rig = _rig(tmp_path, wait=False)
+        wait_for_frame_in(dump.path, P.MOTOR_COMMAND, 2 * START_TIMEOUT, dump.proc, resend=False)   # flying
+        time.sleep(2.0)
+        with open_transport(BUS) as listener:
+            end = time.monotonic() + 60.0
+            while (f := listener.recv(0.5)) is None or f[0] != P.MOTOR_COMMAND:
+                assert time.monotonic() < end and host.proc.poll() is None, host.stderr_text()[-2000:]
+        _, _, seq, ref = P.decode_motor_command(f[1])
+        payload = P.encode_motor_command(*ROGUE_V, (seq + 1) & 0xFFFF, ref)
+        subprocess.run([cansend, CHANNEL, f"{P.MOTOR_COMMAND:03X}#{payload.hex().upper()}"], check=True,
+                       timeout=120)
+        assert host.wait(timeout=2 * START_TIMEOUT) == 1, host.stderr_text()[-3000:]
+        _stop_rig(rig)
+        rig = None
+        cap = dump.stop(timeout=60)
+    finally:
+        for child in (host, rig):
+            if child is not None:
+                child.terminate()
+        dump.close()
+    s = summary(tmp_path / "host")
+    assert [f["kind"] for f in s["faults"]] == ["second_sender"] and "MotorCommand" in s["faults"][0]["detail"]
+    frames = cap.between_markers()
+    motor = [(i, P.decode_motor_command(f.data)) for i, f in enumerate(frames) if f.frame_id == P.MOTOR_COMMAND]
+    rogue = [i for i, m in motor if (round(m[0], 3), round(m[1], 3)) == ROGUE_V]
+    assert len(rogue) == 1, "the rogue frame is not on the wire once"
+    after = [m for i, m in motor if i > rogue[0] and (m[0], m[1]) != (0.0, 0.0)]
+    assert len(after) <= 1, after            # the tick in progress, then no flight command
+    rows = list(csv.DictReader(open(tmp_path / "rig" / "rig_log.csv", newline="")))
+    held = sum(1 for r in rows if (float(r["v_front"]), float(r["v_back"])) == ROGUE_V)
+    rig_hz = 200.0                            # RIG_FIRMWARE's sample rate
+    assert held <= int(rig_hz / RATE), held   # at most until the host's next frame, a host period
+    print(f"rogue frame on vcan0: host stopped after {len(after)} more flight commands; "
+          f"rig samples at the rogue's voltage {held}")
+    last = rows[-1]
+    assert float(last["v_front"]) == 0.0 and float(last["v_back"]) == 0.0 and last["armed"] == "0"

@@ -83,6 +83,10 @@ def main(out: str | None = None, quick: bool = False, long: bool = False) -> int
              ["rate_hz", "duration_s", "ticks", "missed", "overruns", "overrun_pct", "late_p50_us", "late_p99_us",
               "late_p999_us", "late_max_us", "latency_p50_us", "latency_p99_us", "scheduler"],
              "real time over a pty against heli-rig in another process", results)
+    from . import faults as faults_bench
+    _section("faults", lambda: faults_bench.measure(quick), faults_bench.COLUMNS,
+             "host SIGKILLed mid-flight, 100 trials: rig at 0 V within its watchdog + 1 period of the last "
+             "frame it read (+ 1 period from the kill)", results)
     _section("transports", lambda: transports.measure(quick),
              ["transport", "median_us", "p99_us", "max_us", "round_trips", "lost", "note", "error"],
              "transport round trip, send -> echo in another process -> receive", results)
