@@ -10,31 +10,21 @@ from __future__ import annotations
 
 import pytest
 
-from heli_hil import runner
 from heli_hil.cli import main
+from tests._doubles import ControllerWrapper, fly_with_double
 from tests._runs import rig_log, summary, telemetry, write_config
 
 CONTROLLERS = ("adrc", "fuzzy", "backstepping", "lqr", "pid")
 V_MAX = 12.0
 
 
-class Recorder:
-    """Wraps the real controller; at each update it records what the controller believes was applied
-    on the tick before (the loop tells it through ``applied`` after the supervisor)."""
+class Recorder(ControllerWrapper):
+    """Records, each tick, what the real controller believes was applied (the loop tells it through
+    ``applied`` after the supervisor)."""
 
     def __init__(self, inner) -> None:
-        self.inner, self.lin, self.name = inner, inner.lin, inner.name
-        self.beliefs: list[tuple[float, float]] = []
-
-    @property
-    def pitch_ref(self):
-        return self.inner.pitch_ref
-
-    def reset(self):
-        self.inner.reset()
-
-    def design(self):
-        return self.inner.design()
+        super().__init__(inner)
+        self.beliefs: list[tuple[float, float, bool]] = []
 
     def applied(self, vf, vb):
         self.inner.applied(vf, vb)
@@ -43,20 +33,10 @@ class Recorder:
         self.beliefs.append((v_op + 0.5 * (c.u_sum_applied + c.u_diff_applied),
                              v_op + 0.5 * (c.u_sum_applied - c.u_diff_applied), c.saturated))
 
-    def update(self, *a):
-        return self.inner.update(*a)
-
 
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_the_controller_knows_the_voltage_the_rig_applied(tmp_path, monkeypatch, name):
-    made = []
-    real_build = runner.build_controller
-
-    def build(cfg):
-        ctrl, diffs = real_build(cfg)
-        made.append(Recorder(ctrl))
-        return made[-1], diffs
-    monkeypatch.setattr(runner, "build_controller", build)
+    made = fly_with_double(monkeypatch, Recorder)
     cfg = write_config(tmp_path, name, duration=4.0, extra=f"[safety]\nv_max = {V_MAX}\n")
     assert main(["run", str(cfg), "--log-dir", str(tmp_path / "l")]) == 0
     s = summary(tmp_path / "l")
