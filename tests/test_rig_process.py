@@ -327,6 +327,7 @@ def test_rig_process_as_slcan_adapter_on_a_pty(tmp_path):
     (["--bus", "serial:pty", "--duration", "soon"], RIG_TOML, 2, "--duration"),
     (["--bus", "serial:/dev/no-such-tty"], RIG_TOML, 1, "/dev/no-such-tty"),
     (["--bus", "can:virtual:x", "--slcan"], RIG_TOML, 2, "--slcan"),
+    (["--bus", "serial:pty", "--scenario", "no-such-scenario"], RIG_TOML, 2, "--scenario"),
 ])
 def test_bad_usage_or_config_one_line_no_traceback(tmp_path, args, config, code, says):
     child, _ = start_rig(tmp_path, *args, config=config)
@@ -336,3 +337,47 @@ def test_bad_usage_or_config_one_line_no_traceback(tmp_path, args, config, code,
         time.sleep(0.02)  # the stderr pump thread reads to EOF after the exit
     err = child.stderr_text().strip()
     assert "Traceback" not in err and len(err.splitlines()) == 1 and says in err, err
+
+
+def test_heli_rig_scenario_injects_the_scenarios_disturbances_from_each_arming(tmp_path):
+    """heli-rig --scenario FILE injects the scenario's [[scenario.disturbances]] on the rig's clock from its
+    arming; the host, told so (--disturbances-on rig), flies the scenario against it: the elevation push at
+    t = 3 s shows in the host's telemetry, and only there."""
+    sc = tmp_path / "push.toml"
+    sc.write_text('[scenario]\nname = "push"\nduration_s = 4.5\ntravel_from_s = 1e9\n'
+                  '[[scenario.elevation]]\nkind = "step"\nvalue = 0.0\n'
+                  '[[scenario.disturbances]]\naxis = "elevation"\nkind = "pulse"\nstart = 3.0\n'
+                  'duration = 0.5\namplitude = -3.0\n')
+    child, _ = start_rig(tmp_path, "--bus", "serial:pty", "--scenario", str(sc), config=RIG_TOML.replace(
+        "watchdog_ms = 250", "watchdog_ms = 1000"))
+    try:
+        slave = child.wait_for_line("heli-rig: serial port", timeout=30).split()[-1]
+        child.wait_for_line("heli-rig: ready", timeout=30)
+        run = tmp_path / "run.toml"
+        run.write_text(f'[controller]\nname = "adrc"\n[scenario]\nfile = "{sc}"\n[loop]\nstatus_line = "off"\n'
+                       '[safety]\nstale_ticks = 250\n')
+        host = _procs.spawn_module("heli_hil", "run", str(run), "--bus", f"serial:{slave}", "--disturbances-on", "rig",
+                                   "--log-dir", str(tmp_path / "host"))
+        assert host.wait(timeout=60) == 0, host.stderr_text()[-2000:]
+        code, summary, _ = stop_and_read(child, tmp_path / "rig")
+    finally:
+        child.terminate()
+    assert summary["injection_clock"] == "arm" and summary["injection"]["disturbances"][0]["start"] == 3.0
+    s = json.loads((tmp_path / "host" / "summary.json").read_text())
+    assert s["injection"]["injected_by"].startswith("the rig process")
+    # the same scenario on the embedded rig (lockstep), which injects it itself: the push lands at the same
+    # flight time within a few periods (the embedded rig's clock starts with the host's arming, heli-rig's
+    # injection clock at its arm: both a few ms before the flight's t = 0)
+    sim = _procs.spawn_module("heli_hil", "run", str(run), "--log-dir", str(tmp_path / "sim"))
+    assert sim.wait(timeout=60) == 0, sim.stderr_text()[-2000:]
+
+    def onset(log_dir):
+        with open(log_dir / "telemetry.csv", newline="") as fh:
+            rows = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+        err = lambda a, b: max(abs(r["ref_elevation"] - r["elevation"]) for r in rows if a <= r["t"] < b)  # noqa: E731
+        before, during = err(2.4, 2.99), err(3.0, 3.6)
+        assert during > 3 * before and during > 0.005, (before, during)
+        return next(r["t"] for r in rows if r["t"] >= 2.9 and abs(r["ref_elevation"] - r["elevation"]) > 2 * before)
+    t_rig, t_sim = onset(tmp_path / "host"), onset(tmp_path / "sim")
+    assert 3.0 <= t_rig < 3.5 and abs(t_rig - t_sim) <= 0.03, (t_rig, t_sim)
+    print(f"heli-rig --scenario: the push seen at t = {t_rig:.3f} s against heli-rig, {t_sim:.3f} s on the embedded rig")

@@ -497,3 +497,22 @@ def test_disturbances_on_none_flies_the_scenario_without_them_on_sim(tmp_path):
     assert max(abs(a - b) for a, b in zip(e_none, e_with)) > 1e-3     # the 10 s elevation pulse: only one had it
     assert summary(tmp_path / "none")["injection"]["injected_by"].startswith("none")
     assert summary(tmp_path / "with")["injection"]["injected_by"] == "the embedded rig"
+
+
+def test_the_fuzzy_controller_passes_a_nan_measurement_on_while_saturated():
+    """Issue 10: it once hid a NaN elevation while saturated (7.46 V from the first take-off tick).  Fixed:
+    verified here on the saturated take-off itself, every input the attitude loops read (travel and its
+    rate are read only once the travel loop flies)."""
+    from heli_hil.controllers import make_controller
+    from heli_hil.controllers.base import Reference
+    for case in ("wide", "narrow"):
+        ctl = make_controller({"name": "fuzzy", "case": case}, RigParams(), 0.002)
+        ref = Reference(elevation=0.2)
+        table = math.radians(-27.5)
+        assert all(math.isfinite(v) for v in ctl.update(table, 0.0, 0.0, 0.0, 0.0, 0.0, ref))
+        for i in (0, 1, 3, 4):             # elevation, pitch and their rates
+            ctl.reset()
+            ctl.update(table, 0.0, 0.0, 0.0, 0.0, 0.0, ref)          # saturated: far below the reference
+            x = [table, 0.0, 0.0, 0.0, 0.0, 0.0]
+            x[i] = math.nan
+            assert all(math.isnan(v) for v in ctl.update(*x, ref)), (case, i)

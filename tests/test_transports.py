@@ -340,3 +340,55 @@ def test_pty_slave_is_raw():
         assert f is not None and f[1] == b"\r\n\x03\x1a\x7f\x11\x13\x00"
     finally:
         host.close()
+
+
+# --- arrival times (issue 10): the frame's own, not the moment it was taken off a queue ---------------
+
+def test_can_frames_carry_their_arrival_time_not_the_dequeue_time(virtual_pair):
+    """python-can stamps a frame when it is received (here: on time.time's clock, as most interfaces);
+    the transport moves that stamp onto time.monotonic.  A frame left waiting 80 ms is 80 ms old when
+    it is taken."""
+    a, b, _ = virtual_pair
+    t_send = time.monotonic()
+    a.send(p.ENCODERS, p.encode_encoders(1, 2, 3, 4))
+    time.sleep(0.08)
+    fid, _, t_arrival = b.recv(1.0)
+    now = time.monotonic()
+    assert fid == p.ENCODERS
+    assert t_send - 0.002 <= t_arrival <= t_send + 0.01, (t_arrival - t_send)
+    assert now - t_arrival >= 0.075                     # the wait in the queue is in it
+    assert b.stats.stamp_fallbacks == 0
+
+
+@pytest.mark.parametrize("stamp", [0.0, 1e3, time.time() + 3600.0], ids=["none", "device-clock", "future"])
+def test_a_can_stamp_on_another_clock_falls_back_to_the_receive_time_and_is_counted(stamp):
+    class _Bus:
+        def __init__(self):
+            self.msgs = [can.Message(arbitration_id=p.ENCODERS, data=p.encode_encoders(0, 0, 0, 1),
+                                     is_extended_id=False, timestamp=stamp)]
+
+        def recv(self, timeout=None):
+            return self.msgs.pop(0) if self.msgs else None
+
+    tr = CanTransport(_Bus(), "test")
+    before = time.monotonic()
+    _, _, t = tr.recv(0.0)
+    assert before <= t <= time.monotonic() and tr.stats.stamp_fallbacks == 1
+
+
+def test_serial_frames_carry_the_time_of_the_read_that_brought_them():
+    """Two frames read in one go and taken 80 ms apart carry the same time: the read's."""
+    host, slave = open_pty_master()
+    try:
+        with open_transport(f"serial:{slave}") as other:
+            other.port.write(encode_frame(p.ENCODERS, p.encode_encoders(0, 0, 0, 1))
+                             + encode_frame(p.ENCODERS, p.encode_encoders(0, 0, 0, 2)))
+            time.sleep(0.05)
+            first = host.recv(1.0)
+            t_read = time.monotonic()
+            time.sleep(0.08)
+            second = host.recv(0.0)
+            assert p.decode_encoders(first[1])[3] == 1 and p.decode_encoders(second[1])[3] == 2
+            assert second[2] == first[2] <= t_read
+    finally:
+        host.close()

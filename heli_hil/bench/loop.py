@@ -87,8 +87,10 @@ def realtime(quick: bool = False, long: bool = False) -> list[dict]:
         tmp = Path(tmpd)
         for i, (rate, dur) in enumerate(plan):
             rig_cfg = _rig_file(tmp, max(1000.0, rate))
+            # the rig injects the config's scenario disturbances, as the embedded rig would (heli-rig --scenario)
             rig = subprocess.Popen([sys.executable, "-m", "firmware_sim", "--config", str(rig_cfg), "--bus",
-                                    "serial:pty"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                    "serial:pty", "--scenario", str(CONFIGS / "adrc.toml")],
+                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                                    env=_env(), text=True)
             try:
                 port = None
@@ -102,7 +104,8 @@ def realtime(quick: bool = False, long: bool = False) -> list[dict]:
                     continue
                 log = tmp / f"host-{i}"
                 r = subprocess.run([sys.executable, "-m", "heli_hil", "run", str(CONFIGS / "adrc.toml"),
-                                    "--bus", f"serial:{port}", "--rate", str(rate), "--duration", str(dur),
+                                    "--bus", f"serial:{port}", "--disturbances-on", "rig",
+                                    "--rate", str(rate), "--duration", str(dur),
                                     "--log-dir", str(log)], env=_env(), capture_output=True, text=True,
                                    timeout=dur + 60)
                 if not (log / "summary.json").exists():
