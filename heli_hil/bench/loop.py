@@ -6,8 +6,9 @@
   encode, log) in lockstep runs of every shipped controller config on the embedded full rig;
 - lockstep speed: simulated seconds per wall second, the host at 1 kHz, per rig model;
 - real time: ``heli-hil run`` against ``heli-rig`` in another process over a pty, at 500 Hz, 1 kHz
-  and 2 kHz: lateness percentiles, overruns, missed ticks, encoder-to-command latency, and the
-  scheduling the process obtained.  ``--long`` adds the issue's 60 s at 1 kHz.
+  and 2 kHz, and at 1 kHz through one relay process (heli_hil.bench.relay: the extra hop of a
+  USB-serial driver or a relay): lateness percentiles, overruns, missed ticks, arrival-to-command
+  latency, and the scheduling the process obtained.  ``--long`` adds 60 s at 1 kHz and 2 kHz.
 Reported, never asserted.
 """
 from __future__ import annotations
@@ -79,28 +80,21 @@ def _rig_file(tmp: Path, sample_hz: float) -> Path:
 
 def realtime(quick: bool = False, long: bool = False) -> list[dict]:
     """Two processes on a real pty: the rig samples at max(1 kHz, host rate)."""
-    plan = [(500.0, 3.0 if quick else 10.0), (1000.0, 3.0 if quick else 10.0), (2000.0, 3.0 if quick else 10.0)]
+    d = 3.0 if quick else 10.0
+    # (rate, duration, through the relay): the relay is one more process in the path (heli_hil.bench.relay)
+    plan = [(500.0, d, False), (1000.0, d, False), (1000.0, d, True), (2000.0, d, False)]
     if long:
-        plan.append((1000.0, 60.0))
+        plan += [(1000.0, 60.0, False), (2000.0, 60.0, False)]
     rows = []
+    from .stages import start_rig, stop_all
     with tempfile.TemporaryDirectory() as tmpd:
         tmp = Path(tmpd)
-        for i, (rate, dur) in enumerate(plan):
-            rig_cfg = _rig_file(tmp, max(1000.0, rate))
+        for i, (rate, dur, relay) in enumerate(plan):
             # the rig injects the config's scenario disturbances, as the embedded rig would (heli-rig --scenario)
-            rig = subprocess.Popen([sys.executable, "-m", "firmware_sim", "--config", str(rig_cfg), "--bus",
-                                    "serial:pty", "--scenario", str(CONFIGS / "adrc.toml")],
-                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                                   env=_env(), text=True)
+            port, procs = start_rig(tmp, rate, relay)
             try:
-                port = None
-                for line in rig.stdout:
-                    if "serial port" in line:
-                        port = line.split()[-1]
-                    if "ready" in line:
-                        break
                 if port is None:
-                    rows.append({"rate_hz": rate, "error": "heli-rig did not start on a pty"})
+                    rows.append({"rate_hz": rate, "error": "heli-rig (or the relay) did not start on a pty"})
                     continue
                 log = tmp / f"host-{i}"
                 r = subprocess.run([sys.executable, "-m", "heli_hil", "run", str(CONFIGS / "adrc.toml"),
@@ -113,7 +107,7 @@ def realtime(quick: bool = False, long: bool = False) -> list[dict]:
                     continue
                 s = json.loads((log / "summary.json").read_text())
                 tm = s["timing"]
-                rows.append({"rate_hz": rate, "duration_s": dur, "ticks": tm["ticks"], "missed": tm["missed"],
+                rows.append({"rate_hz": rate, "path": "relay" if relay else "direct", "duration_s": dur, "ticks": tm["ticks"], "missed": tm["missed"],
                              "overruns": tm["overruns"],
                              "overrun_pct": 100.0 * tm["overruns"] / max(1, tm["expected"]),
                              "late_p50_us": tm["lateness_us"]["p50"], "late_p99_us": tm["lateness_us"]["p99"],
@@ -122,11 +116,7 @@ def realtime(quick: bool = False, long: bool = False) -> list[dict]:
                              "latency_p99_us": tm["latency_us"]["p99"], "scheduler": tm["scheduler"],
                              "memory_locked": tm["memory_locked"], "exit": s["exit_reason"]})
             finally:
-                rig.terminate()
-                try:
-                    rig.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    rig.kill()
+                stop_all(procs)
     return rows
 
 
@@ -140,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
                 title="lockstep speed (simulated s per wall s)")
     print()
     print_table(realtime(quick, "--long" in argv),
-                ["rate_hz", "duration_s", "ticks", "missed", "overruns", "overrun_pct", "late_p50_us",
+                ["rate_hz", "path", "duration_s", "ticks", "missed", "overruns", "overrun_pct", "late_p50_us",
                  "late_p99_us", "late_p999_us", "late_max_us", "latency_p50_us", "latency_p99_us", "scheduler"],
                 title="real time over a pty against heli-rig in another process")
     return 0

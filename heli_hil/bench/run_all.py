@@ -80,9 +80,16 @@ def main(out: str | None = None, quick: bool = False, long: bool = False) -> int
              ["rig", "model", "host_hz", "sim_s", "wall_s", "speed_x", "exit"],
              "lockstep speed, host at 1 kHz (target >= 50x with the full rig)", results)
     _section("realtime", lambda: loop.realtime(quick, long),
-             ["rate_hz", "duration_s", "ticks", "missed", "overruns", "overrun_pct", "late_p50_us", "late_p99_us",
-              "late_p999_us", "late_max_us", "latency_p50_us", "latency_p99_us", "scheduler"],
-             "real time over a pty against heli-rig in another process", results)
+             ["rate_hz", "path", "duration_s", "ticks", "missed", "overruns", "overrun_pct", "late_p50_us",
+              "late_p99_us", "late_p999_us", "late_max_us", "compute_p50_us", "latency_p50_us", "latency_p99_us",
+              "scheduler"],
+             "real time over a pty against heli-rig in another process, direct and through one relay process "
+             "(targets: 1 kHz overruns <= 0.1 %, late p99 <= 50 us; 2 kHz overruns <= 0.1 %; latency p50 <= 100 us)",
+             results)
+    from . import stages as stages_bench
+    _section("tick_stages", lambda: stages_bench.measure(quick), stages_bench.COLUMNS,
+             "per-stage breakdown of a real-time tick over a pty, us p50 (instrumented host; late_top_phases: "
+             "tick:count in a 20 ms cycle of the ticks over the p99 of lateness + compute)", results)
     from . import faults as faults_bench
     _section("faults", lambda: faults_bench.measure(quick), faults_bench.COLUMNS,
              "host SIGKILLed mid-flight, 100 trials: rig at 0 V within its watchdog + 1 period of the last "
