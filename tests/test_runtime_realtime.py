@@ -37,8 +37,10 @@ def _rig(tmp_path, bus_args: list[str]) -> Child:
 
 def _fly(tmp_path, bus: str, rate: float, duration: float) -> dict:
     # This test is about accounting, not about how long a rig may fall silent: a loaded 2-core
-    # machine can hold the rig process off the CPU for tens of ms, so be generous (0.1-0.2 s).
-    cfg = write_config(tmp_path, duration=duration, extra="[safety]\nstale_ticks = 100\n")
+    # machine can hold the rig process (or the CAN hub between them) off the CPU for a few hundred
+    # ms, so the host's time limits (stale samples; the status and applied-command checks, which
+    # follow the stale limit) get what the rig's watchdog gets here: up to 1 s (0.5 s at 1 kHz).
+    cfg = write_config(tmp_path, duration=duration, extra="[safety]\nstale_ticks = 500\n")
     host = Child([sys.executable, "-m", "heli_hil", "run", str(cfg), "--bus", bus, "--rate", str(rate),
                   "--log-dir", str(tmp_path / "host")])
     assert host.proc.wait(timeout=duration + 60) == 0, host.stderr_text()
