@@ -73,6 +73,22 @@ class Transport:
     def recv(self, timeout: float = 0.0) -> Optional[Frame]:
         raise NotImplementedError
 
+    def send_frames(self, frames) -> None:
+        """Send ``(frame_id, payload)`` pairs in order; a backend that can puts them in one write."""
+        for frame_id, payload in frames:
+            self.send(frame_id, payload)
+
+    def recv_some(self, max_frames: int) -> list:
+        """The frames already there, up to ``max_frames``, never blocking; a backend that can reads once."""
+        out = []
+        recv = self.recv
+        for _ in range(max_frames):
+            fr = recv(0.0)
+            if fr is None:
+                break
+            out.append(fr)
+        return out
+
     def close(self) -> None:
         raise NotImplementedError
 
@@ -292,25 +308,34 @@ class SerialTransport(Transport):
 
     def send(self, frame_id: int, payload: bytes) -> None:
         """Send one frame; a line with no room (peer not reading) counts in ``tx_errors``, a dead one raises."""
-        frame = encode_frame(frame_id, payload)
+        self._write(encode_frame(frame_id, payload), 1)
+
+    def send_frames(self, frames) -> None:
+        """The frames of a tick (a MotorCommand and a heartbeat) framed into one buffer, one ``os.write``."""
+        if len(frames) == 1:
+            self._write(encode_frame(*frames[0]), 1)
+        else:
+            self._write(b"".join([encode_frame(fid, payload) for fid, payload in frames]), len(frames))
+
+    def _write(self, data: bytes, count: int) -> None:
         try:
             if self._fd is not None:
                 # Straight to the fd: pyserial's write costs ~10 us more a frame in select and
                 # timeout bookkeeping.  Only what did not fit goes through it (and its timeout).
                 try:
-                    n = os.write(self._fd, frame)
+                    n = os.write(self._fd, data)
                 except BlockingIOError:
                     n = 0
-                if n < len(frame):
-                    self.port.write(frame[n:])
+                if n < len(data):
+                    self.port.write(data[n:])
             else:
-                self.port.write(frame)
+                self.port.write(data)
         except (TimeoutError, BlockingIOError, SerialTimeoutException):
-            self.stats.tx_errors += 1  # no room within the write timeout: dropped, as a full CAN queue
+            self.stats.tx_errors += count  # no room within the write timeout: dropped, as a full CAN queue
             return
         except Exception as exc:  # SerialException / OSError: the line itself failed
             raise TransportError(f"{self.spec}: write failed: {type(exc).__name__}: {exc}") from exc
-        self.stats.tx += 1
+        self.stats.tx += count
 
     def _read_available(self, timeout: float) -> None:
         port = self.port
@@ -375,6 +400,25 @@ class SerialTransport(Transport):
                 return None
         self.stats.rx += 1
         return pending.popleft()
+
+    def recv_some(self, max_frames: int) -> list:
+        """What is there, up to ``max_frames`` frames: one non-blocking read (none while frames read
+        earlier are still queued), where draining with ``recv(0)`` reads once more to find the line empty."""
+        pending = self._pending
+        if not pending:
+            self._read_available(0.0)
+        n = len(pending)
+        if n == 0:
+            return []
+        if n <= max_frames:
+            out = list(pending)
+            pending.clear()
+        else:
+            popleft = pending.popleft
+            out = [popleft() for _ in range(max_frames)]
+            n = max_frames
+        self.stats.rx += n
+        return out
 
     def close(self) -> None:
         try:

@@ -222,10 +222,9 @@ class HilLoop:
             vf, vb = sup.command(vf, vb)
             ctrl.applied(vf, vb)   # what goes out, told back: observers and anti-windup see the truth
             # write
-            link.send_motor(vf, vb)
+            # (every hb_every ticks the heartbeat goes with the command: one write, drivers.transport.send_frames)
+            link.send_motor(vf, vb, P.HOST_FLYING if k % hb_every == 0 else None)
             sent = mono()
-            if k % hb_every == 0:
-                link.send_heartbeat(P.HOST_FLYING)
             # log
             pr = ctrl.pitch_ref
             # the reference inputs (the paper's R) beside the shaped references; while the travel loop

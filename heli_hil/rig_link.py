@@ -70,15 +70,21 @@ class RigLink:
 
     # -- receive -------------------------------------------------------------------
     def poll(self) -> None:
-        recv = self.transport.recv
         self.new_sample = False
         self.status_age += 1
         fresh = 0
-        for _ in range(MAX_DRAIN):  # bounded: a flooded bus must not hold the tick forever
-            fr = recv(0.0)
-            if fr is None:
-                break
-            fid, data, t = fr
+        recv_some = getattr(self.transport, "recv_some", None)
+        if recv_some is not None:   # one non-blocking read on serial (drivers.transport.Transport.recv_some)
+            frames = recv_some(MAX_DRAIN)   # bounded: a flooded bus must not hold the tick forever
+        else:                       # a bare transport (a test's double): recv(0) until empty
+            frames = []
+            recv = self.transport.recv
+            for _ in range(MAX_DRAIN):
+                fr = recv(0.0)
+                if fr is None:
+                    break
+                frames.append(fr)
+        for fid, data, t in frames:
             if fid == P.ENCODERS:
                 e, p, tr, sample = P.decode_encoders(data)
                 last = self._last_sample
@@ -131,10 +137,29 @@ class RigLink:
             del own[next(iter(own))]
         self.transport.send(frame_id, payload)
 
-    def send_motor(self, v_front: float, v_back: float) -> None:
+    def send_motor(self, v_front: float, v_back: float, heartbeat: int | None = None) -> None:
+        """The MotorCommand; with ``heartbeat`` (a HOST_* state) the HostHeartbeat after it, both in one
+        transport write (one ``os.write`` on serial: ``Transport.send_frames``)."""
         self._seq = (self._seq + 1) & 0xFFFF
         self.commands_sent += 1
-        self._send(P.MOTOR_COMMAND, P.encode_motor_command(v_front, v_back, self._seq, self.sample))
+        cmd = P.encode_motor_command(v_front, v_back, self._seq, self.sample)
+        if heartbeat is None:
+            self._send(P.MOTOR_COMMAND, cmd)
+            return
+        self._hb_counter = (self._hb_counter + 1) & 0xFFFF
+        hb = P.encode_host_heartbeat(self._hb_counter, heartbeat)
+        own = self._own
+        own[(P.MOTOR_COMMAND, cmd)] = None
+        own[(P.HOST_HEARTBEAT, hb)] = None
+        while len(own) > OWN_MEMORY:
+            del own[next(iter(own))]
+        frames = ((P.MOTOR_COMMAND, cmd), (P.HOST_HEARTBEAT, hb))
+        send_frames = getattr(self.transport, "send_frames", None)
+        if send_frames is not None:
+            send_frames(frames)
+        else:
+            for fid, payload in frames:
+                self.transport.send(fid, payload)
 
     def send_enable(self, command: int) -> None:
         self._enable_seq = (self._enable_seq + 1) & 0xFFFF

@@ -242,6 +242,39 @@ def test_pty_full_line_counts_tx_errors_instead_of_blocking():
         host.close()
 
 
+def test_pty_send_frames_is_one_write_and_recv_some_one_read(monkeypatch):
+    """The frames of a tick go out in one os.write and arrive as the frames they were; recv_some reads
+    the line once and returns what is there, in order, up to its bound."""
+    host, slave = open_pty_master()
+    other = open_transport(f"serial:{slave}")
+    try:
+        writes, reads = [], []
+        real_write, real_read = os.write, os.read
+        monkeypatch.setattr(os, "write", lambda fd, b: writes.append(len(b)) or real_write(fd, b))
+        cmd = p.encode_motor_command(1.0, 2.0, 7, 3)
+        hb = p.encode_host_heartbeat(1, p.HOST_FLYING)
+        host.send_frames(((p.MOTOR_COMMAND, cmd), (p.HOST_HEARTBEAT, hb)))
+        assert len(writes) == 1 and host.stats.tx == 2
+        monkeypatch.setattr(os, "read", lambda fd, n: reads.append(n) or real_read(fd, n))
+        deadline = time.monotonic() + 2.0
+        got = []
+        while len(got) < 2 and time.monotonic() < deadline:
+            got += other.recv_some(256)
+        assert [(f[0], f[1]) for f in got] == [(p.MOTOR_COMMAND, cmd), (p.HOST_HEARTBEAT, hb)]
+        assert other.stats.rx == 2
+        reads.clear()
+        for i in range(5):
+            host.send(p.HOST_HEARTBEAT, p.encode_host_heartbeat(i, p.HOST_IDLE))
+        time.sleep(0.05)
+        first = other.recv_some(3)
+        assert len(first) == 3 and len(reads) == 1       # one read brought all five in
+        assert len(other.recv_some(3)) == 2 and len(reads) == 1   # the rest without reading again
+        assert other.recv_some(3) == [] and len(reads) == 2       # then one read finds the line empty
+    finally:
+        other.close()
+        host.close()
+
+
 # --- pyserial loop:// ------------------------------------------------------------
 
 def test_loop_url_round_trip_rejects_and_timeout():
