@@ -52,7 +52,8 @@ def run_figure(result: dict, path: Path) -> None:
         ax.axvline(t0, color="0.8", lw=0.8)
     title, color = _title(result)
     fig.suptitle(title, color=color, fontsize=10)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.1, right=0.98, top=0.94, bottom=0.07, hspace=0.12)   # fixed: tight_layout
+    # draws the figure twice, a third of compare's plotting time
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -81,7 +82,7 @@ def overlay_figures(results: list[dict], out_dir: Path) -> list[Path]:
             ax.set_ylabel(f"{name} (deg)")
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8, ncol=2)
-            fig.tight_layout()
+            fig.subplots_adjust(left=0.09, right=0.98, top=0.91, bottom=0.13)
             p = d / f"overlay-{name}.png"
             fig.savefig(p, dpi=90)
             plt.close(fig)
@@ -96,7 +97,8 @@ def overlay_figures(results: list[dict], out_dir: Path) -> list[Path]:
         axs[0, 0].legend(fontsize=7, loc="upper right")
         axs[0, 0].set_title(f"motor voltages (V): {rig}, {exp}", fontsize=10)
         axs[-1, 0].set_xlabel("t (s)")
-        fig.tight_layout()
+        fig.subplots_adjust(left=0.1, right=0.98, top=1 - 0.45 / fig.get_figheight(), bottom=0.5 / fig.get_figheight(),
+                            hspace=0.15)
         p = d / "voltages.png"
         fig.savefig(p, dpi=90)
         plt.close(fig)
@@ -120,7 +122,7 @@ def disturbance_figure(scenario: dict, path: Path, rate_hz: float = 500.0) -> Pa
     ax.set_title(f"applied external disturbance ({scenario['name']}; the paper's Fig. 4)", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.1, right=0.98, top=0.88, bottom=0.17)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
     plt.close(fig)
