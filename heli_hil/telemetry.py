@@ -1,8 +1,11 @@
 """Per-tick logs written as the run goes: ``telemetry.csv`` (deterministic) and ``timing.csv`` (wall clock).
 
 A row is formatted and handed to a large userspace buffer each tick (a few
-microseconds); the buffer reaches the kernel about once a second, so a killed
-run keeps all but its last second.  Wall-clock figures (lateness, compute,
+microseconds); the buffer reaches the kernel every ``FLUSH_S`` (50 ms: a few kB,
+~5 us a write), the two logs on different ticks, so that no tick carries a
+second's worth of rows (~100 kB, 150-250 us measured in ``heli-hil bench``'s
+tick_stages: the spike that made a tick late once a second), and a killed run
+keeps all but its last 50 ms.  Wall-clock figures (lateness, compute,
 latency) go to their own file so that two lockstep runs give byte-identical
 telemetry.
 """
@@ -19,15 +22,21 @@ TELEMETRY_COLUMNS = ("t", "ref_elevation", "ref_pitch", "ref_travel", "elevation
 TIMING_COLUMNS = ("tick", "lateness_us", "compute_us", "latency_us", "rig_latency_us", "missed_total")
 
 
+#: s of rows between two writes of a log to the kernel
+FLUSH_S = 0.05
+
+
 class CsvLog:
-    def __init__(self, path: Path, columns: tuple[str, ...], fmt: str, flush_every: int) -> None:
+    def __init__(self, path: Path, columns: tuple[str, ...], fmt: str, flush_every: int, phase: int = 0) -> None:
+        """``flush_every`` rows between flushes; ``phase``: rows by which this log's flushes are shifted
+        (two logs of one loop flush on different ticks)."""
         self.path = path
         self._fh = open(path, "w", buffering=1 << 20, newline="")
         self._fh.write(",".join(columns) + "\n")
         self._fh.flush()
         self._fmt = fmt
-        self._n = 0
         self._flush_every = max(1, flush_every)
+        self._n = phase % self._flush_every
 
     def _write(self, values: tuple) -> None:
         self._fh.write(self._fmt % values)
@@ -44,7 +53,7 @@ class CsvLog:
 class TelemetryLog(CsvLog):
     def __init__(self, path: Path, rate_hz: float) -> None:
         fmt = "%.6f," + ",".join(["%.7g"] * 8) + ",%.6g,%.6g,%.6g,%d,%d,%.7g,%.7g,%.7g\n"
-        super().__init__(path, TELEMETRY_COLUMNS, fmt, int(rate_hz))
+        super().__init__(path, TELEMETRY_COLUMNS, fmt, int(rate_hz * FLUSH_S))
 
     def row(self, *values) -> None:
         self._write(values)
@@ -52,7 +61,8 @@ class TelemetryLog(CsvLog):
 
 class TimingLog(CsvLog):
     def __init__(self, path: Path, rate_hz: float) -> None:
-        super().__init__(path, TIMING_COLUMNS, "%d,%.1f,%.1f,%.1f,%.0f,%d\n", int(rate_hz))
+        every = int(rate_hz * FLUSH_S)
+        super().__init__(path, TIMING_COLUMNS, "%d,%.1f,%.1f,%.1f,%.0f,%d\n", every, phase=every // 2)
 
     def row(self, tick: int, late_s: float, compute_s: float, latency_s: float, rig_latency_s: float,
             missed: int) -> None:

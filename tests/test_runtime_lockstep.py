@@ -90,7 +90,7 @@ def test_telemetry_has_a_header_and_a_row_per_tick(tmp_path):
 
 
 def test_a_killed_run_keeps_its_telemetry(tmp_path):
-    """SIGKILL gives the process no chance to flush: rows reach the file as the run goes (about once a second)."""
+    """SIGKILL gives the process no chance to flush: rows reach the file as the run goes (every 50 ms)."""
     import signal
     import sys
     import time

@@ -190,7 +190,7 @@ def test_stalled_rig_gives_stale_encoder_fault(tmp_path):
         cfg = write_config(tmp_path, duration=30.0)
         host = _start_host(cfg, tmp_path / "l", f"serial:{port}")
         _wait_flying(tmp_path / "l")
-        time.sleep(1.5)  # flush of telemetry is once a second; be well inside the flight
+        time.sleep(1.5)  # telemetry reaches the file every 50 ms; be well inside the flight
         rig.proc.send_signal(signal.SIGSTOP)           # the rig freezes: no more encoder frames
         assert host.proc.wait(timeout=20) == 1
         rig.proc.send_signal(signal.SIGCONT)

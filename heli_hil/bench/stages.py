@@ -14,7 +14,7 @@ Each wrapper costs ~0.15 us, so the instrumented compute is a little above the p
 
 Each tick also records what happened in it (a heartbeat sent, a RigStatus received, a log
 flushed to the kernel, the frames read), so that the late ticks can be laid against the
-hypotheses of issue 12: the logs' flush once a second, the 50 Hz heartbeat and status
+hypotheses of issue 12: the logs' flush (once a second before, every 50 ms now), the 50 Hz heartbeat and status
 frames, the scheduler tick (CONFIG_HZ) -- ``phases`` gives where in a 20 ms cycle the late
 ticks fall (20 ms: a multiple of the heartbeat's, the status frame's and a 250 Hz or 100 Hz
 scheduler tick's periods).  The rig's own log (flushed every 1000 rows) is off in these
