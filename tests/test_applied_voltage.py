@@ -60,3 +60,41 @@ def test_the_controller_knows_the_voltage_the_rig_applied(tmp_path, monkeypatch,
         for v in (r["v_front"], r["v_back"]):
             mv = round(v * 1000)
             assert {mv - 1, mv, mv + 1} & believed, (r["t"], v)
+
+
+class EsoWatch(ControllerWrapper):
+    """Records each tick the measured elevation the ADRC got and its observer's state after the update."""
+
+    def __init__(self, inner) -> None:
+        super().__init__(inner)
+        self.ticks: list[tuple[float, float, float, float]] = []
+
+    def update(self, *a):
+        out = self.inner.update(*a)
+        e = self.inner.eso_e
+        self.ticks.append((a[0], e.x1, e.x2, e.x3))
+        return out
+
+
+def test_the_adrc_observer_is_fed_what_the_rig_was_sent(tmp_path, monkeypatch):
+    """An observer rebuilt from telemetry alone (the measured elevation, and the voltages the loop sent on
+    the tick before) must follow the flying observer: fed anything else (the law's own request, or the
+    request plus an offset) the disturbance estimate x3 parts from it at once."""
+    from heli_hil.controllers.adrc import ESO
+
+    made = fly_with_double(monkeypatch, EsoWatch)
+    cfg = write_config(tmp_path, "adrc", duration=3.0, extra=f"[safety]\nv_max = {V_MAX}\n")
+    assert main(["run", str(cfg), "--log-dir", str(tmp_path / "l")]) == 0
+    rows = telemetry(tmp_path / "l")
+    w = made[0]
+    ctl = w.inner
+    assert summary(tmp_path / "l")["timing"]["supervisor"]["clamped_ticks"] > 50   # the clamp did bite
+    eso = ESO(ctl.b0_e, ctl.p["omega_o_elevation"], ctl.dt)
+    worst = 0.0
+    for k, (eps, x1, x2, x3) in enumerate(w.ticks):
+        u_prev = rows[k - 1]["v_front"] + rows[k - 1]["v_back"] - 2 * ctl.lin.v_op if k else 0.0
+        eso.update(eps, u_prev)
+        worst = max(worst, abs(eso.x3 - x3))
+    # telemetry prints voltages to 7 digits: the rebuilt x3 agrees to far better than one volt's worth
+    # of disturbance (b0 * 1 V = 0.086 rad/s^2); fed 8 V too much it would be ~0.7 rad/s^2 off
+    assert worst < 1e-3 * ctl.b0_e, worst

@@ -12,7 +12,7 @@ import pytest
 from tests._procs import REPO, clean_env
 from tests._runs import summary
 
-DURATION = "9"   # s: the steps at 5 s and the elevation disturbance from 10 s are cut; enough to settle
+DURATION = "14"   # s: the steps at 10 s; the elevation disturbance from 15 s is cut
 
 
 def _compare(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
@@ -115,3 +115,25 @@ def test_the_linear_rig_starts_at_its_linearisation_point_and_the_host_reads_the
     t_end = host[-1]["t"]
     true_end = [r for r in truth if r["armed"]][-1]["elevation"]
     assert abs(host[-1]["elevation"] - true_end) < 2e-3, (t_end, host[-1]["elevation"], true_end)  # ~1 count
+
+
+def test_a_controller_that_does_not_hold_its_reference_is_failed_and_compare_exits_1(tmp_path):
+    # The fixture: the shipped PID with a tenth of its elevation gain and no integral action: it flies
+    # (no fault) but settles far from the 0.2 rad step, which "held" (over the last second, within 10 %
+    # of the step + 0.01 rad, judged 5 s after the last input change) must catch.
+    text = (REPO / "configs" / "pid.toml").read_text()
+    weak = re.sub(r"(?m)^elevation_kp = .*$", "elevation_kp = 9.0", text)
+    weak = re.sub(r"(?m)^elevation_ki = .*$", "elevation_ki = 0.0", weak)
+    assert weak != text
+    cfg = tmp_path / "pid-weak.toml"
+    cfg.write_text(weak)
+    out = tmp_path / "cmp"
+    p = _compare("--experiment", "paper-attitude", "--rig", "quanser-linear", "--controller", str(cfg),
+                 "--controller", "pid", "--duration", "16", "--out", str(out))
+    assert p.returncode == 1, p.stderr
+    runs = {r["job"]["controller"]: r for r in json.loads((out / "comparison.json").read_text())["runs"]}
+    assert runs["pid"]["failed"] == [] and runs["pid"]["held"]["elevation"]["held"] is True
+    weak_run = runs["pid-weak"]
+    assert weak_run["summary"]["faults"] == [] and weak_run["held"]["elevation"]["held"] is False
+    assert any("elevation not held" in f for f in weak_run["failed"])
+    assert re.search(r"\| pid-weak \|[^\n]*\*\*FAILED\*\*: elevation not held", (out / "comparison.md").read_text())

@@ -398,7 +398,7 @@ def test_the_identified_file_closes_the_loop(flights, from_telemetry, tmp_path):
     rig = from_telemetry["rig"]
     out = tmp_path / "cmp"
     p = subprocess.run([sys.executable, "-m", "heli_hil", "compare", "--experiment", "paper-attitude",
-                        "--rig", str(rig), "--controller", "adrc", "--duration", "8", "--out", str(out)],
+                        "--rig", str(rig), "--controller", "adrc", "--duration", "12", "--out", str(out)],
                        cwd=REPO, env=clean_env(), capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     doc = json.loads((out / "comparison.json").read_text())

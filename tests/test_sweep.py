@@ -21,7 +21,7 @@ import pytest
 
 from tests._procs import REPO, Child, clean_env, free_port, wait_for_port
 
-DURATION = "7"   # s: take-off, the steps at 5 s, two seconds of them
+DURATION = "12"   # s: take-off and hover, the steps at 10 s, two seconds of them
 DASK = str(Path(sys.executable).parent / "dask")
 
 SWEEP = """

@@ -20,7 +20,7 @@ TARGET_S = 20.0
 
 def measure(quick: bool = False) -> list[dict]:
     args = ["--controller", "adrc", "--controller", "lqr", "--experiment", "paper-attitude",
-            "--rig", "quanser", "--duration", "5"] if quick else []
+            "--rig", "quanser", "--duration", "12"] if quick else []
     with tempfile.TemporaryDirectory(prefix="heli-bench-compare-") as d:
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
         t0 = time.perf_counter()

@@ -25,7 +25,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-FLIGHT_S = 10.0
+FLIGHT_S = 12.0   # paper-attitude: take-off and hover to 10 s, two seconds of the steps (the window must open)
 TARGET_SPEEDUP = 1.8
 TARGET_OVERHEAD_PCT = 5.0
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -18,14 +19,32 @@ from pathlib import Path
 from ..schema import ConfigError
 from . import plots
 from .report import DEFINITIONS, markdown
-from .runs import Job, plan, run_job
+from .runs import Job, index_axes, load_job_config, plan, run_job
 from .table4 import TABLE4, consistency, conventions
 
 
 def _work(job: Job, fig_path: str) -> dict:
     res = run_job(job)
-    plots.run_figure(res, Path(fig_path))
+    try:
+        plots.run_figure(res, Path(fig_path))
+    except Exception as exc:   # a figure that cannot be drawn loses the figure, never the run
+        res["plot_error"] = f"{type(exc).__name__}: {exc}"
     return res
+
+
+def _error_record(j: Job, exc: BaseException) -> dict:
+    """A run whose worker died: a failed row in every table, with the axes its experiment is judged on."""
+    try:
+        axes = index_axes(load_job_config(j).scenario)
+    except Exception:
+        axes = ["elevation"]
+    return {"job": j.__dict__ | {"key": j.key}, "exit_code": None,
+            "failed": [f"worker error: {type(exc).__name__}: {exc}"], "summary": {}, "steps": {}, "held": {},
+            "voltages": {}, "index_axes": axes, "trace": {}, "scenario": {}, "shaper_lag": {}}
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def _check_out(out: Path) -> None:
@@ -56,47 +75,61 @@ def main(args) -> int:
             raise ConfigError(f"--duration: must be > 0 s, got {args.duration!r}")
         _check_out(out)
         jobs = plan(args.experiment, args.rig, args.controller, out, args.duration)
+        try:   # os.access says yes to root everywhere: a read-only or virtual file system says no here
+            out.mkdir(parents=True, exist_ok=True)
+            probe = out / ".heli-hil-write-test"
+            probe.write_text("")
+            probe.unlink()
+        except OSError as exc:
+            raise ConfigError(f"--out: {str(out)!r} cannot be written: {exc.strerror or exc}") from None
     except ConfigError as exc:
         print(f"heli-hil compare: {exc}", file=sys.stderr)
         return 2
     t_start = time.monotonic()
-    out.mkdir(parents=True, exist_ok=True)
     fig_dir = out / "figures"
     n_workers = args.jobs or os.cpu_count() or 1
     tick, close = _progress(len(jobs))
     results: dict[str, dict] = {}
+    pool = ProcessPoolExecutor(max_workers=min(n_workers, len(jobs)))
+    futs = {pool.submit(_work, j, str(fig_dir / j.rig / j.experiment / f"{j.controller}.png")): j for j in jobs}
+    # after the workers exist (they keep the default): SIGTERM ends a comparison as Ctrl-C does
+    old_term = signal.signal(signal.SIGTERM, _interrupt)
     try:
-        with ProcessPoolExecutor(max_workers=min(n_workers, len(jobs))) as pool:
-            futs = {pool.submit(_work, j, str(fig_dir / j.rig / j.experiment / f"{j.controller}.png")): j
-                    for j in jobs}
-            for fut in as_completed(futs):
-                j = futs[fut]
-                try:
-                    res = fut.result()
-                except Exception as exc:   # a worker that died is a failed run, never a lost one
-                    res = {"job": j.__dict__ | {"key": j.key}, "exit_code": None,
-                           "failed": [f"worker error: {type(exc).__name__}: {exc}"], "summary": {},
-                           "steps": {}, "held": {}, "voltages": {}, "index_axes": [], "trace": {}, "scenario": {}}
-                results[j.key] = res
-                tick(f"{j.key}: " + ("; ".join(res["failed"]) if res["failed"] else "ok"))
+        for fut in as_completed(futs):
+            j = futs[fut]
+            try:
+                res = fut.result()
+            except Exception as exc:   # a worker that died is a failed run, never a lost one
+                res = _error_record(j, exc)
+            results[j.key] = res
+            tick(f"{j.key}: " + ("; ".join(res["failed"]) if res["failed"] else "ok"))
+        pool.shutdown()
     except KeyboardInterrupt:
         close()
+        # no worker outlives the comparison: cancel what is queued, end what is flying
+        procs = list(getattr(pool, "_processes", {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.terminate()
         print("heli-hil compare: interrupted; nothing written", file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
     close()
     ordered = [results[j.key] for j in jobs]
     rigs = list(dict.fromkeys(j.rig for j in jobs))
     exps = list(dict.fromkeys(j.experiment for j in jobs))
     complete = [r for r in ordered if r["trace"]]
-    plots.overlay_figures(complete, fig_dir)
+    written = [p for p in plots.overlay_figures(complete, fig_dir)]
+    written += [fig_dir / j.rig / j.experiment / f"{j.controller}.png" for j, r in zip(jobs, ordered)
+                if r["trace"] and "plot_error" not in r]
     dist = next((r["scenario"] for r in complete if r["scenario"].get("disturbances")), None)
     if dist is not None:
         plots.disturbance_figure(dist, fig_dir / "fig04-disturbance.png")
-    fig_paths = {}
-    for p in sorted(fig_dir.rglob("*.png")):
+    fig_paths = {}   # only what this invocation drew: an --out reused by another comparison links no stale figure
+    for p in sorted(written):
         rel = p.relative_to(out)
-        if len(rel.parts) == 4:
-            fig_paths.setdefault((rel.parts[1], rel.parts[2]), []).append(str(rel))
+        fig_paths.setdefault((rel.parts[1], rel.parts[2]), []).append(str(rel))
     (out / "comparison.md").write_text(markdown(ordered, rigs, exps, fig_paths))
     doc = {"definitions": DEFINITIONS, "paper_table4": TABLE4, "table4_consistency": consistency(),
            "table4_conventions": {rig: conventions(_ours(ordered, rig)) for rig in rigs},

@@ -69,23 +69,38 @@ _PAPER_BSC_OVER_ADRC = TABLE4["BSC"]["elevation"]["ise"] / TABLE4["ADRC"]["eleva
 def _bsc_vs_adrc(where, rs):
     a, b = rs["adrc"], rs["backstepping"]
     ratio = _tr(b, "elevation")["ise"] / _tr(a, "elevation")["ise"]
+    shaped = _tr(b, "elevation", True)["ise"] / _tr(a, "elevation", True)["ise"]
     pa, pb = a["summary"]["design"]["elevation"], b["summary"]["design"]["elevation"]
     slow_b = max(p[0] for p in pb["error_poles"])
-    verdict = "holds" if ratio > 1.5 else ("is reversed" if ratio < 1 / 1.5 else "does not hold: they are close")
-    return (f"{where}: BSC/ADRC elevation ISE is {ratio:.2f} (the paper: {_PAPER_BSC_OVER_ADRC:.1f}); the paper's "
-            f"'ADRC has smaller error energy than BSC' {verdict}. Why: both laws here are tuned to the same "
-            f"rig; ADRC's closed-loop poles sit at {pa['controller_poles_s'][0]:.2g} rad/s (double), "
-            f"backstepping's slowest error pole at {slow_b:.2g} rad/s, so the gap is the tuning's, "
-            f"not the architecture's; the paper gives no gains to reproduce its gap.")
+
+    def verdict(x):
+        return "holds" if x > 1.5 else ("is reversed" if x < 1 / 1.5 else "does not hold (they are close)")
+    return (f"{where}: BSC/ADRC elevation ISE is {ratio:.2f} against the reference input (the paper: "
+            f"{_PAPER_BSC_OVER_ADRC:.1f}) and {shaped:.2f} against the shaped reference: the paper's 'ADRC has "
+            f"smaller error energy than BSC' {verdict(ratio)} on its own definition and {verdict(shaped)} on the "
+            f"shaped one.  The reference input's figures sit on the floor of the shaper's own lag (the 'shaper "
+            f"lag alone' row), which squeezes every ratio towards 1.  Here ADRC's closed-loop poles sit at "
+            f"{pa['controller_poles_s'][0]:.2g} rad/s (double), backstepping's slowest error pole at "
+            f"{slow_b:.2g} rad/s: the gap that remains is the tunings'; the paper gives no gains to reproduce its own.")
+
+
+TIE = 0.02   # two figures within 2 % of each other are a tie, not a win
 
 
 def _adrc_flc_vs_bsc(where, rs):
     a, b = rs["adrc"], rs["backstepping"]
-    fl = rs.get("fuzzy-narrow") or rs["fuzzy"]
-    wins = sum(1 for ax in ("elevation", "pitch") for k in INDICES
-               if min(_tr(a, ax)[k], _tr(fl, ax)[k]) < _tr(b, ax)[k])
-    return (f"{where}: ADRC or FLC beats BSC on {wins} of 8 measures (the paper: 'in most of cases'); "
-            f"the paper's conclusion {'holds' if wins > 4 else 'does not hold'} here.")
+    name = "fuzzy-narrow" if "fuzzy-narrow" in rs else "fuzzy"
+    fl = rs[name]
+
+    def below(x, ax, k):
+        return _tr(x, ax)[k] < (1 - TIE) * _tr(b, ax)[k]
+    cells = [(ax, k) for ax in ("elevation", "pitch") for k in INDICES]
+    both = sum(1 for ax, k in cells if below(a, ax, k) and below(fl, ax, k))
+    adrc = sum(1 for ax, k in cells if below(a, ax, k))
+    flc = sum(1 for ax, k in cells if below(fl, ax, k))
+    return (f"{where}: ADRC and FLC ({name}) both below BSC on {both} of 8 measures (ADRC alone on {adrc}, FLC "
+            f"alone on {flc}; differences under {TIE:.0%} count as ties); the paper's 'the performance measures of "
+            f"the ADRC along with an FLC are smaller than the BSC' {'holds' if both > 4 else 'does not hold'} here.")
 
 
 def _narrow_vs_wide(where, rs):
@@ -113,33 +128,34 @@ def _fuzzy_kp(r):
 
 
 def _shaper_share(where, rs):
-    a = rs["adrc"]
-    p, s = _tr(a, "elevation")["ise"], _tr(a, "elevation", shaped=True)["ise"]
-    return (f"{where}: against the reference input ADRC's elevation ISE is {p:.4g}, against the shaped "
-            f"reference {s:.4g}: {100 * (1 - s / p):.0f} % of the paper-definition figure is the "
-            f"shaper's own lag behind the step, the same for every controller.")
+    lag = next(iter(rs.values()))["shaper_lag"]["elevation"]["ise"]
+    parts = ", ".join(f"{c} {100 * lag / _tr(r, 'elevation')['ise']:.0f} %" for c, r in rs.items())
+    return (f"{where}: the shaper's own lag behind the elevation step alone has ISE {lag:.4g} against the "
+            f"reference input, as large a share of each controller's paper-definition figure as: {parts}.")
 
 
-def _best(where, rs):
+def _best(where, rs, left_out=()):
     def rank(ax, shaped):
         order = sorted(rs, key=lambda c: _tr(rs[c], ax, shaped)["ise"])
         return " < ".join(order)
     return (f"{where}: ISE ranking, reference input: elevation {rank('elevation', False)}; pitch "
             f"{rank('pitch', False)}. Against the shaped reference: elevation {rank('elevation', True)}; "
-            f"pitch {rank('pitch', True)}.")
+            f"pitch {rank('pitch', True)}." + (f" Left out (failed): {', '.join(left_out)}." if left_out else ""))
 
 
 def _per_rig(results, rigs) -> list[str]:
     out = []
     for rig in rigs:
-        rs = {r["job"]["controller"]: r for r in _by(results, rig, "paper-attitude") if not r["failed"]}
+        runs = _by(results, rig, "paper-attitude")
+        rs = {r["job"]["controller"]: r for r in runs if not r["failed"]}
+        failed = [r["job"]["controller"] for r in runs if r["failed"]]
         if not rs:
             continue
         model = next(iter(rs.values()))["summary"].get("rig_model")
         where = f"On `{rig}` ({model}), attitude experiment"
         for make in (_bsc_vs_adrc, _adrc_flc_vs_bsc, _narrow_vs_wide, _shaper_share, _best):
             try:
-                out.append(make(where, rs))
+                out.append(make(where, rs, failed) if make is _best else make(where, rs))
             except (TypeError, KeyError, ZeroDivisionError, ValueError, IndexError):
                 continue   # a figure it needs does not exist here (a controller not flown, an empty window)
     return out
@@ -198,6 +214,11 @@ def markdown(results, rigs, experiments, fig_paths: dict) -> str:
                     L.append(f"| {r['job']['controller']} | "
                              + " | ".join(_f(_tr(r, ax, shaped).get(k)) for ax in axes for k in INDICES)
                              + f" | {_status(r)} |")
+                lag = next((r["shaper_lag"] for r in rs if r.get("shaper_lag")), None)
+                if not shaped and lag:
+                    L.append("| *shaper lag alone* | " + " | ".join(_f((lag.get(ax) or {}).get(k)) for ax in axes
+                                                                  for k in INDICES)
+                             + " | the floor: the shaped reference against the input, no plant |")
                 L.append("")
             base = next((r for r in rs if r["job"]["controller"] == "adrc" and not r["failed"]), None)
             if base:
@@ -216,7 +237,9 @@ def markdown(results, rigs, experiments, fig_paths: dict) -> str:
                         cells = [f"{TABLE4[col][ax][k] / TABLE4['ADRC'][ax][k]:.3g}" for ax in axes for k in INDICES]
                         L.append(f"| *paper's {col}* | " + " | ".join(cells) + " |")
                 L.append("")
-            L += ["Step responses (reference input steps in the window), voltages:", "",
+            L += ["Step responses (reference input steps in the window; 'unsettled': still outside the 2 % band when "
+                  "the response window closed, at the next change or disturbance; an overshoot of one encoder count "
+                  "is 1.2 % of the pitch step), voltages over the whole window:", "",
                   "| controller | axis | steps | overshoot up / down % | 2 % settling up / down s | peak V | "
                   "voltage total variation V | std(V_f + V_b) V | status |", "|---|---|---|---|---|---|---|---|---|"]
             for r in rs:
@@ -225,9 +248,13 @@ def markdown(results, rigs, experiments, fig_paths: dict) -> str:
                     s = (r["steps"].get(ax) or {}).get("summary") or {}
                     volts = (f"{_f(v.get('peak_v'), 3)} | {_f(v.get('total_variation_v'), 4)} | "
                              f"{_f(v.get('sum_std_v'), 3)}") if i == 0 else '" | " | "'
+                    def settle(key, direction):
+                        if not any(st["direction"] == direction for st in (r["steps"].get(ax) or {}).get("steps", [])):
+                            return "-"
+                        return "unsettled" if s.get(key) is None else _f(s.get(key), 3)
                     L.append(f"| {r['job']['controller']} | {ax} | {s.get('steps', 0)} | "
                              f"{_f(s.get('overshoot_up_pct'), 3)} / {_f(s.get('overshoot_down_pct'), 3)} | "
-                             f"{_f(s.get('settling_up_s'), 3)} / {_f(s.get('settling_down_s'), 3)} | "
+                             f"{settle('settling_up_s', 'up')} / {settle('settling_down_s', 'down')} | "
                              f"{volts} | {_status(r)} |")
             L.append("")
             figs = fig_paths.get((rig, exp), [])
@@ -265,17 +292,25 @@ def markdown(results, rigs, experiments, fig_paths: dict) -> str:
         for c in conventions(ours):
             L.append(f"| {rig} | {c['convention']} | {c['within_2x']} of {c['cells']} | {_f(c['median_factor'], 3)} | "
                      f"{_f(c['worst_factor'], 3)} | {'yes' if c['reproduces'] else 'no'} |")
-    L += ["", "Table 4 checked against itself: one error signal over one window has RMSE^2 = ISE / T and "
-          "IAE <= sqrt(T ISE) = ISE / RMSE, in any units, for integrals and for sums alike:", "",
-          "| column | window ISE/RMSE^2 | IAE | largest IAE possible | consistent | ITAE/IAE (s) |",
-          "|---|---|---|---|---|---|"]
+    L += ["", "Table 4 checked against itself.  Read as its name says (RMSE = sqrt(ISE / T)), one error signal "
+          "over one window has RMSE^2 = ISE / T and IAE <= sqrt(T ISE) = ISE / RMSE, in any units, for integrals "
+          "and for sums alike.  Read as eq. 11 is printed (RMSE = int e^2 / n dt = ISE / n), the sample count is "
+          "n = ISE / RMSE and the IAE needs a sample step of at least IAE^2 / (n ISE):", "",
+          "| column | window ISE/RMSE^2 | IAE | largest IAE possible | consistent | printed reading: samples n | "
+          "sample step needed (s) | ITAE/IAE (s) |", "|---|---|---|---|---|---|---|---|"]
     for c in consistency():
         L.append(f"| {c['column']} | {_f(c['implied_window'], 3)} | {_f(c['iae'])} | {_f(c['iae_max'], 3)} | "
-                 f"{'yes' if c['consistent'] else '**no**'} | {_f(c['itae_over_iae_s'], 3)} |")
+                 f"{'yes' if c['consistent'] else '**no**'} | {_f(c['printed_samples'], 3)} | "
+                 f"{_f(c['printed_min_step_s'], 3)} | {_f(c['itae_over_iae_s'], 3)} |")
     bad = [c["column"] for c in consistency() if not c["consistent"]]
-    L += ["", (f"{len(bad)} of 6 columns ({', '.join(bad)}) cannot come from one error signal over one window "
-               "in any convention: Table 4's magnitudes cannot be reproduced, only its ratios compared."
+    steps = [c["printed_min_step_s"] for c in consistency()]
+    ns = [c["printed_samples"] for c in consistency()]
+    L += ["", (f"Under the first reading {len(bad)} of 6 columns ({', '.join(bad)}) cannot come from one error "
+               f"signal over one window; under the printed one each column rests on {min(ns):.2g} to {max(ns):.2g} "
+               f"samples taken at least {min(steps):.2g} to {max(steps):.3g} s apart, and the controllers of one "
+               "experiment would have been "
+               "sampled differently.  Neither reading reproduces Table 4's magnitudes; its ratios are compared above."
                if bad else "Every column is self-consistent."), "", "## Findings", ""]
-    L += [f"- {s}" for s in findings(results, rigs)]
+    L += [f"- {line}" for line in findings(results, rigs)]
     L.append("")
     return "\n".join(L)

@@ -143,6 +143,14 @@ def run_job(job: Job) -> dict:
             verdicts[ax] = _held(t, tel[f"input_{ax}"], tel[ax], sc.index_from_s, settled_from)
             if verdicts[ax]["held"] is False:
                 failed.append(f"{ax} not held ({math.degrees(verdicts[ax]['error_rad']):.1f} deg off at the end)")
+    # the floor under the paper's definition: the shaper's own lag behind the input, whatever flies
+    lag = {}
+    if len(t):
+        from ..metrics import tracking_indices
+        for ax in axes:
+            known = w & np.isfinite(tel[f"input_{ax}"])
+            if known.sum() >= 2:
+                lag[ax] = tracking_indices(t[known], tel[f"input_{ax}"][known] - tel[f"ref_{ax}"][known])
     vf, vb = tel.get("v_front", np.zeros(0)), tel.get("v_back", np.zeros(0))
     volts = {}
     if len(t):
@@ -157,7 +165,7 @@ def run_job(job: Job) -> dict:
              if k in ("t", "v_front", "v_back") or k in AXES or k.startswith(("ref_", "input_"))}
     return {"job": job.__dict__ | {"key": job.key}, "exit_code": code, "failed": failed,
             "stderr": err.getvalue().strip().splitlines()[-3:], "index_axes": axes,
-            "summary": summary, "steps": steps, "held": verdicts, "voltages": volts,
+            "summary": summary, "steps": steps, "held": verdicts, "voltages": volts, "shaper_lag": lag,
             "scenario": sc.to_dict(), "trace": trace}
 
 

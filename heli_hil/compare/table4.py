@@ -6,7 +6,8 @@ reading: degrees or radians, integrals or plain sums over samples at a plausible
 report shows how far each lands from the paper's figures.  ``consistency`` tests the table
 against itself: for one error signal over one window, RMSE^2 = ISE / T (integral; with sums,
 T is the sample count) and by Cauchy-Schwarz IAE <= sqrt(T ISE) = ISE / RMSE, whatever the
-units; a column that breaks that cannot come from one error signal, in any convention.
+units; a column that breaks that cannot come from one error signal, in any convention.  Eq. 11 as
+printed (int e^2 / n dt) is the other reading: ``consistency`` reports what it implies too.
 """
 from __future__ import annotations
 
@@ -35,11 +36,13 @@ CONVENTIONS = [("rad, integral", 1.0, None), ("deg, integral", _DEG, None)] + [
     for u, f in (("rad", 1.0), ("deg", _DEG)) for h in (0.001, 0.002, 0.01)]
 
 
-def convert(ours: dict[str, float], unit: float, step: float | None) -> dict[str, float]:
-    """Our indices (rad, integrals) in another convention: angles scaled, integrals read as sums."""
+def convert(ours: dict[str, float], unit: float, step: float | None, printed: bool = False) -> dict[str, float]:
+    """Our indices (rad, integrals) in another convention: angles scaled, integrals read as sums;
+    ``printed``: the RMSE cell read as eq. 11 prints it, int e^2 / n dt (the mean square, for sums)."""
     per = 1.0 if step is None else 1.0 / step
+    rmse = ours["rmse"] * unit
     return {"ise": ours["ise"] * unit * unit * per, "iae": ours["iae"] * unit * per,
-            "itae": ours["itae"] * unit * per, "rmse": ours["rmse"] * unit}
+            "itae": ours["itae"] * unit * per, "rmse": rmse * rmse if printed else rmse}
 
 
 def conventions(ours: dict[str, dict[str, dict[str, float]]]) -> list[dict]:
@@ -49,14 +52,16 @@ def conventions(ours: dict[str, dict[str, dict[str, float]]]) -> list[dict]:
     "reproduces" the table when every cell is within a factor of 2 of the paper's.
     """
     rows = []
-    for name, unit, step in CONVENTIONS:
+    for (name, unit, step), printed in [(c, p) for p in (False, True) for c in CONVENTIONS]:
+        if printed:
+            name += "; RMSE as printed (mean of e^2)"
         ratios = {}
         for col, axes in TABLE4.items():
             for axis, paper in axes.items():
                 mine = (ours.get(col) or {}).get(axis)
                 if not mine or any(mine.get(k) in (None, 0.0) for k in INDICES):
                     continue
-                conv = convert(mine, unit, step)
+                conv = convert(mine, unit, step, printed)
                 for k in INDICES:
                     ratios[f"{col} {axis} {k}"] = paper[k] / conv[k]
         logs = [abs(math.log10(v)) for v in ratios.values()]
@@ -70,13 +75,20 @@ def conventions(ours: dict[str, dict[str, dict[str, float]]]) -> list[dict]:
 
 
 def consistency() -> list[dict]:
-    """Per Table 4 column: the window ISE / RMSE^2 implies, and whether IAE <= ISE / RMSE holds."""
+    """Per Table 4 column, under both readings of its eq. 11.
+
+    Read as RMSE = sqrt(ISE / T) (what its name says): T = ISE / RMSE^2 and IAE <= sqrt(T ISE) =
+    ISE / RMSE, in any units, for integrals and sums alike.  Read as printed, RMSE = int e^2 / n dt =
+    ISE / n: the sample count is n = ISE / RMSE, and IAE <= sqrt(T ISE) with T = n h needs a sample
+    step h >= IAE^2 / (n ISE)."""
     out = []
     for col, axes in TABLE4.items():
         for axis, v in axes.items():
             implied_t = v["ise"] / v["rmse"] ** 2
             iae_max = v["ise"] / v["rmse"]
+            n = v["ise"] / v["rmse"]
             out.append({"column": f"{col} {axis}", "implied_window": implied_t, "iae": v["iae"],
                         "iae_max": iae_max, "consistent": v["iae"] <= iae_max * (1 + 1e-9),
+                        "printed_samples": n, "printed_min_step_s": v["iae"] ** 2 / (n * v["ise"]),
                         "itae_over_iae_s": v["itae"] / v["iae"]})
     return out
