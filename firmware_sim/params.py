@@ -190,6 +190,24 @@ def read_toml(path: str | Path, error: type[ValueError] = RigConfigError, what: 
         raise error(f"{path}: not valid TOML: {exc}") from None
 
 
+#: the shipped configuration tree (controller configs, rig files, scenarios), beside the packages
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+def resolve_named_file(value: str, directory: Path, where: str, what: str,
+                       error: type[ValueError] = RigConfigError) -> Path:
+    """A path to a TOML file, or the bare name of one shipped in ``directory`` (``paper-travel``);
+    else ``error`` naming ``where`` and the names there are.  One resolver for the rig and the host."""
+    p = Path(value)
+    if p.is_file():
+        return p
+    named = Path(directory) / f"{value}.toml"
+    if "/" not in value and named.is_file():
+        return named
+    known = ", ".join(sorted(q.stem for q in Path(directory).glob("*.toml")))
+    raise error(f"{where}: no such {what} {value!r} (a file, or one of: {known})")
+
+
 def load_rig_file(path: str | Path) -> RigParams:
     """Load a rig TOML file whose parameters are in a ``[rig]`` table."""
     path = Path(path)

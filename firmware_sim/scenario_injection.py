@@ -13,9 +13,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from .injection import Injection, InjectionError
-from .params import RigConfigError, read_toml
+from .params import CONFIG_DIR, RigConfigError, read_toml, resolve_named_file
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
+SCENARIO_DIR = CONFIG_DIR / "scenarios"
 
 
 class ScenarioError(ValueError):
@@ -23,14 +23,8 @@ class ScenarioError(ValueError):
 
 
 def _resolve(value: str) -> Path:
-    p = Path(value)
-    if p.is_file():
-        return p
-    named = SCENARIO_DIR / f"{value}.toml"
-    if "/" not in value and named.is_file():
-        return named
-    raise ScenarioError(f"{value}: no such file (a scenario file, a run config, or one of: "
-                        f"{', '.join(sorted(q.stem for q in SCENARIO_DIR.glob('*.toml')))})")
+    """A scenario file, a run config, or the name of a shipped scenario."""
+    return resolve_named_file(value, SCENARIO_DIR, "--scenario", "scenario", ScenarioError)
 
 
 def load_scenario_injection(value: str) -> Injection:

@@ -28,7 +28,8 @@ from pathlib import Path
 from typing import Any
 
 from drivers.busspec import BusSpecError, parse_bus_spec
-from firmware_sim.params import RigConfigError, read_toml
+from firmware_sim.params import CONFIG_DIR, RigConfigError, read_toml
+from firmware_sim.params import resolve_named_file as _resolve_named
 
 from .scenario import Scenario, load_scenario, scenario_from_table
 from .schema import ConfigError, Table
@@ -146,22 +147,13 @@ def _check_can_interface(spec: str, where: str) -> None:
         raise ConfigError(f"{where}: python-can interface {bs.interface!r} cannot be loaded here: {exc}") from None
 
 
-#: the shipped configuration tree (controller configs, rig files, scenarios)
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 RIG_DIR = CONFIG_DIR / "rigs"
 SCENARIO_DIR = CONFIG_DIR / "scenarios"
 
 
 def resolve_named_file(value: str, directory: Path, where: str, what: str) -> Path:
-    """A path to a TOML file, or the bare name of one shipped in ``directory`` (``paper-travel``)."""
-    p = Path(value)
-    if p.is_file():
-        return p
-    named = directory / f"{value}.toml"
-    if "/" not in value and named.is_file():
-        return named
-    known = ", ".join(sorted(q.stem for q in directory.glob("*.toml")))
-    raise ConfigError(f"{where}: no such {what} {value!r} (a file, or one of: {known})")
+    """A path to a TOML file, or the bare name of one shipped in ``directory``; a ConfigError otherwise."""
+    return _resolve_named(value, directory, where, what, ConfigError)
 
 
 @dataclass(frozen=True)
