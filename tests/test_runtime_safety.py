@@ -17,6 +17,7 @@ from drivers.transport import open_transport
 from heli_hil import runner
 from heli_hil.cli import main
 from heli_hil.config import load_config
+from tests._doubles import ControllerWrapper, fly_with_double
 from tests._procs import Child
 from tests._runs import rig_log, summary, telemetry, write_config
 
@@ -92,26 +93,13 @@ def test_a_rate_the_rig_watchdog_cannot_live_with_is_refused(tmp_path, capsys):
     assert not (tmp_path / "l" / "summary.json").exists()
 
 
-class NanAfter:
+class NanAfter(ControllerWrapper):
     """A controller double for the one path no real controller should take: it wraps a real
     controller and returns NaN from tick ``n`` on."""
 
     def __init__(self, inner, n: int) -> None:
-        self.inner, self.n, self.k = inner, n, 0
-        self.lin, self.name = inner.lin, inner.name
-
-    @property
-    def pitch_ref(self):
-        return self.inner.pitch_ref
-
-    def reset(self):
-        self.inner.reset()
-
-    def design(self):
-        return self.inner.design()
-
-    def applied(self, vf, vb):
-        self.inner.applied(vf, vb)
+        super().__init__(inner)
+        self.n, self.k = n, 0
 
     def update(self, *a):
         self.k += 1
@@ -121,12 +109,7 @@ class NanAfter:
 
 def _fly_with_controller_double(monkeypatch, double, n: int) -> None:
     """Make the runner wrap the configured (real) controller in ``double(controller, n)``."""
-    real_build = runner.build_controller
-
-    def build(cfg):
-        ctrl, diffs = real_build(cfg)
-        return double(ctrl, n), diffs
-    monkeypatch.setattr(runner, "build_controller", build)
+    fly_with_double(monkeypatch, lambda ctrl: double(ctrl, n))
 
 
 def test_nan_command_stops_and_never_reaches_the_rig(tmp_path, monkeypatch):
