@@ -25,11 +25,34 @@ class RealtimeReport:
     memory_locked: bool = False
     timer_slack_ns: int | None = None
     gc_frozen: bool = False
+    cpu_requested: int | None = None
+    #: the CPUs the process may run on after the request (all of them when none was asked)
+    cpus: list[int] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return {"scheduler": self.scheduler, "memory_locked": self.memory_locked,
-                "timer_slack_ns": self.timer_slack_ns, "gc_frozen": self.gc_frozen, "notes": list(self.notes)}
+                "timer_slack_ns": self.timer_slack_ns, "gc_frozen": self.gc_frozen,
+                "cpu_requested": self.cpu_requested, "cpus": list(self.cpus), "notes": list(self.notes)}
+
+
+def available_cpus() -> list[int]:
+    """The CPUs this process may be placed on (its affinity mask), or [] where that cannot be read."""
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return []
+
+
+def pin_cpu(cpu: int | None, rep: RealtimeReport) -> None:
+    """Pin this process (its calling thread and the threads it starts later) to ``cpu``; say what came of it."""
+    rep.cpu_requested = cpu
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {int(cpu)})
+        except (AttributeError, OSError, ValueError) as exc:
+            rep.notes.append(f"cpu {cpu} refused: {exc}")
+    rep.cpus = available_cpus()
 
 
 def _libc():
@@ -38,14 +61,17 @@ def _libc():
 
 
 def request_realtime(priority: int | None = 80, lock_memory: bool = True,
-                     timer_slack_ns: int | None = 1, freeze_gc: bool = True) -> RealtimeReport:
+                     timer_slack_ns: int | None = 1, freeze_gc: bool = True, cpu: int | None = None) -> RealtimeReport:
     """Ask for what helps a periodic loop; return what was obtained.
 
-    ``priority`` None leaves the scheduler alone.  SCHED_RESET_ON_FORK keeps
+    ``priority`` None leaves the scheduler alone.  ``cpu``: pin the process to that CPU
+    (``os.sched_setaffinity``; None leaves it where the system puts it), so that the loop keeps its
+    caches and another real-time process (the rig) can be kept to another core.  SCHED_RESET_ON_FORK keeps
     children (a rig started from a test, a plotting subprocess) off SCHED_FIFO.
     Call it from the loop's own thread: the scheduler is per thread.
     """
     rep = RealtimeReport()
+    pin_cpu(cpu, rep)
     try:
         libc = _libc()
     except OSError as exc:  # not glibc: nothing to ask

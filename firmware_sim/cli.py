@@ -45,6 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "or can:<interface>:<channel>")
     p.add_argument("--log-dir", metavar="DIR", help="write rig_log.csv, rig_rx.csv and rig_summary.json here")
     p.add_argument("--duration", metavar="S", type=_seconds, help="stop after S seconds of rig time")
+    p.add_argument("--cpu", type=int, metavar="N", help="pin the rig process to CPU N (keep it off the host "
+                                                         "loop's: heli-hil run --cpu / [loop] cpu)")
     p.add_argument("--slcan", action="store_true", help="with --bus serial:pty: be an SLCAN (LAWICEL) "
                    "USB-CAN adapter on the pty, for a host on can:slcan:<pty>")
     p.add_argument("--scenario", metavar="FILE", help="inject this scenario's [[scenario.disturbances]] and "
@@ -101,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     from .rig_process import run_rig
 
     return run_rig(setup, args.bus, args.log_dir, args.duration, config_name=config or "default rig",
-                   slcan=args.slcan, injection_clock="arm" if args.scenario else "power_on")
+                   slcan=args.slcan, injection_clock="arm" if args.scenario else "power_on", cpu=args.cpu)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -82,10 +82,17 @@ class _Stop:
 
 def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: float | None = None,
             out: TextIO = sys.stdout, err: TextIO = sys.stderr, config_name: str = "default rig",
-            slcan: bool = False, injection_clock: str = "power_on") -> int:
+            slcan: bool = False, injection_clock: str = "power_on", cpu: int | None = None) -> int:
     """Run the rig until ``duration`` runs out or a signal; the process exit code (0, 1 or 2).
 
-    ``injection_clock="arm"`` (``heli-rig --scenario``): the injections run from each arming."""
+    ``injection_clock="arm"`` (``heli-rig --scenario``): the injections run from each arming; ``cpu``
+    (``--cpu``) pins the process to that CPU (reported in rig_summary.json's ``realtime``)."""
+    if cpu is not None:
+        cpus = realtime.available_cpus()
+        if cpu < 0 or (cpus and cpu not in cpus):
+            print(f"heli-rig: --cpu {cpu}: not a CPU this process may run on "
+                  f"(available: {', '.join(map(str, cpus))})", file=err)
+            return 2
     try:
         plant = make_plant(setup.params)
     except (PlantError, RigConfigError) as exc:
@@ -108,7 +115,7 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
 
     stop = _Stop()
     old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    rt = realtime.request_realtime(priority=RIG_PRIORITY)
+    rt = realtime.request_realtime(priority=RIG_PRIORITY, cpu=cpu)
     mono = time.monotonic
     t0 = mono()
     fw = RigFirmware(plant, setup.firmware, setup.injection, log, injection_clock=injection_clock)

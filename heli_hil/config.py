@@ -15,7 +15,7 @@ Paths inside the file are relative to the file.  Tables::
     [scenario]     file = "scenarios/paper.toml", or the scenario inline; disturbances_on = "rig" | "none"
                    (off the sim bus a scenario's disturbances need one: see DISTURBANCES_ON)
     [bus]          spec = "sim" | "can:<interface>:<channel>" | "serial:<port>[@baud]"; can_log; options
-    [loop]         rate_hz, clock, duration_s, priority, spin_us, lock_memory, status_line
+    [loop]         rate_hz, clock, duration_s, priority, spin_us, lock_memory, cpu, status_line
     [safety]       soft limits, voltage and slew limits, stale-data ticks, arming timeout
     [log]          dir, mcap (telemetry.mcap after the flight; default true)
 """
@@ -109,6 +109,7 @@ class RunConfig:
     spin_us: float
     lock_memory: bool
     status_line: str
+    cpu: int | None
     safety: SafetyConfig
     log_dir: Path
     mcap: bool = True        # [log] mcap: telemetry.mcap written after the flight
@@ -268,14 +269,15 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
                 duration_s: float | None = None, clock: str | None = None,
                 log_dir: str | None = None, rig_override: str | None = None,
                 scenario_override: str | None = None, sim_rig_override: str | None = None,
-                disturbances_on: str | None = None) -> RunConfig:
+                disturbances_on: str | None = None, cpu: int | None = None) -> RunConfig:
     """Read and validate a run configuration; the keyword arguments are the command line's overrides.
 
     ``rig_override`` (``--rig``) is a rig file that both the design and the embedded rig use;
     ``scenario_override`` (``--scenario``) a scenario file, or the name of one shipped in
     ``configs/scenarios``, flown instead of the config's; ``sim_rig_override`` (``--sim-rig``) a rig
     file the embedded rig flies instead of ``[rig] sim_config`` (the design keeps its rig);
-    ``disturbances_on`` (``--disturbances-on``) overrides ``[scenario] disturbances_on``."""
+    ``disturbances_on`` (``--disturbances-on``) overrides ``[scenario] disturbances_on``; ``cpu`` (``--cpu``)
+    ``[loop] cpu``."""
     path = Path(path)
     doc = _read_toml(path)
     base = path.parent
@@ -402,6 +404,15 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
             raise ConfigError(f"{lt.where} rate_hz: {rate:g} Hz cannot feed the rig's {wd * 1e3:g} ms watchdog "
                               f"(the period must be at most half of it: >= {2.0 / wd:g} Hz)")
     lock = lt.boolean("lock_memory", True)
+    pin = lt.integer("cpu", min=0) if lt.has("cpu") else None
+    if cpu is not None:
+        pin = int(cpu)
+    if pin is not None:
+        from drivers.realtime import available_cpus
+        cpus = available_cpus()
+        if cpus and pin not in cpus:
+            raise ConfigError(f"{lt.where + ' cpu' if cpu is None else '--cpu'}: {pin} is not a CPU this process may run on "
+                              f"(available: {', '.join(map(str, cpus))})")
     status = lt.string("status_line", "auto", choices=("auto", "on", "off"))
     lt.done()
 
@@ -451,7 +462,7 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     cfg = RunConfig(path=path, controller=controller, estimator=dict(estimator), rig_path=rig_path,
                     sim_rig_path=sim_rig_path, calibration=calibration, scenario=scenario, bus=spec,
                     can_log=can_log, bus_options=dict(options), rate_hz=rate, clock=clk, duration_s=dur,
-                    priority=prio, spin_us=spin_us, lock_memory=lock, status_line=status, safety=safety, log_dir=ldir,
+                    priority=prio, spin_us=spin_us, lock_memory=lock, status_line=status, cpu=pin, safety=safety, log_dir=ldir,
                     mcap=mcap, rig=rig, sim_rig=sim_rig)
     from .scope.config import scope_from_table
     cfg.scope = scope_from_table(doc.get("scope", {}), f"{f}: [scope]")

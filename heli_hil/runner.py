@@ -167,7 +167,7 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
         if scope is not None:
             scope.attach(loop)
         if clock_kind == "realtime":
-            rt = request_realtime(priority=cfg.priority, lock_memory=cfg.lock_memory)
+            rt = request_realtime(priority=cfg.priority, lock_memory=cfg.lock_memory, cpu=cfg.cpu)
         loop.arm(cfg.safety.arm_timeout_s, cfg.safety.startup_frames)
         exit_reason = loop.fly()
     except StopRequested as sig:
@@ -316,6 +316,8 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
     timing["scheduler"] = rtd["scheduler"]
     timing["memory_locked"] = rtd["memory_locked"]
     timing["realtime_notes"] = rtd["notes"]
+    # where the loop ran: the CPU asked for ([loop] cpu, --cpu; None: not pinned) and the CPUs it could use
+    timing["cpu"] = {"requested": rtd["cpu_requested"], "cpus": rtd["cpus"]}
     timing["clock"] = cfg.effective_clock()
     if loop is not None:
         timing["supervisor"] = {"clamped_ticks": loop.sup.clamped_ticks, "slewed_ticks": loop.sup.slewed_ticks}

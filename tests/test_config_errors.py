@@ -149,10 +149,28 @@ def test_good_config_passes_check(tmp_path, capsys):
      "options.channel"),                                                    # set by the spec, not an option
     ("rate_hz = 500.0\nspin_us = 5000.0\n", "", "spin_us"),                # more than half a 2 ms period
     ("rate_hz = 15.0\n", "", "rate_hz"),                                   # cannot feed a 50 ms watchdog
+    ("rate_hz = 500.0\ncpu = 4096\n", "", "cpu"),                          # no such CPU here
+    ("rate_hz = 500.0\ncpu = -1\n", "", "cpu"),
 ])
 def test_bad_loop_and_bus_settings(tmp_path, capsys, loop_lines, extra, mention):
     p = _write(tmp_path, BASE.replace("rate_hz = 500.0\n", loop_lines) + extra)
     _one_line_error(capsys, ["check-config", str(p)], mention)
+
+
+def test_loop_cpu_is_read_and_pinning_is_reported(tmp_path):
+    """[loop] cpu (or --cpu) names the CPU the real-time loop is pinned to; what came of it is reported."""
+    import os
+    from drivers.realtime import RealtimeReport, pin_cpu
+    from heli_hil.config import load_config
+    cpus = sorted(os.sched_getaffinity(0))
+    p = _write(tmp_path, BASE.replace("rate_hz = 500.0\n", f"rate_hz = 500.0\ncpu = {cpus[-1]}\n"))
+    assert load_config(p).cpu == cpus[-1]
+    assert load_config(p, cpu=cpus[0]).cpu == cpus[0]
+    assert load_config(_write(tmp_path, BASE)).cpu is None
+    rep = RealtimeReport()
+    pin_cpu(None, rep)                      # not asked: left alone, the CPUs it may use reported
+    assert rep.cpu_requested is None and rep.cpus == cpus
+    assert rep.to_dict()["cpus"] == cpus
 
 
 def test_shaper_too_fast_for_the_rate(tmp_path, capsys):

@@ -81,17 +81,20 @@ def _rig_file(tmp: Path, sample_hz: float) -> Path:
 def realtime(quick: bool = False, long: bool = False) -> list[dict]:
     """Two processes on a real pty: the rig samples at max(1 kHz, host rate)."""
     d = 3.0 if quick else 10.0
-    # (rate, duration, through the relay): the relay is one more process in the path (heli_hil.bench.relay)
-    plan = [(500.0, d, False), (1000.0, d, False), (1000.0, d, True), (2000.0, d, False)]
+    # (rate, duration, through the relay, pinned): the relay is one more process in the path
+    # (heli_hil.bench.relay); pinned: the host on one CPU (--cpu), the rig (and relay) on another
+    plan = [(500.0, d, False, False), (1000.0, d, False, False), (1000.0, d, True, False), (2000.0, d, False, False),
+            (1000.0, d, False, True), (1000.0, d, True, True), (2000.0, d, False, True)]
     if long:
-        plan += [(1000.0, 60.0, False), (2000.0, 60.0, False)]
+        plan += [(1000.0, 60.0, False, True), (2000.0, 60.0, False, True)]
     rows = []
-    from .stages import start_rig, stop_all
+    from .stages import placement, start_rig, stop_all
     with tempfile.TemporaryDirectory() as tmpd:
         tmp = Path(tmpd)
-        for i, (rate, dur, relay) in enumerate(plan):
+        for i, (rate, dur, relay, pinned) in enumerate(plan):
+            host_cpu, rig_cpu = placement() if pinned else (None, None)
             # the rig injects the config's scenario disturbances, as the embedded rig would (heli-rig --scenario)
-            port, procs = start_rig(tmp, rate, relay)
+            port, procs = start_rig(tmp, rate, relay, cpu=rig_cpu)
             try:
                 if port is None:
                     rows.append({"rate_hz": rate, "error": "heli-rig (or the relay) did not start on a pty"})
@@ -100,14 +103,16 @@ def realtime(quick: bool = False, long: bool = False) -> list[dict]:
                 r = subprocess.run([sys.executable, "-m", "heli_hil", "run", str(CONFIGS / "adrc.toml"),
                                     "--bus", f"serial:{port}", "--disturbances-on", "rig",
                                     "--rate", str(rate), "--duration", str(dur),
-                                    "--log-dir", str(log)], env=_env(), capture_output=True, text=True,
+                                    "--log-dir", str(log), *([] if host_cpu is None else ["--cpu", str(host_cpu)])],
+                                   env=_env(), capture_output=True, text=True,
                                    timeout=dur + 60)
                 if not (log / "summary.json").exists():
                     rows.append({"rate_hz": rate, "error": (r.stderr.strip().splitlines() or ["no summary"])[-1]})
                     continue
                 s = json.loads((log / "summary.json").read_text())
                 tm = s["timing"]
-                rows.append({"rate_hz": rate, "path": "relay" if relay else "direct", "duration_s": dur, "ticks": tm["ticks"], "missed": tm["missed"],
+                rows.append({"rate_hz": rate, "path": ("relay" if relay else "direct") + (", pinned" if pinned else ""),
+                             "cpu": tm.get("cpu", {}).get("requested"), "duration_s": dur, "ticks": tm["ticks"], "missed": tm["missed"],
                              "overruns": tm["overruns"],
                              "overrun_pct": 100.0 * tm["overruns"] / max(1, tm["expected"]),
                              "late_p50_us": tm["lateness_us"]["p50"], "late_p99_us": tm["lateness_us"]["p99"],

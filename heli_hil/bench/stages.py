@@ -173,13 +173,14 @@ def host_main(argv: list[str]) -> int:
     ap.add_argument("--duration", type=float, required=True)
     ap.add_argument("--log-dir", required=True)
     ap.add_argument("--config", default=str(CONFIGS / "adrc.toml"))
+    ap.add_argument("--cpu", type=int)
     a = ap.parse_args(argv)
     from heli_hil.config import load_config
     from heli_hil.runner import run
 
     out, state, _ = _instrument(int(a.rate * a.duration), a.rate)
     cfg = load_config(a.config, bus=f"serial:{a.port}", rate_hz=a.rate, duration_s=a.duration,
-                      log_dir=a.log_dir, disturbances_on="rig")
+                      log_dir=a.log_dir, disturbances_on="rig", cpu=a.cpu)
     code = run(cfg, stderr=sys.stderr)
     n = state["n"]
     hb_every = max(1, int(round(0.02 * a.rate)))
@@ -252,8 +253,9 @@ def _env() -> dict:
     return env
 
 
-def start_rig(tmp: Path, rate: float, relay: bool = False, rig_log: bool = False):
-    """heli-rig on a pty (sampling at max(1 kHz, rate)) and, with ``relay``, the relay in front of it.
+def start_rig(tmp: Path, rate: float, relay: bool = False, rig_log: bool = False, cpu: int | None = None):
+    """heli-rig on a pty (sampling at max(1 kHz, rate)) and, with ``relay``, the relay in front of it;
+    ``cpu``: both pinned to that CPU (heli-rig --cpu; the relay by its affinity).
 
     Returns (port for the host, list of processes to stop)."""
     from .loop import _rig_file
@@ -263,11 +265,14 @@ def start_rig(tmp: Path, rate: float, relay: bool = False, rig_log: bool = False
            "--scenario", str(CONFIGS / "adrc.toml")]
     if rig_log:
         cmd += ["--log-dir", str(tmp / f"rig-log-{time.monotonic_ns()}")]
+    if cpu is not None:
+        cmd += ["--cpu", str(cpu)]
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=_env(), text=True)]
     port = _wait_port(procs[0])
     if port is not None and relay:
         procs.append(subprocess.Popen([sys.executable, "-m", "heli_hil.bench.relay", "--rig", port],
-                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=_env(), text=True))
+                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=_env(), text=True,
+                                      preexec_fn=None if cpu is None else (lambda: os.sched_setaffinity(0, {cpu}))))
         port = _wait_port(procs[1])
     return port, procs
 
@@ -291,14 +296,24 @@ def stop_all(procs) -> None:
             p.kill()
 
 
-def run_case(tmp: Path, rate: float, dur: float, relay: bool = False, rig_log: bool = False) -> dict:
-    port, procs = start_rig(tmp, rate, relay, rig_log)
+def placement() -> tuple[int | None, int | None]:
+    """(host CPU, rig CPU) for a pinned case: the last two CPUs this process may use; (None, None) on one."""
+    from drivers.realtime import available_cpus
+    cpus = available_cpus()
+    return (cpus[-1], cpus[-2]) if len(cpus) >= 2 else (None, None)
+
+
+def run_case(tmp: Path, rate: float, dur: float, relay: bool = False, rig_log: bool = False,
+             pinned: bool = False) -> dict:
+    host_cpu, rig_cpu = placement() if pinned else (None, None)
+    port, procs = start_rig(tmp, rate, relay, rig_log, rig_cpu)
     try:
         if port is None:
             return {"error": "heli-rig (or the relay) did not start on a pty"}
         log = tmp / f"stages-{int(rate)}-{int(relay)}-{int(rig_log)}-{time.monotonic_ns()}"
         r = subprocess.run([sys.executable, "-m", "heli_hil.bench.stages", "host", "--port", port,
-                            "--rate", str(rate), "--duration", str(dur), "--log-dir", str(log)],
+                            "--rate", str(rate), "--duration", str(dur), "--log-dir", str(log),
+                            *([] if host_cpu is None else ["--cpu", str(host_cpu)])],
                            env=_env(), capture_output=True, text=True, timeout=dur + 60)
         if not (log / "stages.npz").exists():
             return {"error": (r.stderr.strip().splitlines() or ["no stages.npz"])[-1]}
@@ -311,8 +326,11 @@ def run_case(tmp: Path, rate: float, dur: float, relay: bool = False, rig_log: b
         stop_all(procs)
 
 
-PLAN = (("pty direct", 1000.0, False, False), ("pty + relay", 1000.0, True, False),
-        ("pty direct", 2000.0, False, False), ("pty direct, rig log on", 1000.0, False, True))
+#: (case, rate, through the relay, rig log on, host and rig pinned to two CPUs)
+PLAN = (("pty direct", 1000.0, False, False, False), ("pty + relay", 1000.0, True, False, False),
+        ("pty direct", 2000.0, False, False, False), ("pty direct, rig log on", 1000.0, False, True, False),
+        ("pty direct, pinned", 1000.0, False, False, True), ("pty + relay, pinned", 1000.0, True, False, True),
+        ("pty direct, pinned", 2000.0, False, False, True))
 
 
 def measure(quick: bool = False, full: dict | None = None) -> list[dict]:
@@ -320,8 +338,8 @@ def measure(quick: bool = False, full: dict | None = None) -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory() as tmpd:
         tmp = Path(tmpd)
-        for case, rate, relay, rig_log in PLAN:
-            res = run_case(tmp, rate, dur, relay, rig_log)
+        for case, rate, relay, rig_log, pinned in PLAN:
+            res = run_case(tmp, rate, dur, relay, rig_log, pinned)
             if full is not None:
                 full[f"{case} {rate:g} Hz"] = res
             if "error" in res:
