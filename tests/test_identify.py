@@ -45,24 +45,7 @@ COUNT = 2 * math.pi / 4096          # rad: one elevation/pitch encoder count
 # +18.6 %, back +9.4 %), counterweight lighter (-17 %) on a longer arm (+23 %) (gravity torque +17 %,
 # elevation inertia +12 %), damping +25/-19/+17 %, rotor lag +20 %, some travel Coulomb friction, the
 # encoders off by 1 deg (elevation) and 0.5 deg (pitch).  Rotor assemblies and arms as nominal.
-TRUE_RIG = """\
-# the test's true rig (test_identify.py)
-[rig]
-name = "true"
-model = "full"
-kf = 0.13543
-kf_front_scale = 1.04
-kf_back_scale = 0.96
-m_w = 1.55
-l_w = 0.58
-mu_e = 0.066
-mu_p = 0.039
-mu_t = 0.32
-coulomb_t = 0.01
-rotor_tau = 0.12
-elevation_offset_deg = 1.0
-pitch_offset_deg = 0.5
-"""
+TRUE_RIG = (Path(__file__).resolve().parents[1] / "configs" / "rigs" / "off-nominal.toml").read_text()
 
 STEP_ONLY = """\
 [scenario]

@@ -23,29 +23,14 @@ import tempfile
 import time
 from pathlib import Path
 
+from firmware_sim.params import CONFIG_DIR
+
 REPO = Path(__file__).resolve().parents[2]
 TARGET_S = 30.0
 COLUMNS = ["what", "rows", "recorded_s", "segments", "evaluations", "identify_s", "wall_s", "target_s",
            "kf_front_err_pct", "t_g_err_pct", "j_e_err_pct", "unidentifiable", "exit"]
 
-BENCH_RIG = """\
-# heli_hil.bench.identify: a rig 10-25 % off quanser.toml (rotor assemblies and arms as nominal)
-[rig]
-name = "bench-true"
-model = "full"
-kf = 0.13543
-kf_front_scale = 1.04
-kf_back_scale = 0.96
-m_w = 1.55
-l_w = 0.58
-mu_e = 0.066
-mu_p = 0.039
-mu_t = 0.32
-coulomb_t = 0.01
-rotor_tau = 0.12
-elevation_offset_deg = 1.0
-pitch_offset_deg = 0.5
-"""
+BENCH_RIG = (CONFIG_DIR / "rigs" / "off-nominal.toml").read_text()   # the rig identify is tested on
 
 
 def _physical(path: Path) -> dict:
