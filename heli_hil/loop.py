@@ -153,6 +153,9 @@ class HilLoop:
         index_from = sc.index_from_s
         nan = math.nan
         realtime = clock.realtime   # in lockstep the wall time a tick takes is no overrun: time waits for it
+        # the logs' flushes, due every 50 ms, done after the tick's work, not inside it (heli_hil.telemetry)
+        flushes = tuple(f for f in (getattr(telemetry, "flush_due", None), getattr(timing_log, "flush_due", None))
+                        if f is not None)
 
         # Start from where the rig is: the shapers begin at the measured angles.
         est.start(link.counts)
@@ -254,6 +257,8 @@ class HilLoop:
             if overrun or (realtime and late + compute > period):   # behind: periods lost, or done past the next deadline
                 self.overruns += 1
             self.ticks += 1
+            for flush in flushes:
+                flush()
             if status is not None and k % status_every == 0:
                 status(self, t)
             k += 1

@@ -1,11 +1,15 @@
 """Per-tick logs written as the run goes: ``telemetry.csv`` (deterministic) and ``timing.csv`` (wall clock).
 
 A row is formatted and handed to a large userspace buffer each tick (a few
-microseconds); the buffer reaches the kernel every ``FLUSH_S`` (50 ms: a few kB,
-~5 us a write), the two logs on different ticks, so that no tick carries a
-second's worth of rows (~100 kB, 150-250 us measured in ``heli-hil bench``'s
-tick_stages: the spike that made a tick late once a second), and a killed run
-keeps all but its last 50 ms.  Wall-clock figures (lateness, compute,
+microseconds); the buffer reaches the kernel every ``FLUSH_S`` (50 ms: a few kB),
+the two logs on different ticks, and not inside the tick: a row only marks the
+flush due, and the loop calls ``flush_due()`` once its tick's work is done (the
+command sent, the timing row written), in the time it would sleep.  So no tick's
+compute carries a second's worth of rows (~100 kB, 150-250 us measured in
+``heli-hil bench``'s tick_stages: the spike that made a tick late once a second),
+and a killed run keeps all but its last 50 ms.  A writer whose loop never calls
+``flush_due()`` still reaches the kernel: a due flush not taken by the next one
+is done by the row itself.  Wall-clock figures (lateness, compute,
 latency) go to their own file so that two lockstep runs give byte-identical
 telemetry.
 """
@@ -37,11 +41,20 @@ class CsvLog:
         self._fmt = fmt
         self._flush_every = max(1, flush_every)
         self._n = phase % self._flush_every
+        self._due = False
 
     def _write(self, values: tuple) -> None:
         self._fh.write(self._fmt % values)
         self._n += 1
         if self._n % self._flush_every == 0:
+            if self._due:            # the last one was never taken: nobody calls flush_due()
+                self._fh.flush()
+            self._due = True
+
+    def flush_due(self) -> None:
+        """Hand the buffered rows to the kernel if a flush is due (the loop calls it after each tick)."""
+        if self._due:
+            self._due = False
             self._fh.flush()
 
     def close(self) -> None:

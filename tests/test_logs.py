@@ -88,3 +88,25 @@ def test_plot_writes_png_and_html_and_refuses_bad_input(tmp_path):
     assert "telemetry.csv" in bad(str(tmp_path / "nowhere"))
     assert "--out" in bad(str(tmp_path / "l"), "--out", str(tmp_path / "no-dir" / "p.png"))
     assert "--out" in bad(str(tmp_path / "l"), "--out", str(tmp_path / "p.pdf"))
+
+
+def test_a_due_flush_waits_for_the_loop_but_never_for_ever(tmp_path):
+    """Rows reach the kernel when the loop calls flush_due() after its tick; a due flush nobody takes
+    is done by the row at the next flush point, so a writer without a loop still reaches the file."""
+    from heli_hil.telemetry import CsvLog
+    p = tmp_path / "x.csv"
+    log = CsvLog(p, ("a",), "%d\n", flush_every=3)
+    lines = lambda: len(p.read_text().splitlines()) - 1
+    for i in range(3):
+        log._write((i,))
+    assert lines() == 0           # due, not done inside the row
+    log.flush_due()
+    assert lines() == 3
+    log.flush_due()               # nothing due: nothing written
+    for i in range(5):
+        log._write((i,))
+    assert lines() == 3           # a flush due at row 6, not taken
+    log._write((5,))
+    assert lines() == 9           # row 9, the next flush point, does it
+    log.close()
+    assert lines() == 9

@@ -64,7 +64,7 @@ def _instrument(n_ticks: int, rate_hz: float):
     idx = {name: i for i, name in enumerate(_RAW)}
     cap = n_ticks + 16
     out = {name: np.zeros(cap) for name in _RAW}
-    out.update(late=np.zeros(cap), compute=np.zeros(cap), latency=np.zeros(cap),
+    out.update(late=np.zeros(cap), compute=np.zeros(cap), latency=np.zeros(cap), flush_after=np.zeros(cap),
                hb=np.zeros(cap, dtype=bool), status=np.zeros(cap, dtype=bool), flush=np.zeros(cap, dtype=bool),
                frames=np.zeros(cap, dtype=np.int32))
     state = {"n": 0, "link": None, "rx": 0, "tel": None}
@@ -148,7 +148,7 @@ def _instrument(n_ticks: int, rate_hz: float):
         out["frames"][n] = rx - state["rx"]
         state["rx"] = rx
         tel = state["tel"]
-        out["flush"][n] = tel is not None and tel._n % tel._flush_every == 0
+        out["flush"][n] = tel is not None and tel._n % tel._flush_every == 0   # due in this tick
         state["n"] = n + 1
     TimingRecorder.add = commit
     tl_row = TimingLog.row   # the timed one
@@ -161,6 +161,17 @@ def _instrument(n_ticks: int, rate_hz: float):
             out["timing_log"][n] = perf() - t
             acc[i_tl] = 0.0
     TimingLog.row = tl_commit
+    from heli_hil.telemetry import CsvLog
+    if hasattr(CsvLog, "flush_due"):   # the logs' flushes done after the tick (since issue 12)
+        due = CsvLog.flush_due
+
+        def flush_timed(self):
+            t = perf()
+            due(self)
+            n = state["n"] - 1
+            if 0 <= n < cap:
+                out["flush_after"][n] += perf() - t
+        CsvLog.flush_due = flush_timed
     return out, state, idx
 
 
@@ -222,6 +233,9 @@ def analyse(npz: Path, rate_hz: float) -> dict:
            "rest_us": {"p50": _p(rest, 50), "p99": _p(rest, 99)},
            "log_timing_us": {"p50": _p(d["timing_log"], 50), "p99": _p(d["timing_log"], 99),
                              "max": _p(d["timing_log"], 100)},
+           # the logs' flushes done after the tick's work (none before issue 12: they were in the log stage)
+           "flush_after_tick_us": {"p50": _p(d["flush_after"][d["flush_after"] > 2e-6], 50),
+                                   "max": _p(d["flush_after"], 100)},
            "phases": {"cycle_ticks": cycle, "late_ticks": int(late_mask.sum()),
                       "top": [[int(k), int(counts[k])] for k in top],
                       "share_top2_pct": 100.0 * float(counts[top[:2]].sum()) / max(1, int(late_mask.sum())),

@@ -237,14 +237,15 @@ def make_tees(ring: Ring, telemetry, timing_log, status_source=None):
 
 
 class _Tee:
-    """Looks like the sink it wraps (``row``, ``close``, ``path``); ``row`` also feeds the ring."""
+    """Looks like the sink it wraps (``row``, ``close``, ``path``, ``flush_due``); ``row`` also feeds the ring."""
 
-    __slots__ = ("inner", "row", "path")
+    __slots__ = ("inner", "row", "path", "flush_due")
 
     def __init__(self, inner, row) -> None:
         self.inner = inner
         self.row = row
         self.path = getattr(inner, "path", None)
+        self.flush_due = getattr(inner, "flush_due", None)
 
     def close(self) -> None:
         self.inner.close()
