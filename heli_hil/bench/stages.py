@@ -209,6 +209,7 @@ def _p(a, q) -> float:
 def analyse(npz: Path, rate_hz: float) -> dict:
     d = dict(np.load(npz))
     n = len(d["late"])
+    d.setdefault("flush_after", np.zeros(n))   # a host from before issue 12 flushed inside the tick
     st = {
         "read": d["read_avail"] - d["feed"],
         "decode": d["poll"] - d["read_avail"] + d["feed"],
