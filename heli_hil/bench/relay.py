@@ -163,6 +163,10 @@ def run(rig_path: str, loss_to_host: float, loss_to_rig: float, garbage_hz: floa
                 except OSError as exc:   # EIO: the other end is gone
                     raise EOFError(f"{'the rig' if d == 'to_host' else 'the host'} side: {exc}") from None
                 if not data:
+                    if ev & (select.POLLHUP | select.POLLERR):
+                        # a pty slave whose master closed polls POLLIN|POLLHUP and reads b"" for ever:
+                        # gone, not empty (else the relay spins at 100 % of a core, orphaned)
+                        raise EOFError(f"{'the rig' if d == 'to_host' else 'the host'} side hung up")
                     continue
                 t = mono()
                 for fid, payload in dec[d].feed(data):
