@@ -75,7 +75,9 @@ def test_flight_against_heli_rig_in_another_process(tmp_path, can_hub, kind, rat
     # flew and skipped (within the rig's once-a-period reads and a hub's jitter)
     with open(tmp_path / "rig" / "rig_rx.csv", newline="") as fh:
         cmds = [float(r["t"]) for r in csv.DictReader(fh) if r["frame"] == "MotorCommand"]
-    assert len(cmds) == tm["ticks"] + 1
+    # (a send the transport reported failed may still have reached the wire: python-can's slcan times
+    # out after its bytes went out, under load; such frames are counted as tx_errors)
+    assert tm["ticks"] + 1 <= len(cmds) <= tm["ticks"] + 1 + s["frames"]["tx_errors"], (len(cmds), tm, s["frames"])
     slack = (0.005 if kind != "hub" else 0.05) * rate
     span = (cmds[-2] - cmds[0]) * rate
     assert tm["ticks"] - 1 - slack <= span <= tm["ticks"] + tm["missed"] - 1 + slack, (span, tm)
