@@ -103,6 +103,13 @@ def main(args) -> int:
                 res = _error_record(j, exc)
             results[j.key] = res
             tick(f"{j.key}: " + ("; ".join(res["failed"]) if res["failed"] else "ok"))
+        # the overlays, one (rig, experiment) group a task, on the same workers
+        groups: dict[tuple[str, str], list[dict]] = {}
+        for j in jobs:
+            if results[j.key]["trace"]:
+                groups.setdefault((j.rig, j.experiment), []).append(results[j.key])
+        overlay_futs = [pool.submit(plots.overlay_figures, g, fig_dir) for g in groups.values()]
+        written = [p for f in overlay_futs for p in f.result()]
         pool.shutdown()
     except KeyboardInterrupt:
         close()
@@ -120,7 +127,6 @@ def main(args) -> int:
     rigs = list(dict.fromkeys(j.rig for j in jobs))
     exps = list(dict.fromkeys(j.experiment for j in jobs))
     complete = [r for r in ordered if r["trace"]]
-    written = [p for p in plots.overlay_figures(complete, fig_dir)]
     written += [fig_dir / j.rig / j.experiment / f"{j.controller}.png" for j, r in zip(jobs, ordered)
                 if r["trace"] and "plot_error" not in r]
     dist = next((r["scenario"] for r in complete if r["scenario"].get("disturbances")), None)
