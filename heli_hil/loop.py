@@ -26,8 +26,6 @@ from .rig_link import RigLink
 from .safety import Fault, Supervisor
 
 
-#: no RigStatus (the rig sends it at 50 Hz) for this long in flight is a fault
-STATUS_TIMEOUT_S = 0.25
 #: how often the arm command is repeated until the rig says it is armed (a frame may be lost)
 ARM_RESEND_S = 0.1
 
@@ -70,7 +68,6 @@ class HilLoop:
         self.phase = "arming"
         #: anything with a ``signame`` attribute, set (by the runner's signal handler) to stop the run
         self.stop = stop if stop is not None else _NoStop()
-        self.status_timeout_ticks = max(5, int(round(STATUS_TIMEOUT_S * rate_hz)))
         self.ref = Reference()
         dt = self.period
         sc = scenario
@@ -151,7 +148,7 @@ class HilLoop:
         n_expected = self.n_expected
         travel_from = sc.travel_from_s
         index_from = sc.index_from_s
-        nan = math.nan
+        in_t = math.nan            # no travel input until the travel loop takes over
         realtime = clock.realtime   # in lockstep the wall time a tick takes is no overrun: time waits for it
         # the logs' flushes, due every 50 ms, done after the tick's work, not inside it (heli_hil.telemetry)
         flushes = tuple(f for f in (getattr(telemetry, "flush_due", None), getattr(timing_log, "flush_due", None))
@@ -207,7 +204,8 @@ class HilLoop:
             sh_e.step(in_e)
             sh_p.step(in_p)
             if ref.track_travel:
-                sh_t.step(raw_t.at(t))
+                in_t = raw_t.at(t)
+                sh_t.step(in_t)
             else:
                 sh_t.reset(est.lam)   # not tracked yet: the travel reference follows the beam
             ref.elevation, ref.elevation_d, ref.elevation_dd = sh_e.r, sh_e.rd, sh_e.rdd
@@ -217,6 +215,7 @@ class HilLoop:
                 # Travel references count from where the beam is when the travel loop takes over.
                 ref.track_travel = True
                 raw_t.base = est.lam
+                in_t = raw_t.at(t)
                 sh_t.reset(est.lam)
                 ref.travel, ref.travel_d, ref.travel_dd = sh_t.r, 0.0, 0.0
             # control
@@ -234,9 +233,6 @@ class HilLoop:
             # flies, the pitch reference is its output and there is no pitch input
             if ref.track_travel:
                 in_p = pr
-                in_t = raw_t.at(t)
-            else:
-                in_t = nan
             if t >= index_from:
                 acc_e.add(t, in_e - est.eps, vf + vb - v_op2, ref.elevation - est.eps)
                 acc_p.add(t, in_p - est.rho, vf - vb, pr - est.rho)
