@@ -1,10 +1,21 @@
 """Real-time settings for whichever process drives the wire (the host loop, the rig process).
 
 Asked for, reported, never required: root on these machines gets SCHED_FIFO,
-mlockall and a 1 ns timer slack; an ordinary user on a lab PC may get none of
-it, and the loops must still run.  ``platform-notes.md`` has the figures:
-SCHED_FIFO + mlockall + a frozen collector takes 1 kHz p99 lateness from
-~580 us to ~50 us here.
+mlockall, a 1 ns timer slack and a CPU wake-up latency bound; an ordinary user
+on a lab PC may get none of it, and the loops must still run.  SCHED_FIFO +
+mlockall + a frozen collector took 1 kHz p99 lateness from ~580 us to ~50 us
+here; the wake-up latency bound (below) took it to under 1 us.
+
+The wake-up latency bound is the kernel's PM QoS request, ``/dev/cpu_dma_latency``
+(Documentation/power/pm_qos_interface.rst; what cyclictest and LinuxCNC ask for):
+while the file is held open with a value written, no idle CPU goes into an idle
+state that takes longer than that to leave.  With 0 an idle CPU polls instead of
+halting.  On a virtual machine a halted vCPU is given back to the hypervisor and
+wakes cold (on these machines: 1 kHz over a pty, tick compute p50 114 -> 38 us,
+lateness p99 395 -> 0.4 us, docs/realtime.md).  It is the process's request, not a
+setting: the kernel drops it when the file is closed, which it is when the process
+ends however it ends, so nothing of it outlives a run.  It costs power (and, on a
+VM, the host's CPU time) while the loop runs.
 """
 from __future__ import annotations
 
@@ -12,11 +23,14 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import struct
 import time
 from dataclasses import dataclass, field
 
 PR_SET_TIMERSLACK = 29
 MCL_CURRENT, MCL_FUTURE = 1, 2
+#: the PM QoS CPU latency request's device (a 32-bit binary value in us, held while the file is open)
+CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
 
 
 @dataclass
@@ -28,12 +42,16 @@ class RealtimeReport:
     cpu_requested: int | None = None
     #: the CPUs the process may run on after the request (all of them when none was asked)
     cpus: list[int] = field(default_factory=list)
+    #: the CPU wake-up latency bound held (us; None: none asked for, or refused -- see notes)
+    cpu_latency_us: int | None = None
     notes: list[str] = field(default_factory=list)
+    _latency_fd: int | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
         return {"scheduler": self.scheduler, "memory_locked": self.memory_locked,
                 "timer_slack_ns": self.timer_slack_ns, "gc_frozen": self.gc_frozen,
-                "cpu_requested": self.cpu_requested, "cpus": list(self.cpus), "notes": list(self.notes)}
+                "cpu_requested": self.cpu_requested, "cpus": list(self.cpus),
+                "cpu_latency_us": self.cpu_latency_us, "notes": list(self.notes)}
 
 
 def available_cpus() -> list[int]:
@@ -55,23 +73,61 @@ def pin_cpu(cpu: int | None, rep: RealtimeReport) -> None:
     rep.cpus = available_cpus()
 
 
+def hold_cpu_latency(us: int, rep: RealtimeReport, device: str = CPU_LATENCY_DEVICE) -> None:
+    """Ask the kernel to keep every CPU's wake-up latency at or below ``us`` until ``release_realtime``
+    (or the process's end) closes the request; say what came of it in ``rep``."""
+    try:
+        fd = os.open(device, os.O_WRONLY | os.O_CLOEXEC)
+    except OSError as exc:
+        rep.notes.append(f"cpu latency {us} us refused: {device}: {exc.strerror or exc}")
+        return
+    try:
+        os.write(fd, struct.pack("=i", int(us)))
+    except OSError as exc:
+        os.close(fd)
+        rep.notes.append(f"cpu latency {us} us refused: {device}: {exc.strerror or exc}")
+        return
+    rep._latency_fd = fd
+    rep.cpu_latency_us = int(us)
+
+
+def current_cpu_latency_us(device: str = CPU_LATENCY_DEVICE) -> int | None:
+    """The bound in force now, the tightest of every process's requests (the kernel's default,
+    2000 s, when there are none); None where it cannot be read."""
+    try:
+        fd = os.open(device, os.O_RDONLY | os.O_CLOEXEC)
+    except OSError:
+        return None
+    try:
+        data = os.read(fd, 4)
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
+    return struct.unpack("=i", data)[0] if len(data) == 4 else None
+
+
 def _libc():
     name = ctypes.util.find_library("c") or "libc.so.6"
     return ctypes.CDLL(name, use_errno=True)
 
 
 def request_realtime(priority: int | None = 80, lock_memory: bool = True,
-                     timer_slack_ns: int | None = 1, freeze_gc: bool = True, cpu: int | None = None) -> RealtimeReport:
+                     timer_slack_ns: int | None = 1, freeze_gc: bool = True, cpu: int | None = None,
+                     cpu_latency_us: int | None = 0) -> RealtimeReport:
     """Ask for what helps a periodic loop; return what was obtained.
 
     ``priority`` None leaves the scheduler alone.  ``cpu``: pin the process to that CPU
     (``os.sched_setaffinity``; None leaves it where the system puts it), so that the loop keeps its
     caches and another real-time process (the rig) can be kept to another core.  SCHED_RESET_ON_FORK keeps
     children (a rig started from a test, a plotting subprocess) off SCHED_FIFO.
+    ``cpu_latency_us``: the CPU wake-up latency bound to hold (``hold_cpu_latency``; None asks none).
     Call it from the loop's own thread: the scheduler is per thread.
     """
     rep = RealtimeReport()
     pin_cpu(cpu, rep)
+    if cpu_latency_us is not None:
+        hold_cpu_latency(cpu_latency_us, rep)
     try:
         libc = _libc()
     except OSError as exc:  # not glibc: nothing to ask
@@ -102,7 +158,13 @@ def request_realtime(priority: int | None = 80, lock_memory: bool = True,
 
 
 def release_realtime(rep: RealtimeReport) -> None:
-    """Back to an ordinary process after the loop (unfreeze, unlock, SCHED_OTHER)."""
+    """Back to an ordinary process after the loop (unfreeze, unlock, SCHED_OTHER, latency bound dropped)."""
+    if rep._latency_fd is not None:
+        try:
+            os.close(rep._latency_fd)
+        except OSError:
+            pass
+        rep._latency_fd = None
     if rep.gc_frozen:
         gc.unfreeze()
     if rep.memory_locked:

@@ -62,7 +62,13 @@ class TransportError(OSError):
 
 
 class Transport:
-    """The interface every backend implements."""
+    """The interface every backend implements.
+
+    A backend that can also block until a frame is readable has ``wait(timeout) -> bool`` (True when
+    one can be read, False once ``timeout`` s have passed; what it read stays for the next ``recv``,
+    with its arrival time): for a loop that starts its tick on an arrival (heli_hil.loop's sample
+    trigger).  One that cannot (the embedded rig, stepped by the loop's own clock) has none.
+    """
 
     stats: TransportStats
     spec: str
@@ -121,6 +127,18 @@ class CanTransport(Transport):
         self.stats = TransportStats()
         self._listeners = tuple(listeners)
         self._monotonic = time.monotonic
+        self._held: deque = deque()   # frames ``wait`` received, for the next recv
+
+    def wait(self, timeout: float) -> bool:
+        """python-can has no readiness test common to every interface: receive (python-can's own
+        timed wait), and hold the frame for the next ``recv``."""
+        if self._held:
+            return True
+        fr = self.recv(timeout)
+        if fr is None:
+            return False
+        self._held.append(fr)
+        return True
 
     def send(self, frame_id: int, payload: bytes) -> None:
         """Send one frame; a full queue or bus-off is counted in ``tx_errors``, a dead link raises TransportError."""
@@ -144,6 +162,8 @@ class CanTransport(Transport):
         returns None early (python-can-remote does on non-frame events) never
         stretch the wait past what was asked.
         """
+        if self._held:
+            return self._held.popleft()
         monotonic = self._monotonic
         deadline = None if timeout is None else monotonic() + timeout
         wait = timeout
@@ -383,6 +403,30 @@ class SerialTransport(Transport):
                 for fid, payload in frames:
                     pending.append((fid, payload, t))
             self.stats.rejected += self.decoder.stats.rejected_frames - before
+
+    def wait(self, timeout: float) -> bool:
+        """Until a whole frame is in (True) or ``timeout`` s have passed: ``select`` on the fd, whose
+        timeout is kept to the microsecond (``poll`` rounds it up to the millisecond)."""
+        pending = self._pending
+        if pending:
+            return True
+        if self._fd is None:
+            self._read_available(timeout)
+            return bool(pending)
+        fd, monotonic, sel = self._fd, self._monotonic, select.select
+        deadline = monotonic() + timeout
+        while True:
+            left = deadline - monotonic()
+            if left <= 0.0:
+                return False
+            try:
+                ready = sel((fd,), (), (), left)[0]
+            except (OSError, ValueError) as exc:
+                raise TransportError(f"{self.spec}: wait failed: {type(exc).__name__}: {exc}") from exc
+            if ready:
+                self._read_available(0.0)
+                if pending:
+                    return True
 
     def recv(self, timeout: float = 0.0) -> Optional[Frame]:
         """One protocol frame, or None once ``timeout`` s have passed; ``recv(0)`` never blocks."""

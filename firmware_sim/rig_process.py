@@ -1,8 +1,12 @@
 """``heli-rig --bus SPEC``: the virtual rig as its own real-time process on a transport.
 
-Each period, on absolute deadlines (``drivers.realtime.sleep_until``): drain
-the transport into the firmware, run the samples that are due, send what they
-produced.  The firmware keeps the rig clock (seconds since this process
+Each period, on absolute deadlines: drain the transport into the firmware, run
+the samples that are due, send what they produced.  Between samples the process
+waits on the transport (``Transport.wait``, with the next sample's deadline as
+its timeout) and hands each host frame to the firmware as it arrives, as a
+microcontroller's receive interrupt would: a command is applied when it lands,
+not at the next sample (RigStatus.latency measures from the sample to that
+moment).  A transport that cannot wait is drained once a period.  The firmware keeps the rig clock (seconds since this process
 powered the rig on); this loop only maps ``time.monotonic`` onto it.
 
 Real-time settings are asked for at priority 70, below the host's 80, so a
@@ -123,6 +127,7 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
     code, reason = 0, "duration"
     late = 0
     send, recv, receive, advance = tr.send, tr.recv, fw.receive, fw.advance
+    wait = getattr(tr, "wait", None)
     stats = tr.stats
     try:
         print("heli-rig: ready", file=out, flush=True)
@@ -149,7 +154,21 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
             if now > (k + 1) * T:  # fell more than a period behind: skip ahead (advance catches the physics up)
                 late += 1
                 k = int(now / T) + 1
-            realtime.sleep_until(t0 + k * T)
+            if wait is None:
+                realtime.sleep_until(t0 + k * T)
+                continue
+            due = t0 + k * T
+            while True:   # the host's frames as they arrive, until the next sample is due
+                left = due - mono()
+                if left <= 0.0 or not wait(left):
+                    break
+                for _ in range(MAX_DRAIN):
+                    f = recv(0)
+                    if f is None:
+                        break
+                    receive(f[0], f[1], f[2] - t0)
+                if stop.signal is not None:
+                    break
     except TransportError as exc:
         print(f"heli-rig: {bus}: {exc}", file=err)
         code, reason = 1, f"transport failure: {exc}"

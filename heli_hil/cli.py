@@ -30,6 +30,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--log-dir")
     r.add_argument("--cpu", type=int, metavar="N", help="pin the loop to CPU N (default: the config's [loop] cpu, "
                                                          "else not pinned)")
+    r.add_argument("--trigger", choices=("deadline", "sample"),
+                   help="start each tick at its deadline, or at the arrival of the rig's encoder sample with the "
+                        "deadline as a timeout (default: the config's [loop] trigger, deadline; docs/realtime.md)")
     r.add_argument("--rig", help="rig file (or a name in configs/rigs) for both the design and the embedded rig")
     r.add_argument("--scenario", help="scenario file (or a name in configs/scenarios) instead of the config's")
     r.add_argument("--sim-rig", help="rig file the embedded rig flies instead of [rig] sim_config (the design "
@@ -145,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = load_config(args.config, bus=args.bus, rate_hz=args.rate, duration_s=args.duration,
                           clock=args.clock, log_dir=args.log_dir, rig_override=args.rig,
                           scenario_override=args.scenario, sim_rig_override=args.sim_rig,
-                          disturbances_on=args.disturbances_on, cpu=args.cpu)
+                          disturbances_on=args.disturbances_on, cpu=args.cpu,
+                          trigger=args.trigger)
         if args.scope is not None:
             from .scope.config import parse_scope_arg
             cfg.scope = parse_scope_arg(args.scope, cfg.scope)

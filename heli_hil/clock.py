@@ -60,6 +60,11 @@ class RealtimeClock:
     def now(self) -> float:
         return time.monotonic() - self._t0
 
+    @property
+    def t0(self) -> float:
+        """Time 0 of this clock on ``time.monotonic`` (where the transports stamp arrivals)."""
+        return self._t0
+
     def wait_until(self, t: float) -> float:
         deadline = self._t0 + t
         if self._spin > 0.0:

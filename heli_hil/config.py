@@ -15,7 +15,8 @@ Paths inside the file are relative to the file.  Tables::
     [scenario]     file = "scenarios/paper.toml", or the scenario inline; disturbances_on = "rig" | "none"
                    (off the sim bus a scenario's disturbances need one: see DISTURBANCES_ON)
     [bus]          spec = "sim" | "can:<interface>:<channel>" | "serial:<port>[@baud]"; can_log; options
-    [loop]         rate_hz, clock, duration_s, priority, spin_us, lock_memory, cpu, status_line
+    [loop]         rate_hz, clock, duration_s, priority, spin_us, lock_memory, cpu, cpu_latency_us,
+                   trigger, status_line
     [safety]       soft limits, voltage and slew limits, stale-data ticks, arming timeout
     [log]          dir, mcap (telemetry.mcap after the flight; default true)
 """
@@ -36,6 +37,8 @@ from .schema import ConfigError, Table
 
 TABLES = ("controller", "estimator", "rig", "calibration", "scenario", "bus", "loop", "safety", "log", "scope")
 CLOCKS = ("auto", "lockstep", "realtime")
+#: when a real-time tick starts: at its deadline, or at the arrival of the encoder sample it is for (heli_hil.loop)
+TRIGGERS = ("deadline", "sample")
 CAN_LOG_FORMATS = ("asc", "blf", "log", "none")
 #: [scenario] disturbances_on (and --disturbances-on): who injects a scenario's [[disturbances]] and
 #: [[faults]].  Only the embedded rig (bus sim) injects them by itself.  Off sim the run is refused
@@ -118,6 +121,8 @@ class RunConfig:
     scope: Any = None        # heli_hil.scope.ScopeConfig of [scope] (and --scope)
     extra: dict = field(default_factory=dict)
     disturbances_on: str | None = None   # [scenario] disturbances_on: "rig", "none" or unset
+    cpu_latency_us: int | None = 0       # [loop] cpu_latency_us: the wake-up latency bound held (None: none)
+    trigger: str = "deadline"            # [loop] trigger: "deadline" or "sample" (heli_hil.loop)
 
     @property
     def controller_name(self) -> str:
@@ -269,7 +274,8 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
                 duration_s: float | None = None, clock: str | None = None,
                 log_dir: str | None = None, rig_override: str | None = None,
                 scenario_override: str | None = None, sim_rig_override: str | None = None,
-                disturbances_on: str | None = None, cpu: int | None = None) -> RunConfig:
+                disturbances_on: str | None = None, cpu: int | None = None,
+                trigger: str | None = None) -> RunConfig:
     """Read and validate a run configuration; the keyword arguments are the command line's overrides.
 
     ``rig_override`` (``--rig``) is a rig file that both the design and the embedded rig use;
@@ -277,7 +283,7 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     ``configs/scenarios``, flown instead of the config's; ``sim_rig_override`` (``--sim-rig``) a rig
     file the embedded rig flies instead of ``[rig] sim_config`` (the design keeps its rig);
     ``disturbances_on`` (``--disturbances-on``) overrides ``[scenario] disturbances_on``; ``cpu`` (``--cpu``)
-    ``[loop] cpu``."""
+    ``[loop] cpu``; ``trigger`` (``--trigger``) ``[loop] trigger``."""
     path = Path(path)
     doc = _read_toml(path)
     base = path.parent
@@ -413,6 +419,17 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
         if cpus and pin not in cpus:
             raise ConfigError(f"{lt.where + ' cpu' if cpu is None else '--cpu'}: {pin} is not a CPU this process may run on "
                               f"(available: {', '.join(map(str, cpus))})")
+    cpu_latency = lt.raw("cpu_latency_us", 0)
+    if cpu_latency is False:
+        cpu_latency = None
+    elif isinstance(cpu_latency, bool) or not isinstance(cpu_latency, int) or not 0 <= cpu_latency <= 2_000_000_000:
+        raise ConfigError(f"{lt.where} cpu_latency_us: expected a whole number of us from 0 (no CPU may halt) "
+                          f"to 2000000000, or false (ask none), got {cpu_latency!r}")
+    trig = lt.string("trigger", "deadline", choices=TRIGGERS)
+    if trigger is not None:
+        if trigger not in TRIGGERS:
+            raise ConfigError(f"--trigger: {trigger!r} is not one of {', '.join(TRIGGERS)}")
+        trig = trigger
     status = lt.string("status_line", "auto", choices=("auto", "on", "off"))
     lt.done()
 
@@ -463,7 +480,7 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
                     sim_rig_path=sim_rig_path, calibration=calibration, scenario=scenario, bus=spec,
                     can_log=can_log, bus_options=dict(options), rate_hz=rate, clock=clk, duration_s=dur,
                     priority=prio, spin_us=spin_us, lock_memory=lock, status_line=status, cpu=pin, safety=safety, log_dir=ldir,
-                    mcap=mcap, rig=rig, sim_rig=sim_rig)
+                    mcap=mcap, rig=rig, sim_rig=sim_rig, cpu_latency_us=cpu_latency, trigger=trig)
     from .scope.config import scope_from_table
     cfg.scope = scope_from_table(doc.get("scope", {}), f"{f}: [scope]")
     if cfg.effective_clock() == "lockstep" and spec != "sim":

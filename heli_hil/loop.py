@@ -6,6 +6,20 @@ were lost, they are counted as missed and skipped, never bunched (the next
 deadline is the first one still ahead).  So for a flight of N periods,
 ticks + missed = N exactly.
 
+Two triggers (``[loop] trigger``).  ``deadline``: a tick starts at its deadline
+and takes the newest sample there, which has waited up to a period in the
+buffer (half of one on average: host and rig run on free-running clocks).
+``sample``: tick k starts when a new encoder sample arrives in its window, the
+period between the previous deadline and its own, and at its deadline (the
+timeout) on the held sample when none came; a sample already waiting when the
+window opens starts it at once.  The grid of deadlines is phase-locked to the
+rig's sampling (``SampleLock``), so that arrivals fall mid-window where the
+jitter of either side cannot move one into the next window.  Ticks + missed = N
+holds in both.  The sample trigger needs the rig to sample at the loop's rate
+(checked when the flight starts) and a transport that can wait for a frame
+(``drivers.transport``: serial, CAN); the runner falls back to ``deadline``
+where there is none (the embedded rig, lockstep) and says so.
+
 Before the flight, the same loop arms the rig: it waits for valid encoder
 frames, resets a tripped watchdog (never a latched e-stop: that needs a
 person), sends the arm command and waits for the rig to say it is armed.
@@ -30,6 +44,65 @@ from .safety import Fault, Supervisor
 ARM_RESEND_S = 0.1
 
 
+#: sample trigger: the phase lock's gain (a grid correction of 1/16 of the phase error a tick)
+LOCK_GAIN = 1.0 / 16.0
+#: sample trigger: the rig's sample period may differ from the loop's by this much, measured while
+#: arming (a crystal is within 1e-4; 2 % off is a rig configured for another rate).  The lock itself
+#: follows a rate error r with a lag of 16 r periods, up to r = 1/128 (it slews 1/128 of a period a
+#: tick at most): a rig 0.5 % off is followed 1/12 of a period off the window's middle.
+LOCK_RATE_TOLERANCE = 0.02
+#: sample trigger: the rig's rate is measured over this many samples at least, and at least
+#: LOCK_MIN_SPAN_S of them (a sample read 400 us late moves the figure by 0.4 % over 100 ms)
+LOCK_MIN_SAMPLES = 16
+LOCK_MIN_SPAN_S = 0.1
+
+
+class SampleLock:
+    """The sample trigger's grid: phase-locked so that the rig's samples arrive mid-window.
+
+    A first-order phase lock: each tick that a sample started, the grid moves by ``LOCK_GAIN`` of
+    the sample's arrival less the window's middle, the error clamped to an eighth of a period: one
+    late frame (or a host that read it late) moves the grid by 1/128 of a period at most, and a
+    rig whose phase really jumped (restarted) is followed within ~64 periods.  A tick that timed
+    out (a lost frame) does not move it.  Pure arithmetic on times; the loop does the waiting.
+    """
+
+    __slots__ = ("period", "t0", "sample0", "on_arrival", "at_open", "timed_out", "shift")
+
+    def __init__(self, period: float, t0: float, sample0: int) -> None:
+        self.period = period
+        self.t0 = t0             # the grid: deadline k at t0 + k period (clock time)
+        self.sample0 = sample0   # the rig's sample that window 0 waits for; window k's is sample0 + k
+        self.on_arrival = 0      # ticks started by a sample arriving in the window
+        self.at_open = 0         # ticks started at the window's opening by a sample already there
+        self.timed_out = 0       # ticks started at the deadline without a new sample
+        self.shift = 0.0         # s the grid has been moved in all
+
+    @staticmethod
+    def first_grid(now: float, last_arrival: float, rig_period: float, period: float) -> tuple[float, int]:
+        """(t0, n): the grid such that the rig's n-th sample after the last one taken, the first due
+        after ``now``, arrives in the middle of window 0 (deadline 0 half a period after it)."""
+        n = 1
+        if last_arrival + rig_period <= now:
+            n += int((now - last_arrival - rig_period) / rig_period) + 1
+        return last_arrival + n * rig_period + 0.5 * period, n
+
+    def correct(self, arrival: float, deadline: float) -> None:
+        e = arrival - (deadline - 0.5 * self.period)
+        cap = 0.125 * self.period
+        if e > cap:
+            e = cap
+        elif e < -cap:
+            e = -cap
+        d = LOCK_GAIN * e
+        self.t0 += d
+        self.shift += d
+
+    def to_dict(self) -> dict:
+        return {"on_arrival": self.on_arrival, "at_window_open": self.at_open, "timed_out": self.timed_out,
+                "grid_shift_us": self.shift * 1e6}
+
+
 class _NoStop:
     signame = None
 
@@ -43,7 +116,7 @@ class StopRequested(Exception):
 class HilLoop:
     def __init__(self, *, link: RigLink, clock, controller, estimator: Estimator, supervisor: Supervisor,
                  scenario, rate_hz: float, duration_s: float, telemetry=None, timing_log=None,
-                 status=None, stop=None) -> None:
+                 status=None, stop=None, trigger: str = "deadline") -> None:
         self.link = link
         self.clock = clock
         self.ctrl = controller
@@ -57,6 +130,12 @@ class HilLoop:
         self.telemetry = telemetry
         self.timing_log = timing_log
         self.status = status
+        if trigger not in ("deadline", "sample"):
+            raise ValueError(f"trigger {trigger!r}: not deadline or sample")
+        self.trigger = trigger
+        self.lock: SampleLock | None = None
+        self.rig_period: float | None = None   # the rig's sample period, measured (sample trigger)
+        self._rate_ref = None                  # (sample, arrival) the rig's rate is measured from
         self.timing = TimingRecorder(self.n_expected)
         self.acc = {ax: AxisAccumulator(int(round(rate_hz))) for ax in ("elevation", "pitch", "travel")}
         self.ticks = 0
@@ -93,12 +172,23 @@ class HilLoop:
         last_arm = -1e9
         k = 0
         self.phase = "arming"
+        sample_mode = self.trigger == "sample"
         while True:
             self._check_signal()
-            t = clock.wait_until(t + period)
+            if sample_mode:   # stamped as they arrive, so that the rig's rate can be measured (_rig_period)
+                link.begin()
+                link.wait_sample(clock.t0 + t + period, (link.sample + 1) & 0xFFFF)
+                t = clock.now()
+            else:
+                t = clock.wait_until(t + period)
+                link.poll()
             self.arming_time = t - t_start
             k += 1
-            link.poll()
+            if sample_mode and link.new_sample:
+                # the rig's rate from arrivals one at a time: a burst (what queued before this host
+                # opened the line) restarts the measurement
+                self._rate_ref = (link.sample, link.sample_rx_time) if (link.fresh > 1 or self._rate_ref is None) \
+                    else self._rate_ref
             self.sup.check_senders(link)   # another node commanding the rig: no flight
             if link.new_sample:
                 frames += 1
@@ -114,7 +204,8 @@ class HilLoop:
                 link.send_enable(P.CMD_RESET)   # a trip left over from an earlier host: clear it once
                 reset_sent = True
             if (frames >= startup_frames and t - last_arm >= ARM_RESEND_S
-                    and not (link.status_flags & P.FLAG_WATCHDOG)):
+                    and not (link.status_flags & P.FLAG_WATCHDOG)
+                    and (not sample_mode or self._rig_period() is not None)):
                 link.send_enable(P.CMD_ARM)        # again every 100 ms until the rig says armed
                 sent_arm = True
                 last_arm = t
@@ -128,6 +219,30 @@ class HilLoop:
                         f"only {frames} encoder frames" if frames < startup_frames else
                         "the rig never reported armed")
                 raise Fault("arming_timeout", f"{what} within {timeout_s:g} s on {link.transport.spec}")
+
+    def _rig_period(self) -> float | None:
+        """The rig's sample period on the host's clock, from the arrivals so far (None: too few yet)."""
+        link, ref = self.link, self._rate_ref
+        if ref is None:
+            return None
+        n = (link.sample - ref[0]) & 0xFFFF
+        span = link.sample_rx_time - ref[1]
+        if n < LOCK_MIN_SAMPLES or span < LOCK_MIN_SPAN_S:
+            return None
+        return span / n
+
+    def _start_lock(self) -> SampleLock:
+        rig_period = self._rig_period()
+        if rig_period is None:
+            raise Fault("trigger", "trigger = \"sample\": too few encoder samples to measure the rig's rate")
+        self.rig_period = rig_period
+        if abs(rig_period / self.period - 1.0) > LOCK_RATE_TOLERANCE:
+            raise Fault("trigger", f"trigger = \"sample\" needs the rig to sample at the loop's rate: it samples at "
+                                   f"{1.0 / rig_period:.4g} Hz, the loop runs at {self.rate:g} Hz (set [loop] rate_hz "
+                                   f"to the rig's rate, or trigger = \"deadline\")")
+        t0, n = SampleLock.first_grid(self.clock.now(), self.link.sample_rx_time - self.clock.t0, rig_period,
+                                      self.period)
+        return SampleLock(self.period, t0, (self.link.sample + n) & 0xFFFF)
 
     # -- the flight --------------------------------------------------------------------------
     def fly(self) -> str:
@@ -163,17 +278,45 @@ class HilLoop:
         sh_p.reset(est.rho)
         sh_t.reset(est.lam)
         self.phase = "flight"
+        lock = self.lock = self._start_lock() if self.trigger == "sample" else None
+        if lock is not None:
+            wait_sample, begin, mono0 = link.wait_sample, link.begin, clock.t0
         t0 = clock.now() + period   # the first flight tick is one period after the arming tick
         k = 0                      # index of the period whose deadline we wait for
         while k < n_expected:
-            deadline = t0 + k * period
-            now = clock.wait_until(deadline)
-            wake = perf()
-            late = now - deadline
+            if lock is None:
+                deadline = t0 + k * period
+                now = clock.wait_until(deadline)
+                wake = perf()
+                late = behind = now - deadline
+            else:   # sample trigger: the window (deadline - period, deadline], the deadline its timeout
+                t0 = lock.t0
+                deadline = t0 + k * period
+                clock.wait_until(deadline - period)
+                begin()
+                how = wait_sample(mono0 + deadline, (lock.sample0 + k) & 0xFFFF)
+                if how:
+                    arrival = link.sample_rx_time - mono0
+                    now = clock.now()
+                    wake = perf()
+                    lock.correct(arrival, deadline)
+                    if how == 2:
+                        start = arrival
+                        lock.on_arrival += 1
+                    else:   # there when the window opened (on serial stamped by that read)
+                        start = deadline - period if arrival < deadline - period else arrival
+                        lock.at_open += 1
+                else:
+                    now = clock.now()
+                    wake = perf()
+                    start = deadline
+                    lock.timed_out += 1
+                late = now - start
+                behind = now - deadline
             overrun = False
-            if late >= period:                       # whole periods lost: count and skip them
+            if behind >= period:                     # whole periods lost: count and skip them
                 overrun = True
-                skip = int(late / period)
+                skip = int(behind / period)
                 if k + skip >= n_expected:
                     self.missed += n_expected - k
                     break
@@ -190,8 +333,9 @@ class HilLoop:
             if self.stop.signame is not None:
                 raise StopRequested(self.stop.signame)
 
-            # read
-            link.poll()
+            # read (the sample trigger's wait has read already)
+            if lock is None:
+                link.poll()
             sup.check_link(link, now)   # senders, stale encoders and status (in time), rig state, commands landing
             # estimate: every tick, the newest sample held (the zero-order hold the rate filter is
             # discretised for); stepping it only on new samples would scale the rates by the

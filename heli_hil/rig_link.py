@@ -17,6 +17,8 @@ supervisor to stop on.  Send errors the transport counts stay in its
 """
 from __future__ import annotations
 
+import time
+
 from drivers import protocol as P
 from drivers.transport import Transport
 
@@ -33,7 +35,7 @@ class RigLink:
     __slots__ = ("transport", "have_sample", "counts", "sample", "sample_rx_time", "new_sample",
                  "status_flags", "status_fault", "status_seen", "status_age", "rig_latency_us", "rig_rejected",
                  "rig_replayed", "rig_time_us", "missed", "superseded", "encoder_frames", "encoder_span",
-                 "encoder_first", "stale_samples",
+                 "encoder_first", "stale_samples", "fresh",
                  "applied_seq", "commands_sent", "foreign_frames", "foreign_last", "_own",
                  "_seq", "_enable_seq", "_hb_counter", "_last_sample")
 
@@ -57,6 +59,7 @@ class RigLink:
         self.encoder_frames = 0
         self.encoder_span = 0    # samples the rig numbered from the first one received to the last
         self.encoder_first = None  # the rig's sample counter of the first Encoders frame taken
+        self.fresh = 0           # encoder samples taken in this tick so far
         self.stale_samples = 0   # Encoders frames dropped: at or behind the newest sample already taken
         self.applied_seq = 0     # RigStatus.applied_seq: the last MotorCommand the rig applied
         self.commands_sent = 0   # MotorCommands sent
@@ -70,9 +73,43 @@ class RigLink:
 
     # -- receive -------------------------------------------------------------------
     def poll(self) -> None:
+        """A tick's read: what has arrived since the last one (``begin`` then ``drain``)."""
         self.new_sample = False
         self.status_age += 1
-        fresh = 0
+        self.fresh = 0
+        self.drain()
+
+    def begin(self) -> None:
+        """Start a tick's read without reading: ``drain`` (or ``wait_sample``) takes the frames."""
+        self.new_sample = False
+        self.status_age += 1
+        self.fresh = 0
+
+    def wait_sample(self, until: float, want: int) -> int:
+        """Take frames as they arrive until the encoder sample numbered ``want`` (or a later one) is
+        in, or until ``time.monotonic()`` reaches ``until``: the sample-triggered tick's wait.
+
+        Returns 1 when it was there at the first read, 2 when it arrived during the wait, 0 when
+        the time ran out (what did arrive was taken: a late sample of an earlier tick is held, it
+        does not start this one).  Needs a transport with ``wait`` (drivers.transport); one
+        without it is only drained.
+        """
+        self.drain()
+        if self.have_sample and (self.sample - want) & 0xFFFF < 0x8000:   # want or later (serial arithmetic)
+            return 1
+        wait = getattr(self.transport, "wait", None)
+        mono = time.monotonic
+        while True:
+            left = until - mono()
+            if left <= 0.0 or wait is None or not wait(left):
+                return 0
+            self.drain()
+            if self.have_sample and (self.sample - want) & 0xFFFF < 0x8000:
+                return 2
+
+    def drain(self) -> None:
+        """Take what has arrived (newest encoder sample wins), bounded by MAX_DRAIN frames."""
+        fresh = self.fresh
         recv_some = getattr(self.transport, "recv_some", None)
         if recv_some is not None:   # one non-blocking read on serial (drivers.transport.Transport.recv_some)
             frames = recv_some(MAX_DRAIN)   # bounded: a flooded bus must not hold the tick forever
@@ -118,7 +155,8 @@ class RigLink:
                 self.foreign_last = (fid, bytes(data))
             # an EStop from another node (a lab's e-stop button) is the rig's business: it latches
         if fresh > 1:
-            self.superseded += fresh - 1
+            self.superseded += fresh - (self.fresh if self.fresh > 1 else 1)   # all but one this tick
+        self.fresh = fresh
 
     @property
     def armed(self) -> bool:

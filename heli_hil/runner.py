@@ -101,6 +101,18 @@ class StopFlag:
         self.signame = signal.Signals(signum).name
 
 
+def _trigger(cfg, clock_kind: str, transport) -> tuple[str, str | None]:
+    """The trigger the loop can use: ``[loop] trigger``, or ``deadline`` (and why) where there is no
+    arrival to start a tick on."""
+    if getattr(cfg, "trigger", "deadline") != "sample":
+        return "deadline", None
+    if clock_kind != "realtime":
+        return "deadline", "in simulated time the samples are there at every deadline"
+    if getattr(transport, "wait", None) is None:
+        return "deadline", f"the {cfg.bus} transport cannot wait for a frame (the embedded rig is stepped by the loop's clock)"
+    return "sample", None
+
+
 def _fault(faults: list, loop, kind: str, detail: str) -> None:
     faults.append({"t": loop.fault_time() if loop is not None else 0.0,
                    "phase": loop.phase if loop is not None else "setup", "kind": kind, "detail": detail})
@@ -152,6 +164,7 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
             transport = open_transport(bs, can_listeners=_can_listeners(cfg, log_dir) if bs.kind == "can" else (),
                                        **cfg.bus_options) if bs.kind == "can" else open_transport(bs)
         link = RigLink(transport)
+        trigger, trigger_why = _trigger(cfg, clock_kind, transport)
         telemetry = TelemetryLog(log_dir / "telemetry.csv", cfg.rate_hz)
         timing_log = TimingLog(log_dir / "timing.csv", cfg.rate_hz)
         if scope is not None:   # each row also into the scope's ring (no system call, no allocation, no lock)
@@ -163,11 +176,15 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
                        estimator=Estimator(cfg.calibration, diffs),
                        supervisor=Supervisor(cfg.safety, 1.0 / cfg.rate_hz), scenario=cfg.scenario,
                        rate_hz=cfg.rate_hz, duration_s=duration, telemetry=telemetry, timing_log=timing_log,
-                       status=status, stop=stop)
+                       status=status, stop=stop, trigger=trigger)
+        if trigger_why:
+            print(f"heli-hil: [loop] trigger = \"sample\": {trigger_why}: the ticks start at their deadlines",
+                  file=stderr)
         if scope is not None:
             scope.attach(loop)
         if clock_kind == "realtime":
-            rt = request_realtime(priority=cfg.priority, lock_memory=cfg.lock_memory, cpu=cfg.cpu)
+            rt = request_realtime(priority=cfg.priority, lock_memory=cfg.lock_memory, cpu=cfg.cpu,
+                                  cpu_latency_us=cfg.cpu_latency_us)
         loop.arm(cfg.safety.arm_timeout_s, cfg.safety.startup_frames)
         exit_reason = loop.fly()
     except StopRequested as sig:
@@ -319,6 +336,17 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
     # where the loop ran: the CPU asked for ([loop] cpu, --cpu; None: not pinned) and the CPUs it could use
     timing["cpu"] = {"requested": rtd["cpu_requested"], "cpus": rtd["cpus"]}
     timing["clock"] = cfg.effective_clock()
+    # the CPU wake-up latency bound held while flying (us, drivers.realtime.hold_cpu_latency; None: none)
+    timing["cpu_latency_us"] = rtd["cpu_latency_us"]
+    requested = getattr(cfg, "trigger", "deadline")
+    trig = {"requested": requested, "used": loop.trigger if loop is not None else requested}
+    if loop is not None and loop.lock is not None:
+        trig.update(loop.lock.to_dict())
+        # the rig's rate as measured while arming, and as the lock followed it through the flight
+        trig["rig_rate_hz_arming"] = 1.0 / loop.rig_period
+        n = loop.ticks + loop.missed
+        trig["rig_rate_hz"] = 1.0 / (loop.period + loop.lock.shift / n) if n else None
+    timing["trigger"] = trig
     if loop is not None:
         timing["supervisor"] = {"clamped_ticks": loop.sup.clamped_ticks, "slewed_ticks": loop.sup.slewed_ticks}
     return _finite({
