@@ -37,6 +37,18 @@ def _seconds(text: str) -> float:
     return v
 
 
+def _latency(text: str) -> int | None:
+    if text == "off":
+        return None
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of us or off") from None
+    if not 0 <= v <= 2_000_000_000:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be from 0 to 2000000000 us, or off")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=PROG, description="The virtual 3-DOF helicopter rig as its own process on a bus.")
     p.add_argument("--config", metavar="RIG.toml", help="rig file ([rig], [firmware], [[disturbances]], "
@@ -47,6 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", metavar="S", type=_seconds, help="stop after S seconds of rig time")
     p.add_argument("--cpu", type=int, metavar="N", help="pin the rig process to CPU N (keep it off the host "
                                                          "loop's: heli-hil run --cpu / [loop] cpu)")
+    p.add_argument("--cpu-latency-us", type=_latency, default=0, metavar="N|off",
+                   help="hold the kernel's CPU wake-up latency bound at N us while running (PM QoS, "
+                        "/dev/cpu_dma_latency; default 0: no idle CPU halts), or off")
     p.add_argument("--slcan", action="store_true", help="with --bus serial:pty: be an SLCAN (LAWICEL) "
                    "USB-CAN adapter on the pty, for a host on can:slcan:<pty>")
     p.add_argument("--scenario", metavar="FILE", help="inject this scenario's [[scenario.disturbances]] and "
@@ -103,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     from .rig_process import run_rig
 
     return run_rig(setup, args.bus, args.log_dir, args.duration, config_name=config or "default rig",
-                   slcan=args.slcan, injection_clock="arm" if args.scenario else "power_on", cpu=args.cpu)
+                   slcan=args.slcan, injection_clock="arm" if args.scenario else "power_on", cpu=args.cpu,
+                   cpu_latency_us=args.cpu_latency_us)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -86,11 +86,14 @@ class _Stop:
 
 def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: float | None = None,
             out: TextIO = sys.stdout, err: TextIO = sys.stderr, config_name: str = "default rig",
-            slcan: bool = False, injection_clock: str = "power_on", cpu: int | None = None) -> int:
+            slcan: bool = False, injection_clock: str = "power_on", cpu: int | None = None,
+            cpu_latency_us: int | None = 0) -> int:
     """Run the rig until ``duration`` runs out or a signal; the process exit code (0, 1 or 2).
 
     ``injection_clock="arm"`` (``heli-rig --scenario``): the injections run from each arming; ``cpu``
-    (``--cpu``) pins the process to that CPU (reported in rig_summary.json's ``realtime``)."""
+    (``--cpu``) pins the process to that CPU, ``cpu_latency_us`` (``--cpu-latency-us``) the CPU wake-up
+    latency bound it holds (drivers.realtime.hold_cpu_latency; None: none), both reported in
+    rig_summary.json's ``realtime``."""
     if cpu is not None:
         cpus = realtime.available_cpus()
         if cpu < 0 or (cpus and cpu not in cpus):
@@ -119,7 +122,7 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
 
     stop = _Stop()
     old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    rt = realtime.request_realtime(priority=RIG_PRIORITY, cpu=cpu)
+    rt = realtime.request_realtime(priority=RIG_PRIORITY, cpu=cpu, cpu_latency_us=cpu_latency_us)
     mono = time.monotonic
     t0 = mono()
     fw = RigFirmware(plant, setup.firmware, setup.injection, log, injection_clock=injection_clock)

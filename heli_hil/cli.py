@@ -30,6 +30,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--log-dir")
     r.add_argument("--cpu", type=int, metavar="N", help="pin the loop to CPU N (default: the config's [loop] cpu, "
                                                          "else not pinned)")
+    r.add_argument("--cpu-latency-us", metavar="N|off",
+                   help="hold the kernel's CPU wake-up latency bound at N us while flying in real time (PM QoS; "
+                        "default: the config's [loop] cpu_latency_us, 0), or off (docs/realtime.md)")
     r.add_argument("--trigger", choices=("deadline", "sample"),
                    help="start each tick at its deadline, or at the arrival of the rig's encoder sample with the "
                         "deadline as a timeout (default: the config's [loop] trigger, deadline; docs/realtime.md)")
@@ -149,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
                           clock=args.clock, log_dir=args.log_dir, rig_override=args.rig,
                           scenario_override=args.scenario, sim_rig_override=args.sim_rig,
                           disturbances_on=args.disturbances_on, cpu=args.cpu,
-                          trigger=args.trigger)
+                          trigger=args.trigger, cpu_latency_us=args.cpu_latency_us)
         if args.scope is not None:
             from .scope.config import parse_scope_arg
             cfg.scope = parse_scope_arg(args.scope, cfg.scope)

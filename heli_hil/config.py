@@ -275,7 +275,7 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
                 log_dir: str | None = None, rig_override: str | None = None,
                 scenario_override: str | None = None, sim_rig_override: str | None = None,
                 disturbances_on: str | None = None, cpu: int | None = None,
-                trigger: str | None = None) -> RunConfig:
+                trigger: str | None = None, cpu_latency_us: str | None = None) -> RunConfig:
     """Read and validate a run configuration; the keyword arguments are the command line's overrides.
 
     ``rig_override`` (``--rig``) is a rig file that both the design and the embedded rig use;
@@ -283,7 +283,8 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     ``configs/scenarios``, flown instead of the config's; ``sim_rig_override`` (``--sim-rig``) a rig
     file the embedded rig flies instead of ``[rig] sim_config`` (the design keeps its rig);
     ``disturbances_on`` (``--disturbances-on``) overrides ``[scenario] disturbances_on``; ``cpu`` (``--cpu``)
-    ``[loop] cpu``; ``trigger`` (``--trigger``) ``[loop] trigger``."""
+    ``[loop] cpu``; ``trigger`` (``--trigger``) ``[loop] trigger``; ``cpu_latency_us``
+    (``--cpu-latency-us``: a whole number or "off") ``[loop] cpu_latency_us``."""
     path = Path(path)
     doc = _read_toml(path)
     base = path.parent
@@ -425,6 +426,15 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     elif isinstance(cpu_latency, bool) or not isinstance(cpu_latency, int) or not 0 <= cpu_latency <= 2_000_000_000:
         raise ConfigError(f"{lt.where} cpu_latency_us: expected a whole number of us from 0 (no CPU may halt) "
                           f"to 2000000000, or false (ask none), got {cpu_latency!r}")
+    if cpu_latency_us is not None:
+        text = str(cpu_latency_us).strip()
+        if text == "off":
+            cpu_latency = None
+        elif text.isdigit() and int(text) <= 2_000_000_000:
+            cpu_latency = int(text)
+        else:
+            raise ConfigError(f"--cpu-latency-us: expected a whole number of us from 0 to 2000000000, or off, "
+                              f"got {cpu_latency_us!r}")
     trig = lt.string("trigger", "deadline", choices=TRIGGERS)
     if trigger is not None:
         if trigger not in TRIGGERS:

@@ -7,8 +7,10 @@
 - lockstep speed: simulated seconds per wall second, the host at 1 kHz, per rig model;
 - real time: ``heli-hil run`` against ``heli-rig`` in another process over a pty, at 500 Hz, 1 kHz
   and 2 kHz, and at 1 kHz through one relay process (heli_hil.bench.relay: the extra hop of a
-  USB-serial driver or a relay): lateness percentiles, overruns, missed ticks, arrival-to-command
-  latency, and the scheduling the process obtained.  ``--long`` adds 60 s at 1 kHz and 2 kHz.
+  USB-serial driver or a relay), both triggers (deadline, sample), pinned and not, and once
+  without the CPU wake-up latency bound: lateness percentiles, overruns, missed ticks,
+  arrival-to-command latency (host clock), sample-to-applied latency (the rig's clock), and the
+  scheduling the process obtained.  ``--long`` adds 60 s at 1 kHz and 2 kHz, pinned.
 Reported, never asserted.
 """
 from __future__ import annotations
@@ -78,48 +80,79 @@ def _rig_file(tmp: Path, sample_hz: float) -> Path:
     return p
 
 
+#: (rate, through the relay, pinned, trigger, CPU wake-up latency bound held): the relay is one more
+#: process in the path (heli_hil.bench.relay); pinned: the host on one CPU (--cpu), the rig (and relay)
+#: on another; the latency bound (PM QoS, drivers.realtime) off in one case on each side, to show it
+REALTIME_PLAN = [
+    (500.0, False, False, "deadline", True),
+    (1000.0, False, False, "deadline", False),
+    (1000.0, False, False, "deadline", True),
+    (1000.0, False, False, "sample", True),
+    (1000.0, True, False, "deadline", True),
+    (1000.0, True, False, "sample", True),
+    (2000.0, False, False, "deadline", True),
+    (2000.0, False, False, "sample", True),
+    (1000.0, False, True, "deadline", True),
+    (1000.0, False, True, "sample", True),
+    (1000.0, True, True, "sample", True),
+    (2000.0, False, True, "sample", True),
+]
+REALTIME_COLUMNS = ["rate_hz", "path", "trigger", "cpu_latency", "duration_s", "ticks", "missed", "overruns",
+                    "overrun_pct", "late_p50_us", "late_p99_us", "late_max_us", "compute_p50_us", "compute_p99_us",
+                    "latency_p50_us", "latency_p99_us", "rig_latency_p50_us", "rig_latency_p99_us", "timed_out",
+                    "exit"]
+
+
 def realtime(quick: bool = False, long: bool = False) -> list[dict]:
-    """Two processes on a real pty: the rig samples at max(1 kHz, host rate)."""
+    """Two processes on a real pty: the rig samples at max(1 kHz, host rate).
+
+    ``latency``: host clock, the encoder frame's arrival to the command sent; ``rig_latency``: the
+    rig's clock, the sample to the command applied (RigStatus.latency, what the rig measures).
+    """
     d = 3.0 if quick else 10.0
-    # (rate, duration, through the relay, pinned): the relay is one more process in the path
-    # (heli_hil.bench.relay); pinned: the host on one CPU (--cpu), the rig (and relay) on another
-    plan = [(500.0, d, False, False), (1000.0, d, False, False), (1000.0, d, True, False), (2000.0, d, False, False),
-            (1000.0, d, False, True), (1000.0, d, True, True), (2000.0, d, False, True)]
+    plan = [(rate, d, relay, pinned, trig, qos) for rate, relay, pinned, trig, qos in REALTIME_PLAN]
     if long:
-        plan += [(1000.0, 60.0, False, True), (2000.0, 60.0, False, True)]
+        plan += [(1000.0, 60.0, False, True, "sample", True), (2000.0, 60.0, False, True, "sample", True),
+                 (2000.0, 60.0, False, True, "deadline", True)]
     rows = []
     from .stages import placement, start_rig, stop_all
     with tempfile.TemporaryDirectory() as tmpd:
         tmp = Path(tmpd)
-        for i, (rate, dur, relay, pinned) in enumerate(plan):
+        for i, (rate, dur, relay, pinned, trig, qos) in enumerate(plan):
             host_cpu, rig_cpu = placement() if pinned else (None, None)
+            path = ("relay" if relay else "direct") + (", pinned" if pinned else "")
+            head = {"rate_hz": rate, "path": path, "trigger": trig, "cpu_latency": "0 us" if qos else "off",
+                    "duration_s": dur}
             # the rig injects the config's scenario disturbances, as the embedded rig would (heli-rig --scenario)
-            port, procs = start_rig(tmp, rate, relay, cpu=rig_cpu)
+            port, procs = start_rig(tmp, rate, relay, cpu=rig_cpu, cpu_latency=qos)
             try:
                 if port is None:
-                    rows.append({"rate_hz": rate, "error": "heli-rig (or the relay) did not start on a pty"})
+                    rows.append(head | {"exit": "heli-rig (or the relay) did not start on a pty"})
                     continue
                 log = tmp / f"host-{i}"
                 r = subprocess.run([sys.executable, "-m", "heli_hil", "run", str(CONFIGS / "adrc.toml"),
                                     "--bus", f"serial:{port}", "--disturbances-on", "rig",
-                                    "--rate", str(rate), "--duration", str(dur),
+                                    "--rate", str(rate), "--duration", str(dur), "--trigger", trig,
+                                    "--cpu-latency-us", "0" if qos else "off",
                                     "--log-dir", str(log), *([] if host_cpu is None else ["--cpu", str(host_cpu)])],
                                    env=_env(), capture_output=True, text=True,
                                    timeout=dur + 60)
                 if not (log / "summary.json").exists():
-                    rows.append({"rate_hz": rate, "error": (r.stderr.strip().splitlines() or ["no summary"])[-1]})
+                    rows.append(head | {"exit": (r.stderr.strip().splitlines() or ["no summary"])[-1]})
                     continue
                 s = json.loads((log / "summary.json").read_text())
                 tm = s["timing"]
-                rows.append({"rate_hz": rate, "path": ("relay" if relay else "direct") + (", pinned" if pinned else ""),
-                             "cpu": tm.get("cpu", {}).get("requested"), "duration_s": dur, "ticks": tm["ticks"], "missed": tm["missed"],
-                             "overruns": tm["overruns"],
-                             "overrun_pct": 100.0 * tm["overruns"] / max(1, tm["expected"]),
-                             "late_p50_us": tm["lateness_us"]["p50"], "late_p99_us": tm["lateness_us"]["p99"],
-                             "late_p999_us": tm["lateness_us"]["p999"], "late_max_us": tm["lateness_us"]["max"],
-                             "compute_p50_us": tm["compute_us"]["p50"], "latency_p50_us": tm["latency_us"]["p50"],
-                             "latency_p99_us": tm["latency_us"]["p99"], "scheduler": tm["scheduler"],
-                             "memory_locked": tm["memory_locked"], "exit": s["exit_reason"]})
+                rows.append(head | {
+                    "cpu": tm.get("cpu", {}).get("requested"), "ticks": tm["ticks"], "missed": tm["missed"],
+                    "overruns": tm["overruns"], "overrun_pct": 100.0 * tm["overruns"] / max(1, tm["expected"]),
+                    "late_p50_us": tm["lateness_us"]["p50"], "late_p99_us": tm["lateness_us"]["p99"],
+                    "late_p999_us": tm["lateness_us"]["p999"], "late_max_us": tm["lateness_us"]["max"],
+                    "compute_p50_us": tm["compute_us"]["p50"], "compute_p99_us": tm["compute_us"]["p99"],
+                    "latency_p50_us": tm["latency_us"]["p50"], "latency_p99_us": tm["latency_us"]["p99"],
+                    "rig_latency_p50_us": tm["rig_latency_us"]["p50"], "rig_latency_p99_us": tm["rig_latency_us"]["p99"],
+                    "timed_out": tm["trigger"].get("timed_out"), "trigger_detail": tm["trigger"],
+                    "scheduler": tm["scheduler"], "cpu_latency_us": tm.get("cpu_latency_us"),
+                    "memory_locked": tm["memory_locked"], "exit": s["exit_reason"]})
             finally:
                 stop_all(procs)
     return rows
@@ -134,9 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     print_table(lockstep_speed(quick), ["rig", "model", "host_hz", "sim_s", "wall_s", "speed_x", "exit"],
                 title="lockstep speed (simulated s per wall s)")
     print()
-    print_table(realtime(quick, "--long" in argv),
-                ["rate_hz", "path", "duration_s", "ticks", "missed", "overruns", "overrun_pct", "late_p50_us",
-                 "late_p99_us", "late_p999_us", "late_max_us", "latency_p50_us", "latency_p99_us", "scheduler"],
+    print_table(realtime(quick, "--long" in argv), REALTIME_COLUMNS,
                 title="real time over a pty against heli-rig in another process")
     return 0
 

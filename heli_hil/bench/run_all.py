@@ -79,12 +79,10 @@ def main(out: str | None = None, quick: bool = False, long: bool = False) -> int
     _section("lockstep", lambda: loop.lockstep_speed(quick),
              ["rig", "model", "host_hz", "sim_s", "wall_s", "speed_x", "exit"],
              "lockstep speed, host at 1 kHz (target >= 50x with the full rig)", results)
-    _section("realtime", lambda: loop.realtime(quick, long),
-             ["rate_hz", "path", "duration_s", "ticks", "missed", "overruns", "overrun_pct", "late_p50_us",
-              "late_p99_us", "late_p999_us", "late_max_us", "compute_p50_us", "latency_p50_us", "latency_p99_us",
-              "scheduler"],
-             "real time over a pty against heli-rig in another process, direct and through one relay process "
-             "(targets: 1 kHz overruns <= 0.1 %, late p99 <= 50 us; 2 kHz overruns <= 0.1 %; latency p50 <= 100 us)",
+    _section("realtime", lambda: loop.realtime(quick, long), loop.REALTIME_COLUMNS,
+             "real time over a pty against heli-rig in another process, direct and through one relay process, "
+             "both triggers (targets: compute p50 <= 40 us, p99 <= 100 us; 1 kHz overruns <= 0.1 %, late p99 "
+             "<= 50 us; 2 kHz overruns <= 0.1 %; latency p50 <= 100 us; sample trigger: rig latency p50 <= 300 us)",
              results)
     from . import stages as stages_bench
     _section("tick_stages", lambda: stages_bench.measure(quick), stages_bench.COLUMNS,

@@ -268,9 +268,11 @@ def _env() -> dict:
     return env
 
 
-def start_rig(tmp: Path, rate: float, relay: bool = False, rig_log: bool = False, cpu: int | None = None):
+def start_rig(tmp: Path, rate: float, relay: bool = False, rig_log: bool = False, cpu: int | None = None,
+              cpu_latency: bool = True):
     """heli-rig on a pty (sampling at max(1 kHz, rate)) and, with ``relay``, the relay in front of it;
-    ``cpu``: both pinned to that CPU (heli-rig --cpu; the relay by its affinity).
+    ``cpu``: both pinned to that CPU (heli-rig --cpu; the relay by its affinity); ``cpu_latency``
+    False: the rig holds no CPU wake-up latency bound (heli-rig --cpu-latency-us off).
 
     Returns (port for the host, list of processes to stop)."""
     from .loop import _rig_file
@@ -282,6 +284,8 @@ def start_rig(tmp: Path, rate: float, relay: bool = False, rig_log: bool = False
         cmd += ["--log-dir", str(tmp / f"rig-log-{time.monotonic_ns()}")]
     if cpu is not None:
         cmd += ["--cpu", str(cpu)]
+    if not cpu_latency:
+        cmd += ["--cpu-latency-us", "off"]
     procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=_env(), text=True)]
     port = _wait_port(procs[0])
     if port is not None and relay:
