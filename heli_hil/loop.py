@@ -279,9 +279,11 @@ class HilLoop:
         sh_t.reset(est.lam)
         self.phase = "flight"
         lock = self.lock = self._start_lock() if self.trigger == "sample" else None
+        t0 = clock.now() + period   # the first flight tick is one period after the arming tick
+        origin = t0                 # flight time 0
         if lock is not None:
             wait_sample, begin, mono0 = link.wait_sample, link.begin, clock.t0
-        t0 = clock.now() + period   # the first flight tick is one period after the arming tick
+            origin = lock.t0 - period   # the first window's opening: no tick starts before it
         k = 0                      # index of the period whose deadline we wait for
         while k < n_expected:
             if lock is None:
@@ -328,7 +330,7 @@ class HilLoop:
                 # periods on the last sample held, or the next sample's change would count as one period's
                 for _ in range(skip if skip < 1000 else 1000):
                     est.update(link.counts)
-            t = now - t0
+            t = now - origin
             self.flight_time = t
             if self.stop.signame is not None:
                 raise StopRequested(self.stop.signame)
