@@ -410,9 +410,14 @@ class SerialTransport(Transport):
         pending = self._pending
         if pending:
             return True
-        if self._fd is None:
-            self._read_available(timeout)
-            return bool(pending)
+        if self._fd is None:   # loop://, socket://: pyserial's timed read, until a whole frame is in
+            deadline = self._monotonic() + timeout
+            while not pending:
+                left = deadline - self._monotonic()
+                if left <= 0.0:
+                    return False
+                self._read_available(left)
+            return True
         fd, monotonic, sel = self._fd, self._monotonic, select.select
         deadline = monotonic() + timeout
         while True:

@@ -132,6 +132,8 @@ class HilLoop:
         self.status = status
         if trigger not in ("deadline", "sample"):
             raise ValueError(f"trigger {trigger!r}: not deadline or sample")
+        if trigger == "sample" and getattr(link.transport, "wait", None) is None:
+            raise ValueError(f"trigger 'sample': the {link.transport.spec} transport cannot wait for a frame")
         self.trigger = trigger
         self.lock: SampleLock | None = None
         self.rig_period: float | None = None   # the rig's sample period, measured (sample trigger)
