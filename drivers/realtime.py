@@ -39,6 +39,10 @@ class RealtimeReport:
     memory_locked: bool = False
     timer_slack_ns: int | None = None
     gc_frozen: bool = False
+    #: the cyclic collector was off while the loop ran (freeze_gc); what it found once back on: objects
+    #: in reference cycles made while it was off (a loop that makes none leaves 0; None: not yet)
+    gc_disabled: bool = False
+    gc_cycles_after: int | None = None
     cpu_requested: int | None = None
     #: the CPUs the process may run on after the request (all of them when none was asked)
     cpus: list[int] = field(default_factory=list)
@@ -50,6 +54,7 @@ class RealtimeReport:
     def to_dict(self) -> dict:
         return {"scheduler": self.scheduler, "memory_locked": self.memory_locked,
                 "timer_slack_ns": self.timer_slack_ns, "gc_frozen": self.gc_frozen,
+                "gc_disabled": self.gc_disabled, "gc_cycles_after": self.gc_cycles_after,
                 "cpu_requested": self.cpu_requested, "cpus": list(self.cpus),
                 "cpu_latency_us": self.cpu_latency_us, "notes": list(self.notes)}
 
@@ -117,6 +122,10 @@ def request_realtime(priority: int | None = 80, lock_memory: bool = True,
                      cpu_latency_us: int | None = 0) -> RealtimeReport:
     """Ask for what helps a periodic loop; return what was obtained.
 
+    ``freeze_gc``: collect, move what is alive out of the collector's reach (``gc.freeze``) and turn
+    the cyclic collector off until ``release_realtime``, which collects once and says how many
+    objects in reference cycles the loop left (``gc_cycles_after``).
+
     ``priority`` None leaves the scheduler alone.  ``cpu``: pin the process to that CPU
     (``os.sched_setaffinity``; None leaves it where the system puts it), so that the loop keeps its
     caches and another real-time process (the rig) can be kept to another core.  SCHED_RESET_ON_FORK keeps
@@ -154,6 +163,13 @@ def request_realtime(priority: int | None = 80, lock_memory: bool = True,
         gc.collect()
         gc.freeze()
         rep.gc_frozen = True
+        # and off: the loop's objects are freed by reference counting, and a collection is a pause
+        # (here 50-190 us for generation 0, 320-980 us for generation 1, measured after a flight;
+        # a frozen heap and a loop that allocates little had none in flight, a controller that
+        # allocates more would)
+        if gc.isenabled():
+            gc.disable()
+            rep.gc_disabled = True
     return rep
 
 
@@ -165,6 +181,9 @@ def release_realtime(rep: RealtimeReport) -> None:
         except OSError:
             pass
         rep._latency_fd = None
+    if rep.gc_disabled and rep.gc_cycles_after is None:
+        rep.gc_cycles_after = gc.collect()
+        gc.enable()
     if rep.gc_frozen:
         gc.unfreeze()
     if rep.memory_locked:

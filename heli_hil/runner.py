@@ -338,6 +338,8 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
     timing["clock"] = cfg.effective_clock()
     # the CPU wake-up latency bound held while flying (us, drivers.realtime.hold_cpu_latency; None: none)
     timing["cpu_latency_us"] = rtd["cpu_latency_us"]
+    # the cyclic collector off in flight, and the objects in reference cycles the flight left (0 expected)
+    timing["gc"] = {"frozen": rtd["gc_frozen"], "disabled": rtd["gc_disabled"], "cycles_after": rtd["gc_cycles_after"]}
     requested = getattr(cfg, "trigger", "deadline")
     trig = {"requested": requested, "used": loop.trigger if loop is not None else requested}
     if loop is not None and loop.lock is not None:

@@ -100,7 +100,22 @@ REALTIME_PLAN = [
 REALTIME_COLUMNS = ["rate_hz", "path", "trigger", "cpu_latency", "duration_s", "ticks", "missed", "overruns",
                     "overrun_pct", "late_p50_us", "late_p99_us", "late_max_us", "compute_p50_us", "compute_p99_us",
                     "latency_p50_us", "latency_p99_us", "rig_latency_p50_us", "rig_latency_p99_us", "timed_out",
-                    "exit"]
+                    "steal_ms", "exit"]
+
+
+def cpu_steal_ms() -> dict[int, float]:
+    """Each CPU's steal time so far (ms; /proc/stat, in USER_HZ = 100 units): the time the hypervisor
+    ran something else while this VM's vCPU wanted to run, which no setting in the guest prevents."""
+    out = {}
+    try:
+        with open("/proc/stat") as f:
+            for line in f:
+                if line.startswith("cpu") and line[3].isdigit():
+                    parts = line.split()
+                    out[int(parts[0][3:])] = int(parts[8]) * 10.0 if len(parts) > 8 else 0.0
+    except OSError:
+        pass
+    return out
 
 
 def realtime(quick: bool = False, long: bool = False) -> list[dict]:
@@ -130,6 +145,7 @@ def realtime(quick: bool = False, long: bool = False) -> list[dict]:
                     rows.append(head | {"exit": "heli-rig (or the relay) did not start on a pty"})
                     continue
                 log = tmp / f"host-{i}"
+                steal0 = cpu_steal_ms()
                 r = subprocess.run([sys.executable, "-m", "heli_hil", "run", str(CONFIGS / "adrc.toml"),
                                     "--bus", f"serial:{port}", "--disturbances-on", "rig",
                                     "--rate", str(rate), "--duration", str(dur), "--trigger", trig,
@@ -140,9 +156,13 @@ def realtime(quick: bool = False, long: bool = False) -> list[dict]:
                 if not (log / "summary.json").exists():
                     rows.append(head | {"exit": (r.stderr.strip().splitlines() or ["no summary"])[-1]})
                     continue
+                steal1 = cpu_steal_ms()
                 s = json.loads((log / "summary.json").read_text())
                 tm = s["timing"]
+                steal = {c: steal1[c] - steal0.get(c, 0.0) for c in steal1}
                 rows.append(head | {
+                    "steal_ms": sum(steal.values()),
+                    "steal_host_cpu_ms": steal.get(host_cpu) if host_cpu is not None else None,
                     "cpu": tm.get("cpu", {}).get("requested"), "ticks": tm["ticks"], "missed": tm["missed"],
                     "overruns": tm["overruns"], "overrun_pct": 100.0 * tm["overruns"] / max(1, tm["expected"]),
                     "late_p50_us": tm["lateness_us"]["p50"], "late_p99_us": tm["lateness_us"]["p99"],
