@@ -31,6 +31,7 @@ import sys
 import time
 
 from drivers import protocol as P
+from drivers.realtime import sleep_until
 
 from .controllers.base import Reference
 from .estimator import Estimator
@@ -296,7 +297,9 @@ class HilLoop:
             else:   # sample trigger: the window (deadline - period, deadline], the deadline its timeout
                 t0 = lock.t0
                 deadline = t0 + k * period
-                clock.wait_until(deadline - period)
+                # to the window's opening: a plain sleep (the clock's spin before a deadline buys
+                # nothing here, the tick starts on the arrival; at 2 kHz it was 40 % of a core)
+                sleep_until(mono0 + deadline - period)
                 begin()
                 how = wait_sample(mono0 + deadline, (lock.sample0 + k) & 0xFFFF)
                 if how:
