@@ -531,3 +531,34 @@ def test_good_loop_values_are_accepted(tmp_path, capsys, line):
     assert main(["check-config", str(cfg)]) == 0
     out, err = capsys.readouterr()
     assert "ok" in out and _nonblank(err) == []
+
+
+def test_sample_trigger_over_the_can_hub(tmp_path, can_hub):
+    """CanTransport.wait on both sides: heli-rig and the host as two clients of a python-can-remote
+    hub on 127.0.0.1, the rig sampling at 500 Hz, the host at 500 Hz with --trigger sample."""
+    bus = f"can:remote:{can_hub}"
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text((RIGS / "quanser.toml").read_text()
+                   + "\n[firmware]\nsample_rate_hz = 500.0\nwatchdog_ms = 1000.0\n")
+    rig = Child([sys.executable, "-m", "firmware_sim", "--config", str(cfg), "--bus", bus,
+                 "--log-dir", str(tmp_path / "rig")])
+    try:
+        rig.wait_for_line("ready", timeout=20)
+        hcfg = write_config(tmp_path, duration=4.0, extra="[safety]\nstale_ticks = 250\n")
+        host = Child([sys.executable, "-m", "heli_hil", "run", str(hcfg), "--bus", bus, "--rate", "500",
+                      "--trigger", "sample", "--log-dir", str(tmp_path / "host")])
+        try:
+            assert host.proc.wait(timeout=60) == 0, host.stderr_text()
+        finally:
+            host.terminate()
+    finally:
+        rig.terminate()
+    s = summary(tmp_path / "host")
+    tm, tr = s["timing"], s["timing"]["trigger"]
+    assert s["exit_reason"] == "duration" and tr["used"] == "sample", tr
+    assert tr["on_arrival"] + tr["at_window_open"] + tr["timed_out"] == tm["ticks"], tr
+    assert tm["ticks"] + tm["missed"] == tm["expected"] == 2000, tm
+    # the hub relays every frame through its own process (a websocket each way): more jitter than a
+    # pty, still a sample a window; a tenth timed out would be a lock that does not hold
+    assert tr["timed_out"] <= 0.1 * tm["ticks"], tr
+    assert tr["rig_rate_hz"] == pytest.approx(500.0, rel=1e-3)
