@@ -67,7 +67,16 @@ class FrameDecoder:
         return len(self._buf)
 
     def feed(self, data: bytes) -> list[tuple[int, bytes]]:
-        out: list[tuple[int, bytes]] = []
+        out: list = []
+        self._feed(data, out, None)
+        return out
+
+    def feed_into(self, data: bytes, out, stamp: float) -> None:
+        """As ``feed``, appending ``(frame_id, payload, stamp)`` to ``out`` (a list or deque): one
+        tuple a frame, for a reader that keeps arrival times (drivers.transport)."""
+        self._feed(data, out, stamp)
+
+    def _feed(self, data: bytes, out, stamp) -> None:
         start = 0
         n = len(data)
         while start < n:
@@ -75,10 +84,12 @@ class FrameDecoder:
             if end < 0:
                 self._append(data[start:])
                 break
-            self._append(data[start:end])
-            self._end_of_frame(out)
+            if self._buf or self._overflow:
+                self._append(data[start:end])
+                self._end_of_frame(out, stamp)
+            elif end > start:   # a whole frame inside this read: decoded from it, not copied through the buffer
+                self._frame(data[start:end], out, stamp)
             start = end + 1
-        return out
 
     def _append(self, chunk: bytes) -> None:
         if self._overflow:
@@ -90,17 +101,24 @@ class FrameDecoder:
             self._buf.clear()
             self._overflow = True
 
-    def _end_of_frame(self, out: list[tuple[int, bytes]]) -> None:
-        st = self.stats
+    def _end_of_frame(self, out, stamp) -> None:
         if self._overflow:
             self._overflow = False
-            st.rejected_frames += 1
-            st.oversize += 1
+            self.stats.rejected_frames += 1
+            self.stats.oversize += 1
             return
         raw = bytes(self._buf)
         self._buf.clear()
-        if not raw:
-            return  # back-to-back delimiters: an idle line, not a frame
+        if raw:   # else back-to-back delimiters: an idle line, not a frame
+            self._frame(raw, out, stamp)
+
+    def _frame(self, raw: bytes, out, stamp) -> None:
+        st = self.stats
+        if len(raw) > MAX_ENCODED:
+            st.rejected_bytes += len(raw)
+            st.rejected_frames += 1
+            st.oversize += 1
+            return
         try:
             body = cobs.decode(raw)
         except cobs.DecodeError:
@@ -127,7 +145,7 @@ class FrameDecoder:
             st.unknown += 1
             return
         st.frames += 1
-        out.append((frame_id, payload))
+        out.append((frame_id, payload) if stamp is None else (frame_id, payload, stamp))
 
     def _reject(self, nbytes: int) -> None:
         self.stats.rejected_frames += 1

@@ -397,11 +397,7 @@ class SerialTransport(Transport):
         if data:
             t = self._monotonic()   # the read that brought these bytes in: their arrival (an upper bound)
             before = self.decoder.stats.rejected_frames
-            frames = self.decoder.feed(data)
-            if frames:
-                pending = self._pending
-                for fid, payload in frames:
-                    pending.append((fid, payload, t))
+            self.decoder.feed_into(data, self._pending, t)
             self.stats.rejected += self.decoder.stats.rejected_frames - before
 
     def wait(self, timeout: float) -> bool:
