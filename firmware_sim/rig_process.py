@@ -195,10 +195,12 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
                 pass
         # clock_t0_monotonic: rig time 0 on time.monotonic (CLOCK_MONOTONIC, shared by the processes of
         # one machine), so that another process can put its own instants on the rig's clock
-        fw.close({"bus": bus, "exit_reason": reason, "late_periods": late, "clock_t0_monotonic": t0,
-                  "transport": asdict(tr.stats), "realtime": rt.to_dict()})
-        tr.close()
-        realtime.release_realtime(rt)
+        realtime.release_realtime(rt)   # first: its report (the collector's count) goes in the summary
+        try:
+            fw.close({"bus": bus, "exit_reason": reason, "late_periods": late, "clock_t0_monotonic": t0,
+                      "transport": asdict(tr.stats), "realtime": rt.to_dict()})
+        finally:
+            tr.close()
         for s, h in old.items():
             signal.signal(s, h)
     return code

@@ -48,14 +48,73 @@ ARM_RESEND_S = 0.1
 #: sample trigger: the phase lock's gain (a grid correction of 1/16 of the phase error a tick)
 LOCK_GAIN = 1.0 / 16.0
 #: sample trigger: the rig's sample period may differ from the loop's by this much, measured while
-#: arming (a crystal is within 1e-4; 2 % off is a rig configured for another rate).  The lock itself
-#: follows a rate error r with a lag of 16 r periods, up to r = 1/128 (it slews 1/128 of a period a
-#: tick at most): a rig 0.5 % off is followed 1/12 of a period off the window's middle.
-LOCK_RATE_TOLERANCE = 0.02
-#: sample trigger: the rig's rate is measured over this many samples at least, and at least
-#: LOCK_MIN_SPAN_S of them (a sample read 400 us late moves the figure by 0.4 % over 100 ms)
+#: arming (a crystal is within 1e-4; an RC oscillator 1-2 %, a rig configured for another rate
+#: more).  The lock follows a rate error r with a lag of 16 r periods, up to r = 1/128 (it slews
+#: 1/128 of a period a tick at most): a rig 0.5 % off is followed 1/12 of a period off the window's
+#: middle; beyond 0.78 % it would only be re-locked again and again (SampleLock.relock).
+LOCK_RATE_TOLERANCE = 0.005
+#: sample trigger: ticks in a row that saw samples arrive but not their own (late past the window,
+#: or already past it) before the grid is placed afresh on the newest arrival (SampleLock.relock)
+LOCK_LOST_TICKS = 3
+#: sample trigger: the rig's rate is measured (RateMeter) over this many samples at least, and at
+#: least LOCK_MIN_SPAN_S of them (a least-delayed arrival off by 50 us moves it by 0.01 % over 0.5 s)
 LOCK_MIN_SAMPLES = 16
-LOCK_MIN_SPAN_S = 0.1
+LOCK_MIN_SPAN_S = 0.5
+
+
+class RateMeter:
+    """The rig's sample period on the host's clock, from arrival stamps late by a delay that varies
+    and is never negative (a host just started, a read that came a tick late, a bunching adapter).
+
+    Each sample's residual against the nominal period, arrival - n T, is the true phase plus its
+    delay; the least residual of a block of ``BLOCK`` arrivals is the least-delayed of them.  The
+    slope between the first block's and the latest complete block's least residuals is the rate
+    error, free of the delays' mean (a two-point figure read a 1004 Hz rig as 1006-1012 Hz).
+    Pure arithmetic; fed the newest sample of each read.
+    """
+
+    BLOCK = 32
+
+    __slots__ = ("nominal", "s0", "first", "cur", "last", "count")
+
+    def __init__(self, nominal: float) -> None:
+        self.nominal = nominal
+        self.reset()
+
+    def reset(self) -> None:
+        self.s0 = None      # the rig's sample counter the measurement counts from
+        self.first = None   # (n, residual) of the first block's least-delayed arrival
+        self.cur = None     # the same, of the block being filled
+        self.last = None    # the same, of the latest complete block
+        self.count = 0      # arrivals in the block being filled
+
+    def add(self, sample: int, arrival: float) -> None:
+        if self.s0 is None:
+            self.s0 = sample
+        n = (sample - self.s0) & 0xFFFF
+        if n > 0x4000:      # the 16-bit counter: start over well before it wraps
+            self.reset()
+            self.s0, n = sample, 0
+        r = arrival - n * self.nominal
+        if self.cur is None or r < self.cur[1]:
+            self.cur = (n, r)
+        self.count += 1
+        if self.count >= self.BLOCK:
+            if self.first is None:
+                self.first = self.cur
+            else:
+                self.last = self.cur
+            self.cur, self.count = None, 0
+
+    def period(self, min_samples: int, min_span: float) -> float | None:
+        """The measured period, once the two blocks' arrivals are ``min_samples`` and ``min_span`` s apart."""
+        if self.first is None or self.last is None:
+            return None
+        (n1, r1), (n2, r2) = self.first, self.last
+        dn = n2 - n1
+        if dn < min_samples or dn * self.nominal < min_span:
+            return None
+        return self.nominal + (r2 - r1) / dn
 
 
 class SampleLock:
@@ -68,7 +127,7 @@ class SampleLock:
     out (a lost frame) does not move it.  Pure arithmetic on times; the loop does the waiting.
     """
 
-    __slots__ = ("period", "t0", "sample0", "on_arrival", "at_open", "timed_out", "shift")
+    __slots__ = ("period", "t0", "sample0", "on_arrival", "at_open", "timed_out", "shift", "relocks", "lost")
 
     def __init__(self, period: float, t0: float, sample0: int) -> None:
         self.period = period
@@ -77,7 +136,9 @@ class SampleLock:
         self.on_arrival = 0      # ticks started by a sample arriving in the window
         self.at_open = 0         # ticks started at the window's opening by a sample already there
         self.timed_out = 0       # ticks started at the deadline without a new sample
-        self.shift = 0.0         # s the grid has been moved in all
+        self.shift = 0.0         # s the grid has been moved in all (re-locks not counted)
+        self.relocks = 0         # times the grid was placed afresh (a rig whose phase jumped, or drifts too fast)
+        self.lost = 0            # ticks in a row not started by their own sample although samples came
 
     @staticmethod
     def first_grid(now: float, last_arrival: float, rig_period: float, period: float) -> tuple[float, int]:
@@ -99,9 +160,17 @@ class SampleLock:
         self.t0 += d
         self.shift += d
 
+    def relock(self, k: int, last_arrival: float, last_sample: int) -> None:
+        """Place the grid afresh: the sample after ``last_sample`` (``last_arrival`` + a period) in the
+        middle of window k + 1, and window j waiting for the sample numbered for it from there."""
+        self.t0 = last_arrival + 1.5 * self.period - (k + 1) * self.period
+        self.sample0 = (last_sample + 1 - (k + 1)) & 0xFFFF
+        self.relocks += 1
+        self.lost = 0
+
     def to_dict(self) -> dict:
         return {"on_arrival": self.on_arrival, "at_window_open": self.at_open, "timed_out": self.timed_out,
-                "grid_shift_us": self.shift * 1e6}
+                "relocks": self.relocks, "grid_shift_us": self.shift * 1e6}
 
 
 class _NoStop:
@@ -138,7 +207,8 @@ class HilLoop:
         self.trigger = trigger
         self.lock: SampleLock | None = None
         self.rig_period: float | None = None   # the rig's sample period, measured (sample trigger)
-        self._rate_ref = None                  # (sample, arrival) the rig's rate is measured from
+        self._rate = RateMeter(self.period)    # the rig's rate, measured while arming
+        self._bursts = 0                       # arming reads that brought several samples at once
         self.timing = TimingRecorder(self.n_expected)
         self.acc = {ax: AxisAccumulator(int(round(rate_hz))) for ax in ("elevation", "pitch", "travel")}
         self.ticks = 0
@@ -188,10 +258,14 @@ class HilLoop:
             self.arming_time = t - t_start
             k += 1
             if sample_mode and link.new_sample:
-                # the rig's rate from arrivals one at a time: a burst (what queued before this host
-                # opened the line) restarts the measurement
-                self._rate_ref = (link.sample, link.sample_rx_time) if (link.fresh > 1 or self._rate_ref is None) \
-                    else self._rate_ref
+                # the rig's rate from the newest sample of each read (RateMeter: the least-delayed
+                # arrivals, so a read that brought a backlog or a bunch does not bias it)
+                if link.fresh > 1:
+                    self._bursts += 1
+                self._rate.add(link.sample, link.sample_rx_time)
+                rig_period = self._rig_period()
+                if rig_period is not None and abs(rig_period / period - 1.0) > LOCK_RATE_TOLERANCE:
+                    raise Fault("trigger", self._rate_mismatch(rig_period))   # before it is ever armed
             self.sup.check_senders(link)   # another node commanding the rig: no flight
             if link.new_sample:
                 frames += 1
@@ -218,6 +292,11 @@ class HilLoop:
                 self.arming_ticks = k
                 return
             if t >= deadline:
+                if sample_mode and frames >= startup_frames and self._rig_period() is None:
+                    raise Fault("trigger", f"trigger = \"sample\": the rig's rate could not be measured within "
+                                           f"{timeout_s:g} s (it takes {LOCK_MIN_SPAN_S:g} s of samples; "
+                                           f"{self._bursts} reads brought several at once): raise [safety] "
+                                           f"arm_timeout_s, or use trigger = \"deadline\"")
                 what = ("no encoder frames" if frames == 0 else
                         f"only {frames} encoder frames" if frames < startup_frames else
                         "the rig never reported armed")
@@ -225,14 +304,12 @@ class HilLoop:
 
     def _rig_period(self) -> float | None:
         """The rig's sample period on the host's clock, from the arrivals so far (None: too few yet)."""
-        link, ref = self.link, self._rate_ref
-        if ref is None:
-            return None
-        n = (link.sample - ref[0]) & 0xFFFF
-        span = link.sample_rx_time - ref[1]
-        if n < LOCK_MIN_SAMPLES or span < LOCK_MIN_SPAN_S:
-            return None
-        return span / n
+        return self._rate.period(LOCK_MIN_SAMPLES, LOCK_MIN_SPAN_S)
+
+    def _rate_mismatch(self, rig_period: float) -> str:
+        return (f"trigger = \"sample\" needs the rig to sample at the loop's rate (within "
+                f"{LOCK_RATE_TOLERANCE * 100:g} %): it samples at {1.0 / rig_period:.4g} Hz, the loop runs at "
+                f"{self.rate:g} Hz (set [loop] rate_hz to the rig's rate, or trigger = \"deadline\")")
 
     def _start_lock(self) -> SampleLock:
         rig_period = self._rig_period()
@@ -240,9 +317,7 @@ class HilLoop:
             raise Fault("trigger", "trigger = \"sample\": too few encoder samples to measure the rig's rate")
         self.rig_period = rig_period
         if abs(rig_period / self.period - 1.0) > LOCK_RATE_TOLERANCE:
-            raise Fault("trigger", f"trigger = \"sample\" needs the rig to sample at the loop's rate: it samples at "
-                                   f"{1.0 / rig_period:.4g} Hz, the loop runs at {self.rate:g} Hz (set [loop] rate_hz "
-                                   f"to the rig's rate, or trigger = \"deadline\")")
+            raise Fault("trigger", self._rate_mismatch(rig_period))
         t0, n = SampleLock.first_grid(self.clock.now(), self.link.sample_rx_time - self.clock.t0, rig_period,
                                       self.period)
         return SampleLock(self.period, t0, (self.link.sample + n) & 0xFFFF)
@@ -301,23 +376,24 @@ class HilLoop:
                 # nothing here, the tick starts on the arrival; at 2 kHz it was 40 % of a core)
                 sleep_until(mono0 + deadline - period)
                 begin()
-                how = wait_sample(mono0 + deadline, (lock.sample0 + k) & 0xFFFF)
+                want = (lock.sample0 + k) & 0xFFFF
+                how = wait_sample(mono0 + deadline, want)
+                now = clock.now()
+                wake = perf()
                 if how:
                     arrival = link.sample_rx_time - mono0
-                    now = clock.now()
-                    wake = perf()
                     lock.correct(arrival, deadline)
-                    if how == 2:
-                        start = arrival
-                        lock.on_arrival += 1
-                    else:   # there when the window opened (on serial stamped by that read)
-                        start = deadline - period if arrival < deadline - period else arrival
-                        lock.at_open += 1
+                    # the tick's instant: the arrival, or the window's opening for a sample already there
+                    start = deadline - period if arrival < deadline - period else arrival
+                    if how == 1 and link.sample != want and link.new_sample:
+                        lock.lost += 1   # the rig ahead of the grid: a later sample than this tick's
+                    else:
+                        lock.lost = 0
                 else:
-                    now = clock.now()
-                    wake = perf()
                     start = deadline
-                    lock.timed_out += 1
+                    lock.lost = lock.lost + 1 if link.new_sample else 0   # samples came, not this tick's
+                if lock.lost >= LOCK_LOST_TICKS:
+                    lock.relock(k, link.sample_rx_time - mono0, link.sample)
                 late = now - start
                 behind = now - deadline
             overrun = False
@@ -404,6 +480,13 @@ class HilLoop:
             if overrun or (realtime and late + compute > period):   # behind: periods lost, or done past the next deadline
                 self.overruns += 1
             self.ticks += 1
+            if lock is not None:   # how this tick started, counted once it has been flown
+                if not how:
+                    lock.timed_out += 1
+                elif how == 2:
+                    lock.on_arrival += 1
+                else:
+                    lock.at_open += 1
             for flush in flushes:
                 flush()
             if status is not None and k % status_every == 0:

@@ -101,7 +101,43 @@ def test_correct_moves_the_grid_by_gain_times_error_clamped_at_an_eighth():
     assert lock.t0 - before == pytest.approx(-LOCK_GAIN * T / 8, abs=1e-15)
     assert lock.shift == pytest.approx(lock.t0 - 2.0, abs=1e-15)   # shift is the total move
     assert lock.to_dict()["grid_shift_us"] == pytest.approx(lock.shift * 1e6)
-    assert lock.to_dict().keys() == {"on_arrival", "at_window_open", "timed_out", "grid_shift_us"}
+    assert lock.to_dict().keys() == {"on_arrival", "at_window_open", "timed_out", "relocks", "grid_shift_us"}
+
+
+@pytest.mark.parametrize("rig_hz", [1000.0, 1004.0, 995.0])
+def test_rate_meter_sees_through_one_sided_delays_and_a_backlog(rig_hz):
+    """Stamps late by a delay that is never negative (exponential, mean 300 us, one in 20 late by
+    2-5 ms: a host just started, reads a tick late) after a backlog of 40 samples read at once (the
+    loop feeds the newest sample of each read: one point, stamped at that read), across the 16-bit
+    wrap: the least-delayed arrivals of each block give the rate to 0.05 % over 0.6 s, where one
+    late endpoint alone would bias a two-point figure by up to (5 ms / 0.6 s) 0.8 %."""
+    from heli_hil.loop import RateMeter
+    rng = random.Random(7)
+    T, Tr = 1e-3, 1.0 / rig_hz
+    m = RateMeter(T)
+    m.add((0xFFF0 + 39) & 0xFFFF, 39 * Tr + 0.0004)   # the backlog's newest, read 0.4 ms after it came
+    for i in range(40, 640):
+        delay = rng.expovariate(1 / 300e-6) + (rng.uniform(2e-3, 5e-3) if rng.random() < 0.05 else 0.0)
+        m.add((0xFFF0 + i) & 0xFFFF, i * Tr + delay)
+    p = m.period(16, 0.5)
+    assert p is not None
+    assert p == pytest.approx(Tr, rel=5e-4), (1 / p, rig_hz)
+    assert m.period(16, 10.0) is None         # not before the span asked for
+
+
+def test_relock_puts_the_next_sample_mid_window_and_numbers_the_windows_from_it():
+    """After a phase jump (a rig restarted, or one drifting faster than the lock slews) the grid is
+    placed afresh on the newest arrival: the sample after it falls in the middle of window k + 1 and
+    that window waits for it, whatever the grid and the numbering were before."""
+    T = 1e-3
+    lock = SampleLock(T, t0=0.37, sample0=1234)
+    k, last_arrival, last_sample = 500, 0.9123, 0xFFFF   # across the 16-bit wrap as well
+    lock.relock(k, last_arrival, last_sample)
+    deadline = lock.t0 + (k + 1) * T
+    assert deadline - T < last_arrival + T <= deadline                        # in window k + 1
+    assert (last_arrival + T) - (deadline - 0.5 * T) == pytest.approx(0.0, abs=1e-12)  # its middle
+    assert (lock.sample0 + k + 1) & 0xFFFF == 0                               # waiting for sample 0x10000
+    assert lock.relocks == 1 and lock.lost == 0 and lock.shift == 0.0
 
 
 @pytest.mark.parametrize("rate_error", [+0.005, -0.005], ids=["rig-0.5pct-fast", "rig-0.5pct-slow"])
@@ -367,6 +403,7 @@ def test_sample_trigger_flight_accounts_for_every_tick(flight_1k):
     assert tr["timed_out"] <= 0.05 * tm["ticks"], tr
     # most ticks are started by the arrival itself: the lock keeps it inside the window
     assert tr["on_arrival"] >= 0.9 * tm["ticks"], tr
+    assert tr["relocks"] == 0, tr                         # a rig on the loop's rate never needs one
     # the rig's rate as the lock followed it: the rig samples at 1000 Hz on the same CLOCK_MONOTONIC
     # (0.1 %: the grid's final phase error over 5000 ticks is well under 0.1 us a tick)
     assert tr["rig_rate_hz"] == pytest.approx(1000.0, rel=1e-3)
@@ -445,26 +482,34 @@ def test_rig_4_per_mille_fast_is_followed(tmp_path):
     assert tr["rig_rate_hz"] == pytest.approx(rig_rate, rel=1e-3), tr
     n = tm["ticks"] + tm["missed"]
     drift_us = n * (1.0 / rig_rate - 1.0 / 1000.0) * 1e6    # ~ -15.9 ms: the rig's samples come earlier
+    assert tr["relocks"] == 0, tr                           # 0.4 % is within what the lock slews
     assert tr["grid_shift_us"] < 0                          # the sign of the drift
     # size: within 1 ms of it (6 %): the lock's lag (16 x 0.4 % of a period = 64 us), the grid's start
     # from one arrival stamped up to a few hundred us late, and what a stall near the end left to catch up
     assert abs(tr["grid_shift_us"] - drift_us) < 1000.0, (tr["grid_shift_us"], drift_us)
 
 
-def test_rig_at_twice_the_loops_rate_is_refused(tmp_path):
-    f = _fly(tmp_path, 2000.0, 2.0)
+@pytest.mark.parametrize("rig_rate", [2000.0, 1012.0], ids=["twice", "1.2pct-fast"])
+def test_rig_off_the_loops_rate_is_refused_before_it_is_armed(tmp_path, rig_rate):
+    """Twice the loop's rate (a rig configured for another one), and 1.2 % off (an RC oscillator:
+    more than the lock could follow, 0.78 %): refused while arming, the rig never armed."""
+    f = _fly(tmp_path, rig_rate, 2.0)
     assert f["code"] == 1, f["stderr"]
     s = summary(f["host"])
     assert s["exit_reason"] == "fault: trigger"
     assert [x["kind"] for x in s["faults"]] == ["trigger"]
-    assert s["timing"]["ticks"] == 0                      # refused when the flight starts: nothing flown
+    assert s["faults"][0]["phase"] == "arming"
+    assert s["timing"]["ticks"] == 0                      # nothing flown
+    rs = json.loads((f["rig"] / "rig_summary.json").read_text())
+    assert rs["counters"]["arms"] == 0                    # the rig's own count: never armed
     lines = _nonblank(f["stderr"])
     assert len(lines) == 1, lines
     assert "Traceback" not in f["stderr"]
     line = lines[0]
     assert "1000 Hz" in line                              # the loop's rate
     m = re.search(r"samples at ([0-9.]+) Hz", line)       # the rig's, as measured while arming
-    assert m and float(m.group(1)) == pytest.approx(2000.0, rel=0.02), line
+    # as measured while arming, over 0.5 s of arrivals each read up to ~1 ms late: within 0.3 %
+    assert m and float(m.group(1)) == pytest.approx(rig_rate, rel=0.003), line
     assert 'trigger = "deadline"' in line                 # and what to do about it
 
 
