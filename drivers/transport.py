@@ -134,7 +134,7 @@ class CanTransport(Transport):
         timed wait), and hold the frame for the next ``recv``."""
         if self._held:
             return True
-        fr = self.recv(timeout)
+        fr = self._receive(timeout, drain_late=False)   # a tick's deadline: no draining past it
         if fr is None:
             return False
         self._held.append(fr)
@@ -164,6 +164,12 @@ class CanTransport(Transport):
         """
         if self._held:
             return self._held.popleft()
+        return self._receive(timeout, drain_late=True)
+
+    def _receive(self, timeout: Optional[float], drain_late: bool) -> Optional[Frame]:
+        """``recv``'s loop; ``drain_late``: once the deadline has passed, still take up to
+        MAX_DRAIN_REJECTS queued rejected frames to reach a protocol frame behind them (``recv``),
+        or return at the deadline (``wait``)."""
         monotonic = self._monotonic
         deadline = None if timeout is None else monotonic() + timeout
         wait = timeout
@@ -185,7 +191,7 @@ class CanTransport(Transport):
                 continue
             wait = deadline - monotonic()
             if wait <= 0:
-                if msg is None:
+                if msg is None or not drain_late:
                     return None
                 drained += 1
                 if drained > self.MAX_DRAIN_REJECTS:

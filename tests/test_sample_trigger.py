@@ -306,6 +306,27 @@ def test_serial_wait_keeps_a_partial_frame_waiting(pty_link):
 
 # --- CanTransport.wait on python-can's virtual interface -------------------------------------------
 
+def test_can_wait_returns_at_its_deadline_on_a_flooded_bus():
+    """A bus full of frames that are not the protocol's (extended IDs from another node): recv keeps
+    draining up to MAX_DRAIN_REJECTS of them past its deadline to reach a protocol frame behind them;
+    wait, which bounds a tick, does not.  With a deadline already reached each takes one frame off
+    the queue before it looks at the clock: wait stops there, recv goes on."""
+    import can
+    channel = f"st-{uuid.uuid4().hex[:8]}"
+    node = open_can_bus("virtual", channel)
+    host = CanTransport(open_can_bus("virtual", channel), f"can:virtual:{channel}")
+    try:
+        for i in range(1000):
+            node.send(can.Message(arbitration_id=0x1000 + i, is_extended_id=True, data=b"\x00"))
+        assert host.wait(0.0) is False
+        assert host.stats.rejected == 1                  # one frame looked at, then the deadline
+        assert host.recv(0.0) is None
+        assert host.stats.rejected == 1 + 1 + CanTransport.MAX_DRAIN_REJECTS
+    finally:
+        host.close()
+        node.shutdown()
+
+
 def test_can_wait_holds_the_frame_for_the_next_recv():
     channel = f"st-{uuid.uuid4().hex[:8]}"
     rig = CanTransport(open_can_bus("virtual", channel), f"can:virtual:{channel}")
