@@ -163,10 +163,9 @@ def request_realtime(priority: int | None = 80, lock_memory: bool = True,
         gc.collect()
         gc.freeze()
         rep.gc_frozen = True
-        # and off: the loop's objects are freed by reference counting, and a collection is a pause
-        # (here 50-190 us for generation 0, 320-980 us for generation 1, measured after a flight;
-        # a frozen heap and a loop that allocates little had none in flight, a controller that
-        # allocates more would)
+        # and off: the loop's objects are freed by reference counting, and a collection would be a
+        # pause of its own in some tick (a loop that allocates little on a frozen heap rarely gets
+        # one; a controller that allocates more would)
         if gc.isenabled():
             gc.disable()
             rep.gc_disabled = True

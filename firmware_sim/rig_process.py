@@ -6,8 +6,9 @@ waits on the transport (``Transport.wait``, with the next sample's deadline as
 its timeout) and hands each host frame to the firmware as it arrives, as a
 microcontroller's receive interrupt would: a command is applied when it lands,
 not at the next sample (RigStatus.latency measures from the sample to that
-moment).  A transport that cannot wait is drained once a period.  The firmware keeps the rig clock (seconds since this process
-powered the rig on); this loop only maps ``time.monotonic`` onto it.
+moment).  A transport that cannot wait is drained once a period.  The firmware
+keeps the rig clock (seconds since this process powered the rig on); this loop
+only maps ``time.monotonic`` onto it.
 
 Real-time settings are asked for at priority 70, below the host's 80, so a
 host and a rig on the same two cores never starve the host's loop; they are

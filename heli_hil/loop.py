@@ -16,7 +16,7 @@ window opens starts it at once.  The grid of deadlines is phase-locked to the
 rig's sampling (``SampleLock``), so that arrivals fall mid-window where the
 jitter of either side cannot move one into the next window.  Ticks + missed = N
 holds in both.  The sample trigger needs the rig to sample at the loop's rate
-(checked when the flight starts) and a transport that can wait for a frame
+(measured and checked while arming, before the rig is armed) and a transport that can wait for a frame
 (``drivers.transport``: serial, CAN); the runner falls back to ``deadline``
 where there is none (the embedded rig, lockstep) and says so.
 
@@ -122,9 +122,9 @@ class SampleLock:
 
     A first-order phase lock: each tick that a sample started, the grid moves by ``LOCK_GAIN`` of
     the sample's arrival less the window's middle, the error clamped to an eighth of a period: one
-    late frame (or a host that read it late) moves the grid by 1/128 of a period at most, and a
-    rig whose phase really jumped (restarted) is followed within ~64 periods.  A tick that timed
-    out (a lost frame) does not move it.  Pure arithmetic on times; the loop does the waiting.
+    late frame (or a host that read it late) moves the grid by 1/128 of a period at most.  A tick
+    that timed out (a lost frame) does not move it; a rig whose phase jumped (restarted) is placed
+    afresh by ``relock``.  Pure arithmetic on times; the loop does the waiting.
     """
 
     __slots__ = ("period", "t0", "sample0", "on_arrival", "at_open", "timed_out", "shift", "relocks", "lost")
@@ -216,6 +216,7 @@ class HilLoop:
         self.overruns = 0
         self.arming_ticks = 0
         self.flight_time = 0.0
+        self.cpu_share = None    # the process's CPU time over the flight's wall time (the runner measures it)
         self.arming_time = 0.0
         self.phase = "arming"
         #: anything with a ``signame`` attribute, set (by the runner's signal handler) to stop the run

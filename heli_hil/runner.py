@@ -186,7 +186,11 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
             rt = request_realtime(priority=cfg.priority, lock_memory=cfg.lock_memory, cpu=cfg.cpu,
                                   cpu_latency_us=cfg.cpu_latency_us)
         loop.arm(cfg.safety.arm_timeout_s, cfg.safety.startup_frames)
-        exit_reason = loop.fly()
+        cpu0, wall0 = time.process_time(), time.monotonic()
+        try:
+            exit_reason = loop.fly()
+        finally:   # the process's CPU time over the flight's wall time: the headroom left on its core
+            loop.cpu_share = (time.process_time() - cpu0) / max(1e-9, time.monotonic() - wall0)
     except StopRequested as sig:
         exit_reason = f"stopped by {sig.signame}"
     except Fault as f:
@@ -313,7 +317,8 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
         timing.update(loop.timing.summary())
         timing.update({"ticks": loop.ticks, "missed": loop.missed, "expected": loop.n_expected,
                        "overruns": loop.overruns, "arming_ticks": loop.arming_ticks,
-                       "flight_s": loop.flight_time})
+                       "flight_s": loop.flight_time,
+                       "flight_cpu_pct": None if loop.cpu_share is None else round(100.0 * loop.cpu_share, 1)})
         tracking = loop.tracking()
         link = loop.link
         lost_pct = link_quality(link, transport.stats)[0] if transport is not None else None
@@ -336,7 +341,8 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
     # where the loop ran: the CPU asked for ([loop] cpu, --cpu; None: not pinned) and the CPUs it could use
     timing["cpu"] = {"requested": rtd["cpu_requested"], "cpus": rtd["cpus"]}
     timing["clock"] = cfg.effective_clock()
-    # the CPU wake-up latency bound held while flying (us, drivers.realtime.hold_cpu_latency; None: none)
+    # the CPU wake-up latency bound held from before arming to the end (us, drivers.realtime.hold_cpu_latency;
+    # None: none)
     timing["cpu_latency_us"] = rtd["cpu_latency_us"]
     # the cyclic collector off in flight, and the objects in reference cycles the flight left (0 expected)
     timing["gc"] = {"frozen": rtd["gc_frozen"], "disabled": rtd["gc_disabled"], "cycles_after": rtd["gc_cycles_after"]}

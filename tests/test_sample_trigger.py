@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import random
 import re
 import select
@@ -432,6 +433,10 @@ def test_sample_trigger_flight_accounts_for_every_tick(flight_1k):
     # the flight would refuse
     assert tr["rig_rate_hz_arming"] == pytest.approx(1000.0, rel=0.02)
     assert tm["cpu_latency_us"] == 0                     # [loop] cpu_latency_us default
+    # the loop sleeps to each window and waits on the line: it uses some of one core, never more
+    # than the process's threads could (the scope and log flushes are off or in this thread)
+    assert 0.0 < tm["flight_cpu_pct"] <= 100.0 * (os.cpu_count() or 1), tm["flight_cpu_pct"]
+    assert tm["gc"] == {"frozen": True, "disabled": True, "cycles_after": 0}   # the loop makes no cycles
     # a point-to-point line drops nothing, and every frame the host sent reached the rig
     rs = json.loads((f["rig"] / "rig_summary.json").read_text())
     assert s["frames"]["missed"] == 0 and s["frames"]["rejected"] == 0

@@ -100,7 +100,7 @@ REALTIME_PLAN = [
 REALTIME_COLUMNS = ["rate_hz", "path", "trigger", "cpu_latency", "duration_s", "ticks", "missed", "overruns",
                     "overrun_pct", "late_p50_us", "late_p99_us", "late_max_us", "compute_p50_us", "compute_p99_us",
                     "latency_p50_us", "latency_p99_us", "rig_latency_p50_us", "rig_latency_p99_us", "timed_out",
-                    "steal_ms", "exit"]
+                    "host_cpu_pct", "gc_cycles_after", "steal_ms", "exit"]
 
 
 def cpu_steal_ms() -> dict[int, float]:
@@ -171,6 +171,7 @@ def realtime(quick: bool = False, long: bool = False) -> list[dict]:
                     "latency_p50_us": tm["latency_us"]["p50"], "latency_p99_us": tm["latency_us"]["p99"],
                     "rig_latency_p50_us": tm["rig_latency_us"]["p50"], "rig_latency_p99_us": tm["rig_latency_us"]["p99"],
                     "timed_out": tm["trigger"].get("timed_out"), "trigger_detail": tm["trigger"],
+                    "host_cpu_pct": tm.get("flight_cpu_pct"), "gc_cycles_after": tm.get("gc", {}).get("cycles_after"),
                     "scheduler": tm["scheduler"], "cpu_latency_us": tm.get("cpu_latency_us"),
                     "memory_locked": tm["memory_locked"], "exit": s["exit_reason"]})
             finally:
