@@ -54,7 +54,7 @@ def _worker_address() -> str:
 
 
 #: summary.timing keys measured on the wall clock (they differ from one execution to the next)
-_WALL_KEYS = ("scheduler", "memory_locked", "realtime_notes")
+_WALL_KEYS = ("scheduler", "memory_locked", "realtime_notes", "flight_cpu_pct")
 
 
 def split_summary(summary: dict, config_name: str) -> tuple[dict, dict]:
