@@ -36,6 +36,8 @@ from .rig_config import RigSetup
 RIG_PRIORITY = 70
 #: at most this many frames taken from the bus per period, so a flooding host cannot stall the samples
 MAX_DRAIN = 256
+#: frames at most taken at a clean stop (a pty's line buffer holds about 300 frames)
+FINAL_DRAIN = 64 * MAX_DRAIN
 PTY_SPEC = "serial:pty"
 #: s the line stays open after the final frames: closing a pty master discards what its reader has not
 #: read yet (a UART would drain its FIFO), and the host should see the "motors off" RigStatus
@@ -133,9 +135,9 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
     send, recv, receive, advance = tr.send, tr.recv, fw.receive, fw.advance
     wait = getattr(tr, "wait", None)
     stats = tr.stats
+    seen_rejected = stats.rejected
     try:
         print("heli-rig: ready", file=out, flush=True)
-        seen_rejected = stats.rejected
         k = 0
         while True:
             for _ in range(MAX_DRAIN):
@@ -180,6 +182,19 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
         print(f"heli-rig: plant: {exc}", file=err)
         code, reason = 1, f"plant failure: {exc}"
     finally:
+        if code == 0:
+            # a clean stop (a signal, the duration) first takes what already reached the line, so that
+            # rig_rx.csv and the counters account for every frame a peer wrote before it went away
+            try:
+                for _ in range(FINAL_DRAIN):
+                    f = recv(0)
+                    if f is None:
+                        break
+                    receive(f[0], f[1], f[2] - t0)
+                if stats.rejected != seen_rejected:
+                    fw.count_rejected(stats.rejected - seen_rejected)
+            except TransportError:
+                pass
         fw.stop_motors()
         # run (and log) the sample after the stop, whatever ended the run: the rig's own log then ends on
         # the motors at 0 V and disarmed (at most one period past the clock; a failed plant is not stepped)

@@ -81,6 +81,11 @@ class SafetyConfig:
                                                  # (a time: 25 at 500 Hz is 50 ms, however many ticks ran)
     arm_timeout_s: float = 2.0                   # valid encoders and an armed rig within this, or stop
     startup_frames: int = 3                      # valid encoder frames before arming
+    # The timing fault: more than this share of the loop's periods lost (skipped, never flown) over the
+    # last missed_window_s is a loop that cannot keep its rate here: a safe stop before the beam goes
+    # where a controller flying blind sends it.  1.0 turns it off.  (Defaults: docs/safety.md.)
+    max_missed_share: float = 0.1
+    missed_window_s: float = 1.0
 
     def to_dict(self) -> dict:
         return {"elevation_min_deg": math.degrees(self.elevation_min),
@@ -90,7 +95,8 @@ class SafetyConfig:
                 "pitch_rate_limit_deg_s": math.degrees(self.pitch_rate_limit),
                 "travel_rate_limit_deg_s": math.degrees(self.travel_rate_limit),
                 "v_max": self.v_max, "slew_v_per_s": self.slew_v_per_s, "stale_ticks": self.stale_ticks,
-                "arm_timeout_s": self.arm_timeout_s, "startup_frames": self.startup_frames}
+                "arm_timeout_s": self.arm_timeout_s, "startup_frames": self.startup_frames,
+                "max_missed_share": self.max_missed_share, "missed_window_s": self.missed_window_s}
 
 
 @dataclass
@@ -464,7 +470,9 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
         slew_v_per_s=s.number("slew_v_per_s", d.slew_v_per_s, min=0, exclusive_min=True),
         stale_ticks=s.integer("stale_ticks", d.stale_ticks, min=1, max=100000),
         arm_timeout_s=s.number("arm_timeout_s", d.arm_timeout_s, min=0, exclusive_min=True, max=600),
-        startup_frames=s.integer("startup_frames", d.startup_frames, min=1, max=10000))
+        startup_frames=s.integer("startup_frames", d.startup_frames, min=1, max=10000),
+        max_missed_share=s.number("max_missed_share", d.max_missed_share, min=0, max=1.0, exclusive_min=True),
+        missed_window_s=s.number("missed_window_s", d.missed_window_s, min=0, max=60.0, exclusive_min=True))
     if not safety.elevation_min < safety.elevation_max:
         raise ConfigError(f"{s.where} elevation_min_deg: must be below elevation_max_deg")
     _check_soft_limits(safety, stops, s.where)

@@ -398,6 +398,7 @@ class HilLoop:
                 late = now - start
                 behind = now - deadline
             overrun = False
+            skip = 0
             if behind >= period:                     # whole periods lost: count and skip them
                 overrun = True
                 skip = int(behind / period)
@@ -414,6 +415,7 @@ class HilLoop:
                     est.update(link.counts)
             t = now - origin
             self.flight_time = t
+            sup.check_periods(skip, self.missed, self.ticks)   # the timing fault: a loop that cannot keep time
             if self.stop.signame is not None:
                 raise StopRequested(self.stop.signame)
 

@@ -41,7 +41,8 @@ class Fault(Exception):
 
 class Supervisor:
     __slots__ = ("cfg", "dt", "v_front", "v_back", "stale", "clamped_ticks", "slewed_ticks", "_max_step",
-                 "stale_s", "apply_s", "status_s", "_t_sample", "_t_status", "_t_prev", "_sent", "_tx_times", "_tx_seen", "_rig_flags")
+                 "stale_s", "apply_s", "status_s", "_t_sample", "_t_status", "_t_prev", "_sent", "_tx_times", "_tx_seen",
+                 "_rig_flags", "window", "lost_limit", "_lost_ring", "_lost_i", "lost_in_window", "lost_peak")
 
     def __init__(self, cfg: SafetyConfig, dt: float) -> None:
         self.cfg = cfg
@@ -63,6 +64,13 @@ class Supervisor:
         self._tx_times = deque()  # loop times of transport send errors, TX_ERROR_WINDOW_S back
         self._tx_seen = 0
         self._rig_flags = 0
+        #: the timing fault's window in periods, and the most of them that may be lost in it
+        self.window = max(1, int(round(cfg.missed_window_s / dt)))
+        self.lost_limit = int(cfg.max_missed_share * self.window + 1e-9)
+        self._lost_ring = bytearray(self.window)   # one byte a period of the window: 1 lost, 0 flown
+        self._lost_i = 0
+        self.lost_in_window = 0                     # the ring's sum
+        self.lost_peak = 0                          # the most it has been (summary.json timing)
 
     def check_sample(self, new_sample: bool) -> None:
         """Count ticks without a fresh encoder sample; too many in a row is a fault.
@@ -75,6 +83,31 @@ class Supervisor:
         if self.stale >= self.cfg.stale_ticks:
             raise Fault("stale_encoder", f"no new encoder sample for {self.stale} ticks "
                                          f"({self.stale * self.dt * 1e3:.0f} ms)")
+
+    def check_periods(self, lost: int, missed: int, ticks: int) -> None:
+        """Once a flown tick, with the ``lost`` periods skipped just before it (``missed`` and ``ticks``
+        the flight's totals so far, for the message): more than ``max_missed_share`` of the last
+        ``missed_window_s`` of periods lost is the ``timing`` fault.
+
+        The window slides a period at a time over a ring of one byte a period, so the cost is one
+        step a period and nothing is allocated; a stall longer than the window fills it at once.
+        """
+        ring, n, i, s = self._lost_ring, self.window, self._lost_i, self.lost_in_window
+        for _ in range(lost if lost < n else n):
+            s += 1 - ring[i]
+            ring[i] = 1
+            i = i + 1 if i + 1 < n else 0
+        s -= ring[i]
+        ring[i] = 0
+        self._lost_i = i + 1 if i + 1 < n else 0
+        self.lost_in_window = s
+        if s > self.lost_peak:
+            self.lost_peak = s
+        if s > self.lost_limit:
+            c = self.cfg
+            raise Fault("timing", f"the loop lost {s} of its last {n} periods ({100.0 * s / n:.0f} %, limit "
+                                  f"{100.0 * c.max_missed_share:.0f} % over {c.missed_window_s:g} s): it cannot "
+                                  f"keep {1.0 / self.dt:g} Hz here ({missed} periods missed, {ticks} flown)")
 
     # -- the link, every tick in flight ------------------------------------------------------
     def check_senders(self, link) -> None:

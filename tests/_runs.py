@@ -25,11 +25,20 @@ value = 0.1
 """
 
 
+TIMING_FAULT_OFF = "max_missed_share = 1.0"
+
+
 def write_config(tmp_path: Path, controller: str = "adrc", *, rig: Path | str = RIGS / "quanser.toml",
                  scenario: str | None = None, duration: float = 6.0, extra: str = "",
                  name: str = "run.toml") -> Path:
     """A run config flying ``controller`` on ``rig``; ``scenario`` is a file path or None for a short inline one."""
     sc = f'[scenario]\nfile = "{scenario}"\n' if scenario else SHORT_SCENARIO.format(duration=duration)
+    # The timing fault off, unless the test sets it: a flight a test flies is about what the test names,
+    # not about this machine keeping time (a stall of the machine is what the timing fault is for, and
+    # tests/test_timing_fault.py drives it)
+    if "max_missed_share" not in extra:
+        extra = (extra.replace("[safety]\n", f"[safety]\n{TIMING_FAULT_OFF}\n", 1) if "[safety]\n" in extra
+                 else f"{extra}\n[safety]\n{TIMING_FAULT_OFF}\n")
     text = f'[controller]\nname = "{controller}"\n\n[rig]\nconfig = "{rig}"\n\n{sc}\n[loop]\nstatus_line = "off"\n{extra}\n'
     p = tmp_path / name
     p.write_text(text)

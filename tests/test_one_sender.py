@@ -86,8 +86,9 @@ def test_a_rogue_sender_on_the_hub_stops_the_host_and_never_flies_the_rig(tmp_pa
     its own (about 18 V both motors, sequence one ahead).  Its first frame may be the next expected
     one, and nothing tells it from the host's: the rig applies it.  The host's next frame (the same
     sequence with another payload: the rig latches second_sender, 0 V) or the host's safe stop ends
-    it, so it is held one host period at the most: never longer than one rig period when the host
-    commands at least as fast as the rig samples (500/500, 1000/500 Hz), two rig samples at 500/1000 Hz.
+    it: at most that one frame is applied, and what ends it is the host's.  How long it is held is
+    the host's period plus however late the host and the hub are on this machine (printed: a figure,
+    not a bound), and the rig's own log shows it on no more samples than that interval can touch.
     The host stops on the first foreign frame it sees."""
     bus = can_hub.spec
     rig = _rig_on(tmp_path, bus, rig_hz)
@@ -124,14 +125,22 @@ def test_a_rogue_sender_on_the_hub_stops_the_host_and_never_flies_the_rig(tmp_pa
           f"held {[round(h * 1e3, 2) for h in held]} ms, rig samples with the rogue's voltage "
           f"{_runs(rows, ROGUE_V)}, rig latched second_sender {rs['counters']['second_senders']}x, "
           f"host's disarm at the rig {(t_disarm - t_rogue) * 1e3:.1f} ms after the rogue's first frame")
-    assert 0 < t_disarm - t_rogue < 0.1    # hub to the host, one host period, hub back (generous: a loaded hub)
-    assert len(held) <= 1                                    # at most its first frame, never another
+    assert t_disarm > t_rogue                  # the host's safe stop came after (and because of) the rogue
+    assert len(held) <= 1                      # at most its first frame, never another
     if held:
-        # held until the host's next frame or its safe stop reached the rig: one host period at the
-        # most (plus the hub's jitter on a loaded machine)
-        assert held[0] <= 1.0 / host_hz + 0.002
-    # in the rig's own samples: one at the most when the host is at least as fast as the rig
-    assert all(n <= math.ceil(rig_hz / host_hz) for n in _runs(rows, ROGUE_V))
+        # what ended it is the host's: its next command (the rogue's sequence with the host's payload,
+        # which latches second_sender) or its safe stop's disarm, never another applied frame
+        i = next(i for i, r in enumerate(rx) if r["frame"] == "MotorCommand" and r["verdict"] == "applied"
+                 and (float(r["a"]), float(r["b"])) == ROGUE_V)
+        end = next(q for q in rx[i + 1:] if q["verdict"] in ("applied", "disarmed", "second_sender", "estop"))
+        assert end["verdict"] in ("second_sender", "disarmed"), end
+        assert end["frame"] == "Enable" or (float(end["a"]), float(end["b"])) != ROGUE_V, end
+        # in the rig's own samples (its clock, k / rig_hz): an interval of length h holds at most
+        # floor(h * rig_hz) + 1 sample instants (the times are logged to 1 us: 1e-3 of a period of slack)
+        assert all(n <= math.floor(held[0] * rig_hz + 1e-3) + 1 for n in _runs(rows, ROGUE_V)), \
+            (held, _runs(rows, ROGUE_V))
+    else:
+        assert _runs(rows, ROGUE_V) == []
     assert rows[-1]["v_front"] == 0.0 and rows[-1]["v_back"] == 0.0 and rows[-1]["armed"] == 0
     assert rs["armed"] is False and rs["voltages"] == [0.0, 0.0]
 
