@@ -70,7 +70,7 @@ FLAGS_MASK = 0x7F
 
 # RigStatus fault codes (VAL_ table of the DBC).
 (FAULT_NONE, FAULT_WATCHDOG, FAULT_ESTOP, FAULT_BAD_COMMAND, FAULT_ENCODER, FAULT_OVERCURRENT,
- FAULT_SECOND_SENDER) = range(7)
+ FAULT_SECOND_SENDER, FAULT_ENCODER_SILENT) = range(8)
 FAULT_NAMES = {
     FAULT_NONE: "none",
     FAULT_WATCHDOG: "watchdog",
@@ -79,6 +79,7 @@ FAULT_NAMES = {
     FAULT_ENCODER: "encoder",
     FAULT_OVERCURRENT: "overcurrent",
     FAULT_SECOND_SENDER: "second_sender",
+    FAULT_ENCODER_SILENT: "encoder_silent",
 }
 
 #: MotorCommand sequence window: the rig applies a command whose ``seq`` is 1..SEQ_WINDOW ahead of
@@ -189,6 +190,14 @@ def decode_motor_command(data: bytes) -> tuple[float, float, int, int]:
     except struct.error:
         raise _bad_payload("MotorCommand", _MOTOR.size, data) from None
     return f * VOLT_LSB, b * VOLT_LSB, seq, ref
+
+
+def decode_motor_command_mv(data: bytes) -> tuple[int, int, int, int]:
+    """-> (v_front mV, v_back mV, seq, sample_ref): the wire integers, as the rig's firmware reads them."""
+    try:
+        return _MOTOR.unpack(data)
+    except struct.error:
+        raise _bad_payload("MotorCommand", _MOTOR.size, data) from None
 
 
 def encode_host_heartbeat(counter: int, state: int) -> bytes:

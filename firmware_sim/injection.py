@@ -22,6 +22,9 @@ Faults change the plant or what the encoders report::
     kind = "friction"      axis = ...  viscous = 0.05 (N m s)  coulomb = 0.02 (N m)
     kind = "rotor_stall"   rotor = "front"|"back"   (the rotor stops: no thrust, and its motor draws
                                                      the stall current the rig's firmware trips on)
+    kind = "encoder_silent"                         (the encoder interface stops answering: the
+                                                     firmware gets no fresh reading and latches
+                                                     encoder_silent after [firmware] encoder_silent_samples)
     start = 3.0 (default 0), end = 8.0 (optional) on every fault
 
 Every window is ``start <= t < end``.  ``Injection`` precomputes everything so
@@ -36,7 +39,7 @@ from typing import Any, Mapping, Sequence
 AXES3 = ("elevation", "pitch", "travel")
 _DIST_AXES = ("elevation", "pitch")
 _DIST_KINDS = ("step", "pulse", "sine")
-_FAULT_KINDS = ("thrust_loss", "encoder_stuck", "encoder_bias", "friction", "rotor_stall")
+_FAULT_KINDS = ("thrust_loss", "encoder_stuck", "encoder_bias", "friction", "rotor_stall", "encoder_silent")
 _ROTORS = ("front", "back")
 
 _DIST_KEYS = {
@@ -50,6 +53,7 @@ _FAULT_KEYS = {
     "encoder_bias": {"kind", "axis", "bias_deg", "start", "end"},
     "friction": {"kind", "axis", "viscous", "coulomb", "start", "end"},
     "rotor_stall": {"kind", "rotor", "start", "end"},
+    "encoder_silent": {"kind", "start", "end"},
 }
 
 _INF = math.inf
@@ -120,7 +124,7 @@ class Injection:
     """Precomputed disturbances and faults; query with the simulated time ``t`` (s)."""
 
     __slots__ = ("_dist", "_thrust", "_friction", "_stuck", "_bias", "_stall", "_plant_faults",
-                 "_encoder_faults", "_described")
+                 "_encoder_faults", "_silent", "_described")
 
     def __init__(self) -> None:
         # (axis 0|1, kind 0 step|1 pulse|2 sine, start, stop, amplitude, omega, phase)
@@ -130,6 +134,7 @@ class Injection:
         self._stuck: list = []        # [axis, start, end, held value or None]
         self._bias: tuple = ()        # (axis, bias rad, start, end)
         self._stall: tuple = ()       # (rotor 0|1, start, end)
+        self._silent: tuple = ()      # (start, end): the encoder interface does not answer
         self._plant_faults = False
         self._encoder_faults = False
         self._described: dict = {"disturbances": [], "faults": []}
@@ -176,7 +181,7 @@ class Injection:
                 desc["end"] = end
             dist.append((_DIST_AXES.index(axis), _DIST_KINDS.index(kind), start, stop, amp, omega, phase))
             d_desc.append(desc)
-        thrust, friction, stuck, bias, stall, f_desc = [], [], [], [], [], []
+        thrust, friction, stuck, bias, stall, silent, f_desc = [], [], [], [], [], [], []
         for i, tab in enumerate(_as_list(faults, where, "faults")):
             at = f"{where}: faults[{i}]"
             kind = _check_table(tab, at, _FAULT_KINDS, _FAULT_KEYS)
@@ -193,6 +198,8 @@ class Injection:
                 rotor = _choice(tab, "rotor", at, _ROTORS)
                 stall.append((_ROTORS.index(rotor), start, end))
                 desc["rotor"] = rotor
+            elif kind == "encoder_silent":
+                silent.append((start, end))
             else:
                 axis = _choice(tab, "axis", at, AXES3)
                 ax = AXES3.index(axis)
@@ -222,6 +229,7 @@ class Injection:
         inj._stuck = stuck
         inj._bias = tuple(bias)
         inj._stall = tuple(stall)
+        inj._silent = tuple(silent)
         inj._plant_faults = bool(thrust or friction or stall)
         inj._encoder_faults = bool(stuck or bias)
         inj._described = {"disturbances": d_desc, "faults": f_desc}
@@ -289,6 +297,17 @@ class Injection:
     def has_stalls(self) -> bool:
         return bool(self._stall)
 
+    @property
+    def has_silence(self) -> bool:
+        return bool(self._silent)
+
+    def silent(self, t: float) -> bool:
+        """Is the encoder interface silent (no fresh reading) at ``t``."""
+        for start, end in self._silent:
+            if start <= t < end:
+                return True
+        return False
+
     def stalled(self, t: float) -> tuple[bool, bool]:
         """(front, back): is each rotor stalled at ``t``."""
         f = b = False
@@ -324,7 +343,7 @@ class Injection:
                 "faults": [dict(f) for f in self._described["faults"]]}
 
     def __bool__(self) -> bool:
-        return bool(self._dist or self._plant_faults or self._encoder_faults)
+        return bool(self._dist or self._plant_faults or self._encoder_faults or self._silent)
 
     def __repr__(self) -> str:
         return f"Injection({self.to_dict()!r})"

@@ -33,6 +33,10 @@ class FirmwareConfig:
     overcurrent_a: float = 5.0         # a motor's current above this for overcurrent_ms: FAULT_OVERCURRENT
     overcurrent_ms: float = 20.0
     motor_resistance_ohm: float = 2.0  # what a stalled rotor's current is |V| / this (assumed: not in rig-facts)
+    #: samples in a row without a fresh encoder reading (a silent encoder interface or plant link):
+    #: FAULT_ENCODER_SILENT; 20 is 20 ms at 1 kHz, inside the host's 50 ms watchdog; 0 never
+    encoder_silent_samples: int = 20
+    core: str = "python"               # which firmware core runs the rules: "python" or "c" (firmware/core)
 
     @property
     def sample_period(self) -> float:
@@ -51,7 +55,10 @@ class FirmwareConfig:
             f = known.get(key)
             if f is None:
                 raise RigConfigError(f"{where}: {key}: unknown key (known: {', '.join(sorted(known))})")
-            if f.type in ("int", int):
+            if f.type in ("str", str):
+                if not isinstance(value, str):
+                    raise RigConfigError(f"{where}: {key}: expected a string, got {value!r}")
+            elif f.type in ("int", int):
                 if isinstance(value, bool) or not isinstance(value, int):
                     raise RigConfigError(f"{where}: {key}: expected a whole number, got {value!r}")
             else:
@@ -95,6 +102,10 @@ class FirmwareConfig:
             raise bad("overcurrent_ms", f"must be at least one sample period ({period_ms:g} ms)")
         if not self.motor_resistance_ohm > 0:
             raise bad("motor_resistance_ohm", "must be > 0 ohm")
+        if not 0 <= self.encoder_silent_samples <= 100_000:
+            raise bad("encoder_silent_samples", "must be from 0 (never) to 100000")
+        if self.core not in ("python", "c"):
+            raise bad("core", 'must be "python" or "c"')
         return self
 
 
