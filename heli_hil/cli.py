@@ -82,7 +82,10 @@ def _parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="measure step, tick, loop, latency and simulation costs")
     b.add_argument("--out", help="write the figures as JSON here")
     b.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
-    b.add_argument("--long", action="store_true", help="add the 60 s real-time run at 1 kHz")
+    b.add_argument("--long", action="store_true", help="add the 60 s real-time runs at 1 and 2 kHz")
+    b.add_argument("--only", metavar="SECTION[,SECTION]", help="run only these sections (--list names them)")
+    b.add_argument("--list", action="store_true", dest="list_sections", help="list the sections and exit")
+    b.add_argument("--markdown", action="store_true", help="print the README's performance table of this run")
     return p
 
 
@@ -135,7 +138,8 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.cmd == "bench":
         from .bench.run_all import main as bench_main
-        return bench_main(out=args.out, quick=args.quick, long=args.long)
+        return bench_main(out=args.out, quick=args.quick, long=args.long, only=args.only,
+                          list_sections=args.list_sections, markdown=args.markdown)
 
     from .config import load_config
     try:

@@ -24,9 +24,21 @@ import math
 
 import numpy as np
 
-from .bench.timing import percentiles_us
 
 INDEX_KEYS = ("ise", "iae", "itae", "rmse")
+
+
+def percentiles_us(samples_s, qs=(50, 99, 99.9)) -> dict[str, float]:
+    """Percentiles of durations given in seconds, as microseconds keyed p50, p99, p999 (and max)."""
+    a = np.asarray(samples_s, dtype=float) * 1e6
+    if a.size == 0:
+        return {"p50": float("nan"), "p99": float("nan"), "p999": float("nan"), "max": float("nan")}
+    out = {}
+    for q in qs:
+        key = "p" + (str(q).replace(".", "") if q != int(q) else str(int(q)))
+        out[key] = float(np.percentile(a, q))
+    out["max"] = float(a.max())
+    return out
 
 
 class _Integrals:

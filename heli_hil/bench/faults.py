@@ -43,6 +43,7 @@ import time
 from pathlib import Path
 
 from drivers import protocol as P
+from heli_hil.bench.rig_procs import bench_env
 from heli_hil.bench.timing import print_table
 
 REPO = Path(__file__).resolve().parents[2]
@@ -71,8 +72,7 @@ status_line = "on"
 
 
 def _env() -> dict:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
-    env.update(PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1")
+    env = bench_env()
     env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     return env
 

@@ -23,17 +23,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from .rig_procs import CONFIGS, bench_env, placement, start_rig, stop_all
 from .timing import print_table
-
-REPO = Path(__file__).resolve().parents[2]
-CONFIGS = REPO / "configs"
-
-
-def _env() -> dict:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
-    env["OPENBLAS_NUM_THREADS"] = "1"
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
 
 
 def _run_inprocess(cfg_path: Path, log_dir: Path, **overrides) -> tuple[dict, float]:
@@ -71,13 +62,6 @@ def lockstep_speed(quick: bool = False) -> list[dict]:
             rows.append({"rig": rig, "model": s["rig_model"], "host_hz": 1000, "sim_s": dur,
                          "wall_s": wall, "speed_x": dur / wall, "exit": s["exit_reason"]})
     return rows
-
-
-def _rig_file(tmp: Path, sample_hz: float) -> Path:
-    src = (CONFIGS / "rigs" / "quanser.toml").read_text()
-    p = tmp / f"rig-{int(sample_hz)}.toml"
-    p.write_text(src + f"\n[firmware]\nsample_rate_hz = {sample_hz}\n")
-    return p
 
 
 #: (rate, through the relay, pinned, trigger, CPU wake-up latency bound held): the relay is one more
@@ -130,7 +114,6 @@ def realtime(quick: bool = False, long: bool = False) -> list[dict]:
         plan += [(1000.0, 60.0, False, True, "sample", True), (2000.0, 60.0, False, True, "sample", True),
                  (2000.0, 60.0, False, True, "deadline", True)]
     rows = []
-    from .stages import placement, start_rig, stop_all
     with tempfile.TemporaryDirectory() as tmpd:
         tmp = Path(tmpd)
         for i, (rate, dur, relay, pinned, trig, qos) in enumerate(plan):
@@ -151,7 +134,7 @@ def realtime(quick: bool = False, long: bool = False) -> list[dict]:
                                     "--rate", str(rate), "--duration", str(dur), "--trigger", trig,
                                     "--cpu-latency-us", "0" if qos else "off",
                                     "--log-dir", str(log), *([] if host_cpu is None else ["--cpu", str(host_cpu)])],
-                                   env=_env(), capture_output=True, text=True,
+                                   env=bench_env(), capture_output=True, text=True,
                                    timeout=dur + 60)
                 if not (log / "summary.json").exists():
                     rows.append(head | {"exit": (r.stderr.strip().splitlines() or ["no summary"])[-1]})

@@ -1,21 +1,95 @@
-"""``heli-hil bench``: every figure the issues ask for, measured on the machine it runs on.
+"""``heli-hil bench``: every figure the project reports, measured on the machine it runs on.
 
-Prints one table per section and, with ``--out``, writes them all as JSON with
-the machine they were measured on.  The default run takes about a minute and
-a half; ``--quick`` is a smoke run of a few seconds per section.  Sections that
-cannot run here (a transport whose peer cannot start) report an error row
-instead of stopping the rest.
+The sections are named (``--list``); ``--only a,b`` runs those alone.  Each prints its table
+and, with ``--out``, all of them go to one JSON file with the machine they were measured on;
+``--markdown`` prints the README's performance table from the run (``bench.report`` makes the
+same from a JSON file, so the README's figures are regenerated, never retyped).  A section
+that cannot run here (a peer that cannot start) reports an error row instead of stopping the
+rest.  The whole default run takes about 12 minutes on a quiet 2-core machine (the README
+names the figure of its last run); ``--quick`` is a smoke run of every section.
 """
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import platform
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 from .timing import print_table
+
+
+@dataclass(frozen=True)
+class Section:
+    name: str
+    module: str                  # heli_hil.bench.<module>
+    title: str
+    columns: tuple[str, ...] | str  # or the name of the module's attribute holding them
+    call: Callable | None = None    # (module, quick, long) -> rows; default module.measure(quick)
+
+    def run(self, quick: bool, long: bool) -> tuple[list[dict], list[str]]:
+        mod = importlib.import_module(f"heli_hil.bench.{self.module}")
+        cols = list(getattr(mod, self.columns) if isinstance(self.columns, str) else self.columns)
+        rows = self.call(mod, quick, long) if self.call else mod.measure(quick)
+        return rows, cols
+
+
+SECTIONS: tuple[Section, ...] = (
+    Section("controllers", "controllers", "controller step cost (target <= 5 us median)",
+            ("what", "travel_loop", "median_us", "p99_us", "calls")),
+    Section("tick_compute", "loop", "tick compute: decode, estimate, control, safety, encode, log "
+            "(target <= 40 us median)",
+            ("controller config", "ticks", "compute_p50_us", "compute_p99_us", "compute_max_us"),
+            lambda m, q, lg: m.tick_compute(q)),
+    Section("codec", "codec", "codec cost per frame", ("case", "median_us", "p99_us", "target_us")),
+    Section("plant", "plant", "plant step, one 1 kHz period (target full/1 sub-step <= 30 us)",
+            ("case", "median_us", "p99_us"), lambda m, q, lg: [r for r in m.measure(q) if "median_us" in r]),
+    Section("replay", "replay", "heli-rig replay of a recorded run (target: 60 s at 1 kHz through full in <= 2 s)",
+            ("model", "rows", "recorded_s", "replay_s", "us_per_row", "x_realtime", "replay_60s_est_s")),
+    Section("identify", "identify", "heli-rig identify, a flight's telemetry from the nominal file "
+            "(target: 60 s at 500 Hz, full, <= 30 s)", "COLUMNS"),
+    Section("compare", "compare", "heli-hil compare, the whole comparison as its own process (target <= 20 s wall)",
+            ("what", "runs", "failed", "wall_s", "flights_and_figures_s", "target_s", "jobs", "exit")),
+    Section("sweep", "sweep", "heli-hil sweep, 10 s flights on a LocalCluster: 2 workers vs 1 "
+            "(target >= 1.8x, overhead <= 5 %)", "COLUMNS"),
+    Section("lockstep", "loop", "lockstep speed, host at 1 kHz (target >= 50x with the full rig)",
+            ("rig", "model", "host_hz", "sim_s", "wall_s", "speed_x", "exit"), lambda m, q, lg: m.lockstep_speed(q)),
+    Section("realtime", "loop", "real time over a pty against heli-rig in another process, direct and through "
+            "one relay process, both triggers (targets: compute p50 <= 40 us, p99 <= 100 us; 1 kHz overruns "
+            "<= 0.1 %, late p99 <= 50 us; 2 kHz overruns <= 0.1 %; latency p50 <= 100 us; sample trigger: rig "
+            "latency p50 <= 300 us)", "REALTIME_COLUMNS", lambda m, q, lg: m.realtime(q, lg)),
+    Section("tick_stages", "stages", "per-stage breakdown of a real-time tick over a pty, us p50 (instrumented "
+            "host; late_top_phases: tick:count in a 20 ms cycle of the ticks over the p99 of lateness + compute)",
+            "COLUMNS"),
+    Section("faults", "faults", "host SIGKILLed mid-flight, 100 trials: rig at 0 V within its watchdog + 1 period "
+            "of the last frame it read (+ 1 period from the kill)", "COLUMNS"),
+    Section("missed", "missed", "lost periods each controller tolerates (the timing fault's default)", "COLUMNS"),
+    Section("transports", "transports", "transport round trip, send -> echo in another process -> receive",
+            ("transport", "median_us", "p99_us", "max_us", "round_trips", "lost", "note", "error")),
+    Section("scope", "scope", "live scope, the loop's cost scope on vs off (target <= 2 us median added at 1 kHz)",
+            "COLUMNS"),
+)
+BY_NAME = {s.name: s for s in SECTIONS}
+
+
+class UnknownSection(ValueError):
+    pass
+
+
+def select(only: str | None) -> list[Section]:
+    """The sections ``--only`` names (comma-separated), in the bench's order; all of them for None."""
+    if only is None:
+        return list(SECTIONS)
+    names = [n.strip() for n in only.split(",") if n.strip()]
+    bad = [n for n in names if n not in BY_NAME]
+    if bad or not names:
+        raise UnknownSection(f"--only: {', '.join(bad) or repr(only)}: no such section "
+                             f"(sections: {', '.join(BY_NAME)})")
+    return [s for s in SECTIONS if s.name in names]
 
 
 def machine() -> dict:
@@ -32,81 +106,57 @@ def machine() -> dict:
             "date": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
 
 
-def _section(name: str, fn, columns: list[str], title: str, results: dict) -> None:
+def _run_section(sec: Section, quick: bool, long: bool, results: dict) -> None:
     t0 = time.perf_counter()
     try:
-        rows = fn()
+        rows, columns = sec.run(quick, long)
     except Exception as exc:  # one section failing must not hide the others
-        rows = [{"error": f"{type(exc).__name__}: {exc}"}]
-        columns = ["error"]
-    results[name] = {"rows": rows, "seconds": time.perf_counter() - t0}
-    print_table(rows, columns, title=f"{title}  [{results[name]['seconds']:.0f} s]")
+        rows, columns = [{"error": f"{type(exc).__name__}: {exc}"}], ["error"]
+    results[sec.name] = {"rows": rows, "seconds": time.perf_counter() - t0}
+    print_table(rows, columns, title=f"{sec.title}  [{results[sec.name]['seconds']:.0f} s]")
     print()
     sys.stdout.flush()
 
 
-def main(out: str | None = None, quick: bool = False, long: bool = False) -> int:
-    from . import codec, compare, controllers, loop, plant, replay, transports
-
-    results: dict = {"machine": machine(), "quick": quick}
+def main(out: str | None = None, quick: bool = False, long: bool = False, only: str | None = None,
+         list_sections: bool = False, markdown: bool = False, stderr=None) -> int:
+    stderr = stderr or sys.stderr
+    if list_sections:
+        for s in SECTIONS:
+            print(f"{s.name:12s}  {s.title}")
+        return 0
+    try:
+        sections = select(only)
+    except UnknownSection as exc:
+        print(f"heli-hil bench: {exc}", file=stderr)
+        return 2
+    results: dict = {"machine": machine(), "quick": quick, "long": long, "sections": [s.name for s in sections]}
     print(f"heli-hil bench on {results['machine']['cpu']} ({results['machine']['cores']} cores), "
           f"Python {results['machine']['python']}, kernel {results['machine']['kernel']}\n")
     t0 = time.perf_counter()
-    _section("controllers", lambda: controllers.measure(quick),
-             ["what", "travel_loop", "median_us", "p99_us", "calls"],
-             "controller step cost (target <= 5 us median)", results)
-    _section("tick_compute", lambda: loop.tick_compute(quick),
-             ["controller config", "ticks", "compute_p50_us", "compute_p99_us", "compute_max_us"],
-             "tick compute: decode, estimate, control, safety, encode, log (target <= 40 us median)", results)
-    _section("codec", lambda: codec.measure(quick), ["case", "median_us", "p99_us", "target_us"],
-             "codec cost per frame", results)
-    _section("plant", lambda: [r for r in plant.measure(quick) if "median_us" in r],
-             ["case", "median_us", "p99_us"], "plant step, one 1 kHz period (target full/1 sub-step <= 30 us)",
-             results)
-    _section("replay", lambda: replay.measure(quick),
-             ["model", "rows", "recorded_s", "replay_s", "us_per_row", "x_realtime", "replay_60s_est_s"],
-             "heli-rig replay of a recorded run (target: 60 s at 1 kHz through full in <= 2 s)", results)
-    from . import identify as identify_bench
-    _section("identify", lambda: identify_bench.measure(quick), identify_bench.COLUMNS,
-             "heli-rig identify, a flight's telemetry from the nominal file (target: 60 s at 500 Hz, full, <= 30 s)",
-             results)
-    _section("compare", lambda: compare.measure(quick),
-             ["what", "runs", "failed", "wall_s", "flights_and_figures_s", "target_s", "jobs", "exit"],
-             "heli-hil compare, the whole comparison as its own process (target <= 20 s wall)", results)
-    from . import sweep as sweep_bench
-    _section("sweep", lambda: sweep_bench.measure(quick), sweep_bench.COLUMNS,
-             "heli-hil sweep, 10 s flights on a LocalCluster: 2 workers vs 1 (target >= 1.8x, overhead <= 5 %)", results)
-    _section("lockstep", lambda: loop.lockstep_speed(quick),
-             ["rig", "model", "host_hz", "sim_s", "wall_s", "speed_x", "exit"],
-             "lockstep speed, host at 1 kHz (target >= 50x with the full rig)", results)
-    _section("realtime", lambda: loop.realtime(quick, long), loop.REALTIME_COLUMNS,
-             "real time over a pty against heli-rig in another process, direct and through one relay process, "
-             "both triggers (targets: compute p50 <= 40 us, p99 <= 100 us; 1 kHz overruns <= 0.1 %, late p99 "
-             "<= 50 us; 2 kHz overruns <= 0.1 %; latency p50 <= 100 us; sample trigger: rig latency p50 <= 300 us)",
-             results)
-    from . import stages as stages_bench
-    _section("tick_stages", lambda: stages_bench.measure(quick), stages_bench.COLUMNS,
-             "per-stage breakdown of a real-time tick over a pty, us p50 (instrumented host; late_top_phases: "
-             "tick:count in a 20 ms cycle of the ticks over the p99 of lateness + compute)", results)
-    from . import faults as faults_bench
-    _section("faults", lambda: faults_bench.measure(quick), faults_bench.COLUMNS,
-             "host SIGKILLed mid-flight, 100 trials: rig at 0 V within its watchdog + 1 period of the last "
-             "frame it read (+ 1 period from the kill)", results)
-    _section("transports", lambda: transports.measure(quick),
-             ["transport", "median_us", "p99_us", "max_us", "round_trips", "lost", "note", "error"],
-             "transport round trip, send -> echo in another process -> receive", results)
-    from . import scope as scope_bench
-    _section("scope", lambda: scope_bench.measure(quick), scope_bench.COLUMNS,
-             "live scope, the loop's cost scope on vs off (target <= 2 us median added at 1 kHz)", results)
+    for sec in sections:
+        _run_section(sec, quick, long, results)
     results["total_seconds"] = time.perf_counter() - t0
     print(f"bench: {results['total_seconds']:.0f} s in all")
     if out:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_text(json.dumps(results, indent=2, default=str) + "\n")
         print(f"bench: figures written to {out}")
+    if markdown:
+        from .report import markdown_table
+        print()
+        print(markdown_table(results))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main(out=next((a.split("=", 1)[1] for a in sys.argv[1:] if a.startswith("--out=")), None),
-                  quick="--quick" in sys.argv, long="--long" in sys.argv))
+    import argparse
+    ap = argparse.ArgumentParser(prog="python -m heli_hil.bench.run_all")
+    ap.add_argument("--out")
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--long", action="store_true")
+    ap.add_argument("--only")
+    ap.add_argument("--list", action="store_true", dest="list_sections")
+    ap.add_argument("--markdown", action="store_true")
+    a = ap.parse_args()
+    sys.exit(main(a.out, a.quick, a.long, a.only, a.list_sections, a.markdown))

@@ -29,18 +29,12 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+from .rig_procs import bench_env
 from .timing import print_table
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "configs" / "adrc.toml"
 COLUMNS = ["what", "off", "on", "added", "noise", "target"]
-
-
-def _env() -> dict:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
-    env["OPENBLAS_NUM_THREADS"] = "1"
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
 
 
 def _free_port() -> int:
@@ -147,7 +141,7 @@ def _flight(log: Path, clock: str, duration: float, scope: bool) -> tuple[dict, 
         argv.append(f"--scope=127.0.0.1:{port}")
         client = _StreamClient(port)
     t0 = time.perf_counter()
-    proc = subprocess.Popen(argv, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    proc = subprocess.Popen(argv, env=bench_env(), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     if client is not None:
         client.start()
     proc.communicate(timeout=duration * 5 + 120)

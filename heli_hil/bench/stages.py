@@ -24,7 +24,6 @@ Reported, never asserted.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -33,10 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .rig_procs import CONFIGS, bench_env, placement, start_rig, stop_all
 from .timing import print_table
-
-REPO = Path(__file__).resolve().parents[2]
-CONFIGS = REPO / "configs"
 
 STAGES = ("read", "decode", "estimate", "control", "safety", "encode", "write", "log")
 #: the raw accumulators a tick fills (see _instrument); the stages are computed from them
@@ -261,67 +258,6 @@ def analyse(npz: Path, rate_hz: float) -> dict:
 
 
 # -- the driver: rig (and relay) in other processes, the instrumented host in its own -------------------
-def _env() -> dict:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
-    env["OPENBLAS_NUM_THREADS"] = "1"
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
-
-
-def start_rig(tmp: Path, rate: float, relay: bool = False, rig_log: bool = False, cpu: int | None = None,
-              cpu_latency: bool = True):
-    """heli-rig on a pty (sampling at max(1 kHz, rate)) and, with ``relay``, the relay in front of it;
-    ``cpu``: both pinned to that CPU (heli-rig --cpu; the relay by its affinity); ``cpu_latency``
-    False: the rig holds no CPU wake-up latency bound (heli-rig --cpu-latency-us off).
-
-    Returns (port for the host, list of processes to stop)."""
-    from .loop import _rig_file
-
-    rig_cfg = _rig_file(tmp, max(1000.0, rate))
-    cmd = [sys.executable, "-m", "firmware_sim", "--config", str(rig_cfg), "--bus", "serial:pty",
-           "--scenario", str(CONFIGS / "adrc.toml")]
-    if rig_log:
-        cmd += ["--log-dir", str(tmp / f"rig-log-{time.monotonic_ns()}")]
-    if cpu is not None:
-        cmd += ["--cpu", str(cpu)]
-    if not cpu_latency:
-        cmd += ["--cpu-latency-us", "off"]
-    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=_env(), text=True)]
-    port = _wait_port(procs[0])
-    if port is not None and relay:
-        procs.append(subprocess.Popen([sys.executable, "-m", "heli_hil.bench.relay", "--rig", port],
-                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=_env(), text=True,
-                                      preexec_fn=None if cpu is None else (lambda: os.sched_setaffinity(0, {cpu}))))
-        port = _wait_port(procs[1])
-    return port, procs
-
-
-def _wait_port(p) -> str | None:
-    port = None
-    for line in p.stdout:
-        if "serial port" in line:
-            port = line.split()[-1]
-        if "ready" in line:
-            break
-    return port
-
-
-def stop_all(procs) -> None:
-    for p in reversed(procs):
-        p.terminate()
-        try:
-            p.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-
-
-def placement() -> tuple[int | None, int | None]:
-    """(host CPU, rig CPU) for a pinned case: the last two CPUs this process may use; (None, None) on one."""
-    from drivers.realtime import available_cpus
-    cpus = available_cpus()
-    return (cpus[-1], cpus[-2]) if len(cpus) >= 2 else (None, None)
-
-
 def run_case(tmp: Path, rate: float, dur: float, relay: bool = False, rig_log: bool = False,
              pinned: bool = False) -> dict:
     host_cpu, rig_cpu = placement() if pinned else (None, None)
@@ -333,7 +269,7 @@ def run_case(tmp: Path, rate: float, dur: float, relay: bool = False, rig_log: b
         r = subprocess.run([sys.executable, "-m", "heli_hil.bench.stages", "host", "--port", port,
                             "--rate", str(rate), "--duration", str(dur), "--log-dir", str(log),
                             *([] if host_cpu is None else ["--cpu", str(host_cpu)])],
-                           env=_env(), capture_output=True, text=True, timeout=dur + 60)
+                           env=bench_env(), capture_output=True, text=True, timeout=dur + 60)
         if not (log / "stages.npz").exists():
             return {"error": (r.stderr.strip().splitlines() or ["no stages.npz"])[-1]}
         res = analyse(log / "stages.npz", rate)

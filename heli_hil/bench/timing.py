@@ -1,4 +1,6 @@
-"""The one timing helper every benchmark uses: repeated calls, per-call percentiles in microseconds.
+"""The one timing helper every benchmark uses: repeated calls, per-call percentiles in microseconds
+(``heli_hil.metrics.percentiles_us``, the runtime's own, so a bench figure and a summary.json figure
+are computed the same way).
 
 Figures from these machines are noisy: a benchmark reports medians and
 percentiles measured in one run, never a single absolute time, and no test
@@ -12,18 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-
-def percentiles_us(samples_s, qs=(50, 99, 99.9)) -> dict[str, float]:
-    """Percentiles of durations given in seconds, as microseconds keyed p50, p99, p999 (and max)."""
-    a = np.asarray(samples_s, dtype=float) * 1e6
-    if a.size == 0:
-        return {"p50": float("nan"), "p99": float("nan"), "p999": float("nan"), "max": float("nan")}
-    out = {}
-    for q in qs:
-        key = "p" + (str(q).replace(".", "") if q != int(q) else str(int(q)))
-        out[key] = float(np.percentile(a, q))
-    out["max"] = float(a.max())
-    return out
+from heli_hil.metrics import percentiles_us  # the runtime's own: summary.json's figures are the same kind
 
 
 def time_call(fn: Callable[[], object], n: int = 20000, batch: int = 10, warmup: int = 1000) -> dict[str, float]:
