@@ -74,6 +74,17 @@ def _ping_pong(host, n: int = N_FRAMES) -> int:
     return ok
 
 
+def _wait_buffered(fd: int, n: int, timeout: float = 10.0) -> None:
+    """Until ``fd`` (a tty) has at least ``n`` bytes waiting to be read (FIONREAD: nothing is read)."""
+    import fcntl
+    import struct
+    import termios
+    end = time.monotonic() + timeout
+    while (have := struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0]) < n:
+        assert time.monotonic() < end, f"{have} of {n} bytes readable after {timeout} s"
+        time.sleep(0.001)
+
+
 def _returns_none_after_about(t, timeout: float) -> None:
     t0 = time.monotonic()
     assert t.recv(timeout) is None
@@ -265,7 +276,10 @@ def test_pty_send_frames_is_one_write_and_recv_some_one_read(monkeypatch):
         reads.clear()
         for i in range(5):
             host.send(p.HOST_HEARTBEAT, p.encode_host_heartbeat(i, p.HOST_IDLE))
-        time.sleep(0.05)
+        # a pty hands written bytes to its reader through the kernel's flip buffer, on a worker thread:
+        # wait until all five frames are readable (FIONREAD, no read) rather than sleep and hope
+        _wait_buffered(other.port.fileno(), sum(len(encode_frame(p.HOST_HEARTBEAT, p.encode_host_heartbeat(
+            i, p.HOST_IDLE))) for i in range(5)))
         first = other.recv_some(3)
         assert len(first) == 3 and len(reads) == 1       # one read brought all five in
         assert len(other.recv_some(3)) == 2 and len(reads) == 1   # the rest without reading again
@@ -336,7 +350,7 @@ def test_slcan_over_a_pty_through_open_can_bus():
     try:
         t.send(p.MOTOR_COMMAND, p.encode_motor_command(1.0, -1.0, 2, 3))
         deadline, text = time.monotonic() + 5, b""
-        while b"t1008" not in text and time.monotonic() < deadline:
+        while not (b"t1008" in text and b"\r" in text.split(b"t1008", 1)[1]) and time.monotonic() < deadline:
             time.sleep(0.01)
             text += adapter.port.read(4096)
         assert b"t1008" + p.encode_motor_command(1.0, -1.0, 2, 3).hex().upper().encode() + b"\r" in text
@@ -383,13 +397,17 @@ def test_can_frames_carry_their_arrival_time_not_the_dequeue_time(virtual_pair):
     it is taken."""
     a, b, _ = virtual_pair
     t_send = time.monotonic()
-    a.send(p.ENCODERS, p.encode_encoders(1, 2, 3, 4))
+    a.send(p.ENCODERS, p.encode_encoders(1, 2, 3, 4))   # the virtual bus stamps the frame in here
+    t_sent = time.monotonic()
     time.sleep(0.08)
+    t_recv = time.monotonic()
     fid, _, t_arrival = b.recv(1.0)
     now = time.monotonic()
     assert fid == p.ENCODERS
-    assert t_send - 0.002 <= t_arrival <= t_send + 0.01, (t_arrival - t_send)
-    assert now - t_arrival >= 0.075                     # the wait in the queue is in it
+    # The stamp (time.time) is moved onto time.monotonic with the offset of two clock reads inside recv
+    # (monotonic first): a gap between them can only put the frame earlier, and by no more than recv took.
+    assert t_send - (now - t_recv) <= t_arrival <= t_sent, (t_arrival - t_send, now - t_recv)
+    assert now - t_arrival >= 0.08                      # the wait in the queue is in it (sleep: >= 0.08 s)
     assert b.stats.stamp_fallbacks == 0
 
 
@@ -414,9 +432,10 @@ def test_serial_frames_carry_the_time_of_the_read_that_brought_them():
     host, slave = open_pty_master()
     try:
         with open_transport(f"serial:{slave}") as other:
-            other.port.write(encode_frame(p.ENCODERS, p.encode_encoders(0, 0, 0, 1))
-                             + encode_frame(p.ENCODERS, p.encode_encoders(0, 0, 0, 2)))
-            time.sleep(0.05)
+            both = (encode_frame(p.ENCODERS, p.encode_encoders(0, 0, 0, 1))
+                    + encode_frame(p.ENCODERS, p.encode_encoders(0, 0, 0, 2)))
+            other.port.write(both)
+            _wait_buffered(host.port.fileno(), len(both))   # both in the kernel's buffer: one read takes them
             first = host.recv(1.0)
             t_read = time.monotonic()
             time.sleep(0.08)
