@@ -131,10 +131,16 @@ class RigFirmware:
     ``core`` overrides ``config.core`` ("python" or "c"); the one that runs is ``config.core`` after.
     """
 
+    #: when set, the core a RigFirmware built without ``core=`` runs, whatever its config says: the tests'
+    #: parametrisation of the virtual rig's suites over both cores (tests/conftest.py); None otherwise
+    default_core: str | None = None
+
     def __init__(self, plant: Plant, config: FirmwareConfig | None = None, injection=None,
                  log: RigLog | None = None, injection_clock: str = "power_on", core: str | None = None) -> None:
         self.plant = plant
         config = (config or FirmwareConfig()).validated()
+        if core is None:
+            core = RigFirmware.default_core
         if core is not None and core != config.core:
             config = replace(config, core=core).validated()
         self.config = config

@@ -74,3 +74,20 @@ def can_hub(tmp_path):
         yield hub
     finally:
         hub.child.terminate()
+
+
+@pytest.fixture(params=("python", "c"), ids=("core-python", "core-c"))
+def firmware_core(request, monkeypatch) -> str:
+    """The firmware core this test runs the virtual rig on: every RigFirmware built in this process,
+    and (through ``tests._cores.core_line``) the rig files of heli-rig processes the test starts.
+    Without a C compiler the C case skips with the reason (in CI, ``CI=true``, it fails instead)."""
+    import _cores
+    from firmware_sim.firmware import RigFirmware
+    if request.param == "c":
+        why = _cores.c_core_unavailable()
+        if why is not None:
+            if _cores.in_ci():
+                pytest.fail(f"the C firmware core must build in CI: {why}")
+            pytest.skip(f"C firmware core: {why}")
+    monkeypatch.setattr(RigFirmware, "default_core", request.param)
+    return request.param

@@ -18,6 +18,9 @@ from firmware_sim.models import make_plant
 from firmware_sim.params import RigConfigError, RigParams
 from firmware_sim.rig_config import FirmwareConfig, load_rig_config
 
+#: every test here runs on both firmware cores, the Python and the C one (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("firmware_core")
+
 T = 0.001  # default sample period
 
 
