@@ -62,6 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cpu-latency-us", type=_latency, default=0, metavar="N|off",
                    help="hold the kernel's CPU wake-up latency bound at N us while running (PM QoS, "
                         "/dev/cpu_dma_latency; default 0: no idle CPU halts), or off")
+    p.add_argument("--firmware", choices=("python", "c"), help="which firmware core runs the rig's rules: the "
+                   "Python one or the C one (firmware/core, built with the system C compiler); default: the rig "
+                   "file's [firmware] core, else python")
     p.add_argument("--slcan", action="store_true", help="with --bus serial:pty: be an SLCAN (LAWICEL) "
                    "USB-CAN adapter on the pty, for a host on can:slcan:<pty>")
     p.add_argument("--scenario", metavar="FILE", help="inject this scenario's [[scenario.disturbances]] and "
@@ -115,6 +118,20 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: error: --bus is required: the rig process needs a bus "
               "(serial:pty, serial:<port>, can:<interface>:<channel>)", file=sys.stderr)
         return 2
+    core_key = "[firmware] core"
+    if args.firmware is not None:
+        from dataclasses import replace
+
+        setup = replace(setup, firmware=replace(setup.firmware, core=args.firmware))
+        core_key = "--firmware"
+    if setup.firmware.core == "c":
+        from .c_build import BuildError, load
+        try:
+            load()
+        except BuildError as exc:
+            where = "--firmware c" if core_key == "--firmware" else f'{config}: [firmware] core: "c"'
+            print(f"{PROG}: {where}: {exc}", file=sys.stderr)
+            return 2
     from .rig_process import run_rig
 
     return run_rig(setup, args.bus, args.log_dir, args.duration, config_name=config or "default rig",

@@ -134,7 +134,19 @@ def run(cfg: RunConfig, stdout=None, stderr=None) -> int:
             signal.signal(s, h)
 
 
+def _check_sim_core(cfg: RunConfig) -> None:
+    """A rig file whose ``[firmware] core = "c"`` cannot be built or loaded here: a ConfigError (exit 2)
+    before anything is flown or written."""
+    if cfg.bus == "sim" and cfg.sim_rig is not None and cfg.sim_rig.firmware.core == "c":
+        from firmware_sim.c_build import BuildError, load
+        try:
+            load()
+        except BuildError as exc:
+            raise ConfigError(f'{cfg.sim_rig_path or "default rig"}: [firmware] core: "c": {exc}') from None
+
+
 def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
+    _check_sim_core(cfg)
     log_dir = cfg.log_dir
     try:
         log_dir.mkdir(parents=True, exist_ok=True)
