@@ -272,7 +272,8 @@ class HilLoop:
                 frames += 1
             if link.status_seen and link.status_flags & P.FLAG_ESTOP:
                 raise Fault("rig_estop", "the rig's emergency stop is latched: reset it on the rig before flying")
-            if link.status_seen and link.status_fault in (P.FAULT_BAD_COMMAND, P.FAULT_ENCODER, P.FAULT_OVERCURRENT):
+            if link.status_seen and link.status_fault in (P.FAULT_BAD_COMMAND, P.FAULT_ENCODER, P.FAULT_OVERCURRENT,
+                                                          P.FAULT_ENCODER_SILENT):
                 raise Fault("rig_fault", f"the rig reports fault {P.FAULT_NAMES[link.status_fault]} latched (it refuses "
                                          f"to arm): find the cause, then reset it on the rig before flying")
             if sent_arm and link.status_flags & P.FLAG_WATCHDOG:
