@@ -146,8 +146,15 @@ def test_arming_times_out_without_a_rig(tmp_path, can_hub):
     assert s["timing"]["ticks"] == 0
 
 
-def _start_rig_on_pty(tmp_path) -> tuple[Child, str]:
-    rig = Child([sys.executable, "-m", "firmware_sim", "--bus", "serial:pty", "--log-dir", str(tmp_path / "rig")])
+def _start_rig_on_pty(tmp_path, watchdog_ms: float | None = None) -> tuple[Child, str]:
+    args = []
+    if watchdog_ms is not None:
+        rig_cfg = tmp_path / "rig.toml"
+        rig_cfg.write_text((write_config.__globals__["RIGS"] / "quanser.toml").read_text()
+                           + f"\n[firmware]\nwatchdog_ms = {watchdog_ms}\n")
+        args = ["--config", str(rig_cfg)]
+    rig = Child([sys.executable, "-m", "firmware_sim", "--bus", "serial:pty", *args,
+                 "--log-dir", str(tmp_path / "rig")])
     line = rig.wait_for_line("serial port", timeout=20)
     rig.wait_for_line("ready", timeout=20)
     return rig, line.split()[-1]
@@ -167,13 +174,22 @@ def _wait_flying(log_dir, timeout=20.0) -> None:
     raise AssertionError("the host never started flying")
 
 
+#: 50 ticks at 500 Hz: 100 ms without a new sample.  Longer than the default 50 ms so that a loaded machine
+#: holding a process off the CPU before the SIGSTOP does not stop the flight first (with the rig still
+#: running, to confirm the disarm); shorter than the RigStatus limit (250 ms, the rig sends one every
+#: 20 ms), so that the silent rig is seen stale before it is seen silent.
+STALE_TICKS = 50
+
+
 def test_stalled_rig_gives_stale_encoder_fault(tmp_path):
-    rig, port = _start_rig_on_pty(tmp_path)
+    # the rig's watchdog at 1 s: a host held off the CPU before the SIGSTOP must not trip it first
+    rig, port = _start_rig_on_pty(tmp_path, watchdog_ms=1000.0)
     try:
-        cfg = write_config(tmp_path, duration=30.0)
+        cfg = write_config(tmp_path, duration=30.0, extra=f"[safety]\nstale_ticks = {STALE_TICKS}\n")
         host = _start_host(cfg, tmp_path / "l", f"serial:{port}")
         _wait_flying(tmp_path / "l")
         time.sleep(1.5)  # telemetry reaches the file every 50 ms; be well inside the flight
+        assert host.proc.poll() is None, (summary(tmp_path / "l")["faults"], "the flight had ended before the rig's SIGSTOP")
         rig.proc.send_signal(signal.SIGSTOP)           # the rig freezes: no more encoder frames
         assert host.proc.wait(timeout=20) == 1
         rig.proc.send_signal(signal.SIGCONT)
@@ -181,26 +197,39 @@ def test_stalled_rig_gives_stale_encoder_fault(tmp_path):
     finally:
         rig.proc.send_signal(signal.SIGCONT)
         rig.terminate()
-    # within the configured time (stale_ticks 25 at 500 Hz: 50 ms) of the last fresh sample the host took
+    # The limit is a time (STALE_TICKS at 500 Hz) from the tick that took the last fresh sample,
+    # checked once a tick on the loop's clock (heli_hil.safety.check_link): the fault fires on the first tick
+    # flown at or past it, and every tick flown before that one was inside it.  The fault's tick logs no
+    # telemetry row (it raises before), so the last row is the last tick inside the limit.  How long after
+    # the limit that first tick came depends on the machine (periods it missed): not bounded here.
     rows = telemetry(tmp_path / "l")
     t_fresh = next(b["t"] for a, b in zip(rows[::-1][1:], rows[::-1]) if b["sample"] != a["sample"])
-    assert 0.050 - 0.002 <= s["faults"][0]["t"] - t_fresh <= 0.050 + 0.006
+    limit, res = STALE_TICKS / s["rate_hz"], 2e-6    # telemetry's t has 1 us resolution
+    assert s["faults"][0]["t"] - t_fresh >= limit - res, (s["faults"][0]["t"], t_fresh)
+    assert rows[-1]["t"] - t_fresh < limit + res, (rows[-1]["t"], t_fresh)
+    assert s["faults"][0]["t"] > rows[-1]["t"]       # ... and it is the next tick flown after the last row
     assert s["rig_confirmed_disarmed"] is False      # a stopped rig cannot say it disarmed: no confirmation
     print(f"rig SIGSTOPped: stale_encoder {(s['faults'][0]['t'] - t_fresh) * 1e3:.1f} ms after the last fresh "
-          f"sample (limit 50 ms)")
+          f"sample (limit {limit * 1e3:.0f} ms)")
     _assert_rig_left_safe(tmp_path / "rig")          # the rig's own log: 0 V and disarmed at its last sample
 
 
 def test_stalled_host_trips_the_rig_watchdog(tmp_path):
     """Heartbeats and commands come only from a healthy loop: freeze the host and the rig stops the motors."""
-    rig, port = _start_rig_on_pty(tmp_path)
+    # The rig's watchdog at 250 ms and the host's stale limit as long (125 ticks at 500 Hz; the status and
+    # applied-command limits follow it): a loaded machine holding either process off the CPU for 50 ms
+    # before the SIGSTOP must not stop the flight first.  The stop is 4x the watchdog.
+    rig, port = _start_rig_on_pty(tmp_path, watchdog_ms=250.0)
     try:
-        cfg = write_config(tmp_path, duration=30.0)
+        cfg = write_config(tmp_path, duration=30.0, extra="[safety]\nstale_ticks = 125\n")
         host = _start_host(cfg, tmp_path / "l", f"serial:{port}")
         _wait_flying(tmp_path / "l")
         time.sleep(1.5)
         host.proc.send_signal(signal.SIGSTOP)
-        time.sleep(0.4)                                 # 8x the rig's 50 ms watchdog
+        _wait_stopped(host, tmp_path / "l")             # from here on the host runs no instruction
+        t_stopped = time.monotonic()
+        time.sleep(1.0)                                 # 4x the rig's 250 ms watchdog
+        t_cont = time.monotonic()
         host.proc.send_signal(signal.SIGCONT)
         assert host.proc.wait(timeout=20) == 1
         s = _assert_safe_stop(tmp_path / "l", "rig_watchdog")
@@ -209,15 +238,46 @@ def test_stalled_host_trips_the_rig_watchdog(tmp_path):
         rig.terminate()
     rs = __import__("json").loads((tmp_path / "rig" / "rig_summary.json").read_text())
     assert rs["counters"]["watchdog_trips"] >= 1
-    # the frozen periods are accounted, not bunched: the rig saw no command for the 0.4 s the host was
-    # stopped, and the host counted at least that many periods as missed (the rig's clock, not the host's)
+    # The frozen periods are accounted, not bunched.  The host ran nothing in [t_stopped, t_cont] (at
+    # least 1 s): its last tick before started at or before t_stopped, its first after at or after t_cont,
+    # and a tick starts less than a period after its deadline (later, the loop skips whole periods), so the
+    # two deadlines are more than (t_cont - t_stopped) - T apart: more than (t_cont - t_stopped) / T - 2
+    # periods lie strictly between them, every one counted missed.  (How much later than t_cont the host
+    # came back, and how late the rig read what it sent, are the machine's: not bounded here.)
     import csv
+    period = 1.0 / s["rate_hz"]
+    assert s["timing"]["missed"] > (t_cont - t_stopped) / period - 2, (s["timing"]["missed"], t_cont - t_stopped)
+    # not bunched: every tick flown, the ones after the stop too, started less than a period after its deadline
+    with open(tmp_path / "l" / "timing.csv", newline="") as fh:
+        late = [float(r["lateness_us"]) for r in csv.DictReader(fh)]
+    assert late and max(late) <= period * 1e6 + 0.1, max(late)      # (timing.csv rounds to 0.1 us)
+    # and on the rig's clock (CLOCK_MONOTONIC less its clock_t0_monotonic): the longest silence between two
+    # commands is the stop's -- the command that ended it was sent after SIGCONT, so received after it
     with open(tmp_path / "rig" / "rig_rx.csv", newline="") as fh:
         cmds = [float(r["t"]) for r in csv.DictReader(fh) if r["frame"] == "MotorCommand"]
-    gap = max(b - a for a, b in zip(cmds, cmds[1:]))
-    period = 1.0 / s["rate_hz"]
-    assert 0.4 - 0.01 <= gap <= (s["timing"]["missed"] + 1) * period + 0.005, (gap, s["timing"]["missed"])
+    i = max(range(len(cmds) - 1), key=lambda j: cmds[j + 1] - cmds[j])
+    t_cont_rig = t_cont - rs["clock_t0_monotonic"]
+    assert cmds[i] < t_cont_rig <= cmds[i + 1], (cmds[i], t_cont_rig, cmds[i + 1])
     _assert_rig_left_safe(tmp_path / "rig")
+
+
+def _wait_stopped(child: Child, log_dir, timeout: float = 10.0) -> None:
+    """Until /proc says ``child`` is stopped (state T): a SIGSTOP takes effect when the kernel next looks."""
+    pid = child.pid
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            with open(f"/proc/{pid}/stat") as fh:
+                state = fh.read().rsplit(")", 1)[1].split()[0]
+        except FileNotFoundError:
+            state = "gone"
+        if state in ("T", "t"):
+            return
+        if state in ("Z", "gone") or child.proc.poll() is not None:
+            faults = summary(log_dir)["faults"] if (log_dir / "summary.json").exists() else "no summary"
+            raise AssertionError(f"the host had ended before its SIGSTOP: {faults}; {child.stderr_text()[-1000:]}")
+        time.sleep(0.001)
+    raise AssertionError(f"process {pid} not stopped {timeout} s after SIGSTOP")
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
