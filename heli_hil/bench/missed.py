@@ -47,7 +47,9 @@ def _fly(name: str, share: float, burst: int, seed: int, log_dir: Path) -> dict:
         real_wait = clock.wait_until
 
         def wait_until(t):
-            return real_wait(t + burst * period if rng.random() < q else t)
+            # half a period more than the burst: the loop finds itself burst + 0.5 periods behind and
+            # skips exactly `burst` (float rounding never turns a whole period into none)
+            return real_wait(t + (burst + 0.5) * period if rng.random() < q else t)
         clock.wait_until = wait_until
         return sim
     runner._open_sim = open_sim
