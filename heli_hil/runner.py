@@ -330,7 +330,10 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
         timing.update({"ticks": loop.ticks, "missed": loop.missed, "expected": loop.n_expected,
                        "overruns": loop.overruns, "arming_ticks": loop.arming_ticks,
                        "flight_s": loop.flight_time,
-                       "flight_cpu_pct": None if loop.cpu_share is None else round(100.0 * loop.cpu_share, 1)})
+                       "flight_cpu_pct": None if loop.cpu_share is None else round(100.0 * loop.cpu_share, 1),
+                       # the timing fault's window: its size, the most lost in it at once, the limit
+                       "lost_window": {"periods": loop.sup.window, "peak_lost": loop.sup.lost_peak,
+                                       "limit": loop.sup.lost_limit}})
         tracking = loop.tracking()
         link = loop.link
         lost_pct = link_quality(link, transport.stats)[0] if transport is not None else None
