@@ -6,19 +6,23 @@ this project is built on have no CAN in their own kernel), or on a user's Linux 
 skipped with that reason.
 
 What is checked is correctness of the SocketCAN path, never timing (the guest is software-emulated):
-- a 10 s flight (at 100 Hz in the guest: see RATE): every tick accounted for, the references reached, and the three views of
-  the bus agree -- what candump captured (decoded with the project's DBC by cantools), what the host
-  logged and counted, what the rig counted: no frame lost unnoticed;
+- a 10 s flight (at 50 Hz in the guest: see RATE): every tick accounted for (flown or counted missed,
+  and each flown tick's command on the wire inside that tick on the kernel's clock, as the host's own
+  timing log places it), a safe stop, and the three views of the bus agree -- what candump captured
+  (decoded with the project's DBC by cantools), what the host logged and counted, what the rig
+  counted: no frame lost unnoticed.  How well it tracked is not checked: an emulated CPU that loses
+  periods is flying a controller blind, and that is the emulator's speed, not the bus;
 - python-can's own ``can.logger`` records a rig session and ``can.player`` replays it: the replayed
   Encoders frames decode to what was recorded, in order;
 - a rogue node on vcan0 (can-utils' ``cansend``, issue 10): the host stops on it (second_sender) before
-  sending more than the one command of the tick it was in, the rig holds the rogue's voltage no longer
-  than the host's next frame takes, and ends at 0 V, disarmed.
+  sending more than the one command of the tick it was in, the rig holds the rogue's voltage only until
+  the host's next frame (on no more of its samples than that interval can touch), and ends at 0 V, disarmed.
 """
 from __future__ import annotations
 
 import csv
 import json
+import math
 import shutil
 import signal
 import socket
@@ -41,34 +45,64 @@ pytestmark = [
 ]
 
 DURATION = 10.0
-# The host flies at 100 Hz here, not the 500 Hz of the issue: in the emulated guest a 500 Hz tick costs
+# The host flies at 50 Hz here, not the 500 Hz of the issue: in the emulated guest a 500 Hz tick costs
 # 1.2 ms of its 2 ms (median), the guest's vCPUs are held off for up to 0.2 s on a shared machine, and
-# measured 500 Hz flights lost two ticks of three and faulted on rate estimates taken across the lost
-# periods (see below).  At 100 Hz the same checks hold; 500 Hz against a rig in another process is
-# test_runtime_realtime's (pty, CAN hub), on the real machine.
-RATE = 100.0
-# Python starts slowly in a software-emulated guest (numpy, scipy: 10-20 s): generous waits, never asserted.
-START_TIMEOUT = 180.0
+# measured 500 Hz flights lost two ticks of three; at 100 Hz the guest still flew only 762 of 1,000
+# ticks (lateness p99 9.3 ms: it is held off for about a period at a time, which a 20 ms period
+# absorbs).  The flight test prints what the guest held (ticks, missed, lateness, the worst window's
+# missed share): nothing here depends on it.  50 Hz is the lowest round rate the controllers and the
+# estimator are configured for (the rate filter's 20 Hz must be under Nyquist; --rate's floor is 40).
+# 500 Hz against a rig in another process is test_runtime_realtime's (pty, CAN hub), on the real machine.
+RATE = 50.0
+# Python starts slowly in a software-emulated guest (numpy, scipy: 10-20 s quiet, minutes when the
+# machine under it is busy): generous waits, never asserted.
+START_TIMEOUT = 300.0
 
 
 # The guest is software-emulated, about 26x slower than the machine (a CPU-bound Python loop: 0.20 s
 # here, 5.2 s in the guest; its two vCPUs do run in parallel), so a 500 Hz host tick costs most of its
 # 2 ms period there and ticks are lost (counted, never asserted on).  So that these tests are about
 # the bus and the accounting, not about the emulation:
-# - the rig samples at 200 Hz instead of its 1 kHz default (at 500 Hz it fell behind 382 times in
+# - the rig samples at 100 Hz instead of its 1 kHz default (at 500 Hz it fell behind 382 times in
 #   5,611 samples in the guest and then stalled for seconds); the host's rate filter wants a new
-#   sample every tick, which 200 Hz still gives a 100 Hz host;
+#   sample every tick, which 100 Hz still gives a 50 Hz host;
 # - the host is started first and the rig only once the host is polling the bus: a host that opens
 #   the bus while the rig publishes finds a backlog it drains no faster than frames arrive (measured:
 #   stuck in its first drain for 10 s), which no real machine sees;
 # - the rig's watchdog waits 1 s (50 ms by default; how it trips is test_runtime_safety's business);
-#   the host waits up to 120 s for the rig to start and arm, calls the encoders stale after 100 ticks
-#   (1 s), and its rate guards are widened: its rate filter takes one sample a tick, so a tick that
-#   comes after lost periods sees several periods' motion as one period's and over-estimates the rate
-#   by that factor (measured: 152 deg/s "seen" at an actual 35).
-RIG_FIRMWARE = "\n[firmware]\nsample_rate_hz = 200.0\nwatchdog_ms = 1000.0\n"
-HOST_EXTRA = ('[safety]\nstale_ticks = 100\narm_timeout_s = 120.0\nelevation_rate_limit_deg_s = 1000.0\n'
-              'pitch_rate_limit_deg_s = 2000.0\ntravel_rate_limit_deg_s = 2000.0\n\n[bus]\ncan_log = "log"\n')
+#   the host waits up to START_TIMEOUT for the rig to start and arm, calls the encoders stale after 100
+#   ticks (2 s), and its rate guards are widened: a host or rig held off the CPU sees the motion of
+#   several periods arrive at once (measured: 152 deg/s "seen" at an actual 35);
+# - the timing fault is off (max_missed_share = 1.0, as write_config sets it for every test flight;
+#   said here because it matters most here): the guest loses periods when the machine under it is
+#   busy, and a loop stopped for that would make this a test of the emulator's speed.  The timing
+#   fault is tests/test_timing_fault.py's, on the real machine;
+# - the flight hovers at -0.1 rad, not the short scenario's 0.2: a host that loses periods overshoots
+#   its take-off, and one guest run at 100 Hz reached the beam's top stop (rig_limit) from 0.2 rad;
+#   -0.1 rad leaves 42 deg below the stop (0.63 rad).  (Any reference would do: tracking is not checked.)
+RIG_HZ = 100.0
+RIG_FIRMWARE = f"\n[firmware]\nsample_rate_hz = {RIG_HZ}\nwatchdog_ms = 1000.0\n"
+HOST_EXTRA = (f'[safety]\nmax_missed_share = 1.0\nstale_ticks = 100\narm_timeout_s = {START_TIMEOUT}\n'
+              'elevation_rate_limit_deg_s = 1000.0\npitch_rate_limit_deg_s = 2000.0\ntravel_rate_limit_deg_s = 2000.0\n'
+              '\n[bus]\ncan_log = "log"\n')
+SCENARIO = """[scenario]
+name = "guest"
+duration_s = {duration}
+travel_from_s = 1e9
+[[scenario.elevation]]
+kind = "step"
+value = -0.1
+[[scenario.pitch]]
+kind = "step"
+start = 1.0
+value = 0.1
+"""
+
+
+def _host_config(tmp_path, duration: float):
+    sc = tmp_path / "guest_scenario.toml"
+    sc.write_text(SCENARIO.format(duration=duration))
+    return write_config(tmp_path, scenario=str(sc), extra=HOST_EXTRA)
 
 
 def _rig(tmp_path, wait: bool = True) -> Child:
@@ -87,13 +121,29 @@ def _stop_rig(rig: Child) -> dict:
     return rig
 
 
+def _print_what_the_guest_held(tm: dict, trows: list[tuple[int, float]]) -> None:
+    """The rate the guest held on this flight, for the record (pytest -rA shows it): never asserted."""
+    n = round(RATE * 1.0)            # periods in a 1 s window
+    ks = [k for k, _ in trows]
+    worst = 0
+    j = 0
+    for i, k in enumerate(ks):       # the most periods lost in any 1 s window ending at a flown tick
+        while ks[j] <= k - n:
+            j += 1
+        worst = max(worst, n - (i - j + 1))
+    print(f"guest at {RATE:g} Hz: {tm['ticks']} of {tm['expected']} ticks flown, {tm['missed']} missed "
+          f"({100.0 * tm['missed'] / max(1, tm['expected']):.1f} %), worst 1 s window {worst} of {n} missed, "
+          f"lateness p50 {tm['lateness_us']['p50']} us p99 {tm['lateness_us']['p99']} us max "
+          f"{tm['lateness_us']['max']} us, compute p50 {tm['compute_us']['p50']} us p99 {tm['compute_us']['p99']} us")
+
+
 def _rig_summary(tmp_path) -> dict:
     return json.loads((tmp_path / "rig" / "rig_summary.json").read_text())
 
 
 @pytest.mark.timeout(900)
 def test_flight_candump_agrees_with_host_and_rig(tmp_path):
-    cfg = write_config(tmp_path, duration=DURATION, extra=HOST_EXTRA)
+    cfg = _host_config(tmp_path, DURATION)
     drops0 = backlog_drops()
     dump = Candump(tmp_path / "candump.log")
     rig = host = None
@@ -120,22 +170,24 @@ def test_flight_candump_agrees_with_host_and_rig(tmp_path):
     rc, rtr = rs["counters"], rs["transport"]
     rows = telemetry(tmp_path / "host")
 
-    # -- the flight: every tick accounted for, the references reached --------------------------
+    # -- the flight: every tick accounted for, a safe stop ----------------------------------------
     tm = s["timing"]
+    with open(tmp_path / "host" / "timing.csv", newline="") as fh:
+        trows = [(int(r["tick"]), float(r["lateness_us"]) * 1e-6) for r in csv.DictReader(fh)]
+    _print_what_the_guest_held(tm, trows)
     assert s["exit_reason"] == "duration" and s["faults"] == [], (s["exit_reason"], s["faults"])
     assert s["bus"] == BUS and tm["clock"] == "realtime"
     assert tm["expected"] == round(DURATION * RATE)
-    # (every tick accounted for: by candump below -- one MotorCommand on the wire a tick flown, and the
-    # first and last of them as many periods apart as the host says it flew and skipped)
-    assert tm["ticks"] > 0                                         # it flew (how well it kept time: not here)
-    assert len(rows) == tm["ticks"]                                # one telemetry row per tick flown
+    assert tm["ticks"] > 0 and tm["ticks"] + tm["missed"] == tm["expected"], tm   # flown or counted missed
+    assert len(rows) == tm["ticks"] == len(trows)                  # one telemetry and timing row per tick flown
+    ks = [k for k, _ in trows]
+    assert ks == sorted(set(ks)) and ks[-1] < tm["expected"]       # each period flown once, in order
+    assert sum(b - a - 1 for a, b in zip(ks, ks[1:])) + ks[0] + (tm["expected"] - 1 - ks[-1]) == tm["missed"]
     last = rows[-1]
-    # The short scenario steps elevation to 0.2 rad and pitch to 0.1 rad at t = 1 s; 9 s later both are
-    # held (the closed-loop suite holds them within 2 %): 5 % of the step here, 0.01 rad on both axes.
-    assert last["ref_elevation"] == pytest.approx(0.2) and last["ref_pitch"] == pytest.approx(0.1, abs=1e-3)
-    assert abs(last["elevation"] - 0.2) <= 0.01, last
-    assert abs(last["pitch"] - last["ref_pitch"]) <= 0.01, last
+    assert last["ref_elevation"] == pytest.approx(-0.1) and last["ref_pitch"] == pytest.approx(0.1, abs=1e-3)
+    # the safe stop, on the rig's own account: disarmed, no fault, its watchdog never needed, armed once
     assert rs["armed"] is False and rs["fault"] == "none" and rc["watchdog_trips"] == 0 and rc["arms"] == 1
+    assert s["rig_confirmed_disarmed"] is True
 
     # -- the observer: candump saw only the protocol, and dropped nothing ----------------------
     # (a frame the kernel dropped before any socket saw it would make every count below disagree)
@@ -170,9 +222,24 @@ def test_flight_candump_agrees_with_host_and_rig(tmp_path):
         assert abs(m["v_front"] - r["v_front"] * 1000.0) <= 0.5 + 0.01, (i, m, r)
         assert abs(m["v_back"] - r["v_back"] * 1000.0) <= 0.5 + 0.01, (i, m, r)
     assert (motor[-1]["v_front"], motor[-1]["v_back"]) == (0, 0)
-    t_motor = [f.t for f in frames if f.frame_id == P.MOTOR_COMMAND]
-    span = (t_motor[-2] - t_motor[0]) * RATE          # periods from the first flight command to the last
-    assert tm["ticks"] - 2 <= span <= tm["ticks"] + tm["missed"] + 0.5, (span, tm["ticks"], tm["missed"])
+    # Each flight command on the wire inside its own tick.  Tick i starts at now_i = t0 + k_i T + late_i
+    # (the host's timing.csv: its period index k_i and lateness) and sends before tick i+1 starts; vcan
+    # loops a frame back, and the kernel stamps it, inside the send.  So stamp_i lies in [now_i, now_i+1)
+    # on the kernel's wall clock, which runs at CLOCK_MONOTONIC's rate (the same NTP slew; no step in a
+    # 10 s flight); the offset between them cancels in differences from the first command:
+    #   now_i - now_1 < stamp_i - stamp_0 < now_i+1 - now_0.
+    # A tick the host flew but did not send, sent twice, or placed on the wrong period fails this.
+    t_motor = [f.t for f in frames if f.frame_id == P.MOTOR_COMMAND][:-1]   # the flight's (the 0 V after)
+    T = 1.0 / RATE
+    now = [k * T + late for k, late in trows]                      # less the host's t0, common to all
+    # candump prints us, timing.csv 0.1 us, and two CPUs' vcan stamps were seen 1 us out of order in the
+    # guest: 20 us in all, a thousandth of the period
+    eps = 20e-6
+    for i in range(1, len(t_motor)):
+        d = t_motor[i] - t_motor[0]
+        assert now[i] - now[1] - eps <= d, (i, d, now[i] - now[1])
+        if i + 1 < len(now):
+            assert d <= now[i + 1] - now[0] + eps, (i, d, now[i + 1] - now[0])
     seqs = [m["seq"] for m in motor]
     assert all((b - a) & 0xFFFF == 1 for a, b in zip(seqs, seqs[1:])), "a MotorCommand seq gap on the wire"
 
@@ -218,7 +285,20 @@ def test_flight_candump_agrees_with_host_and_rig(tmp_path):
     assert fr["encoder"] == sum(1 for fid, _ in host_rx if fid == P.ENCODERS)
 
 
-@pytest.mark.timeout(600)
+#: Encoders frames the can.logger recording holds at least before it is stopped
+RECORDED = 30
+
+
+def _complete_lines_with(path, tag: str) -> int:
+    """Lines of ``path`` (a file being written) that are complete and contain ``tag``."""
+    try:
+        text = path.read_text(errors="replace")
+    except FileNotFoundError:
+        return 0
+    return sum(1 for line in text.split("\n")[:-1] if tag in line)
+
+
+@pytest.mark.timeout(900)
 def test_can_logger_records_a_rig_session_and_can_player_replays_it(tmp_path):
     """python-can's own tools on the real bus: record the rig (no host: it publishes anyway), replay it."""
     log = tmp_path / "rig.log"
@@ -228,13 +308,14 @@ def test_can_logger_records_a_rig_session_and_can_player_replays_it(tmp_path):
         logger = Child([sys.executable, "-m", "can.logger", "-i", "socketcan", "-c", CHANNEL, "-f", str(log)])
         try:
             logger.wait_for_line("Can Logger (Started", timeout=START_TIMEOUT)
-            # It prints that before it opens its writer, which takes seconds in the guest: record 2 s
-            # (the length of the recording, not a timing check) once the file is being written.
+            # It prints that before it opens its writer, which takes seconds in the guest: the recording
+            # is stopped once its file holds RECORDED Encoders frames (its writer flushes in blocks, so
+            # that is a few hundred in fact), waited for, not a time slept and hoped long enough.
             deadline = time.monotonic() + START_TIMEOUT
-            while not (log.exists() and log.stat().st_size > 0) and time.monotonic() < deadline:
+            while _complete_lines_with(log, f" {P.ENCODERS:03X}#") < RECORDED:
+                assert time.monotonic() < deadline, f"fewer than {RECORDED} Encoders frames in {log}"
                 assert logger.proc.poll() is None, f"can.logger exited: {logger.stderr_text()[-2000:]}"
                 time.sleep(0.2)
-            time.sleep(2.0)
         finally:
             logger.send_signal(signal.SIGINT)     # can.logger stops (and flushes its file) on Ctrl-C
             code = logger.wait(timeout=60)
@@ -250,8 +331,7 @@ def test_can_logger_records_a_rig_session_and_can_player_replays_it(tmp_path):
     # python-can's socketcan timestamps are the kernel's (SO_TIMESTAMPNS, wall clock): epoch seconds
     assert all(f.t > 1e9 for f in recorded)
     rec_enc = [P.decode_encoders(f.data) for f in recorded if f.frame_id == P.ENCODERS]
-    # 2 s of a 200 Hz rig is about 400 samples; in an emulated guest maybe fewer: a few dozen at the least.
-    assert len(rec_enc) >= 30, len(rec_enc)
+    assert len(rec_enc) >= RECORDED, len(rec_enc)       # what was waited for above is in the recording
     assert all((b[3] - a[3]) & 0xFFFF == 1 for a, b in zip(rec_enc, rec_enc[1:])), "the recording has a gap"
 
     # The replay, received through the project's own CanTransport on vcan0 (the rig is gone: only the
@@ -296,7 +376,7 @@ def test_a_rogue_cansend_on_vcan0_stops_the_host_and_never_flies_the_rig(tmp_pat
     frame (same sequence, another payload: second_sender latched) or its safe stop, and ends at 0 V."""
     cansend = shutil.which("cansend")
     assert cansend, "cansend not found: apt-get install can-utils (scripts/socketcan-guest does)"
-    cfg = write_config(tmp_path, duration=120.0, extra=HOST_EXTRA)
+    cfg = _host_config(tmp_path, 120.0)
     dump = Candump(tmp_path / "candump.log")
     rig = host = None
     try:
@@ -334,9 +414,26 @@ def test_a_rogue_cansend_on_vcan0_stops_the_host_and_never_flies_the_rig(tmp_pat
     assert len(after) <= 1, after            # the tick in progress, then no flight command
     rows = list(csv.DictReader(open(tmp_path / "rig" / "rig_log.csv", newline="")))
     held = sum(1 for r in rows if (float(r["v_front"]), float(r["v_back"])) == ROGUE_V)
-    rig_hz = 200.0                            # RIG_FIRMWARE's sample rate
-    assert held <= int(rig_hz / RATE), held   # at most until the host's next frame, a host period
-    print(f"rogue frame on vcan0: host stopped after {len(after)} more flight commands; "
-          f"rig samples at the rogue's voltage {held}")
+    # The rig's own account (rig_rx.csv, its clock): the rogue frame applied at most once, and what ended
+    # it is the host's -- its next command (the rogue's sequence with the host's payload, which latches
+    # second_sender) or its safe stop's disarm.  How long that took is the host's period plus however late
+    # the emulated host was (printed: a figure, not a bound); the rig's samples show the rogue's voltage
+    # on no more of its instants (k / RIG_HZ) than an interval that long can touch: floor(h RIG_HZ) + 1.
+    rx = list(csv.DictReader(open(tmp_path / "rig" / "rig_rx.csv", newline="")))
+    applied = [i for i, r in enumerate(rx) if r["frame"] == "MotorCommand" and r["verdict"] == "applied"
+               and (float(r["a"]), float(r["b"])) == ROGUE_V]
+    assert len(applied) <= 1, applied
+    h = 0.0
+    if applied:
+        i = applied[0]
+        end = next(q for q in rx[i + 1:] if q["verdict"] in ("applied", "disarmed", "second_sender", "estop"))
+        assert end["verdict"] in ("second_sender", "disarmed"), end
+        assert end["frame"] == "Enable" or (float(end["a"]), float(end["b"])) != ROGUE_V, end
+        h = float(end["t"]) - float(rx[i]["t"])
+        assert held <= math.floor(h * RIG_HZ + 1e-3) + 1, (held, h)   # (times logged to 1 us)
+    else:
+        assert held == 0
+    print(f"rogue frame on vcan0: host stopped after {len(after)} more flight commands; the rig held the "
+          f"rogue's voltage {h * 1e3:.1f} ms, on {held} of its samples")
     last = rows[-1]
     assert float(last["v_front"]) == 0.0 and float(last["v_back"]) == 0.0 and last["armed"] == "0"
