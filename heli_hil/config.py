@@ -84,7 +84,7 @@ class SafetyConfig:
     # The timing fault: more than this share of the loop's periods lost (skipped, never flown) over the
     # last missed_window_s is a loop that cannot keep its rate here: a safe stop before the beam goes
     # where a controller flying blind sends it.  1.0 turns it off.  (Defaults: docs/safety.md.)
-    max_missed_share: float = 0.1
+    max_missed_share: float = 0.2
     missed_window_s: float = 1.0
 
     def to_dict(self) -> dict:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from .timing import print_table
 
-COLUMNS = ["controller", "lost_share", "burst_ms", "lost_measured", "exit", "fault", "ise_elev_x", "ise_pitch_x"]
+COLUMNS = ["controller", "asked_share", "burst_ms", "lost_measured", "exit", "fault", "ise_elev_x", "ise_pitch_x"]
 TITLE = ("lost periods each controller tolerates: paper-attitude on the full rig, lockstep, the clock "
          "stalling at random (timing fault off; ISE against the shaped reference, x the flight with none lost)")
 ROOT = Path(__file__).resolve().parents[2]
@@ -77,7 +77,7 @@ def measure(quick: bool = False) -> list[dict]:
                 for share in shares:
                     r = _fly(name, share, burst, 1, Path(d) / f"{name}-{share}-{burst}")
                     ratio = (lambda a, b: round(a / b, 2) if a is not None and b else None)
-                    rows.append({"controller": name, "lost_share": share, "burst_ms": round(burst * 1e3 * r["period"], 3),
+                    rows.append({"controller": name, "asked_share": share, "burst_ms": round(burst * 1e3 * r["period"], 3),
                                  "lost_measured": round(r["lost"], 3), "exit": r["exit"], "fault": r["fault"],
                                  "ise_elev_x": ratio(r["ise_e"], base["ise_e"]),
                                  "ise_pitch_x": ratio(r["ise_p"], base["ise_p"])})

@@ -134,12 +134,18 @@ def _faults(rows) -> list[Row]:
 
 
 def _missed(rows) -> list[Row]:
-    bad = [r for r in rows if r.get("exit") != 0]
-    worst = min((r["lost_share"] for r in bad), default=None)
-    return [("lost periods the controllers fly through (paper-attitude, full rig)",
-             "all, up to the largest share tried" if worst is None else
-             f"the first to stop: {', '.join(sorted({r['controller'] for r in bad if r['lost_share'] == worst}))} "
-             f"at {worst:.0%} lost", "timing fault below it")]
+    """The smallest share of lost periods at which some controller stopped or lost 1.5x in ISE."""
+    def bad(r):
+        return r.get("exit") != 0 or max(r.get("ise_elev_x") or 0, r.get("ise_pitch_x") or 0) > 1.5
+    worst = [r for r in rows if bad(r)]
+    if not worst:
+        return [("lost periods the controllers fly through (paper-attitude, full rig, ISE within 1.5x)",
+                 "every share tried", "")]
+    w = min(worst, key=lambda r: r["lost_measured"])
+    ok = max((r["lost_measured"] for r in rows if r["lost_measured"] < w["lost_measured"]), default=0.0)
+    return [("lost periods the controllers fly through (paper-attitude, full rig, ISE within 1.5x)",
+             f"all up to {ok:.0%}; {w['controller']} x{max(w['ise_elev_x'] or 0, w['ise_pitch_x'] or 0):.3g} "
+             f"at {w['lost_measured']:.0%}", "the timing fault's share below it")]
 
 
 def _transports(rows) -> list[Row]:
