@@ -56,7 +56,10 @@ class FrameDecoder:
     a stream of garbage cannot grow its buffer.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, known=protocol.is_known) -> None:
+        """``known(frame_id, length)``: which well-formed frames are passed on (the rig protocol's by
+        default; the processor-in-the-loop plant link passes its own two, firmware_sim.plant_link)."""
+        self._known = known
         self._buf = bytearray()
         self._overflow = False     # inside an oversize run: discard until the next delimiter
         self.stats = FramingStats()
@@ -140,7 +143,7 @@ class FrameDecoder:
             self._reject(len(raw))
             st.truncated += 1
             return
-        if not protocol.is_known(frame_id, length):
+        if not self._known(frame_id, length):
             self._reject(len(raw))
             st.unknown += 1
             return

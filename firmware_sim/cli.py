@@ -2,6 +2,7 @@
 
     heli-rig [--config RIG.toml] --bus SPEC [--log-dir DIR] [--duration S] [--scenario FILE]
     heli-rig replay --input telemetry.csv --out predicted.csv [--config RIG.toml] [--model NAME]
+    heli-rig plant --bus serial:PORT [--config RIG.toml] [--log-dir DIR] [--model NAME] [--scenario FILE]
     heli-rig identify --input RUN.csv [--input ...] [--model NAME] [--config START.toml] [--free P,...]
                       [--validate HELD_OUT.csv] --out RIG.toml [--report DIR]
 
@@ -70,12 +71,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", metavar="FILE", help="inject this scenario's [[scenario.disturbances]] and "
                    "[[scenario.faults]] (instead of the rig file's), timed from each arming: what the embedded "
                    "rig does on bus sim (a scenario file, a name in configs/scenarios, or a run config)")
-    sub = p.add_subparsers(dest="command", metavar="{replay,identify}", parser_class=_Parser)
+    sub = p.add_subparsers(dest="command", metavar="{replay,identify,plant}", parser_class=_Parser)
     r = sub.add_parser("replay", help="open-loop replay of a recorded run's voltages through a model")
     r.add_argument("--input", required=True, metavar="telemetry.csv", help="a recorded run's telemetry")
     r.add_argument("--out", required=True, metavar="predicted.csv", help="where to write the predicted angles")
     r.add_argument("--config", dest="replay_config", metavar="RIG.toml", help="rig file (its [rig] model)")
     r.add_argument("--model", choices=MODELS, help="override the rig file's model")
+    pl = sub.add_parser("plant", help="the plant alone, serving a microcontroller's timers and PWM over its "
+                                      "plant link (processor-in-the-loop: docs/firmware.md)")
+    pl.add_argument("--bus", dest="plant_bus", required=True, metavar="serial:PORT",
+                    help="the MCU's plant-link UART (serial:/dev/pts/N, or serial:pty to make one)")
+    pl.add_argument("--config", dest="plant_config", metavar="RIG.toml", help="rig file ([rig] model and "
+                    "parameters, [firmware] sample_rate_hz and encoder wiring, injection); default: the Quanser rig")
+    pl.add_argument("--log-dir", dest="plant_log_dir", metavar="DIR", help="write plant_log.csv and plant_summary.json here")
+    pl.add_argument("--model", dest="plant_model", choices=MODELS, help="override the rig file's model (default: its "
+                    "[rig] model, full for the Quanser rig)")
+    pl.add_argument("--scenario", dest="plant_scenario", metavar="FILE", help="inject this scenario's disturbances "
+                    "and faults, timed from each arming (as heli-rig --scenario)")
     from .identify import add_arguments as _identify_arguments
     _identify_arguments(sub.add_parser("identify", help="fit a model's parameters to recorded runs; write a rig file"))
     return p
@@ -87,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         from .identify import run_cli
 
         return run_cli(args, f"{PROG} identify")
-    config = getattr(args, "replay_config", None) or args.config
+    config = getattr(args, "replay_config", None) or getattr(args, "plant_config", None) or args.config
     try:
         setup = load_rig_config(config)
     except RigConfigError as exc:
@@ -105,6 +117,21 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{PROG} replay: {exc}", file=sys.stderr)
             return 2
         return 0
+    if args.command == "plant":
+        from .plant_link import run_plant
+
+        if args.plant_scenario:
+            from dataclasses import replace
+
+            from .scenario_injection import ScenarioError, load_scenario_injection
+            try:
+                setup = replace(setup, injection=load_scenario_injection(args.plant_scenario))
+            except ScenarioError as exc:
+                print(f"{PROG} plant: --scenario {exc}", file=sys.stderr)
+                return 2
+        return run_plant(setup, args.plant_bus, args.plant_log_dir, args.plant_model,
+                         config_name=config or "default rig",
+                         injection_clock="arm" if args.plant_scenario else "power_on")
     if args.scenario:
         from dataclasses import replace
 

@@ -1,0 +1,75 @@
+# Makefile -- the rig firmware for the MPS2 AN385 (Cortex-M3) under qemu-system-arm.
+#
+#   make -C firmware/board/mps2-an385            -> firmware/build/mps2-an385/heli-fw.elf (+ .bin, .map)
+#   make -C firmware/board/mps2-an385 RIG=my.toml   the configuration from a rig file (needs the
+#                                                   project's Python: python -m firmware_sim.board_config)
+#   make -C firmware/board/mps2-an385 size       arm-none-eabi-size and the deepest stack (stack.txt)
+#   make -C firmware/board/mps2-an385 cppcheck   the static analysis of the board and the application
+#
+# Toolchain: Debian's gcc-arm-none-eabi (12.2).  No libc: -nostdlib with libgcc for the compiler's
+# own helpers; memcpy/memset come from mem.c.
+ROOT    := $(abspath ../../..)
+FW      := $(ROOT)/firmware
+BOARD   := $(FW)/board/mps2-an385
+OUT     ?= $(FW)/build/mps2-an385
+CROSS   ?= arm-none-eabi-
+CC      := $(CROSS)gcc
+SIZE    := $(CROSS)size
+OBJCOPY := $(CROSS)objcopy
+PYTHON  ?= $(if $(wildcard $(ROOT)/.venv/bin/python),$(ROOT)/.venv/bin/python,python3)
+RIG     ?=
+
+ARCH    := -mcpu=cortex-m3 -mthumb
+CFLAGS  := $(ARCH) -std=c99 -Wall -Wextra -Werror -Os -ffreestanding -fno-common -fno-tree-loop-distribute-patterns \
+           -ffunction-sections -fdata-sections -fstack-usage -fcallgraph-info=su \
+           -I$(OUT)/include -I$(FW)/app -I$(FW)/core -I$(FW)/codec -I$(BOARD)
+CFLAGS  += $(EXTRA_CFLAGS)
+LDFLAGS := $(ARCH) -nostdlib -T $(BOARD)/link.ld -Wl,--gc-sections -Wl,-Map=$(OUT)/heli-fw.map
+LDLIBS  := -lgcc
+
+CORE_SRC  := $(wildcard $(FW)/core/*.c)
+CODEC_SRC := $(wildcard $(FW)/codec/*.c)
+APP_SRC   := $(FW)/app/main.c
+BOARD_SRC := $(BOARD)/startup.c $(BOARD)/board.c $(BOARD)/cmsdk_uart.c $(BOARD)/plant_link.c $(BOARD)/mem.c
+SRC := $(CORE_SRC) $(CODEC_SRC) $(APP_SRC) $(BOARD_SRC)
+# one flat object folder (every source's name is unique): the .su / .ci files sit together
+OBJ := $(addprefix $(OUT)/obj/,$(notdir $(SRC:.c=.o)))
+vpath %.c $(sort $(dir $(SRC)))
+
+ELF := $(OUT)/heli-fw.elf
+
+.PHONY: all size cppcheck clean config
+all: $(ELF) $(OUT)/heli-fw.bin
+
+# The configuration: a rig file's, generated into the build folder, or the committed default
+# (app/rig_config_default.h, the Quanser rig with FirmwareConfig's defaults).
+$(OUT)/include/rig_config.h: $(if $(RIG),$(RIG) FORCE,$(FW)/app/rig_config_default.h)
+	@mkdir -p $(@D)
+	$(if $(RIG),cd $(ROOT) && $(PYTHON) -m firmware_sim.board_config --config $(abspath $(RIG)) --out $@.tmp,cp $(FW)/app/rig_config_default.h $@.tmp)
+	@cmp -s $@.tmp $@ && rm $@.tmp || mv $@.tmp $@   # unchanged: nothing rebuilt
+FORCE:
+
+$(OUT)/obj/%.o: %.c $(OUT)/include/rig_config.h
+	@mkdir -p $(@D)
+	$(CC) $(CFLAGS) -MMD -MP -c $< -o $@
+
+$(ELF): $(OBJ) $(BOARD)/link.ld
+	$(CC) $(LDFLAGS) $(OBJ) $(LDLIBS) -o $@
+
+$(OUT)/heli-fw.bin: $(ELF)
+	$(OBJCOPY) -O binary $< $@
+
+size: $(ELF)
+	$(SIZE) $(ELF)
+	$(PYTHON) $(BOARD)/stack_depth.py $(OUT)/obj > $(OUT)/stack.txt
+	cat $(OUT)/stack.txt
+
+cppcheck:
+	cppcheck --quiet --error-exitcode=1 --enable=warning,style,performance,portability --std=c99 \
+	    --inline-suppr -I$(FW)/app -I$(FW)/core -I$(FW)/codec -I$(BOARD) -I$(OUT)/include \
+	    $(APP_SRC) $(BOARD_SRC)
+
+clean:
+	rm -rf $(OUT)
+
+-include $(OBJ:.o=.d)

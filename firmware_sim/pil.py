@@ -1,0 +1,321 @@
+"""Processor-in-the-loop: the rig's firmware on an emulated Cortex-M, its plant link served by ``heli-rig plant``.
+
+    python -m firmware_sim.pil [--rate HZ] [--rig RIG.toml] [--scenario NAME] [--duration S] [--out DIR]
+                               [--no-compare]
+
+(``./dev pil``.)  Builds the image (firmware/board/mps2-an385, ``make``), boots it in
+``qemu-system-arm -M mps2-an385`` held at reset (``-S``) with UART0 (the host link) and UART1 (the
+plant link) on ptys, starts ``heli-rig plant`` on UART1's pty, lets the processor run (the plant is
+the board's hardware: it is there before the firmware's first sample, or the firmware would latch
+encoder_silent at power-on), prints the host port and flies ``heli-hil run configs/adrc.toml
+--bus serial:<UART0's pty>`` against it; then the same flight against the Python ``heli-rig --bus
+serial:pty`` on the same rig file, and the two flights' tracking indices side by side.  Exit 0 when
+the PIL flight flew (ran to its end), 1 when it did not, 3 when the toolchain or QEMU is missing
+(one line saying what and how to install it), 2 bad usage.
+
+The helpers (``build_image``, ``Qemu``, ``start_plant``, ``fly``) are what tests/test_pil.py and
+heli_hil/bench/pil.py run too.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import select
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+BOARD_DIR = REPO / "firmware" / "board" / "mps2-an385"
+BUILD_ROOT = REPO / "firmware" / "build"
+DEFAULT_IMAGE = BUILD_ROOT / "mps2-an385" / "heli-fw.elf"
+TOOLS = {"arm-none-eabi-gcc": "gcc-arm-none-eabi", "qemu-system-arm": "qemu-system-arm"}
+APT_PACKAGES = ("gcc-arm-none-eabi", "libnewlib-arm-none-eabi", "qemu-system-arm")
+INDICES = ("ise", "iae", "itae", "rmse")
+#: s: QEMU's pty chardev polls for a connected peer once a second; a little more than that
+PTY_POLL_S = 1.3
+
+
+class PilError(RuntimeError):
+    """The PIL could not be set up (a build that failed, QEMU that did not start)."""
+
+
+def missing_tools() -> list[str]:
+    """The Debian packages whose programs are not on PATH."""
+    return [pkg for tool, pkg in TOOLS.items() if shutil.which(tool) is None]
+
+
+def child_env() -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    env.update(PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1")
+    env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+def build_image(rig: str | Path | None = None) -> Path:
+    """``make`` the image: the committed default configuration, or one generated from ``rig``.
+
+    Returns the ELF (firmware/build/mps2-an385[-<rig name>]/heli-fw.elf)."""
+    args = ["make", "-s", "-C", str(BOARD_DIR), f"PYTHON={sys.executable}"]
+    out = BUILD_ROOT / "mps2-an385"
+    if rig is not None:
+        rig = Path(rig).resolve()
+        out = BUILD_ROOT / f"mps2-an385-{rig.stem}"
+        args += [f"RIG={rig}", f"OUT={out}"]
+    r = subprocess.run(args, cwd=REPO, env=child_env(), capture_output=True, text=True)
+    if r.returncode != 0:
+        raise PilError(f"building the image failed (make exit {r.returncode}): {(r.stdout + r.stderr)[-1500:]}")
+    return out / "heli-fw.elf"
+
+
+#: SCHED_FIFO priority the emulator gets when the system allows it (asked for, never required; the virtual
+#: rig's, below the host's 80).  QEMU's CMSDK UART moves one byte per hand-off between its I/O thread and
+#: the vCPU thread: each hand-off waits for a thread to be scheduled, which on a busy machine is what
+#: the link's throughput is made of (docs/firmware.md, "Processor-in-the-loop timing").
+QEMU_PRIORITY = 70
+
+
+def _may_fifo(priority: int) -> bool:
+    """True when this process may start a SCHED_FIFO child at ``priority`` (root, or an rtprio limit)."""
+    try:
+        import resource
+        soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+    except (ImportError, OSError, AttributeError):
+        return False
+    return os.geteuid() == 0 or soft >= priority
+
+
+class Qemu:
+    """``qemu-system-arm -M mps2-an385`` with UART0, UART1 and its monitor on ptys, held at reset until ``run``."""
+
+    def __init__(self, elf: str | Path, log_path: str | Path | None = None, timeout: float = 30.0,
+                 extra: tuple[str, ...] = (), priority: int | None = QEMU_PRIORITY) -> None:
+        self.argv = ["qemu-system-arm", "-M", "mps2-an385", "-nographic", "-S", "-monitor", "pty",
+                     "-kernel", str(elf), "-serial", "pty", "-serial", "pty", *extra]
+        self._log = open(log_path, "w") if log_path else None
+        self.scheduler = "SCHED_OTHER"
+        if priority is not None and _may_fifo(priority):
+            self.scheduler = f"SCHED_FIFO {priority}"
+        pre = (lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))) \
+            if self.scheduler != "SCHED_OTHER" else None
+        self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, start_new_session=True, preexec_fn=pre)
+        labels: dict[str, str] = {}
+        deadline = time.monotonic() + timeout
+        lines = []
+        while len(labels) < 3:
+            if time.monotonic() > deadline or self.proc.poll() is not None:
+                self.kill()
+                raise PilError(f"qemu-system-arm did not start: {' '.join(lines)[-500:]}")
+            line = self.proc.stdout.readline().decode(errors="replace")
+            lines.append(line.strip())
+            if self._log:
+                self._log.write(line)
+            m = re.search(r"redirected to (/dev/pts/\d+) \(label (\w+)\)", line)
+            if m:
+                labels[m.group(2)] = m.group(1)
+        self.host_pty, self.plant_pty = labels["serial0"], labels["serial1"]
+        self.monitor_pty = labels["compat_monitor0"]
+        self.pid = self.proc.pid
+
+    def run(self, timeout: float = 10.0) -> None:
+        """Let the processor out of reset: the monitor's ``cont``, once the monitor answers.
+
+        QEMU notices a pty's peer only on its own once-a-second poll: the command is sent after its
+        prompt, and the monitor's pty is held open until QEMU goes (closing it would drop the line)."""
+        import termios
+        import tty
+        fd = self._mon = os.open(self.monitor_pty, os.O_RDWR | os.O_NOCTTY)
+        tty.setraw(fd)
+        termios.tcflush(fd, termios.TCIOFLUSH)
+        seen = b""
+        deadline = time.monotonic() + timeout
+        sent = False
+        while time.monotonic() < deadline:
+            r, _, _ = select.select([fd], [], [], 0.2)
+            if r:
+                seen += os.read(fd, 4096)
+            if not sent and b"(qemu)" in seen:
+                os.write(fd, b"cont\n")
+                sent, seen = True, b""
+            elif sent and b"(qemu)" in seen:   # the prompt after the command: done
+                return
+            elif not r and not sent:
+                os.write(fd, b"\n")          # ask for a prompt (QEMU may have drawn it before we read)
+        raise PilError(f"the QEMU monitor did not answer on {self.monitor_pty}: {seen[-200:]!r}")
+
+    def kill(self) -> None:
+        if getattr(self, "_mon", None) is not None:
+            os.close(self._mon)
+            self._mon = None
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=10)
+        if self._log:
+            self._log.close()
+            self._log = None
+
+
+def plant_argv(bus: str, log_dir: str | Path, rig: str | Path | None = None,
+               scenario: str | None = None) -> list[str]:
+    argv = [sys.executable, "-m", "firmware_sim", "plant", "--bus", bus, "--log-dir", str(log_dir)]
+    if rig:
+        argv += ["--config", str(rig)]
+    if scenario:
+        argv += ["--scenario", scenario]
+    return argv
+
+
+def host_argv(bus: str, log_dir: str | Path, rate: float, scenario: str, duration: float | None = None,
+              config: str | Path = REPO / "configs" / "adrc.toml", extra: tuple[str, ...] = ()) -> list[str]:
+    argv = [sys.executable, "-m", "heli_hil", "run", str(config), "--bus", bus, "--rate", f"{rate:g}",
+            "--scenario", scenario, "--disturbances-on", "rig", "--log-dir", str(log_dir), *extra]
+    if duration is not None:
+        argv += ["--duration", f"{duration:g}"]
+    return argv
+
+
+def _wait_line(proc: subprocess.Popen, text: str, timeout: float) -> str:
+    deadline = time.monotonic() + timeout
+    seen = []
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline().decode(errors="replace")
+        if not line and proc.poll() is not None:
+            break
+        seen.append(line.strip())
+        if text in line:
+            return line
+    raise PilError(f"{proc.args[:4]}... never printed {text!r}: {seen[-5:]}")
+
+
+def _start(argv: list[str], stderr_path: Path) -> subprocess.Popen:
+    return subprocess.Popen(argv, cwd=REPO, env=child_env(), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=open(stderr_path, "wb"), start_new_session=True)
+
+
+def _stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> int | None:
+    if proc is None:
+        return None
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=timeout)
+    return proc.returncode
+
+
+def fly_pil(elf: Path, out: Path, rate: float, scenario: str, duration: float | None, rig: str | Path | None,
+            echo=print) -> dict:
+    """One PIL flight into ``out`` (host/, plant/, qemu.log); its host summary, with exit codes."""
+    out.mkdir(parents=True, exist_ok=True)
+    qemu = Qemu(elf, out / "qemu.log")
+    plant = host = None
+    try:
+        plant = _start(plant_argv(f"serial:{qemu.plant_pty}", out / "plant", rig, scenario), out / "plant.err")
+        _wait_line(plant, "heli-rig plant: ready", 60.0)
+        # QEMU looks for a pty's peer once a second (chardev/char-pty.c's timer) and drops what the
+        # guest writes until it has seen one: the plant must be seen before the first sample
+        time.sleep(PTY_POLL_S)
+        qemu.run()
+        echo(f"pil: firmware running in qemu-system-arm (mps2-an385, pid {qemu.pid}); host link "
+             f"serial:{qemu.host_pty}, plant link {qemu.plant_pty}")
+        host = subprocess.run(host_argv(f"serial:{qemu.host_pty}", out / "host", rate, scenario, duration),
+                              cwd=REPO, env=child_env(), stdin=subprocess.DEVNULL, capture_output=True, text=True)
+        (out / "host.out").write_text(host.stdout + host.stderr)
+    finally:
+        _stop(plant)
+        qemu.kill()
+    return _result(out / "host", host.returncode if host else None)
+
+
+def fly_python_rig(out: Path, rate: float, scenario: str, duration: float | None, rig: str | Path | None) -> dict:
+    """The same flight against the Python ``heli-rig --bus serial:pty``."""
+    out.mkdir(parents=True, exist_ok=True)
+    argv = [sys.executable, "-m", "firmware_sim", "--bus", "serial:pty", "--scenario", scenario,
+            "--log-dir", str(out / "rig")]
+    if rig:
+        argv += ["--config", str(rig)]
+    rigp = _start(argv, out / "rig.err")
+    host = None
+    try:
+        port = _wait_line(rigp, "heli-rig: serial port", 60.0).split()[-1]
+        _wait_line(rigp, "heli-rig: ready", 60.0)
+        host = subprocess.run(host_argv(f"serial:{port}", out / "host", rate, scenario, duration),
+                              cwd=REPO, env=child_env(), stdin=subprocess.DEVNULL, capture_output=True, text=True)
+        (out / "host.out").write_text(host.stdout + host.stderr)
+    finally:
+        _stop(rigp)
+    return _result(out / "host", host.returncode if host else None)
+
+
+def _result(host_dir: Path, code: int | None) -> dict:
+    try:
+        s = json.loads((host_dir / "summary.json").read_text())
+    except (OSError, ValueError):
+        s = {}
+    s["exit_code"] = code
+    return s
+
+
+def side_by_side(pil: dict, py: dict) -> str:
+    rows = [f"{'':10s} {'index':5s} {'PIL (C on Cortex-M3)':>20s} {'Python heli-rig':>16s} {'ratio':>7s}"]
+    for axis in ("elevation", "pitch"):
+        a = (pil.get("tracking") or {}).get(axis) or {}
+        b = (py.get("tracking") or {}).get(axis) or {}
+        for k in INDICES:
+            x, y = a.get(k), b.get(k)
+            ratio = f"{x / y:.3f}" if isinstance(x, (int, float)) and isinstance(y, (int, float)) and y else "-"
+            fx = f"{x:.5g}" if isinstance(x, (int, float)) else "-"
+            fy = f"{y:.5g}" if isinstance(y, (int, float)) else "-"
+            rows.append(f"{axis:10s} {k:5s} {fx:>20s} {fy:>16s} {ratio:>7s}")
+    for name, s in (("PIL", pil), ("Python", py)):
+        t = s.get("timing") or {}
+        rows.append(f"{name}: exit {s.get('exit_code')}, {s.get('exit_reason', '?')}; ticks {t.get('ticks')}, "
+                    f"overruns {t.get('overruns')}, faults {[f.get('kind') for f in s.get('faults', [])]}")
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="./dev pil", description="fly ADRC against the firmware on an emulated Cortex-M3")
+    ap.add_argument("--rate", type=float, default=500.0, help="the host's loop rate, Hz (default 500)")
+    ap.add_argument("--rig", help="rig file: the firmware's configuration (compiled in) and the plant's "
+                                  "(default: the Quanser rig, FirmwareConfig's defaults)")
+    ap.add_argument("--scenario", default="paper-attitude")
+    ap.add_argument("--duration", type=float, help="stop the flights after S s")
+    ap.add_argument("--out", default=str(REPO / "runs" / "pil"))
+    ap.add_argument("--no-compare", action="store_true", help="fly only the PIL flight")
+    args = ap.parse_args(argv)
+    missing = missing_tools()
+    if missing:
+        print(f"pil: unavailable: missing {' '.join(missing)}: install them (sudo apt-get install "
+              f"--no-install-recommends {' '.join(APT_PACKAGES)}) or run scripts/pil with PIL_INSTALL=1",
+              file=sys.stderr)
+        return 3
+    out = Path(args.out)
+    try:
+        elf = build_image(args.rig)
+        print(f"pil: image {elf.relative_to(REPO) if elf.is_relative_to(REPO) else elf}")
+        size = subprocess.run(["arm-none-eabi-size", str(elf)], capture_output=True, text=True).stdout
+        print(size.rstrip())
+        pil = fly_pil(elf, out / "pil", args.rate, args.scenario, args.duration, args.rig)
+    except PilError as exc:
+        print(f"pil: {exc}", file=sys.stderr)
+        return 1
+    flew = pil.get("exit_code") == 0
+    print(f"pil: PIL flight {'flew' if flew else 'did not fly'} ({pil.get('exit_reason', 'no summary')}); "
+          f"logs {out / 'pil'}")
+    if not args.no_compare:
+        py = fly_python_rig(out / "python", args.rate, args.scenario, args.duration, args.rig)
+        print(side_by_side(pil, py))
+    return 0 if flew else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
