@@ -136,18 +136,24 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
     wait = getattr(tr, "wait", None)
     stats = tr.stats
     seen_rejected = stats.rejected
+
+    def drain(most: int, seen: int) -> int:
+        """Hand up to ``most`` frames already on the line to the firmware, and the frames the transport
+        rejected since ``seen`` to its counter; the transport's rejected count now."""
+        for _ in range(most):
+            f = recv(0)
+            if f is None:
+                break
+            receive(f[0], f[1], f[2] - t0)
+        if stats.rejected != seen:
+            fw.count_rejected(stats.rejected - seen)
+        return stats.rejected
+
     try:
         print("heli-rig: ready", file=out, flush=True)
         k = 0
         while True:
-            for _ in range(MAX_DRAIN):
-                f = recv(0)
-                if f is None:
-                    break
-                receive(f[0], f[1], f[2] - t0)
-            if stats.rejected != seen_rejected:
-                fw.count_rejected(stats.rejected - seen_rejected)
-                seen_rejected = stats.rejected
+            seen_rejected = drain(MAX_DRAIN, seen_rejected)
             for fid, payload in advance(mono() - t0):
                 send(fid, payload)
             if stop.signal is not None:
@@ -168,11 +174,7 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
                 left = due - mono()
                 if left <= 0.0 or not wait(left):
                     break
-                for _ in range(MAX_DRAIN):
-                    f = recv(0)
-                    if f is None:
-                        break
-                    receive(f[0], f[1], f[2] - t0)
+                seen_rejected = drain(MAX_DRAIN, seen_rejected)
                 if stop.signal is not None:
                     break
     except TransportError as exc:
@@ -186,13 +188,7 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
             # a clean stop (a signal, the duration) first takes what already reached the line, so that
             # rig_rx.csv and the counters account for every frame a peer wrote before it went away
             try:
-                for _ in range(FINAL_DRAIN):
-                    f = recv(0)
-                    if f is None:
-                        break
-                    receive(f[0], f[1], f[2] - t0)
-                if stats.rejected != seen_rejected:
-                    fw.count_rejected(stats.rejected - seen_rejected)
+                drain(FINAL_DRAIN, seen_rejected)
             except TransportError:
                 pass
         fw.stop_motors()

@@ -148,7 +148,10 @@ def test_pty_rig_zero_volts_until_armed_then_applies_clamps_and_watchdog_trips(p
     disarmed = [r for r in rows if r["armed"] == "0"]
     assert any(float(r["cmd_front"]) == 10.0 for r in disarmed)  # the host asked for 10 V while disarmed ...
     assert all(float(r["v_front"]) == 0.0 and float(r["v_back"]) == 0.0 for r in disarmed)  # ... got 0 V
-    clamped = [r for r in rows if r["armed"] == "1" and float(r["cmd_front"]) == 30.0]
+    # the rows' cmd is the last command received, kept across a disarm: the 30 V ones are those armed before
+    # the watchdog's trip (after the reset and re-arm, the rows say 30 V received until the first 8 V lands)
+    trip = next(i for i, r in enumerate(rows) if int(r["flags"]) & P.FLAG_WATCHDOG)
+    clamped = [r for r in rows[:trip] if r["armed"] == "1" and float(r["cmd_front"]) == 30.0]
     assert clamped and all(float(r["v_front"]) == 24.0 and float(r["v_back"]) == 5.0 for r in clamped)
 
 
