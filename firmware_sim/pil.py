@@ -149,6 +149,14 @@ class Qemu:
                 os.write(fd, b"\n")          # ask for a prompt (QEMU may have drawn it before we read)
         raise PilError(f"the QEMU monitor did not answer on {self.monitor_pty}: {seen[-200:]!r}")
 
+    def cpu_seconds(self) -> float | None:
+        """CPU time (user + system) QEMU has used so far, all its threads."""
+        try:
+            f = Path(f"/proc/{self.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, ValueError, IndexError):
+            return None
+
     def kill(self) -> None:
         if getattr(self, "_mon", None) is not None:
             os.close(self._mon)
@@ -169,6 +177,32 @@ def plant_argv(bus: str, log_dir: str | Path, rig: str | Path | None = None,
     if scenario:
         argv += ["--scenario", scenario]
     return argv
+
+
+#: the host's guards widened for an emulated rig, as the SocketCAN guest's suite does: QEMU's clock follows
+#: the host's, and a QEMU held off the CPU (measured: up to 0.25 s on a loaded 2-vCPU machine) loses those
+#: ticks and then delivers the samples queued behind its UART in a burst: the rate filter sees several
+#: periods' motion as one, and the stale and status guards would stop a flight the firmware kept safe
+RELAXED_SAFETY = {"stale_ticks": "100", "arm_timeout_s": "20.0", "elevation_rate_limit_deg_s": "1000.0",
+                  "pitch_rate_limit_deg_s": "2000.0", "travel_rate_limit_deg_s": "2000.0",
+                  "max_missed_share": "1.0"}
+
+
+def host_config(out: Path, base: Path = REPO / "configs" / "adrc.toml", relaxed: bool = True) -> Path:
+    """``base`` (configs/adrc.toml) written into ``out`` with its paths made absolute and, when ``relaxed``,
+    the guards of RELAXED_SAFETY; the flight's config."""
+    text = base.read_text()
+    text = re.sub(r'^(config|sim_config|file)\s*=\s*"([^"/][^"]*)"',
+                  lambda m: f'{m.group(1)} = "{(base.parent / m.group(2)).resolve()}"', text, flags=re.M)
+    if relaxed:
+        for key, value in RELAXED_SAFETY.items():
+            text, n = re.subn(rf"^{key}\s*=.*$", f"{key} = {value}", text, flags=re.M)
+            if not n:
+                text = text.replace("[safety]\n", f"[safety]\n{key} = {value}\n", 1)
+    out.mkdir(parents=True, exist_ok=True)
+    p = out / "host.toml"
+    p.write_text(text)
+    return p
 
 
 def host_argv(bus: str, log_dir: str | Path, rate: float, scenario: str, duration: float | None = None,
@@ -226,13 +260,21 @@ def fly_pil(elf: Path, out: Path, rate: float, scenario: str, duration: float | 
         qemu.run()
         echo(f"pil: firmware running in qemu-system-arm (mps2-an385, pid {qemu.pid}); host link "
              f"serial:{qemu.host_pty}, plant link {qemu.plant_pty}")
-        host = subprocess.run(host_argv(f"serial:{qemu.host_pty}", out / "host", rate, scenario, duration),
+        host = subprocess.run(host_argv(f"serial:{qemu.host_pty}", out / "host", rate, scenario, duration,
+                                        host_config(out)),
                               cwd=REPO, env=child_env(), stdin=subprocess.DEVNULL, capture_output=True, text=True)
         (out / "host.out").write_text(host.stdout + host.stderr)
     finally:
+        qemu_cpu = qemu.cpu_seconds()
         _stop(plant)
         qemu.kill()
-    return _result(out / "host", host.returncode if host else None)
+    r = _result(out / "host", host.returncode if host else None)
+    r["qemu_cpu_s"] = qemu_cpu
+    try:
+        r["plant"] = json.loads((out / "plant" / "plant_summary.json").read_text())
+    except (OSError, ValueError):
+        r["plant"] = None
+    return r
 
 
 def fly_python_rig(out: Path, rate: float, scenario: str, duration: float | None, rig: str | Path | None) -> dict:
@@ -247,7 +289,8 @@ def fly_python_rig(out: Path, rate: float, scenario: str, duration: float | None
     try:
         port = _wait_line(rigp, "heli-rig: serial port", 60.0).split()[-1]
         _wait_line(rigp, "heli-rig: ready", 60.0)
-        host = subprocess.run(host_argv(f"serial:{port}", out / "host", rate, scenario, duration),
+        host = subprocess.run(host_argv(f"serial:{port}", out / "host", rate, scenario, duration,
+                                        host_config(out)),
                               cwd=REPO, env=child_env(), stdin=subprocess.DEVNULL, capture_output=True, text=True)
         (out / "host.out").write_text(host.stdout + host.stderr)
     finally:

@@ -1,0 +1,281 @@
+"""Processor-in-the-loop: the C firmware on an emulated Cortex-M3, flown by heli-hil, the plant on its UART1.
+
+Real processes: ``qemu-system-arm -M mps2-an385`` running firmware/build/mps2-an385-<rig>/heli-fw.elf,
+``heli-rig plant`` on UART1's pty (plant_log.csv: what the motors got, every sample -- the independent
+observer), ``heli-hil run`` on UART0's pty.  Runs from ``scripts/pil`` (HELI_HIL_PIL=1, ``-m pil``);
+elsewhere skipped with that reason.
+
+Rates.  QEMU's CMSDK UART model holds one byte and moves it per hand-off between QEMU's I/O thread and
+the vCPU thread; measured on the 2-vCPU machines this is built on, 95-330 us a byte in bursts (25-40 us
+in a continuous stream), so a line carries 3-10 kB/s.  The plant's answer is 15 bytes a sample and a
+host tick 26 bytes (MotorCommand and HostHeartbeat): a 1 kHz rig needs 15 kB/s on UART1 and a 500 Hz
+host 13 kB/s on UART0, beyond it.  So the suite flies the host at 100 Hz and the rig at 200 Hz (2.6 and
+3 kB/s), where the lines have room, as the SocketCAN guest's suite does for its emulated kernel; the
+500 Hz / 1 kHz figures are heli_hil/bench/pil.py's (``heli-hil bench``), never asserted.  The rig's
+watchdog is 1 s here (a host held off the CPU on a loaded machine for longer than 50 ms must not end a
+flight that tests something else) and encoder_silent latches after 100 samples (0.5 s).  Every bound
+below is counted in the plant's samples, never in wall-clock time.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import random
+import signal
+import sys
+import termios
+import time
+from pathlib import Path
+
+import pytest
+
+from drivers import protocol as P
+from drivers.serial_framing import FrameDecoder, encode_frame
+from firmware_sim import pil
+from firmware_sim.plant_link import STATE_FAULT_MASK, STATE_FAULT_SHIFT  # noqa: F401 (the layout the log uses)
+from tests._procs import Child
+from tests._runs import RIGS, summary, telemetry
+
+pytestmark = [
+    pytest.mark.pil,
+    pytest.mark.timeout(900),   # real-time flights of 30 s, and 1 MB through an emulated UART
+    pytest.mark.skipif(os.environ.get("HELI_HIL_PIL") != "1",
+                       reason="the PIL suite runs from scripts/pil (QEMU and the Arm toolchain; HELI_HIL_PIL=1)"),
+    pytest.mark.skipif(bool(pil.missing_tools()), reason=f"needs {' '.join(pil.missing_tools())}: run scripts/pil"),
+]
+
+HOST_RATE = 100.0
+RIG_RATE = 200.0
+WATCHDOG_MS = 1000.0
+SILENT_SAMPLES = 100
+WATCHDOG_SAMPLES = round(WATCHDOG_MS / 1000.0 * RIG_RATE)
+RIG_FIRMWARE = (f"\n[firmware]\nsample_rate_hz = {RIG_RATE}\nwatchdog_ms = {WATCHDOG_MS}\n"
+                f"encoder_silent_samples = {SILENT_SAMPLES}\n")
+SCENARIO = "paper-attitude"
+START_TIMEOUT = 60.0
+#: the indices compared with the Python rig's flight, and the tolerance of issue 18
+INDICES = ("ise", "iae", "itae", "rmse")
+TOLERANCE = 0.05
+ROGUE_V = 15.0
+
+
+@pytest.fixture(scope="module")
+def rig_file(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("pil-rig") / "pil-rig.toml"
+    p.write_text((RIGS / "quanser.toml").read_text() + RIG_FIRMWARE)
+    return p
+
+
+@pytest.fixture(scope="module")
+def image(rig_file) -> Path:
+    return pil.build_image(rig_file)
+
+
+def plant_rows(log_dir: Path) -> list[dict]:
+    with open(Path(log_dir) / "plant_log.csv", newline="") as fh:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+class Pil:
+    """QEMU with the image, the plant on UART1 (started before the processor runs), the host's port."""
+
+    def __init__(self, image: Path, rig_file: Path, tmp: Path, scenario: str | None = SCENARIO) -> None:
+        self.tmp = tmp
+        self.rig_file = rig_file
+        self.scenario = scenario
+        self.qemu = pil.Qemu(image, tmp / "qemu.log")
+        self.plant = self.start_plant(tmp / "plant")
+        time.sleep(pil.PTY_POLL_S)     # QEMU sees a pty's peer on its once-a-second poll
+        self.qemu.run()
+        self.host: Child | None = None
+
+    def start_plant(self, log_dir: Path) -> Child:
+        plant = Child(pil.plant_argv(f"serial:{self.qemu.plant_pty}", log_dir, self.rig_file, self.scenario))
+        plant.wait_for_line("heli-rig plant: ready", timeout=START_TIMEOUT)
+        return plant
+
+    def start_host(self, duration: float | None = None, extra: tuple[str, ...] = ()) -> Child:
+        cfg = pil.host_config(self.tmp)
+        self.host = Child(pil.host_argv(f"serial:{self.qemu.host_pty}", self.tmp / "host", HOST_RATE,
+                                        self.scenario or SCENARIO, duration, cfg, extra))
+        return self.host
+
+    def close(self) -> None:
+        for c in (self.host, self.plant):
+            if c is not None:
+                c.terminate()
+        self.qemu.kill()
+
+
+@pytest.fixture
+def rig(image, rig_file, tmp_path):
+    r = Pil(image, rig_file, tmp_path)
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+def wait_rows(log_dir: Path, pred, timeout: float, what: str, proc: Child | None = None) -> list[dict]:
+    """Poll plant_log.csv until ``pred(rows)``; generous, never a measured bound."""
+    deadline = time.monotonic() + timeout
+    rows: list[dict] = []
+    while time.monotonic() < deadline:
+        try:
+            rows = plant_rows(log_dir)
+        except (OSError, ValueError):
+            rows = []
+        if rows and pred(rows):
+            return rows
+        if proc is not None and proc.proc.poll() is not None and not pred(rows):
+            pass
+        time.sleep(0.2)
+    raise AssertionError(f"plant log: {what} not within {timeout} s ({len(rows)} rows)")
+
+
+def armed_flying(n: int):
+    return lambda rows: sum(1 for r in rows if r["armed"]) >= n
+
+
+def host_write(path: str, data: bytes) -> None:
+    """A second writer on the host's line (the pty's slave, as another process on the serial port)."""
+    fd = os.open(path, os.O_WRONLY | os.O_NOCTTY)
+    try:
+        os.write(fd, data)
+        termios.tcdrain(fd)
+    finally:
+        os.close(fd)
+
+
+def assert_commands_accounted(rows: list[dict], host_dir: Path) -> int:
+    """Every voltage the plant got is the host command the firmware names as applied, and the last one
+    applied is the host's last: nothing else ever reached the motors.  Returns the commands seen."""
+    tel = telemetry(host_dir)
+    s = summary(host_dir)
+    sent = s["frames"]["commands_sent"]
+    prev = 0
+    seen = set()
+    for r in rows:
+        seq = int(r["seq"])
+        assert seq >= prev, f"sample {r['sample']:.0f}: applied seq went back from {prev} to {seq}"
+        prev = seq
+        if not r["armed"] or seq == 0:
+            assert r["v_front"] == 0.0 and r["v_back"] == 0.0, f"disarmed sample {r['sample']:.0f} at {r}"
+            continue
+        assert seq <= sent, f"sample {r['sample']:.0f}: seq {seq} beyond the host's {sent} commands"
+        if seq - 1 < len(tel):   # telemetry row k is command k + 1 (the last, the stop, has no row)
+            t = tel[seq - 1]
+            assert abs(t["v_front"] - r["v_front"]) <= 0.0011 and abs(t["v_back"] - r["v_back"]) <= 0.0011, \
+                f"sample {r['sample']:.0f}: the plant got {r['v_front']}, {r['v_back']} V, command {seq} was " \
+                f"{t['v_front']}, {t['v_back']} V"
+        seen.add(seq)
+    return len(seen)
+
+
+# --------------------------------------------------------------------------------------------------
+def test_pil_flight_completes_every_command_accounted_and_indices_match_the_python_rig(rig, tmp_path, rig_file):
+    host = rig.start_host()
+    assert host.wait(timeout=300) == 0, host.stderr_text()[-2000:]
+    s = summary(tmp_path / "host")
+    assert s["exit_reason"] == "duration" and not s["faults"], s["exit_reason"]
+    rig.close()
+    rows = plant_rows(tmp_path / "plant")
+    seen = assert_commands_accounted(rows, tmp_path / "host")
+    assert max(int(r["seq"]) for r in rows) == s["frames"]["rig_applied_seq_last"]
+    assert seen > 0.5 * s["frames"]["commands_sent"]   # the rest were superseded within one rig period
+    # the same flight against the Python heli-rig on the same rig file, at the same rates
+    py = pil.fly_python_rig(tmp_path / "python", HOST_RATE, SCENARIO, None, rig_file)
+    assert py["exit_code"] == 0, py.get("exit_reason")
+    for axis in ("elevation", "pitch"):
+        for k in INDICES:
+            a, b = s["tracking"][axis][k], py["tracking"][axis][k]
+            assert abs(a / b - 1.0) <= TOLERANCE, f"{axis} {k}: PIL {a:.5g}, Python rig {b:.5g} ({a / b:.3f})"
+
+
+def test_host_sigkilled_mid_flight_motors_at_zero_within_the_watchdog_and_one_period(rig, tmp_path):
+    host = rig.start_host()
+    wait_rows(tmp_path / "plant", armed_flying(int(2 * RIG_RATE)), START_TIMEOUT, "2 s armed")
+    host.proc.send_signal(signal.SIGKILL)
+    host.wait(timeout=10)
+    rows = wait_rows(tmp_path / "plant", lambda rs: rs[-1]["armed"] == 0 and rs[-1]["v_front"] == 0.0
+                     and any(r["armed"] for r in rs), 60.0, "the motors at 0 V after the kill")
+    last_seq = max(int(r["seq"]) for r in rows)
+    first_last = next(i for i, r in enumerate(rows) if int(r["seq"]) == last_seq)   # last command applied
+    zero = next(i for i in range(first_last, len(rows))
+                if rows[i]["v_front"] == 0.0 and rows[i]["v_back"] == 0.0 and not rows[i]["armed"])
+    periods = rows[zero]["sample"] - rows[first_last]["sample"]
+    assert periods <= WATCHDOG_SAMPLES + 1, f"0 V {periods:.0f} samples after the last command"
+    assert (int(rows[zero]["fault"])) == P.FAULT_WATCHDOG
+    assert all(r["v_front"] == 0.0 and r["v_back"] == 0.0 for r in rows[zero:])
+
+
+def test_one_rogue_frame_far_ahead_is_never_applied(rig, tmp_path):
+    host = rig.start_host(duration=15.0)
+    rows = wait_rows(tmp_path / "plant", armed_flying(int(3 * RIG_RATE)), START_TIMEOUT, "3 s armed")
+    seq = (int(rows[-1]["seq"]) + 30000) & 0xFFFF
+    host_write(rig.qemu.host_pty, encode_frame(P.MOTOR_COMMAND, P.encode_motor_command(ROGUE_V, ROGUE_V, seq, 0)))
+    assert host.wait(timeout=120) == 0, host.stderr_text()[-2000:]
+    s = summary(tmp_path / "host")
+    assert not s["faults"]
+    rig.close()
+    rows = plant_rows(tmp_path / "plant")
+    assert not any(r["v_front"] == ROGUE_V or r["v_back"] == ROGUE_V for r in rows)
+    assert_commands_accounted(rows, tmp_path / "host")
+    assert all(int(r["fault"]) == 0 for r in rows)
+
+
+def test_a_second_sender_latches_motors_off(rig, tmp_path):
+    host = rig.start_host()
+    rows = wait_rows(tmp_path / "plant", armed_flying(int(2 * RIG_RATE)), START_TIMEOUT, "2 s armed")
+    base = (int(rows[-1]["seq"]) + 1000) & 0xFFFF
+    for i in range(6):   # a second sender with its own counter, interleaved with the host's
+        host_write(rig.qemu.host_pty, encode_frame(P.MOTOR_COMMAND,
+                                                   P.encode_motor_command(ROGUE_V, ROGUE_V, base + i, 0)))
+        time.sleep(0.05)
+    rows = wait_rows(tmp_path / "plant", lambda rs: int(rs[-1]["fault"]) == P.FAULT_SECOND_SENDER,
+                     60.0, "fault second_sender")
+    assert host.wait(timeout=60) == 1
+    latched = next(i for i, r in enumerate(rows) if int(r["fault"]) == P.FAULT_SECOND_SENDER)
+    assert all(r["v_front"] == 0.0 and r["v_back"] == 0.0 and not r["armed"] for r in rows[latched:])
+    assert not any(r["v_front"] == ROGUE_V or r["v_back"] == ROGUE_V for r in rows)
+    assert [f["kind"] for f in summary(tmp_path / "host")["faults"]] == ["second_sender"]
+
+
+def test_one_megabyte_of_random_bytes_on_uart0_applies_nothing_and_trips_nothing(rig, tmp_path):
+    rnd = random.Random(18)
+    garbage = rnd.randbytes(1 << 20)
+    assert not FrameDecoder().feed(garbage), "the seed makes a valid frame: choose another"
+    host = rig.start_host(duration=600.0)
+    wait_rows(tmp_path / "plant", armed_flying(int(2 * RIG_RATE)), START_TIMEOUT, "2 s armed")
+    chunk = 256   # written then drained (tcdrain: QEMU has read it): the garbage never queues far ahead
+    for i in range(0, len(garbage), chunk):
+        host_write(rig.qemu.host_pty, garbage[i:i + chunk])
+        assert host.proc.poll() is None, f"the host stopped after {i} bytes: {host.stderr_text()[-1500:]}"
+    host.send_signal(signal.SIGINT)
+    assert host.wait(timeout=60) == 0, host.stderr_text()[-2000:]
+    s = summary(tmp_path / "host")
+    assert not s["faults"], s["faults"]
+    rig.close()
+    rows = plant_rows(tmp_path / "plant")
+    assert all(int(r["fault"]) == 0 for r in rows), "a fault latched"
+    assert_commands_accounted(rows, tmp_path / "host")
+    assert s["frames"]["rig_rejected_mod256"] is not None
+
+
+def test_plant_link_cut_motors_at_zero_and_encoder_silent(rig, tmp_path):
+    host = rig.start_host()
+    rows = wait_rows(tmp_path / "plant", armed_flying(int(2 * RIG_RATE)), START_TIMEOUT, "2 s armed")
+    last_raw = None
+    rig.plant.proc.send_signal(signal.SIGKILL)
+    rig.plant.proc.wait(timeout=10)
+    rows = plant_rows(tmp_path / "plant")
+    last_raw = int(rows[-1]["raw_sample"])
+    assert host.wait(timeout=60) == 1
+    assert any("encoder_silent" in (f.get("detail", "") + f.get("kind", "")) for f in summary(tmp_path / "host")["faults"])
+    # a second plant on the same line sees what the firmware now drives: 0 V, disarmed, encoder_silent
+    rig.plant = rig.start_plant(tmp_path / "plant2")
+    rows2 = wait_rows(tmp_path / "plant2", lambda rs: len(rs) >= 20, 30.0, "samples after the cut")
+    assert all(r["v_front"] == 0.0 and r["v_back"] == 0.0 and not r["armed"] for r in rows2)
+    assert all(int(r["fault"]) == P.FAULT_ENCODER_SILENT for r in rows2)
+    assert (int(rows2[0]["raw_sample"]) - last_raw) % 65536 >= SILENT_SAMPLES
