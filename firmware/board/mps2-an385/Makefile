@@ -27,8 +27,8 @@ CFLAGS  += $(EXTRA_CFLAGS)
 LDFLAGS := $(ARCH) -nostdlib -T $(BOARD)/link.ld -Wl,--gc-sections -Wl,-Map=$(OUT)/heli-fw.map
 LDLIBS  := -lgcc
 
-CORE_SRC  := $(wildcard $(FW)/core/*.c)
-CODEC_SRC := $(wildcard $(FW)/codec/*.c)
+CORE_SRC  := $(FW)/core/heli_fw.c
+CODEC_SRC := $(FW)/codec/heli_rig.c $(FW)/codec/heli_framing.c
 APP_SRC   := $(FW)/app/main.c
 BOARD_SRC := $(BOARD)/startup.c $(BOARD)/board.c $(BOARD)/cmsdk_uart.c $(BOARD)/plant_link.c $(BOARD)/mem.c
 SRC := $(CORE_SRC) $(CODEC_SRC) $(APP_SRC) $(BOARD_SRC)
