@@ -243,6 +243,15 @@ static void foreign(heli_fw *fw, int conflict, uint32_t now)
     }
 }
 
+/* the whole MotorCommand byte for byte (no memcmp: the core needs nothing of libc beyond memcpy/memset) */
+static int same_payload(const uint8_t *a, const uint8_t *b)
+{
+    unsigned i;
+    for (i = 0u; i < LEN_MOTOR; i++)
+        if (a[i] != b[i]) return 0;
+    return 1;
+}
+
 static int32_t clamp_mv(int32_t v, int32_t lim, uint8_t *clamped)
 {
     if (v > lim) {
@@ -279,7 +288,7 @@ static heli_fw_verdict motor(heli_fw *fw, const uint8_t *data, uint32_t now)
     if (fw->have_seq && !(d != 0u && d <= HELI_SEQ_WINDOW)) {
         heli_fw_verdict v;
         c->replayed++;
-        if (d == 0u && memcmp(data, fw->last_payload, LEN_MOTOR) == 0) {
+        if (d == 0u && same_payload(data, fw->last_payload)) {
             c->duplicates++;   /* the same frame twice (CAN double reception): harmless */
             return HELI_V_DUPLICATE;
         }
