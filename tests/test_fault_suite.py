@@ -28,6 +28,7 @@ import pytest
 from drivers import protocol as P
 from heli_hil.bench.faults import kill_trials
 from heli_hil.runner import LOSS_WARN_PCT
+from tests._cores import core_line
 from tests._procs import Child
 from tests._runs import RIGS, rig_log, summary, telemetry, write_config
 from tests.conftest import start_can_hub
@@ -39,7 +40,7 @@ STALE_S = 0.5   # 250 periods at 500 Hz
 
 def _rig(tmp_path, bus: str = "serial:pty", watchdog_ms: float = 1000.0) -> tuple[Child, str | None]:
     cfg = tmp_path / "rig.toml"
-    cfg.write_text((RIGS / "quanser.toml").read_text() + f"\n[firmware]\nwatchdog_ms = {watchdog_ms}\n")
+    cfg.write_text((RIGS / "quanser.toml").read_text() + f"\n[firmware]\n{core_line()}watchdog_ms = {watchdog_ms}\n")
     rig = Child([sys.executable, "-m", "firmware_sim", "--config", str(cfg), "--bus", bus,
                  "--log-dir", str(tmp_path / "rig")])
     port = rig.wait_for_line("serial port", timeout=20).split()[-1] if bus == "serial:pty" else None
@@ -110,6 +111,7 @@ def _last_fresh_sample_t(log_dir) -> float:
 
 # --- the host SIGKILLed ------------------------------------------------------------------------------
 
+@pytest.mark.usefixtures("firmware_core")   # the rig's side: on both firmware cores (tests/conftest.py)
 def test_host_sigkilled_rig_at_zero_volts_within_its_watchdog_plus_one_period(tmp_path):
     """Three hosts, one after the other, each SIGKILLed mid-flight; the rig (its default 50 ms watchdog)
     at 0 V within the watchdog plus one period of the last frame it read (from the kill, one more: that
@@ -237,6 +239,7 @@ def _relay_log(tmp_path) -> tuple[list[dict], dict]:
     return rows, json.loads((tmp_path / "relay" / "relay_summary.json").read_text())
 
 
+@pytest.mark.usefixtures("firmware_core")
 @pytest.mark.parametrize("loss", [0.01, 0.05, 0.20, 0.50])
 def test_frame_loss_and_garbage_through_a_relay_are_counted_exactly(tmp_path, loss):
     """The relay drops each frame both ways with probability ``loss`` and writes 50 garbage chunks a
@@ -281,6 +284,7 @@ def test_frame_loss_and_garbage_through_a_relay_are_counted_exactly(tmp_path, lo
 
 # --- a megabyte of random bytes into the rig's pty ------------------------------------------------------
 
+@pytest.mark.usefixtures("firmware_core")
 def test_a_megabyte_of_random_bytes_into_a_live_rig_pty(tmp_path):
     """A second writer on the rig's pty (the host is the first) writes 1 MB of random bytes in 4 KB writes
     over about 2 s while the host flies: the rig keeps flying the host's commands.  Each write lands between

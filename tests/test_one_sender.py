@@ -27,6 +27,7 @@ from heli_hil import runner
 from heli_hil.config import SafetyConfig, load_config
 from heli_hil.rig_link import RigLink
 from heli_hil.safety import APPLY_TIMEOUT_S, STATUS_TIMEOUT_S, TX_ERROR_LIMIT, Fault, Supervisor
+from tests._cores import core_line
 from tests._procs import Child
 from tests._runs import RIGS, rig_log, summary, write_config
 from tests.test_runtime_safety import _assert_rig_left_safe, _assert_safe_stop, _start_host, _wait_flying
@@ -38,11 +39,15 @@ HOST_EXTRA = ("[safety]\nstale_ticks = 500\nelevation_rate_limit_deg_s = 1000.0\
               "pitch_rate_limit_deg_s = 2000.0\ntravel_rate_limit_deg_s = 2000.0\n")
 ROGUE_V = (17.777, 18.333)   # no command of the host's slew ramp (steps of 2 or 4 V from 0)
 
+#: every test here runs on both firmware cores, the Python and the C one (tests/conftest.py); heli-rig
+#: processes get the core in their rig file (_rig_on)
+pytestmark = pytest.mark.usefixtures("firmware_core")
+
 
 def _rig_on(tmp_path, bus: str, rate_hz: float = 1000.0) -> Child:
     cfg = tmp_path / "rig.toml"
     cfg.write_text((RIGS / "quanser.toml").read_text()
-                   + f"\n[firmware]\nwatchdog_ms = 1000.0\nsample_rate_hz = {rate_hz}\n")
+                   + f"\n[firmware]\n{core_line()}watchdog_ms = 1000.0\nsample_rate_hz = {rate_hz}\n")
     rig = Child([sys.executable, "-m", "firmware_sim", "--config", str(cfg), "--bus", bus,
                  "--log-dir", str(tmp_path / "rig")])
     rig.wait_for_line("ready", timeout=20)

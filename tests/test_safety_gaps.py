@@ -29,6 +29,9 @@ from tests.test_one_sender import _FlightClock, _patch_sim
 from tests.test_runtime_safety import (NanAfter, _assert_rig_left_safe, _assert_safe_stop,
                                        _fly_with_controller_double)
 
+#: every test here runs on both firmware cores, the Python and the C one (tests/conftest.py)
+pytestmark = pytest.mark.usefixtures("firmware_core")
+
 
 def _run(tmp_path, extra: str = "", rig=None, duration: float = 6.0, **kw) -> int:
     cfg = load_config(write_config(tmp_path, extra=extra, duration=duration, **({"rig": rig} if rig else {})),
