@@ -25,7 +25,7 @@ from drivers.realtime import (CPU_LATENCY_DEVICE, RealtimeReport, current_cpu_la
 from tests._procs import Child
 from tests._runs import RIGS, summary, write_config
 
-pytestmark = pytest.mark.timeout(90)   # a flight here is 2 s; a stuck child must not hold the suite
+pytestmark = pytest.mark.timeout(120)   # a flight here is stopped once read; a stuck child must not hold the suite
 
 needs_device = pytest.mark.skipif(
     os.geteuid() != 0 or not os.path.exists(CPU_LATENCY_DEVICE),
@@ -190,18 +190,30 @@ def test_rig_holds_zero_by_default_and_none_with_off(tmp_path):
     assert json.loads((off / "rig" / "rig_summary.json").read_text())["realtime"]["cpu_latency_us"] is None
 
 
+#: s: the flights below are long and ended by SIGTERM once the value in force has been read while
+#: flying, so that the read cannot race the flight's end (a 2 s flight and a loaded machine could
+#: have the host done before the test looked)
+LONG = 60.0
+
+
+def _stop(host: Child) -> int:
+    """SIGTERM the flying host (a clean stop, as Ctrl-C) and its exit code."""
+    host.send_signal(signal.SIGTERM)
+    return host.wait(timeout=60)
+
+
 @needs_device
 def test_flight_holds_zero_while_flying_and_drops_it_after(tmp_path):
     before = _baseline()
     rig, bus = _rig(tmp_path, "--cpu-latency-us", "off")   # the host's request alone
     try:
         assert _in_force(rig.pid) == (before, {})
-        host = _host(tmp_path, bus, 2.0)
+        host = _host(tmp_path, bus, LONG)
         try:
             _wait_flying(host, tmp_path / "host")
             flying, held = _in_force(rig.pid, host.pid)
             still = host.proc.poll() is None
-            assert host.wait(timeout=60) == 0, host.stderr_text()
+            assert _stop(host) == 0, host.stderr_text()
         finally:
             host.terminate()
         assert still, "the host had finished before the value was read"
@@ -214,7 +226,7 @@ def test_flight_holds_zero_while_flying_and_drops_it_after(tmp_path):
     finally:
         rig.terminate()
     s = summary(tmp_path / "host")
-    assert s["exit_reason"] == "duration", s["faults"]
+    assert s["exit_reason"] == "stopped by SIGTERM", s["faults"]
     assert s["timing"]["cpu_latency_us"] == 0
     assert not any("cpu latency" in n for n in s["timing"].get("realtime_notes", [])), s["timing"]
 
@@ -246,11 +258,11 @@ def test_default_rig_and_host_both_hold_and_both_drop(tmp_path):
     before = _baseline()
     rig, bus = _rig(tmp_path)
     try:
-        host = _host(tmp_path, bus, 2.0)
+        host = _host(tmp_path, bus, LONG)
         try:
             _wait_flying(host, tmp_path / "host")
             assert _in_force(rig.pid, host.pid) == (0, {host.pid: 1, rig.pid: 1})
-            assert host.wait(timeout=60) == 0, host.stderr_text()
+            assert _stop(host) == 0, host.stderr_text()
         finally:
             host.terminate()
         assert _in_force(rig.pid) == (0, {rig.pid: 1})       # the rig's still stands
@@ -270,11 +282,12 @@ def test_configured_bound(tmp_path, line, in_force, reported):
     in_force = before if in_force is None else min(before, in_force)
     rig, bus = _rig(tmp_path, "--cpu-latency-us", "off")
     try:
-        host = _host(tmp_path, bus, 2.0, extra=line + "\n")
+        host = _host(tmp_path, bus, LONG, extra=line + "\n")
         try:
             _wait_flying(host, tmp_path / "host")
             flying, held = _in_force(rig.pid, host.pid)
-            assert host.wait(timeout=60) == 0, host.stderr_text()
+            assert host.proc.poll() is None, "the host had finished before the value was read"
+            assert _stop(host) == 0, host.stderr_text()
         finally:
             host.terminate()
         assert flying == in_force
