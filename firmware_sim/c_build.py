@@ -134,11 +134,61 @@ def _cdef(cc: str) -> str:
 
 
 _LOADED = None
+#: how the library was loaded: "api" (a cffi extension module: ~0.1 us a call) or "abi" (dlopen: ~1 us)
+LOAD_MODE = None
+_API_MODULE = "_heli_fw_cffi"
+
+
+def _cached_cdef(path: Path) -> str:
+    cache = path.with_name("cdef.h")
+    if cache.exists():
+        return cache.read_text()
+    cdef = _cdef(compiler())
+    fd, tmp = tempfile.mkstemp(dir=cache.parent, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write(cdef)
+    os.replace(tmp, cache)
+    return cdef
+
+
+def _load_api(cffi, cdef: str, key_dir: Path):
+    """The core as a cffi extension module (API mode, built next to the strict build, once); None when
+    this Python cannot build one (no Python.h, no setuptools): then the dlopen'ed library serves."""
+    import importlib.machinery
+    import importlib.util
+    import sysconfig
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    target = key_dir / (_API_MODULE + suffix)
+    if not target.exists():
+        if not (Path(sysconfig.get_paths()["include"]) / "Python.h").exists():
+            return None
+        ffi = cffi.FFI()
+        ffi.cdef(cdef)
+        ffi.set_source(_API_MODULE, '#include "heli_fw.h"\n#include "heli_framing.h"\n#include "heli_rig.h"\n',
+                       sources=[str(p) for p in SOURCES], include_dirs=[str(CORE), str(CODEC)],
+                       extra_compile_args=["-std=c99", "-O2"])
+        try:
+            with tempfile.TemporaryDirectory(dir=key_dir) as tmp:
+                import contextlib
+                import io
+                with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+                    built = ffi.compile(tmpdir=tmp, verbose=False)
+                os.replace(built, target)
+        except Exception:   # noqa: BLE001 -- any failure of the optional fast path leaves the ABI one
+            return None
+    spec = importlib.util.spec_from_file_location(_API_MODULE, target)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.ffi, mod.lib
 
 
 def load():
-    """``(ffi, lib)``: the host library through cffi, built if needed (once per process)."""
-    global _LOADED
+    """``(ffi, lib)``: the core through cffi, built if needed (once per process).
+
+    The library is always built first with the strict flags (``build_host``: the gate every source
+    passes); the calls then go through a cffi extension module compiled from the same sources where
+    this Python can build one (API mode), else through that library dlopen'ed (ABI mode)."""
+    global _LOADED, LOAD_MODE
     if _LOADED is None:
         try:
             import cffi
@@ -146,22 +196,18 @@ def load():
             raise BuildError("the C firmware core needs cffi (pip install cffi; it is in "
                              "pyproject.toml's dependencies)") from None
         path = build_host()
-        cache = path.with_name("cdef.h")
-        if cache.exists():
-            cdef = cache.read_text()
-        else:
-            cdef = _cdef(compiler())
-            fd, tmp = tempfile.mkstemp(dir=cache.parent, suffix=".tmp")
-            with os.fdopen(fd, "w") as f:
-                f.write(cdef)
-            os.replace(tmp, cache)
+        cdef = _cached_cdef(path)
+        api = _load_api(cffi, cdef, path.parent)
+        if api is not None:
+            _LOADED, LOAD_MODE = api, "api"
+            return _LOADED
         ffi = cffi.FFI()
         try:
             ffi.cdef(cdef)
             lib = ffi.dlopen(str(path))
         except (cffi.CDefError, OSError) as exc:
             raise BuildError(f"firmware/core: cannot load {path}: {str(exc).splitlines()[0]}") from None
-        _LOADED = (ffi, lib)
+        _LOADED, LOAD_MODE = (ffi, lib), "abi"
     return _LOADED
 
 
