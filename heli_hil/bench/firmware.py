@@ -93,7 +93,8 @@ def measure(quick: bool = False) -> list[dict]:
     rows.append({"case": "per frame (MotorCommand applied)", "core": "c", "path": "C loop",
                  "median_us": c_loop["frame_ns"] / 1000.0, "target_us": TARGET_US, "calls": c_loop["n"]})
     py, c = _cores()
-    for name, core, path in (("c", c, "cffi"), ("python", py, "Python")):
+    from firmware_sim import c_build
+    for name, core, path in (("c", c, f"cffi ({c_build.LOAD_MODE} mode)"), ("python", py, "Python")):
         sample, frame = _per_call(core, n)
         for case, r in (("per sample", sample), ("per frame (MotorCommand applied)", frame)):
             rows.append({"case": case, "core": name, "path": path, "median_us": r["median_us"],
