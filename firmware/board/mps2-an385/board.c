@@ -4,7 +4,13 @@
  *
  *   UART0   the host link: the project's serial framing (firmware/codec), as drivers/serial_framing.py
  *   UART1   the plant link (plant_link.h): what timers and PWM give a real board
- *   SysTick the sample interrupt, at the rig's sample rate from the 25 MHz processor clock
+ *   time    the FPGA's 25 MHz counter: the sample count is the periods it has counted since power-on
+ *   SysTick the wake-up, programmed for each next sample instant (it only wakes the loop)
+ *
+ * Why not count SysTick interrupts: QEMU's SysTick reloads from the moment its callback runs, so a
+ * tick delivered late (the emulator held off the CPU) shortens the emulated time by its lateness --
+ * measured 0.5-1.7 s lost over a 30 s flight at 200 Hz on a loaded machine, a plant running slower
+ * than the host's clock.  A real board's timer does not drift; the FPGA counter stands for it.
  *
  * The board's state is one file-scope struct: the interrupt handlers have no other way to reach
  * their UART, and nothing outside this file touches it.
@@ -38,8 +44,12 @@
 
 static struct {
     uint32_t period_us;
-    uint32_t reload;
-    volatile uint32_t ticks;
+    uint32_t period_cycles;       /* counter cycles a sample period */
+    uint32_t cnt_last;            /* the counter when last read */
+    uint32_t since_tick;          /* counter cycles since the last sample instant (< period_cycles) */
+    uint32_t ticks;               /* sample instants since power-on */
+    uint32_t wake_tick;           /* ticks when SysTick was last set for the next instant */
+    uint8_t have_wake;
     cmsdk_uart host, plant;
     uint8_t host_rx[HOST_RX_SIZE], host_tx[HOST_TX_SIZE];
     uint8_t plant_rx[PLANT_RX_SIZE], plant_tx[PLANT_TX_SIZE];
@@ -71,7 +81,9 @@ static void board_sleep(void)
 }
 
 /* --- interrupts -------------------------------------------------------------------------- */
-void SysTick_Handler(void) { B.ticks++; }
+/* A wake-up only (the time is the counter's): programmed for the next sample instant, it goes on
+   firing a period apart from there until the loop sets it again. */
+void SysTick_Handler(void) { SYST_RVR = B.period_cycles - 1u; }
 void UART0_RX_Handler(void) { cmsdk_uart_rx_isr(&B.host); }
 void UART0_TX_Handler(void) { cmsdk_uart_tx_isr(&B.host); }
 void UART1_RX_Handler(void) { cmsdk_uart_rx_isr(&B.plant); }
@@ -80,12 +92,13 @@ void UART1_TX_Handler(void) { cmsdk_uart_tx_isr(&B.plant); }
 /* --- board.h ------------------------------------------------------------------------------ */
 int board_init(uint32_t sample_period_us)
 {
-    const uint32_t cycles = sample_period_us * US_PER_CYCLE_DIV;
     if (sample_period_us == 0u || sample_period_us > 0xFFFFFFu / US_PER_CYCLE_DIV)
         return -1;                               /* SysTick's reload is 24 bits */
     B.period_us = sample_period_us;
-    B.reload = cycles - 1u;
+    B.period_cycles = sample_period_us * US_PER_CYCLE_DIV;
     B.ticks = 0;
+    B.since_tick = 0;
+    B.cnt_last = FPGAIO_COUNTER;
     cmsdk_uart_init(&B.host, UART0_BASE, HOST_BAUDDIV, B.host_rx, HOST_RX_SIZE, B.host_tx, HOST_TX_SIZE);
     cmsdk_uart_init(&B.plant, UART1_BASE, PLANT_BAUDDIV, B.plant_rx, PLANT_RX_SIZE, B.plant_tx,
                     PLANT_TX_SIZE);
@@ -97,13 +110,45 @@ int board_init(uint32_t sample_period_us)
     NVIC_IPR(IRQ_UART1_RX) = NVIC_IPR(IRQ_UART1_TX) = 0x80u;
     SCB_SHPR3 = (SCB_SHPR3 & 0x00FFFFFFu) | (0x80u << 24);
     NVIC_ISER0 = (1u << IRQ_UART0_RX) | (1u << IRQ_UART0_TX) | (1u << IRQ_UART1_RX) | (1u << IRQ_UART1_TX);
-    SYST_RVR = B.reload;
+    SYST_RVR = B.period_cycles - 1u;
     SYST_CVR = 0;
     SYST_CSR = SYST_CSR_CLKSOURCE | SYST_CSR_TICKINT | SYST_CSR_ENABLE;
     return 0;
 }
 
-uint32_t board_ticks(void) { return B.ticks; }
+/* Bring ticks and since_tick up to the counter (the main loop only: no interrupt touches them). */
+static void clock_update(void)
+{
+    const uint32_t c = FPGAIO_COUNTER;
+    B.since_tick += c - B.cnt_last;              /* wrap-safe: read far more often than every 171 s */
+    B.cnt_last = c;
+    while (B.since_tick >= B.period_cycles) {
+        B.since_tick -= B.period_cycles;
+        B.ticks++;
+    }
+}
+
+/* SysTick to fire at the next sample instant (at least 10 us ahead: QEMU needs a reload > 0), once a
+   sample: reprogramming it costs the emulator a timer update, and after it fires it keeps its period. */
+static void wakeup_at_next_tick(void)
+{
+    uint32_t left;
+    if (B.have_wake && B.wake_tick == B.ticks)
+        return;
+    B.wake_tick = B.ticks;
+    B.have_wake = 1;
+    left = B.period_cycles - B.since_tick;
+    if (left < 250u)
+        left = 250u;
+    SYST_RVR = left - 1u;
+    SYST_CVR = 0;             /* restarts the count from the new reload */
+}
+
+uint32_t board_ticks(void)
+{
+    clock_update();
+    return B.ticks;
+}
 
 int board_host_frame(heli_fw_frame *f)
 {
@@ -130,8 +175,12 @@ void board_idle(uint32_t seen_ticks)
     cmsdk_uart_pump(&B.host);
     cmsdk_uart_pump(&B.plant);
     /* masked, look, then sleep: an interrupt between the look and the WFI still wakes it */
+    clock_update();
+    if (B.ticks != seen_ticks)
+        return;
+    wakeup_at_next_tick();
     cpu_irq_disable();
-    if (B.ticks == seen_ticks && cmsdk_uart_rx_pending(&B.host) == 0u)
+    if (cmsdk_uart_rx_pending(&B.host) == 0u)
         board_sleep();
     cpu_irq_enable();
 }
@@ -139,12 +188,8 @@ void board_idle(uint32_t seen_ticks)
 /* --- hal.h ---------------------------------------------------------------------------------- */
 uint32_t hal_time_us(void)
 {
-    uint32_t t, v;
-    do {                      /* a tick between the two reads: read again */
-        t = B.ticks;
-        v = SYST_CVR;
-    } while (t != B.ticks);
-    return t * B.period_us + (B.reload - v) / US_PER_CYCLE_DIV;
+    clock_update();
+    return B.ticks * B.period_us + B.since_tick / US_PER_CYCLE_DIV;
 }
 
 void hal_set_motors_mv(int32_t front_mv, int32_t back_mv)
@@ -229,7 +274,7 @@ static int plant_answers(uint16_t sample)
 int hal_read_encoders(int32_t counts[3])
 {
     const uint16_t sample = (uint16_t)B.info.sample;
-    const uint32_t start = B.ticks;
+    const uint32_t start = board_ticks();
     int got = plant_answers(sample);   /* clears what the plant answered since the last sample */
     if (B.have_outstanding && (uint16_t)(sample - B.outstanding) > PLANT_GIVE_UP)
         B.have_outstanding = 0;
@@ -245,10 +290,11 @@ int hal_read_encoders(int32_t counts[3])
                 break;
             }
             /* the next tick came: this sample's answer is too late to be this sample's */
-            if (B.ticks != start)
+            if (board_ticks() != start)
                 break;
+            wakeup_at_next_tick();
             cpu_irq_disable();
-            if (cmsdk_uart_rx_pending(&B.plant) == 0u && B.ticks == start)
+            if (cmsdk_uart_rx_pending(&B.plant) == 0u)
                 board_sleep();
             cpu_irq_enable();
         }
@@ -272,7 +318,7 @@ void board_fault(uint8_t why)
     cpu_irq_disable();
     B.motor_mv[0] = B.motor_mv[1] = 0;
     /* tell the plant, polling the line (the interrupts and rings may be what failed) */
-    plant_sample_pack(payload, (uint16_t)(B.ticks), 0, 0, (uint8_t)B.info.applied_seq,
+    plant_sample_pack(payload, (uint16_t)B.info.sample, 0, 0, (uint8_t)B.info.applied_seq,
                       (uint8_t)(PLANT_FAULT_BOARD << PLANT_STATE_FAULT_SHIFT));
     n = heli_frame_encode(PLANT_ID_SAMPLE, payload, PLANT_LEN, wire);
     for (i = 0; i < n; i++) {

@@ -39,6 +39,11 @@
 #define IRQ_UART1_RX 2u
 #define IRQ_UART1_TX 3u
 
+/* The FPGA's free-running counter (AN385 FPGAIO COUNTER, 0x40028018): counts the 25 MHz clock, wraps at
+   2^32 (171 s).  QEMU computes it from its virtual clock when read, so it never loses time; SysTick's
+   model reloads from the moment its late callback runs, and loses that lateness every tick. */
+#define FPGAIO_COUNTER REG32(0x40028018u)
+
 /* SysTick */
 #define SYST_CSR REG32(0xE000E010u)
 #define SYST_RVR REG32(0xE000E014u)
