@@ -229,8 +229,11 @@ def test_pty_rig_idle_heartbeats_do_not_feed_the_watchdog(pty_rig):
     host.wait_status(armed, "armed", volts=(15.0, 15.0))
     host.pump(0.2, volts=(15.0, 15.0))
     last_applied = host.seq
-    counter, end = 0, time.monotonic() + 1.0
-    while time.monotonic() < end:
+    # idle heartbeats and dropped commands until the rig says its watchdog tripped (and at least ten of
+    # each went out): waited for, not a second slept and hoped long enough
+    counter, end = 0, time.monotonic() + WAIT
+    while counter < 10 or not (host.status[0] & P.FLAG_WATCHDOG):
+        assert time.monotonic() < end, f"no watchdog trip within {WAIT} s; last {host.status}"
         counter += 1
         host.send(P.HOST_HEARTBEAT, P.encode_host_heartbeat(counter, P.HOST_IDLE))
         host.command(-5.0, -5.0, seq=(last_applied + 1000 + counter) & 0xFFFF)
@@ -241,8 +244,17 @@ def test_pty_rig_idle_heartbeats_do_not_feed_the_watchdog(pty_rig):
     assert c["watchdog_trips"] == 1 and c["heartbeat_feeds"] == 0 and c["out_of_window"] >= 10
     runs = _applied_runs(rows, (15.0, 15.0))
     assert len(runs) == 1 and rows[-1]["v_front"] == "0.000"
-    # the 15 V lasted from arming to the trip: at most the host's 0.2 s and the 250 ms watchdog and a bit
-    assert runs[0] * summary["firmware"]["sample_rate_hz"] ** -1 < 0.2 + 0.25 + 0.3
+    # The 15 V lasted until the watchdog: the first sample at or past 250 ms after the last command that
+    # fed it (the last one applied: idle heartbeats feed nothing), on the rig's clock -- not "the host's
+    # 0.2 s and the watchdog and a bit" of wall time.
+    with open(log_dir / "rig_rx.csv", newline="") as fh:
+        t_feed = max(float(r["t"]) for r in csv.DictReader(fh) if r["frame"] == "MotorCommand"
+                     and r["verdict"] == "applied")
+    T, W = 1.0 / summary["firmware"]["sample_rate_hz"], 0.250
+    i = max(j for j, r in enumerate(rows) if (float(r["v_front"]), float(r["v_back"])) == (15.0, 15.0))
+    t_last, t_trip = float(rows[i]["t"]), float(rows[i + 1]["t"])
+    assert rows[i + 1]["armed"] == "0" and float(rows[i + 1]["v_front"]) == 0.0, rows[i + 1]
+    assert t_last < t_feed + W <= t_trip + 1e-6 and t_trip < t_feed + W + T + 1e-6, (t_feed, t_last, t_trip)
 
 
 def test_pty_rig_arm_starts_a_fresh_sequence_window(pty_rig):
