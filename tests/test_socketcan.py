@@ -115,8 +115,17 @@ def _rig(tmp_path, wait: bool = True) -> Child:
     return rig
 
 
+def _wait_host_on_the_bus(host: Child, dump: Candump) -> None:
+    """Until the host's first heartbeat is on vcan0 (it sends them while arming, once it polls the bus)."""
+    try:
+        wait_for_frame_in(dump.path, P.HOST_HEARTBEAT, START_TIMEOUT, dump.proc, resend=False)
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}; heli-hil {'running' if host.proc.poll() is None else 'exited'}, "
+                             f"stdout {host.lines[-5:]}, stderr {host.stderr_text()[-2000:]}") from None
+
+
 def _stop_rig(rig: Child) -> dict:
-    code = rig.terminate(timeout=60)
+    code = rig.terminate(timeout=START_TIMEOUT)
     assert code == 0, f"heli-rig exited {code} on SIGTERM: {rig.stderr_text()[-2000:]}"
     return rig
 
@@ -152,7 +161,7 @@ def test_flight_candump_agrees_with_host_and_rig(tmp_path):
         host = Child([sys.executable, "-m", "heli_hil", "run", str(cfg), "--bus", BUS, "--duration", str(DURATION),
                       "--rate", str(RATE), "--log-dir", str(tmp_path / "host")])
         # the host is polling the bus once its first heartbeat is on it (it sends them while arming)
-        wait_for_frame_in(dump.path, P.HOST_HEARTBEAT, START_TIMEOUT, dump.proc, resend=False)
+        _wait_host_on_the_bus(host, dump)
         rig = _rig(tmp_path, wait=False)
         host_code = host.wait(timeout=2 * START_TIMEOUT + 20 * DURATION)
         assert host_code == 0, f"heli-hil exited {host_code}: {host.stderr_text()[-3000:]}"
@@ -383,7 +392,7 @@ def test_a_rogue_cansend_on_vcan0_stops_the_host_and_never_flies_the_rig(tmp_pat
         dump.start(timeout=60)
         host = Child([sys.executable, "-m", "heli_hil", "run", str(cfg), "--bus", BUS, "--rate", str(RATE),
                       "--log-dir", str(tmp_path / "host")])
-        wait_for_frame_in(dump.path, P.HOST_HEARTBEAT, START_TIMEOUT, dump.proc, resend=False)
+        _wait_host_on_the_bus(host, dump)
         rig = _rig(tmp_path, wait=False)
         wait_for_frame_in(dump.path, P.MOTOR_COMMAND, 2 * START_TIMEOUT, dump.proc, resend=False)   # flying
         time.sleep(2.0)
