@@ -21,6 +21,10 @@
  * All thresholds come precomputed in integers in heli_fw_config (the Python
  * side computes them from a rig file: firmware_sim/rules.py, core_config()).
  *
+ * Build: heli_fw.c packs and unpacks its frames with the codec cantools
+ * generates from the DBC, so compile it with firmware/codec/heli_rig.c and
+ * -Ifirmware/codec (announced in "firmware API:" commit 7a3721f).
+ *
  * API stability: names here are kept; additions only.  A change is announced
  * in this comment and in a commit message starting "firmware API:".
  */
