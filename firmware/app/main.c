@@ -5,9 +5,10 @@
  *
  * One main loop, no work in interrupts (they only count ticks and move bytes), so the core is
  * never reentered:
- *   - every frame the host link decoded goes to heli_fw_on_frame() as it comes;
- *   - each sample tick: the board latches the readings (hal_read_encoders), heli_fw_on_sample()
- *     runs, the motors get the core's voltages, the core's frames go out;
+ *   - each sample tick, first: the board latches the readings (hal_read_encoders),
+ *     heli_fw_on_sample() runs, the motors get the core's voltages, the core's frames go out;
+ *   - then every frame the host link decoded goes to heli_fw_on_frame() (a few bytes' worth a
+ *     pass, so a flood of garbage on the line delays samples by no more than that);
  *   - otherwise the processor sleeps until the next interrupt.
  * A tick the loop could not serve in time (the board held off longer than a period) is served
  * late, in order, so the rig's sample count stays the tick count (as the Python rig's advance()
@@ -84,21 +85,22 @@ int main(void)
         board_halt(1);
     hal_set_motors_mv(0, 0);
     for (;;) {
-        uint32_t behind;
+        uint32_t behind = board_ticks() - a.done;
+        if (behind > 0u) {
+            if (behind > MAX_CATCH_UP) {
+                a.skipped += behind - 1u;
+                a.done += behind - 1u;
+                behind = 1u;
+            }
+            a.done++;
+            if (behind > 1u)
+                a.late++;
+            sample(&a, a.done, behind > 1u);
+        }
+        /* the host's frames: a bounded number of bytes a call (board_host_frame), so a line flooded
+           with bytes that make no frame never keeps a due sample waiting */
         host_frames(&a);
-        behind = board_ticks() - a.done;
-        if (behind == 0u) {
+        if (board_ticks() == a.done)
             board_idle(a.done);
-            continue;
-        }
-        if (behind > MAX_CATCH_UP) {
-            a.skipped += behind - 1u;
-            a.done += behind - 1u;
-            behind = 1u;
-        }
-        a.done++;
-        if (behind > 1u)
-            a.late++;
-        sample(&a, a.done, behind > 1u);
     }
 }

@@ -40,7 +40,8 @@
 #define HOST_BAUDDIV  25u     /* 1 Mbaud at 25 MHz (QEMU does not pace the line) */
 #define PLANT_BAUDDIV 25u
 #define US_PER_CYCLE_DIV (MPS2_SYSCLK_HZ / 1000000u)
-#define PLANT_GIVE_UP 8u      /* samples a PlantSample may stay unanswered before it is given up */
+#define PLANT_GIVE_UP 8u
+#define HOST_BYTES_PER_CALL 64u   /* four wire frames */      /* samples a PlantSample may stay unanswered before it is given up */
 
 static struct {
     uint32_t period_us;
@@ -152,8 +153,11 @@ uint32_t board_ticks(void)
 
 int board_host_frame(heli_fw_frame *f)
 {
+    /* at most HOST_BYTES_PER_CALL bytes a call: a line flooded with bytes that make no frame must not
+       keep the loop from the next sample (what is left waits in the ring; board_idle sees it) */
     uint8_t c;
-    while (cmsdk_uart_read(&B.host, &c, 1u)) {
+    unsigned n = 0;
+    while (n++ < HOST_BYTES_PER_CALL && cmsdk_uart_read(&B.host, &c, 1u)) {
         if (heli_frame_decoder_feed(&B.host_dec, c, &f->id, f->data, &f->len))
             return 1;
     }
