@@ -1,6 +1,6 @@
 """``heli-rig``: the virtual rig as its own process, and ``heli-rig replay``.
 
-    heli-rig [--config RIG.toml] --bus SPEC [--log-dir DIR] [--duration S] [--scenario FILE]
+    heli-rig [--config RIG.toml] --bus SPEC [--log-dir DIR] [--duration S] [--scenario FILE] [--firmware python|c]
     heli-rig replay --input telemetry.csv --out predicted.csv [--config RIG.toml] [--model NAME]
     heli-rig plant --bus serial:PORT [--config RIG.toml] [--log-dir DIR] [--model NAME] [--scenario FILE]
     heli-rig identify --input RUN.csv [--input ...] [--model NAME] [--config START.toml] [--free P,...]
