@@ -18,7 +18,7 @@ plant link was measured silent for over 0.5 s at load 10 on 2 vCPUs).  Every bou
 in the plant's samples, never in wall-clock time.
 
 The indices against the Python rig's flight.  Both flights are real time on a shared machine: a pair in
-which either host lost more than 1 % of its ticks, or the PIL firmware more than 5 % of its samples to the
+which either host lost more than 3 % of its ticks, or the PIL firmware more than 5 % of its samples to the
 emulated line, is flown again (up to 3 times; the host's tick count and the plant's log say which, not a
 clock).  ISE and RMSE (dominated by the steps' transients) are held within 5 %.  IAE and ITAE are reported, not held: they are dominated by the small residual after the
 transients, where the samples the emulated line did not carry in time (the firmware republishes the
@@ -69,7 +69,7 @@ HELD_INDICES = ("ise", "rmse")
 TOLERANCE = 0.05
 #: a flight whose host lost more than this share of its ticks, or whose firmware had more than CLEAN_STALE
 #: of its samples stale or skipped, measured the machine's load, not the firmware: the pair is flown again
-CLEAN_LOST = 0.01
+CLEAN_LOST = 0.03   # measured: at 2-3 % lost the ISE/RMSE ratios stayed within 1 %; at 5.5 % RMSE moved 4.5 %
 CLEAN_STALE = 0.05
 ATTEMPTS = 3
 ROGUE_V = 15.0
