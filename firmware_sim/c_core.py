@@ -8,9 +8,11 @@ on first use (c_build); where it cannot be, ``CoreUnavailable`` says in one line
 """
 from __future__ import annotations
 
+import struct
+
 from .c_build import BuildError, load
 from .firmware import RigFirmware
-from .rules import COUNTER_NAMES, CoreConfig
+from .rules import COUNTER_NAMES, OUT_QUEUE, CoreConfig
 
 #: the C core cannot be built or loaded here (no compiler, no cffi, a failed build)
 CoreUnavailable = BuildError
@@ -21,6 +23,14 @@ _NOT_AN_ID = 0xFFFF   # what an id the core's uint16_t cannot hold is given as: 
 
 def _i32(n: int) -> int:
     return ((n + 0x80000000) & _M32) - 0x80000000
+
+
+_FRAME = struct.Struct("<HB8sx")
+
+
+def _unpack(buf, n: int) -> list[tuple[int, bytes]]:
+    """The first ``n`` heli_fw_frame of ``buf`` as (id, payload) tuples."""
+    return [(fid, data[:length]) for fid, length, data in _FRAME.iter_unpack(buf[:n * _FRAME.size])]
 
 
 class CCounters:
@@ -63,6 +73,13 @@ class CCore:
         self.counters = CCounters(fw.cnt)
         self._in = ffi.new("heli_fw_inputs *")
         self._frame = ffi.new("heli_fw_frame *")
+        #: frames taken from the core in one call, read back in one copy (heli_fw_frame is 12 bytes:
+        #: id u16, len u8, data[8], one byte of padding)
+        self._frames = ffi.new("heli_fw_frame[]", OUT_QUEUE)
+        self._frames_buf = ffi.buffer(self._frames)
+        if ffi.sizeof("heli_fw_frame") != _FRAME.size:   # pragma: no cover - another ABI's layout
+            raise BuildError(f"firmware/core: heli_fw_frame is {ffi.sizeof('heli_fw_frame')} bytes here, "
+                             f"the binding reads {_FRAME.size}")
         self._long = None   # the length of a payload too long for the core's uint8_t (rx_info's a)
 
     def copy_from(self, other: "CCore") -> None:
@@ -139,25 +156,15 @@ class CCore:
         return self._lib.heli_fw_on_frame(self._fw, frame_id, payload, min(n, 255), now_us & _M32)
 
     def on_sample(self, t_us: int, counts, fresh: bool, current_ma, publish_us: int) -> None:
-        i = self._in
-        i.counts[0] = _i32(counts[0])
-        i.counts[1] = _i32(counts[1])
-        i.counts[2] = _i32(counts[2])
-        i.fresh = 1 if fresh else 0
-        i.current_ma[0] = current_ma[0]
-        i.current_ma[1] = current_ma[1]
-        i.publish_us = publish_us & _M32
-        self._lib.heli_fw_on_sample(self._fw, t_us & _M32, i)
+        # one call with plain arguments (no field set through cffi); cap 0: the frames stay queued in the
+        # core for take(), so its 16-frame bound holds as in the Python core
+        self._lib.heli_fw_sample_take(self._fw, t_us & _M32, _i32(counts[0]), _i32(counts[1]), _i32(counts[2]),
+                                      1 if fresh else 0, current_ma[0], current_ma[1], publish_us & _M32,
+                                      self._frames, 0)
 
     def take(self) -> list[tuple[int, bytes]]:
-        out = []
-        f = self._frame
-        pop = self._lib.heli_fw_pop_frame
-        buf = self._ffi.buffer
-        fw = self._fw
-        while pop(fw, f):
-            out.append((f.id, bytes(buf(f.data, f.len))))
-        return out
+        n = self._lib.heli_fw_take(self._fw, self._frames, OUT_QUEUE)
+        return _unpack(self._frames_buf, n) if n else []
 
     def stop_motors(self, count_disarm: bool = True) -> None:
         self._lib.heli_fw_stop_motors(self._fw, 1 if count_disarm else 0)

@@ -174,6 +174,13 @@ int heli_fw_pop_frame(heli_fw *fw, heli_fw_frame *out)
     return 1;
 }
 
+unsigned heli_fw_take(heli_fw *fw, heli_fw_frame *out, unsigned cap)
+{
+    unsigned n = 0u;
+    while (n < cap && heli_fw_pop_frame(fw, &out[n])) n++;
+    return n;
+}
+
 int32_t heli_fw_motor_mv(const heli_fw *fw, unsigned i) { return i < 2u ? fw->motor_mv[i] : 0; }
 
 int32_t heli_fw_command_mv(const heli_fw *fw, unsigned i) { return i < 2u ? fw->cmd_mv[i] : 0; }
@@ -563,4 +570,20 @@ void heli_fw_on_sample(heli_fw *fw, uint32_t t_us, const heli_fw_inputs *in)
     }
     fw->cnt.samples++;
     fw->k = k + 1u;
+}
+
+unsigned heli_fw_sample_take(heli_fw *fw, uint32_t t_us, int32_t elevation, int32_t pitch, int32_t travel,
+                             uint8_t fresh, int32_t current_front_ma, int32_t current_back_ma,
+                             uint32_t publish_us, heli_fw_frame *out, unsigned cap)
+{
+    heli_fw_inputs in;
+    in.counts[0] = elevation;
+    in.counts[1] = pitch;
+    in.counts[2] = travel;
+    in.fresh = fresh;
+    in.current_ma[0] = current_front_ma;
+    in.current_ma[1] = current_back_ma;
+    in.publish_us = publish_us;
+    heli_fw_on_sample(fw, t_us, &in);
+    return heli_fw_take(fw, out, cap);
 }

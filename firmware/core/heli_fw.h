@@ -199,6 +199,15 @@ void heli_fw_stop_motors(heli_fw *fw, int count_disarm);
 /* Next output frame into *out: 1, or 0 when the queue is empty. */
 int heli_fw_pop_frame(heli_fw *fw, heli_fw_frame *out);
 
+/* Added (no name changed): the same as heli_fw_on_sample with the inputs as plain arguments, and the
+   queue taken into out[] (room for cap frames) in one call; the number of frames taken.  For a caller
+   that pays per call and per field (the host's cffi binding); a board uses the two above. */
+unsigned heli_fw_sample_take(heli_fw *fw, uint32_t t_us, int32_t elevation, int32_t pitch, int32_t travel,
+                             uint8_t fresh, int32_t current_front_ma, int32_t current_back_ma,
+                             uint32_t publish_us, heli_fw_frame *out, unsigned cap);
+/* Every queued frame into out[] (room for cap), in order; how many. */
+unsigned heli_fw_take(heli_fw *fw, heli_fw_frame *out, unsigned cap);
+
 /* The voltage on motor i (0 front, 1 back), mV. */
 int32_t heli_fw_motor_mv(const heli_fw *fw, unsigned i);
 /* The last MotorCommand's voltage i as received (before the clamp, applied or not), mV. */
