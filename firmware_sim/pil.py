@@ -183,8 +183,9 @@ def plant_argv(bus: str, log_dir: str | Path, rig: str | Path | None = None,
 #: the host's, and a QEMU held off the CPU (measured: up to 0.25 s on a loaded 2-vCPU machine) loses those
 #: ticks and then delivers the samples queued behind its UART in a burst: the rate filter sees several
 #: periods' motion as one, and the stale and status guards would stop a flight the firmware kept safe
-RELAXED_SAFETY = {"stale_ticks": "100", "arm_timeout_s": "20.0", "elevation_rate_limit_deg_s": "1000.0",
-                  "pitch_rate_limit_deg_s": "2000.0", "travel_rate_limit_deg_s": "2000.0",
+#: (a burst after a stall of n periods reads as n times the rate: 1,248 deg/s was seen at take-off)
+RELAXED_SAFETY = {"stale_ticks": "100", "arm_timeout_s": "20.0", "elevation_rate_limit_deg_s": "10000.0",
+                  "pitch_rate_limit_deg_s": "10000.0", "travel_rate_limit_deg_s": "10000.0",
                   "max_missed_share": "1.0"}
 
 

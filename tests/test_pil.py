@@ -328,15 +328,29 @@ def test_one_megabyte_of_random_bytes_on_uart0_applies_nothing_and_trips_nothing
 def test_plant_link_cut_motors_at_zero_and_encoder_silent(rig, tmp_path):
     host = rig.start_host()
     rows = wait_rows(tmp_path / "plant", armed_flying(int(2 * RIG_RATE)), START_TIMEOUT, "2 s armed")
-    last_raw = None
-    rig.plant.proc.send_signal(signal.SIGKILL)
-    rig.plant.proc.wait(timeout=10)
-    rows = plant_rows(tmp_path / "plant")
-    last_raw = int(rows[-1]["raw_sample"])
-    assert host.wait(timeout=60) == 1
-    assert any("encoder_silent" in (f.get("detail", "") + f.get("kind", "")) for f in summary(tmp_path / "host")["faults"])
-    # a second plant on the same line sees what the firmware now drives: 0 V, disarmed, encoder_silent
-    rig.plant = rig.start_plant(tmp_path / "plant2")
+    # The line stays open on our side while no plant is on it: a pty whose last reader went away hangs up,
+    # and QEMU's UART model then retries its write on every poll until its once-a-second check notices
+    # (seen: the emulator frozen 1.5 s, the firmware's clock jumping past the watchdog on waking)
+    holder = os.open(rig.qemu.plant_pty, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    try:
+        rig.plant.proc.send_signal(signal.SIGKILL)
+        rig.plant.proc.wait(timeout=10)
+        rows = plant_rows(tmp_path / "plant")
+        last_raw = int(rows[-1]["raw_sample"])
+        assert host.wait(timeout=60) == 1
+        faults = summary(tmp_path / "host")["faults"]
+        assert any("encoder_silent" in f.get("detail", "") for f in faults), faults
+        # a second plant on the same line sees what the firmware now drives: 0 V, disarmed, encoder_silent
+        # (what the line held from before is read off and dropped first)
+        while True:
+            try:
+                if not os.read(holder, 65536):
+                    break
+            except BlockingIOError:
+                break
+        rig.plant = rig.start_plant(tmp_path / "plant2")
+    finally:
+        os.close(holder)
     rows2 = wait_rows(tmp_path / "plant2", lambda rs: len(rs) >= 20, 30.0, "samples after the cut")
     assert all(r["v_front"] == 0.0 and r["v_back"] == 0.0 and not r["armed"] for r in rows2)
     assert all(int(r["fault"]) == P.FAULT_ENCODER_SILENT for r in rows2)
