@@ -171,7 +171,7 @@ def test_flight_candump_agrees_with_host_and_rig(tmp_path):
     finally:
         for child in (host, rig):
             if child is not None:
-                child.terminate()
+                child.terminate(timeout=START_TIMEOUT)
         dump.close()
 
     s = summary(tmp_path / "host")
@@ -411,7 +411,7 @@ def test_a_rogue_cansend_on_vcan0_stops_the_host_and_never_flies_the_rig(tmp_pat
     finally:
         for child in (host, rig):
             if child is not None:
-                child.terminate()
+                child.terminate(timeout=START_TIMEOUT)
         dump.close()
     s = summary(tmp_path / "host")
     assert [f["kind"] for f in s["faults"]] == ["second_sender"] and "MotorCommand" in s["faults"][0]["detail"]
