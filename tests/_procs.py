@@ -176,3 +176,12 @@ def listening_addresses(port: int) -> list[str]:
             else:
                 out.append(socket.inet_ntop(socket.AF_INET, raw[::-1]))
     return out
+
+
+def process_state(pid: int) -> str:
+    """The state letter /proc gives the process (R, S, T stopped, Z, ...), or "gone"."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return "gone"

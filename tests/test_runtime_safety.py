@@ -18,7 +18,7 @@ from heli_hil import runner
 from heli_hil.cli import main
 from heli_hil.config import load_config
 from tests._doubles import ControllerWrapper, fly_with_double
-from tests._procs import Child
+from tests._procs import Child, process_state
 from tests._runs import rig_log, summary, telemetry, write_config
 
 
@@ -266,11 +266,7 @@ def _wait_stopped(child: Child, log_dir, timeout: float = 10.0) -> None:
     pid = child.pid
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        try:
-            with open(f"/proc/{pid}/stat") as fh:
-                state = fh.read().rsplit(")", 1)[1].split()[0]
-        except FileNotFoundError:
-            state = "gone"
+        state = process_state(pid)
         if state in ("T", "t"):
             return
         if state in ("Z", "gone") or child.proc.poll() is not None:

@@ -19,7 +19,7 @@ import pytest
 from heli_hil import runner
 from heli_hil.config import SafetyConfig, load_config
 from heli_hil.safety import Fault, Supervisor
-from tests._procs import Child
+from tests._procs import Child, process_state
 from tests._runs import RIGS, rig_log, summary, write_config
 
 DT = 0.002   # 500 Hz
@@ -135,7 +135,9 @@ def test_sigstop_bursts_on_a_real_flight_stop_it_on_timing(tmp_path):
             time.sleep(0.05)
         while host.proc.poll() is None and bursts < 3:
             host.send_signal(signal.SIGSTOP)
-            time.sleep(0.12)
+            while process_state(host.pid) not in ("T", "t", "Z", "gone"):   # until it has stopped
+                time.sleep(0.001)
+            time.sleep(0.12)                                                  # then 0.12 s stopped at least
             host.send_signal(signal.SIGCONT)
             bursts += 1
             time.sleep(0.3)
