@@ -159,16 +159,42 @@ def _scope(rows) -> list[Row]:
     return [("live scope on, added per tick at 1 kHz", _g(r.get("added") if r else None, "us"), "<= 2 us")]
 
 
+def _firmware(rows) -> list[Row]:
+    def med(case, core, path_start):
+        return next((r.get("median_us") for r in rows if r.get("case") == case and r.get("core") == core
+                     and str(r.get("path", "")).startswith(path_start)), None)
+    smp, frm = "per sample", "per frame (MotorCommand applied)"
+    speed = {r.get("core"): r.get("speed_x") for r in rows if str(r.get("case", "")).startswith("lockstep")}
+    return [("C firmware core per sample / per applied frame: in a C loop; through cffi (the Python core)",
+             f"{_g(med(smp, 'c', 'C loop'), 'us')} / {_g(med(frm, 'c', 'C loop'), 'us')}; "
+             f"{_g(med(smp, 'c', 'cffi'), 'us')} / {_g(med(frm, 'c', 'cffi'), 'us')} "
+             f"({_g(med(smp, 'python', 'Python'), 'us')} / {_g(med(frm, 'python', 'Python'), 'us')})", "<= 1 us"),
+            ("lockstep speed of the embedded rig, C core against the Python core (ADRC, full rig, 1 kHz)",
+             f"{_g(speed.get('c'), 'x', 3)} against {_g(speed.get('python'), 'x', 3)}", "")]
+
+
+def _pil(rows) -> list[Row]:
+    img = next((r for r in rows if r.get("case") == "image"), None)
+    if img is None:
+        return [("processor-in-the-loop (qemu-system-arm)", (rows[0].get("exit") if rows else None) or "-", "")]
+    out = [("Cortex-M3 image (mps2-an385): flash, RAM, deepest stack",
+            f"{img['flash_bytes']} B, {img['ram_bytes']} B, {img['stack_bytes']} B",
+            "<= 32 KiB, 8 KiB, 1 KiB")]
+    for r in rows:
+        if r.get("case") == "flight":
+            out.append((f"PIL flight, host {_g(r['host_hz'])} Hz, rig {_g(r['rig_hz'])} Hz: ticks, overruns; "
+                        f"stale plant answers of samples; QEMU per sample",
+                        f"{r.get('exit')}: {r.get('ticks')}, {r.get('overruns')}; {r.get('stale')} of "
+                        f"{r.get('samples')}; {_g(r.get('qemu_cpu_us_per_sample'), 'us')}", ""))
+    return out
+
+
 SUMMARIES: dict[str, Callable[[list], list[Row]]] = {
     "controllers": _controllers, "tick_compute": _tick, "codec": _codec, "plant": _plant, "replay": _replay,
     "identify": _identify, "compare": _compare, "sweep": _sweep, "lockstep": _lockstep, "realtime": _realtime,
     "tick_stages": _stages, "faults": _faults, "missed": _missed, "transports": _transports, "scope": _scope,
+    "firmware": _firmware, "pil": _pil,
 }
-
-
-def register(name: str, fn: Callable[[list], list[Row]]) -> None:
-    """A section of another module's (the firmware's) adds its own summary."""
-    SUMMARIES[name] = fn
 
 
 def markdown_table(results: dict) -> str:

@@ -72,6 +72,10 @@ SECTIONS: tuple[Section, ...] = (
             ("transport", "median_us", "p99_us", "max_us", "round_trips", "lost", "note", "error")),
     Section("scope", "scope", "live scope, the loop's cost scope on vs off (target <= 2 us median added at 1 kHz)",
             "COLUMNS"),
+    Section("firmware", "firmware", "firmware core: cost per sample and per received frame (target <= 1 us), and the "
+            "embedded rig's lockstep speed, per core", "COLUMNS"),
+    Section("pil", "pil", "processor-in-the-loop: the mps2-an385 image (targets: flash <= 32 KiB, RAM <= 8 KiB, "
+            "stack <= 1 KiB), and ADRC flown against it in qemu-system-arm", "COLUMNS"),
 )
 BY_NAME = {s.name: s for s in SECTIONS}
 
