@@ -25,8 +25,9 @@ from .config import DEFAULT_HOST, ScopeConfig
 from .ring import (ARMING, ENDED, W_FINAL_ACK, W_FINAL_SEQ, W_HEARTBEAT, W_LOST, W_READ, W_STOPS, Ring,
                    make_tees)
 
-#: how long the server has to come up before the flight is refused
-READY_TIMEOUT_S = 15.0
+#: how long the server has to come up before the flight is refused: a liveness limit, not a speed one (the
+#: server is a Python process importing its HTTP stack: seconds on a quiet machine, over 15 s on a loaded one)
+READY_TIMEOUT_S = 60.0
 #: after the flight, how long the server has to read the last records and show the end
 DRAIN_TIMEOUT_S = 1.0
 
