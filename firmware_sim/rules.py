@@ -99,33 +99,48 @@ class CoreConfig:
     silent_samples: int            # samples without a fresh reading that latch encoder_silent (0 never)
 
 
+def _at_or_above(u: float, cpr: int) -> int:
+    """The smallest count whose whole interval lies at or above encoder angle ``u``: a count at or
+    above it means the angle is certainly >= ``u`` (the flag never comes up short of the limit)."""
+    return math.ceil(u * cpr / (2.0 * math.pi))
+
+
+def _at_or_below(u: float, cpr: int) -> int:
+    """The largest count whose whole interval lies below encoder angle ``u`` (angle certainly < ``u``)."""
+    return math.floor(u * cpr / (2.0 * math.pi)) - 1
+
+
 def core_config(fw, params, eps0: float) -> CoreConfig:
     """``heli_fw_config`` from a FirmwareConfig ``fw``, the RigParams ``params`` and the power-on elevation.
 
     The limit flags' angles (the end stops less ``limit_margin_deg``) become the counts the encoder
-    reads there (elevation through its sign and power-on offset, as ``encoder_counts``); an encoder's
-    largest move in one sample is the beam's fastest (``encoder_max_rate_deg_s``) times the period plus
-    one elevation count's angle, in that axis's counts (the float rule's angle, floored to counts).
+    reads there (elevation through its sign and power-on offset, as ``encoder_counts``), taken on the
+    far side of the count that holds the angle, so that a flag means the beam is past the limit, never
+    up to a count short of it; an encoder's largest move in one sample is the beam's fastest
+    (``encoder_max_rate_deg_s``) times the period plus one elevation count's angle, in that axis's
+    counts (the float rule's angle, floored to counts).
     """
     T = 1.0 / fw.sample_rate_hz
     margin = math.radians(fw.limit_margin_deg)
     off_e, off_p = math.radians(params.elevation_offset_deg), math.radians(params.pitch_offset_deg)
     sign = fw.elevation_sign
-    r2c = P.rad_to_counts
-    e_a = r2c(sign * (params.elevation_min + margin - eps0 + off_e), P.COUNTS_PER_REV_ELEVATION)
-    e_b = r2c(sign * (params.elevation_max - margin - eps0 + off_e), P.COUNTS_PER_REV_ELEVATION)
+    ce, cp = P.COUNTS_PER_REV_ELEVATION, P.COUNTS_PER_REV_PITCH
+    u_lo = sign * (params.elevation_min + margin - eps0 + off_e)   # the encoder angle at each limit
+    u_hi = sign * (params.elevation_max - margin - eps0 + off_e)
+    if sign > 0:   # counts grow with elevation: the bottom limit is a floor, the top one a ceiling
+        e_lo, e_hi = _at_or_below(u_lo, ce), _at_or_above(u_hi, ce)
+    else:          # the rig maker's wiring: counts fall as the beam rises
+        e_lo, e_hi = _at_or_below(u_hi, ce), _at_or_above(u_lo, ce)
     rho_lim = params.pitch_limit - margin
-    p_lo = r2c(-rho_lim + off_p, P.COUNTS_PER_REV_PITCH)
-    p_hi = r2c(rho_lim + off_p, P.COUNTS_PER_REV_PITCH)
     step_rad = math.radians(fw.encoder_max_rate_deg_s) * T + 2.0 * math.pi / P.COUNTS_PER_REV_ELEVATION
-    cpr = (P.COUNTS_PER_REV_ELEVATION, P.COUNTS_PER_REV_PITCH, P.COUNTS_PER_REV_TRAVEL)
+    cpr = (ce, cp, P.COUNTS_PER_REV_TRAVEL)
     return CoreConfig(
         watchdog_us=round(fw.watchdog_ms * 1000.0),
         status_period_us=round(fw.status_period_ms * 1000.0),
         heartbeat_period_us=round(fw.heartbeat_period_ms * 1000.0),
         v_limit_mv=round(fw.v_limit * 1000.0),
-        limit_lo=(min(e_a, e_b), p_lo),
-        limit_hi=(max(e_a, e_b), p_hi),
+        limit_lo=(e_lo, _at_or_below(-rho_lim + off_p, cp)),
+        limit_hi=(e_hi, _at_or_above(rho_lim + off_p, cp)),
         enc_step=tuple(math.floor(step_rad * n / (2.0 * math.pi)) for n in cpr),
         overcurrent_ma=math.floor(fw.overcurrent_a * 1000.0),
         overcurrent_us=round(fw.overcurrent_ms * 1000.0),

@@ -13,8 +13,8 @@
     .status_period_us = 20000u, \
     .heartbeat_period_us = 100000u, \
     .v_limit_mv = 24000,             /* v_limit = 24 V */ \
-    .limit_lo = { -717, -359 },      /* elevation, pitch counts: the stops less 0.5 deg */ \
-    .limit_hi = { -6, 358 }, \
+    .limit_lo = { -718, -360 },      /* elevation, pitch counts: the stops less 0.5 deg */ \
+    .limit_hi = { -5, 359 }, \
     .enc_step = { 35, 35, 70 },   /* encoder_max_rate_deg_s = 3000 */ \
     .overcurrent_ma = 5000, \
     .overcurrent_us = 20000u, \
