@@ -5,7 +5,7 @@ and, with ``--out``, all of them go to one JSON file with the machine they were 
 ``--markdown`` prints the README's performance table from the run (``bench.report`` makes the
 same from a JSON file, so the README's figures are regenerated, never retyped).  A section
 that cannot run here (a peer that cannot start) reports an error row instead of stopping the
-rest.  The whole default run takes about 12 minutes on a quiet 2-core machine (the README
+rest.  The whole default run takes about 25 minutes on a quiet 2-core machine (the README
 names the figure of its last run); ``--quick`` is a smoke run of every section.
 """
 from __future__ import annotations
