@@ -93,6 +93,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _with_scenario(setup, path: str, prog: str):
+    """``setup`` injecting the scenario file's disturbances and faults; None (the one line said) when the
+    file is not a scenario."""
+    from dataclasses import replace
+
+    from .scenario_injection import ScenarioError, load_scenario_injection
+    try:
+        return replace(setup, injection=load_scenario_injection(path))
+    except ScenarioError as exc:
+        print(f"{prog}: --scenario {exc}", file=sys.stderr)
+        return None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "identify":
@@ -121,25 +134,15 @@ def main(argv: list[str] | None = None) -> int:
         from .plant_link import run_plant
 
         if args.plant_scenario:
-            from dataclasses import replace
-
-            from .scenario_injection import ScenarioError, load_scenario_injection
-            try:
-                setup = replace(setup, injection=load_scenario_injection(args.plant_scenario))
-            except ScenarioError as exc:
-                print(f"{PROG} plant: --scenario {exc}", file=sys.stderr)
+            setup = _with_scenario(setup, args.plant_scenario, f"{PROG} plant")
+            if setup is None:
                 return 2
         return run_plant(setup, args.plant_bus, args.plant_log_dir, args.plant_model,
                          config_name=config or "default rig",
                          injection_clock="arm" if args.plant_scenario else "power_on")
     if args.scenario:
-        from dataclasses import replace
-
-        from .scenario_injection import ScenarioError, load_scenario_injection
-        try:
-            setup = replace(setup, injection=load_scenario_injection(args.scenario))
-        except ScenarioError as exc:
-            print(f"{PROG}: --scenario {exc}", file=sys.stderr)
+        setup = _with_scenario(setup, args.scenario, PROG)
+        if setup is None:
             return 2
     if not args.bus:
         print(f"{PROG}: error: --bus is required: the rig process needs a bus "
