@@ -127,7 +127,8 @@ class SampleLock:
     afresh by ``relock``.  Pure arithmetic on times; the loop does the waiting.
     """
 
-    __slots__ = ("period", "t0", "sample0", "on_arrival", "at_open", "timed_out", "shift", "relocks", "lost")
+    __slots__ = ("period", "t0", "sample0", "on_arrival", "at_open", "timed_out", "shift", "relocks",
+                 "renumbered", "lost")
 
     def __init__(self, period: float, t0: float, sample0: int) -> None:
         self.period = period
@@ -136,8 +137,9 @@ class SampleLock:
         self.on_arrival = 0      # ticks started by a sample arriving in the window
         self.at_open = 0         # ticks started at the window's opening by a sample already there
         self.timed_out = 0       # ticks started at the deadline without a new sample
-        self.shift = 0.0         # s the grid has been moved in all (re-locks not counted)
+        self.shift = 0.0         # s the grid has been moved in all, by corrections and relocks: t0 - its start
         self.relocks = 0         # times the grid was placed afresh (a rig whose phase jumped, or drifts too fast)
+        self.renumbered = 0      # samples the relocks moved the windows' numbering by, in all (signed)
         self.lost = 0            # ticks in a row not started by their own sample although samples came
 
     @staticmethod
@@ -162,15 +164,27 @@ class SampleLock:
 
     def relock(self, k: int, last_arrival: float, last_sample: int) -> None:
         """Place the grid afresh: the sample after ``last_sample`` (``last_arrival`` + a period) in the
-        middle of window k + 1, and window j waiting for the sample numbered for it from there."""
-        self.t0 = last_arrival + 1.5 * self.period - (k + 1) * self.period
-        self.sample0 = (last_sample + 1 - (k + 1)) & 0xFFFF
+        middle of window k + 1, and window j waiting for the sample numbered for it from there.
+
+        The move is kept in ``shift`` (the grid's time) and ``renumbered`` (its numbering): where a
+        given rig sample is expected moved by ``shift - renumbered * period`` in all, which is the
+        rig's drift on this clock whether or not a relock (a stalled process, a burst) intervened.
+        """
+        t0 = last_arrival + 1.5 * self.period - (k + 1) * self.period
+        sample0 = (last_sample + 1 - (k + 1)) & 0xFFFF
+        self.shift += t0 - self.t0
+        self.renumbered += ((sample0 - self.sample0 + 0x8000) & 0xFFFF) - 0x8000
+        self.t0, self.sample0 = t0, sample0
         self.relocks += 1
         self.lost = 0
 
     def to_dict(self) -> dict:
         return {"on_arrival": self.on_arrival, "at_window_open": self.at_open, "timed_out": self.timed_out,
-                "relocks": self.relocks, "grid_shift_us": self.shift * 1e6}
+                "relocks": self.relocks, "renumbered": self.renumbered, "grid_shift_us": self.shift * 1e6}
+
+    def drift(self) -> float:
+        """s by which the rig's samples came later than the loop's nominal grid had them, in all."""
+        return self.shift - self.renumbered * self.period
 
 
 class _NoStop:

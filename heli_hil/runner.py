@@ -368,7 +368,7 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
         # the rig's rate as measured while arming, and as the lock followed it through the flight
         trig["rig_rate_hz_arming"] = 1.0 / loop.rig_period
         n = loop.ticks + loop.missed
-        trig["rig_rate_hz"] = 1.0 / (loop.period + loop.lock.shift / n) if n else None
+        trig["rig_rate_hz"] = 1.0 / (loop.period + loop.lock.drift() / n) if n else None
     timing["trigger"] = trig
     if loop is not None:
         timing["supervisor"] = {"clamped_ticks": loop.sup.clamped_ticks, "slewed_ticks": loop.sup.slewed_ticks}

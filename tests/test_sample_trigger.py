@@ -102,7 +102,8 @@ def test_correct_moves_the_grid_by_gain_times_error_clamped_at_an_eighth():
     assert lock.t0 - before == pytest.approx(-LOCK_GAIN * T / 8, abs=1e-15)
     assert lock.shift == pytest.approx(lock.t0 - 2.0, abs=1e-15)   # shift is the total move
     assert lock.to_dict()["grid_shift_us"] == pytest.approx(lock.shift * 1e6)
-    assert lock.to_dict().keys() == {"on_arrival", "at_window_open", "timed_out", "relocks", "grid_shift_us"}
+    assert lock.to_dict().keys() == {"on_arrival", "at_window_open", "timed_out", "relocks", "renumbered",
+                                     "grid_shift_us"}
 
 
 @pytest.mark.parametrize("rig_hz", [1000.0, 1004.0, 995.0])
@@ -138,7 +139,30 @@ def test_relock_puts_the_next_sample_mid_window_and_numbers_the_windows_from_it(
     assert deadline - T < last_arrival + T <= deadline                        # in window k + 1
     assert (last_arrival + T) - (deadline - 0.5 * T) == pytest.approx(0.0, abs=1e-12)  # its middle
     assert (lock.sample0 + k + 1) & 0xFFFF == 0                               # waiting for sample 0x10000
-    assert lock.relocks == 1 and lock.lost == 0 and lock.shift == 0.0
+    assert lock.relocks == 1 and lock.lost == 0
+    # the move is on the books: the grid's time by shift, its numbering by renumbered (signed, 16-bit)
+    assert lock.shift == pytest.approx(lock.t0 - 0.37, abs=1e-12)
+    assert lock.renumbered == ((0 - (k + 1)) - 1234 + 0x8000) % 0x10000 - 0x8000
+    assert lock.to_dict()["renumbered"] == lock.renumbered
+
+
+@pytest.mark.parametrize("ahead", [0, 3, -2, 40])
+def test_a_relock_on_a_rig_that_kept_its_rate_leaves_the_drift_where_it_was(ahead):
+    """A relock forced by a stall (the rig's numbering ``ahead`` of the grid's by a few samples, its
+    phase unchanged): the grid's time and numbering both jump, but where a given rig sample is expected
+    (``drift``) moves only by how late the arrival it was placed on came, so the rig's rate the flight
+    reports stays the rig's."""
+    T, rig0, first = 1e-3, 0.25, 0xFFF0   # the rig's i-th sample, numbered (first + i) & 0xFFFF, comes at rig0 + i T
+    k = 500                                  # the tick that relocks: the numbering wraps on the way
+    for late in (0.0, 180e-6):
+        lock = SampleLock(T, t0=rig0 + 0.5 * T, sample0=first)   # window j waits for sample j, mid-window
+        assert lock.drift() == 0.0
+        i = k + ahead                        # the newest sample in, ``ahead`` of window k's
+        lock.relock(k, rig0 + i * T + late, (first + i) & 0xFFFF)
+        assert lock.drift() == pytest.approx(late, abs=1e-9), (ahead, late)
+        # and window k + 1 waits for the sample after it, due mid-window (when it is not late)
+        assert (lock.sample0 + k + 1) & 0xFFFF == (first + i + 1) & 0xFFFF
+        assert lock.t0 + (k + 1) * T - 0.5 * T == pytest.approx(rig0 + (i + 1) * T + late, abs=1e-12)
 
 
 @pytest.mark.parametrize("rate_error", [+0.005, -0.005], ids=["rig-0.5pct-fast", "rig-0.5pct-slow"])
@@ -426,7 +450,9 @@ def test_sample_trigger_flight_accounts_for_every_tick(flight_1k):
     # timed_out and the trigger's counts, sample trigger at 1 kHz), not a bound here.  That arrivals do
     # start ticks is the trigger's mechanism: a grid off by half a period would start none.
     assert tr["on_arrival"] > 0, tr
-    assert tr["relocks"] == 0, tr                         # a rig on the loop's rate never needs one
+    # Relocks: none on a quiet machine, but a rig or host process held off the CPU for a few periods
+    # (three ticks in a row seeing samples, not their own) is placed afresh, as designed; how often is
+    # the machine's.  What holds either way is the rate the lock followed (relocks on the books).
     # the rig's rate as the lock followed it: the rig samples at 1000 Hz on the same CLOCK_MONOTONIC
     # (0.1 %: the grid's final phase error over 5000 ticks is well under 0.1 us a tick)
     assert tr["rig_rate_hz"] == pytest.approx(1000.0, rel=1e-3)
@@ -457,13 +483,13 @@ def test_sample_trigger_telemetry_starts_at_flight_time_zero(flight_1k):
     # (deadline_k - T) and less than a period after its deadline (later, the loop skips periods); on
     # the flight's clock (origin: window 0's opening) deadline_k is (k + 1) T + the grid's shift so far.
     # So t in [k T + shift, (k + 2) T + shift), with k the last tick's period from timing.csv and shift the
-    # grid's final one (the last tick's own correction, at most LOCK_GAIN T / 8, is after its t).  Where k
+    # grid's final one (the last tick's own correction, at most LOCK_GAIN T / 8, is after its t; a relock
+    # on the last tick would move it further: 3 ticks in a row must have lost their samples for one).  Where k
     # is -- how many periods at the end were lost -- is the machine's; the telemetry's t has 1 us resolution.
     s = summary(f["host"])
     with open(f["host"] / "timing.csv", newline="") as fh:
         k = int(list(csv.DictReader(fh))[-1]["tick"])
-    shift = s["timing"]["trigger"]["grid_shift_us"] * 1e-6
-    assert s["timing"]["trigger"]["relocks"] == 0          # (a relock places the grid afresh)
+    shift = s["timing"]["trigger"]["grid_shift_us"] * 1e-6   # the grid's move in all, relocks included
     slack = LOCK_GAIN * T / 8 + 2e-6
     assert k * T + shift - slack <= ts[-1] < (k + 2) * T + shift + slack, (ts[-1], k, shift)
     assert (f["host"] / "telemetry.mcap").stat().st_size > 0
@@ -521,11 +547,13 @@ def test_rig_4_per_mille_fast_is_followed(tmp_path):
     assert tr["rig_rate_hz"] == pytest.approx(rig_rate, rel=1e-3), tr
     n = tm["ticks"] + tm["missed"]
     drift_us = n * (1.0 / rig_rate - 1.0 / 1000.0) * 1e6    # ~ -15.9 ms: the rig's samples come earlier
-    assert tr["relocks"] == 0, tr                           # 0.4 % is within what the lock slews
-    assert tr["grid_shift_us"] < 0                          # the sign of the drift
+    # 0.4 % is within what the lock slews: relocks come only from a process held off the CPU, and each is
+    # on the books (renumbered), so the grid's drift against the rig's numbering is the rig's either way
+    followed_us = tr["grid_shift_us"] - tr["renumbered"] * 1e3
+    assert followed_us < 0                                  # the sign of the drift
     # size: within 1 ms of it (6 %): the lock's lag (16 x 0.4 % of a period = 64 us), the grid's start
     # from one arrival stamped up to a few hundred us late, and what a stall near the end left to catch up
-    assert abs(tr["grid_shift_us"] - drift_us) < 1000.0, (tr["grid_shift_us"], drift_us)
+    assert abs(followed_us - drift_us) < 1000.0, (tr, drift_us)
 
 
 @pytest.mark.parametrize("rig_rate", [2000.0, 1012.0], ids=["twice", "1.2pct-fast"])
