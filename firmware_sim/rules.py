@@ -93,7 +93,8 @@ class CoreConfig:
     v_limit_mv: int
     limit_lo: tuple[int, int]      # elevation, pitch counts at or below which the limit flag is set
     limit_hi: tuple[int, int]      # ... at or above which it is set
-    enc_step: tuple[int, int, int]  # most counts an encoder may move in one sample
+    enc_step: tuple[int, int, int]  # most counts an encoder may move in one sample (times the samples
+                                    # since the last fresh reading, to a reading after stale ones)
     overcurrent_ma: int
     overcurrent_us: int
     silent_samples: int            # samples without a fresh reading that latch encoder_silent (0 never)
@@ -474,7 +475,9 @@ class FirmwareRules:
             self.watchdog_tripped = True
             self._zero()
             c.watchdog_trips += 1
+        elapsed = 1                # samples since the last fresh reading, this one included
         if fresh:
+            elapsed = min(self._silent_run + 1, _M32)
             self._silent_run = 0
         else:
             counts = self._prev    # nothing read: the last reading is published again
@@ -503,10 +506,11 @@ class FirmwareRules:
                 since[i] = None
         if fresh:
             if self._have_prev and self.latched_fault == P.FAULT_NONE:
+                # the beam's largest move a sample, times the samples since the last fresh reading
                 prev = self._prev
                 step = cfg.enc_step
-                if (abs(_wrap32(ce - prev[0])) > step[0] or abs(_wrap32(cp - prev[1])) > step[1]
-                        or abs(_wrap32(ct - prev[2])) > step[2]):
+                if (abs(_wrap32(ce - prev[0])) > step[0] * elapsed or abs(_wrap32(cp - prev[1])) > step[1] * elapsed
+                        or abs(_wrap32(ct - prev[2])) > step[2] * elapsed):
                     c.encoder_faults += 1
                     self._latch(P.FAULT_ENCODER)
             self._have_prev = True

@@ -63,6 +63,38 @@ def test_an_encoder_move_of_enc_step_counts_is_allowed_one_more_latches(firmware
         assert c.counters.encoder_faults == 1
 
 
+@pytest.mark.parametrize("stale", [1, 5, 19])
+def test_after_stale_samples_the_move_of_every_sample_elapsed_is_allowed_one_more_latches(firmware_core, stale):
+    """A reading after ``stale`` samples without one is compared with the last fresh reading against
+    the move of the stale + 1 samples between them: a beam turning at the largest rate the rule allows
+    is no jump however long the encoder was silent, one count further is (silent_samples = 20: the
+    silence alone latches nothing below it)."""
+    for axis in range(3):
+        for over, latched in ((0, False), (1, True)):
+            c = core(firmware_core)
+            arm_and_fly(c)
+            t = 1000
+            for _ in range(stale):
+                sample(c, t, fresh=False)
+                t += 1000
+            moved = [0, 0, 0]
+            moved[axis] = -(CFG.enc_step[axis] * (stale + 1) + over)
+            sample(c, t, tuple(moved))
+            assert (c.fault == P.FAULT_ENCODER) is latched, (axis, stale, over, c.fault)
+            assert c.armed is not latched
+
+
+def test_a_limit_past_32_bits_allows_every_move(firmware_core):
+    """enc_step times a long silence past INT32_MAX: the limit is past what a 32-bit difference can
+    show, so the C core's saturation and Python's integers agree (no wrap to a small limit)."""
+    c = core(firmware_core, enc_step=(2**30, 35, 70), silent_samples=0)
+    sample(c, 0)
+    sample(c, 1000, fresh=False)
+    sample(c, 2000, fresh=False)       # elapsed 3: 3 * 2**30 > INT32_MAX
+    sample(c, 3000, (-(2**31) + 1, 0, 0))
+    assert c.fault == P.FAULT_NONE
+
+
 def test_a_32_bit_counter_wrapping_is_no_jump(firmware_core):
     c = core(firmware_core)
     sample(c, 0, (0, 0, 2**31 - 10))

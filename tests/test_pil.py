@@ -60,14 +60,8 @@ RIG_RATE = 200.0
 WATCHDOG_MS = 1000.0
 SILENT_SAMPLES = 400
 WATCHDOG_SAMPLES = round(WATCHDOG_MS / 1000.0 * RIG_RATE)
-#: the encoder-jump rule compares a fresh reading with the last fresh one against one sample's largest move
-#: (core/heli_fw.c jumped()), however many stale samples lie between: after the emulated line's stale runs,
-#: a beam moving normally over those samples reads as a jump (seen: fault encoder at t = 21 s, in the pitch
-#: pulse).  Until the core scales the step by the samples elapsed, the suite lifts the rate (the rule has
-#: its own tests, tests/test_firmware*.py)
-ENCODER_MAX_RATE_DEG_S = 100000.0
 RIG_FIRMWARE = (f"\n[firmware]\nsample_rate_hz = {RIG_RATE}\nwatchdog_ms = {WATCHDOG_MS}\n"
-                f"encoder_silent_samples = {SILENT_SAMPLES}\nencoder_max_rate_deg_s = {ENCODER_MAX_RATE_DEG_S}\n")
+                f"encoder_silent_samples = {SILENT_SAMPLES}\n")
 SCENARIO = "paper-attitude"
 START_TIMEOUT = 60.0
 #: the indices held to the Python rig's flight (see above), and the tolerance of issue 18

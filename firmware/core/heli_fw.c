@@ -468,12 +468,19 @@ static void overcurrent(heli_fw *fw, uint32_t t, const int32_t ma[2])
     }
 }
 
-static int jumped(const heli_fw *fw, const int32_t counts[3])
+/* Whether a fresh reading moved further from the last fresh one than the beam can in ``elapsed``
+ * samples (1 + the stale ones between them): enc_step a sample, times the samples.  A limit past
+ * INT32_MAX allows every move a 32-bit counter difference can show. */
+static int jumped(const heli_fw *fw, const int32_t counts[3], uint32_t elapsed)
 {
     unsigned i;
     for (i = 0u; i < 3u; i++) {
+        int32_t step = fw->cfg.enc_step[i];
         int32_t d = sdiff((uint32_t)counts[i], (uint32_t)fw->prev[i]);   /* wrap-safe: 32-bit counters */
-        if (d > fw->cfg.enc_step[i] || d < -fw->cfg.enc_step[i]) return 1;
+        int32_t lim;
+        if (step != 0 && elapsed > (uint32_t)(INT32_MAX / step)) continue;
+        lim = step * (int32_t)elapsed;
+        if (d > lim || d < -lim) return 1;
     }
     return 0;
 }
@@ -517,6 +524,7 @@ void heli_fw_on_sample(heli_fw *fw, uint32_t t_us, const heli_fw_inputs *in)
     const int32_t *counts = in->counts;
     uint32_t k = fw->k;
     uint8_t lf = 0u;
+    uint32_t elapsed = 1u;   /* samples since the last fresh reading, this one included */
     int due;
     if (!fw->started) {
         fw->started = 1u;
@@ -531,6 +539,7 @@ void heli_fw_on_sample(heli_fw *fw, uint32_t t_us, const heli_fw_inputs *in)
         fw->cnt.watchdog_trips++;
     }
     if (in->fresh) {
+        elapsed = (fw->silent_run < 0xFFFFFFFFu) ? fw->silent_run + 1u : 0xFFFFFFFFu;
         fw->silent_run = 0u;
     } else {
         counts = fw->prev;   /* nothing read: the last reading is published again */
@@ -546,7 +555,7 @@ void heli_fw_on_sample(heli_fw *fw, uint32_t t_us, const heli_fw_inputs *in)
     fw->limit_flags = lf;
     overcurrent(fw, t_us, in->current_ma);   /* the current over the period that just ended */
     if (in->fresh) {
-        if (fw->have_prev && fw->latched_fault == HELI_FAULT_NONE && jumped(fw, counts)) {
+        if (fw->have_prev && fw->latched_fault == HELI_FAULT_NONE && jumped(fw, counts, elapsed)) {
             fw->cnt.encoder_faults++;
             latch(fw, HELI_FAULT_ENCODER);
         }

@@ -110,7 +110,8 @@ typedef struct {
     int32_t  limit_lo[2];          /* elevation, pitch counts at or below which the limit flag is set */
     int32_t  limit_hi[2];          /* ... at or above which it is set */
     int32_t  enc_step[3];          /* most counts an encoder (elevation, pitch, travel) may move in one
-                                      sample; a larger move latches HELI_FAULT_ENCODER */
+                                      sample; a fresh reading further from the last fresh one than this
+                                      times the samples between them latches HELI_FAULT_ENCODER */
     int32_t  overcurrent_ma;       /* a motor's current above this ... */
     uint32_t overcurrent_us;       /* ... for this long latches HELI_FAULT_OVERCURRENT */
     uint32_t silent_samples;       /* this many samples in a row without a fresh encoder reading latch
