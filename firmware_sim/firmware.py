@@ -85,7 +85,10 @@ class RigLog:
 
     SAMPLE_HEADER = ("t,sample,cmd_front,cmd_back,v_front,v_back,armed,flags,fault,"
                      "elevation,pitch,travel\n")
-    RX_HEADER = "t,frame_id,frame,verdict,a,b,c,d\n"
+    #: ``sample``: the rig sample the frame took effect before (every sample numbered lower had run):
+    #: where it landed among rig_log.csv's rows, which ``t`` (its arrival stamp) does not say when the
+    #: rig process ran late and caught its samples up
+    RX_HEADER = "t,frame_id,frame,verdict,a,b,c,d,sample\n"
 
     def __init__(self, log_dir: str | os.PathLike, flush_rows: int = 1000) -> None:
         self.dir = Path(log_dir)
@@ -106,9 +109,9 @@ class RigLog:
             self._n = 0
             self.flush()
 
-    def received(self, t, frame_id, verdict, a=0, b=0, c=0, d=0) -> None:
+    def received(self, t, frame_id, verdict, a=0, b=0, c=0, d=0, sample=0) -> None:
         name = P.FRAME_NAMES.get(frame_id, "unknown")
-        self._rx.write(f"{t:.6f},{frame_id},{name},{verdict},{a},{b},{c},{d}\n")
+        self._rx.write(f"{t:.6f},{frame_id},{name},{verdict},{a},{b},{c},{d},{sample}\n")
 
     def flush(self) -> None:
         self._samples.flush()
@@ -258,7 +261,7 @@ class RigFirmware:
             a, b, c, d = core.rx_info
             if frame_id == P.MOTOR_COMMAND and verdict != V_REJECTED:
                 a, b = f"{self._volts(a):.3f}", f"{self._volts(b):.3f}"
-            self.log.received(now, frame_id, VERDICTS[verdict], a, b, c, d)
+            self.log.received(now, frame_id, VERDICTS[verdict], a, b, c, d, self._k)
 
     # -- samples ----------------------------------------------------------------------
     def advance(self, now: float) -> list[tuple[int, bytes]]:

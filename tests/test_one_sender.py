@@ -140,10 +140,19 @@ def test_a_rogue_sender_on_the_hub_stops_the_host_and_never_flies_the_rig(tmp_pa
         end = next(q for q in rx[i + 1:] if q["verdict"] in ("applied", "disarmed", "second_sender", "estop"))
         assert end["verdict"] in ("second_sender", "disarmed"), end
         assert end["frame"] == "Enable" or (float(end["a"]), float(end["b"])) != ROGUE_V, end
-        # in the rig's own samples (its clock, k / rig_hz): an interval of length h holds at most
-        # floor(h * rig_hz) + 1 sample instants (the times are logged to 1 us: 1e-3 of a period of slack)
-        assert all(n <= math.floor(held[0] * rig_hz + 1e-3) + 1 for n in _runs(rows, ROGUE_V)), \
-            (held, _runs(rows, ROGUE_V))
+        # The rogue's voltage is on exactly the rig samples run between the rig taking its frame and taking
+        # what ended it (rig_rx.csv's sample: the sample each took effect before), and on no other
+        k_on, k_off = int(rx[i]["sample"]), int(end["sample"])
+        on = [int(r["sample"]) for r in rows if (r["v_front"], r["v_back"]) == ROGUE_V]
+        assert on == list(range(k_on, k_off)), (k_on, k_off, on)
+        # When the rig took both frames on time (no sample later than its arrival stamp had run yet: the
+        # rig process was not catching samples up), that is the sample instants in the interval the stamps
+        # span: an interval of length h holds at most floor(h * rig_hz) + 1 of them (the stamps are logged to
+        # 1 us: 1e-3 of a period of slack).  A rig process held off the CPU runs its due samples at once when
+        # it is back, so a frame that arrived meanwhile lands later than its stamp: then only the above holds.
+        T_rig = 1.0 / rig_hz
+        if all((k - 1) * T_rig <= float(r["t"]) + 1e-6 for r, k in ((rx[i], k_on), (end, k_off))):
+            assert k_off - k_on <= math.floor(held[0] * rig_hz + 1e-3) + 1, (held, k_on, k_off)
     else:
         assert _runs(rows, ROGUE_V) == []
     assert rows[-1]["v_front"] == 0.0 and rows[-1]["v_back"] == 0.0 and rows[-1]["armed"] == 0
