@@ -91,3 +91,27 @@ def firmware_core(request, monkeypatch) -> str:
             pytest.skip(f"C firmware core: {why}")
     monkeypatch.setattr(RigFirmware, "default_core", request.param)
     return request.param
+
+
+#: The test files whose flights keep the wall clock (a host and a rig process on a pty, a CAN hub or
+#: SocketCAN; a browser on a live flight; the stress script's own runs with a CPU hog).  Under
+#: pytest-xdist (``-n auto --dist loadgroup``, the project's default) they are one group, run one after
+#: another on one worker, so that at most one wall-clock flight runs at a time while the other workers
+#: fly lockstep (simulated time, which no load can make late).  Their bounds hold under load anyway (the
+#: stress runs with a CPU hog prove it); this keeps them from loading each other on a 2-core machine.
+WALL_CLOCK_FILES = frozenset({
+    "test_cpu_latency", "test_fault_suite", "test_firmware_rules", "test_one_sender", "test_pil",
+    "test_plant_link", "test_rig_process", "test_runtime_realtime", "test_runtime_safety",
+    "test_sample_trigger", "test_scope", "test_socketcan", "test_stress_suite", "test_timing_fault",
+    "test_transports",
+})
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every test in an xdist group: the wall-clock files' one, or its file's own (a file's tests then
+    share one worker and its module-scoped fixtures, flown once: identify's flights, the sweeps)."""
+    if not config.pluginmanager.hasplugin("xdist"):
+        return
+    for item in items:
+        stem = item.path.stem
+        item.add_marker(pytest.mark.xdist_group("wall-clock" if stem in WALL_CLOCK_FILES else stem))
