@@ -139,7 +139,8 @@ def _print_what_the_guest_held(tm: dict, trows: list[tuple[int, float]]) -> None
     for i, k in enumerate(ks):       # the most periods lost in any 1 s window ending at a flown tick
         while ks[j] <= k - n:
             j += 1
-        worst = max(worst, n - (i - j + 1))
+        if k - n + 1 >= 0:           # a window wholly inside the flight (none of its periods before tick 0)
+            worst = max(worst, n - (i - j + 1))
     print(f"guest at {RATE:g} Hz: {tm['ticks']} of {tm['expected']} ticks flown, {tm['missed']} missed "
           f"({100.0 * tm['missed'] / max(1, tm['expected']):.1f} %), worst 1 s window {worst} of {n} missed, "
           f"lateness p50 {tm['lateness_us']['p50']} us p99 {tm['lateness_us']['p99']} us max "
