@@ -162,7 +162,8 @@ def test_rig_sigkilled_on_the_hub_host_stops_within_its_stale_limit(tmp_path, ca
     # not later than the first tick the loop ran past the limit: every tick it ran before the fault's was
     # inside it (how many periods the loop lost meanwhile is the machine's business, not the limit's)
     before = [r["t"] for r in telemetry(tmp_path / "l") if r["t"] < t_fault - 1e-9]
-    assert before and before[-1] - t_fresh < STALE_S, (before[-1], t_fresh)
+    # (telemetry.csv's t is rounded to 1 us: a tick 0.4999996 s after the fresh one, inside the limit, reads 0.5)
+    assert before and before[-1] - t_fresh < STALE_S + 1e-6, (before[-1], t_fresh)
     assert s["rig_confirmed_disarmed"] is False
     print(f"rig SIGKILLed on the hub: {s['faults'][0]['kind']} {after * 1e3:.1f} ms after the last fresh sample "
           f"(limit {STALE_S * 1e3:.0f} ms); host exited {t_exit - t_kill:.2f} s after the kill")
@@ -323,7 +324,9 @@ def test_a_megabyte_of_random_bytes_into_a_live_rig_pty(tmp_path):
     lost = s["frames"]["tx"] - len(rig_rx)                         # host frames the junk took with it
     assert 0 <= lost <= len(writes), (lost, len(writes))
     applied = [float(r["t"]) for r in rig_rx if r["frame"] == "MotorCommand" and r["verdict"] == "applied"]
-    assert len(applied) >= s["frames"]["commands_sent"] - len(writes)
+    # a command is applied, or taken by a write (one at most each), or never went out: the junk can fill the
+    # pty's buffer while the rig is held off the CPU, and the host's non-blocking write then fails (tx_errors)
+    assert len(applied) >= s["frames"]["commands_sent"] - len(writes) - s["frames"]["tx_errors"], s["frames"]
     print(f"1 MB in {len(writes)} writes: rig rejected {c['rejected']}, host frames lost {lost} of "
           f"{s['frames']['tx']}, longest gap between applied commands {max(b - a for a, b in zip(applied, applied[1:])) * 1e3:.1f} ms")
     _assert_rig_log_ends_safe(tmp_path / "rig")
