@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -157,8 +158,16 @@ def test_rig_sigkilled_on_the_hub_host_stops_within_its_stale_limit(tmp_path, ca
     t_fresh = _last_fresh_sample_t(tmp_path / "l")
     t_fault = s["faults"][0]["t"]
     after = t_fault - t_fresh
-    early = 0.020 + 0.002 if s["faults"][0]["kind"] == "rig_status_lost" else 0.002   # a status every 20 ms
-    assert after >= STALE_S - early, after
+    if s["faults"][0]["kind"] == "stale_encoder":
+        assert after >= STALE_S - 0.002, after    # measured from the tick that took the last sample
+    else:
+        # measured from the tick that took the last RigStatus, which telemetry does not log: a status every
+        # 20 ms, but a hub delivering a burst after a stall spreads it over the host's bounded reads, so the
+        # last status can be taken well before the last sample (seen: 34 ms).  The silence the fault names
+        # is the supervisor's own figure: past the limit, which follows the stale one here
+        silent_ms, limit_ms = map(int, re.search(r"for (\d+) ms \(limit (\d+) ms\)", s["faults"][0]["detail"]).groups())
+        assert limit_ms == round(STALE_S * 1e3) and silent_ms >= limit_ms, s["faults"][0]
+        assert after > 0.0, after
     # not later than the first tick the loop ran past the limit: every tick it ran before the fault's was
     # inside it (how many periods the loop lost meanwhile is the machine's business, not the limit's)
     before = [r["t"] for r in telemetry(tmp_path / "l") if r["t"] < t_fault - 1e-9]
