@@ -27,6 +27,7 @@ buffer is counted in a latency:
 """
 from __future__ import annotations
 
+import errno
 import os
 import select
 import time
@@ -360,6 +361,12 @@ class SerialTransport(Transport):
             self.stats.tx_errors += count  # no room within the write timeout: dropped, as a full CAN queue
             return
         except Exception as exc:  # SerialException / OSError: the line itself failed
+            # EIO on a tty is its hang-up seen from the writing side (a pty whose other end closed, a USB
+            # adapter unplugged): named as the read side names it (pyserial wraps it: look at the cause too)
+            codes = {getattr(exc, "errno", None), getattr(exc.__context__, "errno", None)}
+            if errno.EIO in codes or errno.ENXIO in codes:
+                raise TransportError(f"{self.spec}: line hung up (device gone or other end closed; "
+                                     f"write: {type(exc).__name__}: {exc})") from exc
             raise TransportError(f"{self.spec}: write failed: {type(exc).__name__}: {exc}") from exc
         self.stats.tx += count
 

@@ -238,6 +238,21 @@ def test_pty_hang_up_raises_transport_error_not_a_raw_exception():
         other.close()
 
 
+def test_pty_hang_up_seen_by_a_write_is_named_a_hang_up_as_a_read_names_it():
+    """The other end closed, and the next thing this side does is write (a host sending its command
+    before it reads): the kernel answers EIO, and the fault says the line hung up, as a read's does."""
+    host, slave = open_pty_master()
+    other = open_transport(f"serial:{slave}")
+    try:
+        host.close()
+        with pytest.raises(TransportError, match="line hung up") as info:
+            for _ in range(100):   # (the first write after the close may still be taken: a tty's buffer)
+                other.send(p.HOST_HEARTBEAT, p.encode_host_heartbeat(0, 0))
+        assert str(info.value).startswith(f"serial:{slave}: ") and "\n" not in str(info.value)
+    finally:
+        other.close()
+
+
 def test_pty_full_line_counts_tx_errors_instead_of_blocking():
     host, slave = open_pty_master(write_timeout=0.001)
     other = open_transport(f"serial:{slave}")  # opened, but never read
