@@ -27,6 +27,9 @@ from tests._runs import RIGS, summary, telemetry, write_config
 #: the faults of a beam the controller lost (soft limits, the rig's limit flags, the rate limits)
 STATE_LIMITS = ("pitch_limit", "elevation_limit", "rig_limit", "elevation_rate_limit", "pitch_rate_limit",
                 "travel_rate_limit")
+#: periods of loop delay (p99, sample to command applied, as the rig measures it) past which a loaded
+#: machine, not the controller, is what lost the beam: the controllers are designed for one
+LOOP_DELAY_PERIODS = 10
 CASES = [("serial", 500.0, 10.0), ("serial", 1000.0, 5.0), ("hub", 500.0, 10.0), ("hub", 1000.0, 5.0),
          ("slcan", 500.0, 10.0)]
 
@@ -58,14 +61,19 @@ def _fly(tmp_path, bus: str, rate: float, duration: float) -> dict:
     # so many periods that the controller lost the beam (ADRC's observer diverges past ~30 % of its periods
     # lost: heli-hil bench, section missed), the supervisor stops it on a state limit: a safe stop, exit 1.
     # That is the runtime doing its job, and every count below holds for it too.  A stop is accepted only
-    # with lost periods or stale samples on record: one without them is the controller's or the runtime's
-    # fault, and fails here.
+    # with the machine's failure to keep the loop on record: periods lost, stale samples, or a loop delay
+    # (the rig's own measure, sample published to command applied) past LOOP_DELAY_PERIODS at p99 (a hub
+    # backlogged on a loaded machine: seen 63 ms at p50 at 1 kHz, none lost, the beam lost in take-off;
+    # a quiet machine's p99 is 0.3-6 ms, heli-hil bench realtime).  One without is the controller's or the
+    # runtime's fault, and fails here.
     if code != 0:
         kinds = [f["kind"] for f in s["faults"]]
         assert code == 1 and len(kinds) == 1 and kinds[0] in STATE_LIMITS, (code, host.stderr_text())
-        assert s["timing"]["missed"] + s["frames"]["stale_samples"] > 0, (s["timing"], s["frames"])
-        print(f"stopped safely on {kinds[0]} after {s['timing']['missed']} periods lost, "
-              f"{s['frames']['stale_samples']} stale samples: {host.stderr_text().strip()}")
+        tm, fr = s["timing"], s["frames"]
+        delay_p99 = (tm["rig_latency_us"]["p99"] or 0.0) * 1e-6 * rate
+        assert tm["missed"] + fr["stale_samples"] > 0 or delay_p99 > LOOP_DELAY_PERIODS, (tm, fr)
+        print(f"stopped safely on {kinds[0]} after {tm['missed']} periods lost, {fr['stale_samples']} stale "
+              f"samples, loop delay p99 {delay_p99:.0f} periods: {host.stderr_text().strip()}")
     return s
 
 
