@@ -27,6 +27,40 @@ value = 0.1
 
 TIMING_FAULT_OFF = "max_missed_share = 1.0"
 
+#: the faults of a beam the controller lost (soft limits, the rig's limit flags, the rate limits)
+STATE_LIMITS = ("pitch_limit", "elevation_limit", "rig_limit", "elevation_rate_limit", "pitch_rate_limit",
+                "travel_rate_limit")
+#: periods of loop delay (p99, sample to command applied, as the rig measures it) past which a loaded
+#: machine, not the controller, is what lost the beam: the controllers are designed for one
+LOOP_DELAY_PERIODS = 10
+
+
+def completed_or_stopped_by_the_machine(code: int, s: dict, rate: float, stderr: str) -> bool:
+    """True when a wall-clock flight completed (exit 0).  Otherwise asserts that its safe stop is the
+    machine's, not the controller's or the runtime's, and returns False.
+
+    A flight whose host (or rig, or a hub between them) this machine held off the CPU for so many periods
+    that the controller lost the beam (ADRC's observer diverges past ~30 % of its periods lost:
+    heli-hil bench, section missed) is stopped by the supervisor on a state limit: a safe stop, exit 1,
+    the runtime doing its job.  Such a stop is accepted only with the machine's failure to keep the loop
+    on record: periods lost, stale samples, or a loop delay (the rig's own measure, sample published to
+    command applied) past LOOP_DELAY_PERIODS at p99 (a hub backlogged on a loaded machine: seen 63 ms at
+    p50 at 1 kHz, none lost, the beam lost in take-off; a quiet machine's p99 is 0.3-6 ms, heli-hil bench
+    realtime).  A stop without it, or on any other fault, fails.
+    """
+    if code == 0:
+        assert s["exit_reason"] == "duration" and s["faults"] == [], (s["exit_reason"], s["faults"])
+        return True
+    kinds = [f["kind"] for f in s["faults"]]
+    assert code == 1 and len(kinds) == 1 and kinds[0] in STATE_LIMITS, (code, kinds, stderr[-3000:])
+    assert s["faults"][0]["phase"] == "flight", s["faults"]
+    tm, fr = s["timing"], s["frames"]
+    delay_p99 = (tm["rig_latency_us"]["p99"] or 0.0) * 1e-6 * rate
+    assert tm["missed"] + fr["stale_samples"] > 0 or delay_p99 > LOOP_DELAY_PERIODS, (tm, fr)
+    print(f"stopped safely on {kinds[0]} after {tm['missed']} periods lost, {fr['stale_samples']} stale "
+          f"samples, loop delay p99 {delay_p99:.0f} periods: {stderr.strip()}")
+    return False
+
 
 def write_config(tmp_path: Path, controller: str = "adrc", *, rig: Path | str = RIGS / "quanser.toml",
                  scenario: str | None = None, duration: float = 6.0, extra: str = "",

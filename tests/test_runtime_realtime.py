@@ -22,14 +22,8 @@ import pytest
 
 from drivers import protocol as P
 from tests._procs import Child
-from tests._runs import RIGS, summary, telemetry, write_config
+from tests._runs import RIGS, completed_or_stopped_by_the_machine, summary, telemetry, write_config
 
-#: the faults of a beam the controller lost (soft limits, the rig's limit flags, the rate limits)
-STATE_LIMITS = ("pitch_limit", "elevation_limit", "rig_limit", "elevation_rate_limit", "pitch_rate_limit",
-                "travel_rate_limit")
-#: periods of loop delay (p99, sample to command applied, as the rig measures it) past which a loaded
-#: machine, not the controller, is what lost the beam: the controllers are designed for one
-LOOP_DELAY_PERIODS = 10
 #: The hub at 1 kHz is not among them: python-can-remote relays every frame through a Python websocket
 #: server, 2,000+ frames a second at 1 kHz, and on a 2-core machine with the other core busy it fell
 #: behind by 63 ms (the beam lost in take-off) and by over 1 s (commands_not_applied): no code of ours
@@ -62,23 +56,9 @@ def _fly(tmp_path, bus: str, rate: float, duration: float) -> dict:
                   "--log-dir", str(tmp_path / "host")])
     code = host.proc.wait(timeout=duration + 60)
     s = summary(tmp_path / "host")
-    # The flight completes; or, where this machine held the host (or the hub, or the rig) off the CPU for
-    # so many periods that the controller lost the beam (ADRC's observer diverges past ~30 % of its periods
-    # lost: heli-hil bench, section missed), the supervisor stops it on a state limit: a safe stop, exit 1.
-    # That is the runtime doing its job, and every count below holds for it too.  A stop is accepted only
-    # with the machine's failure to keep the loop on record: periods lost, stale samples, or a loop delay
-    # (the rig's own measure, sample published to command applied) past LOOP_DELAY_PERIODS at p99 (a hub
-    # backlogged on a loaded machine: seen 63 ms at p50 at 1 kHz, none lost, the beam lost in take-off;
-    # a quiet machine's p99 is 0.3-6 ms, heli-hil bench realtime).  One without is the controller's or the
-    # runtime's fault, and fails here.
-    if code != 0:
-        kinds = [f["kind"] for f in s["faults"]]
-        assert code == 1 and len(kinds) == 1 and kinds[0] in STATE_LIMITS, (code, host.stderr_text())
-        tm, fr = s["timing"], s["frames"]
-        delay_p99 = (tm["rig_latency_us"]["p99"] or 0.0) * 1e-6 * rate
-        assert tm["missed"] + fr["stale_samples"] > 0 or delay_p99 > LOOP_DELAY_PERIODS, (tm, fr)
-        print(f"stopped safely on {kinds[0]} after {tm['missed']} periods lost, {fr['stale_samples']} stale "
-              f"samples, loop delay p99 {delay_p99:.0f} periods: {host.stderr_text().strip()}")
+    # The flight completes, or the supervisor stops it safely on a state limit where this machine lost
+    # the loop's time (tests/_runs.py says what counts as evidence); every count below holds for both.
+    completed_or_stopped_by_the_machine(code, s, rate, host.stderr_text())
     return s
 
 

@@ -8,7 +8,8 @@ skipped with that reason.
 What is checked is correctness of the SocketCAN path, never timing (the guest is software-emulated):
 - a 10 s flight (at 50 Hz in the guest: see RATE): every tick accounted for (flown or counted missed,
   and each flown tick's command on the wire inside that tick on the kernel's clock, as the host's own
-  timing log places it), a safe stop, and the three views of the bus agree -- what candump captured
+  timing log places it), a safe stop (at the end, or the supervisor's where the guest lost the loop's
+  time and the beam with it: tests/_runs.py), and the three views of the bus agree -- what candump captured
   (decoded with the project's DBC by cantools), what the host logged and counted, what the rig
   counted: no frame lost unnoticed.  How well it tracked is not checked: an emulated CPU that loses
   periods is flying a controller blind, and that is the emulator's speed, not the bus;
@@ -35,7 +36,7 @@ import pytest
 from drivers import protocol as P
 from drivers.transport import open_transport
 from tests._procs import Child
-from tests._runs import RIGS, summary, telemetry, write_config
+from tests._runs import RIGS, completed_or_stopped_by_the_machine, summary, telemetry, write_config
 from tests._socketcan import (BUS, CHANNEL, Candump, backlog_drops, load_dbc, read_log, vcan_present,
                               wait_for_frame_in)
 
@@ -80,8 +81,19 @@ START_TIMEOUT = 300.0
 # - the flight hovers at -0.1 rad, not the short scenario's 0.2: a host that loses periods overshoots
 #   its take-off, and one guest run at 100 Hz reached the beam's top stop (rig_limit) from 0.2 rad;
 #   -0.1 rad leaves 42 deg below the stop (0.63 rad).  (Any reference would do: tracking is not checked.)
+# - the host flies the LQR, not ADRC: tracking is not checked, and of the shipped controllers the LQR is
+#   among those that still fly with half their periods lost (heli-hil bench, section missed), where ADRC's
+#   observer diverges past ~30 %: a guest run at 50 Hz lost 55 of 309 ticks and stopped ADRC on
+#   pitch_limit 6.2 s in.  A flight still stopped safely by the supervisor on a state limit passes only
+#   with the guest's lost time on record (completed_or_stopped_by_the_machine), and every count holds.
+# - a flight the guest stalled (the rig's 1 s watchdog, the longest the rig takes, tripped: seen once while
+#   the host armed, a process held off the CPU) is started afresh, rig, host and candump, up to
+#   AIRBORNE_ATTEMPTS times, and only with the stall on the wire (_stalled_by_the_guest).
 RIG_HZ = 100.0
-RIG_FIRMWARE = f"\n[firmware]\nsample_rate_hz = {RIG_HZ}\nwatchdog_ms = 1000.0\n"
+RIG_WATCHDOG_S = 1.0
+RIG_FIRMWARE = f"\n[firmware]\nsample_rate_hz = {RIG_HZ}\nwatchdog_ms = {RIG_WATCHDOG_S * 1e3:g}\n"
+CONTROLLER = "lqr"
+AIRBORNE_ATTEMPTS = 3
 HOST_EXTRA = (f'[safety]\nmax_missed_share = 1.0\nstale_ticks = 100\narm_timeout_s = {START_TIMEOUT}\n'
               'elevation_rate_limit_deg_s = 1000.0\npitch_rate_limit_deg_s = 2000.0\ntravel_rate_limit_deg_s = 2000.0\n'
               '\n[bus]\ncan_log = "log"\n')
@@ -102,7 +114,7 @@ value = 0.1
 def _host_config(tmp_path, duration: float):
     sc = tmp_path / "guest_scenario.toml"
     sc.write_text(SCENARIO.format(duration=duration))
-    return write_config(tmp_path, scenario=str(sc), extra=HOST_EXTRA)
+    return write_config(tmp_path, CONTROLLER, scenario=str(sc), extra=HOST_EXTRA)
 
 
 def _rig(tmp_path, wait: bool = True) -> Child:
@@ -147,25 +159,54 @@ def _print_what_the_guest_held(tm: dict, trows: list[tuple[int, float]]) -> None
           f"{tm['lateness_us']['max']} us, compute p50 {tm['compute_us']['p50']} us p99 {tm['compute_us']['p99']} us")
 
 
+def _stalled_by_the_guest(code: int, s: dict, frames) -> str | None:
+    """Why the host stopped, when that is the guest stalling, else None.
+
+    The one such stop: the rig's watchdog (RIG_WATCHDOG_S, the longest the rig takes) tripped, while the
+    host armed or flew.  The rig arms on the host's Enable and says so at once (RigStatus on a change); a
+    host polling sees it within its next period and flies, one command a period, each feeding the watchdog
+    as the rig reads it.  For no command to reach the rig's rules for RIG_WATCHDOG_S, the host or the rig
+    must have been silent on the wire for at least half of it, less a period of each (both send every
+    period: the host a heartbeat or a command, the rig Encoders).  Measured on candump's capture from the
+    first Enable on; a trip without such a silence is a bug, and fails.
+    """
+    kinds = [f["kind"] for f in s["faults"]]
+    if not (code == 1 and kinds == ["rig_watchdog"]):
+        return None
+    first_enable = next((f.t for f in frames if f.frame_id == P.ENABLE), None)
+    if first_enable is None:
+        return None
+    silence = {}
+    for side, ids in (("host", P.HOST_TO_RIG), ("rig", {P.ENCODERS})):
+        ts = [f.t for f in frames if f.frame_id in ids and f.t >= first_enable]
+        silence[side] = max((b - a for a, b in zip(ts, ts[1:])), default=0.0)
+    need = (RIG_WATCHDOG_S - 1.0 / RATE - 1.0 / RIG_HZ) / 2.0
+    longest = max(silence, key=silence.get)
+    if silence[longest] < need:
+        return None
+    return (f"the rig's watchdog tripped while the host was {'arming' if s['faults'][0]['phase'] == 'arming' else 'flying'}, "
+            f"the {longest} silent on the wire {silence[longest]:.2f} s (host {silence['host']:.2f} s, rig "
+            f"{silence['rig']:.2f} s; {need:.2f} s or more explains the trip)")
+
+
 def _rig_summary(tmp_path) -> dict:
     return json.loads((tmp_path / "rig" / "rig_summary.json").read_text())
 
 
-@pytest.mark.timeout(900)
-def test_flight_candump_agrees_with_host_and_rig(tmp_path):
-    cfg = _host_config(tmp_path, DURATION)
-    drops0 = backlog_drops()
-    dump = Candump(tmp_path / "candump.log")
+def _fly_once(d, duration: float):
+    """One flight in ``d``: candump, then the host, then the rig once the host polls; until the host exits.
+    Returns the host's exit code and stderr, and candump's capture."""
+    cfg = _host_config(d, duration)
+    dump = Candump(d / "candump.log")
     rig = host = None
     try:
         dump.start(timeout=60)
-        host = Child([sys.executable, "-m", "heli_hil", "run", str(cfg), "--bus", BUS, "--duration", str(DURATION),
-                      "--rate", str(RATE), "--log-dir", str(tmp_path / "host")])
+        host = Child([sys.executable, "-m", "heli_hil", "run", str(cfg), "--bus", BUS, "--duration", str(duration),
+                      "--rate", str(RATE), "--log-dir", str(d / "host")])
         # the host is polling the bus once its first heartbeat is on it (it sends them while arming)
         _wait_host_on_the_bus(host, dump)
-        rig = _rig(tmp_path, wait=False)
-        host_code = host.wait(timeout=2 * START_TIMEOUT + 20 * DURATION)
-        assert host_code == 0, f"heli-hil exited {host_code}: {host.stderr_text()[-3000:]}"
+        rig = _rig(d, wait=False)
+        host_code = host.wait(timeout=2 * START_TIMEOUT + 20 * duration)
         _stop_rig(rig)
         rig = None
         cap = dump.stop(timeout=60)
@@ -174,8 +215,25 @@ def test_flight_candump_agrees_with_host_and_rig(tmp_path):
             if child is not None:
                 child.terminate(timeout=START_TIMEOUT)
         dump.close()
+    return host_code, host.stderr_text(), cap
 
-    s = summary(tmp_path / "host")
+
+@pytest.mark.timeout(2700)
+def test_flight_candump_agrees_with_host_and_rig(tmp_path):
+    for attempt in range(1, AIRBORNE_ATTEMPTS + 1):
+        d = tmp_path / f"attempt-{attempt}"
+        d.mkdir()
+        drops0 = backlog_drops()
+        host_code, stderr, cap = _fly_once(d, DURATION)
+        s = summary(d / "host")
+        why = _stalled_by_the_guest(host_code, s, cap.between_markers())
+        if why is None:
+            break
+        print(f"attempt {attempt}: {why}; starting afresh")
+    else:
+        pytest.fail(f"the guest stalled the flight in all {AIRBORNE_ATTEMPTS} attempts")
+    tmp_path = d   # what is checked below: the attempt that got airborne
+    completed = completed_or_stopped_by_the_machine(host_code, s, RATE, stderr)
     rs = _rig_summary(tmp_path)
     rc, rtr = rs["counters"], rs["transport"]
     rows = telemetry(tmp_path / "host")
@@ -185,16 +243,21 @@ def test_flight_candump_agrees_with_host_and_rig(tmp_path):
     with open(tmp_path / "host" / "timing.csv", newline="") as fh:
         trows = [(int(r["tick"]), float(r["lateness_us"]) * 1e-6) for r in csv.DictReader(fh)]
     _print_what_the_guest_held(tm, trows)
-    assert s["exit_reason"] == "duration" and s["faults"] == [], (s["exit_reason"], s["faults"])
     assert s["bus"] == BUS and tm["clock"] == "realtime"
     assert tm["expected"] == round(DURATION * RATE)
-    assert tm["ticks"] > 0 and tm["ticks"] + tm["missed"] == tm["expected"], tm   # flown or counted missed
     assert len(rows) == tm["ticks"] == len(trows)                  # one telemetry and timing row per tick flown
     ks = [k for k, _ in trows]
-    assert ks == sorted(set(ks)) and ks[-1] < tm["expected"]       # each period flown once, in order
-    assert sum(b - a - 1 for a, b in zip(ks, ks[1:])) + ks[0] + (tm["expected"] - 1 - ks[-1]) == tm["missed"]
-    last = rows[-1]
-    assert last["ref_elevation"] == pytest.approx(-0.1) and last["ref_pitch"] == pytest.approx(0.1, abs=1e-3)
+    assert tm["ticks"] > 0 and ks == sorted(set(ks)) and ks[-1] < tm["expected"]   # each period flown once, in order
+    lost_before_last = sum(b - a - 1 for a, b in zip(ks, ks[1:])) + ks[0]
+    with open(tmp_path / "host" / "timing.csv", newline="") as fh:
+        assert [int(r["missed_total"]) for r in csv.DictReader(fh)] == [k - i for i, k in enumerate(ks)]
+    if completed:   # every period flown or counted missed, to the end
+        assert tm["ticks"] + tm["missed"] == tm["expected"], tm
+        assert lost_before_last + (tm["expected"] - 1 - ks[-1]) == tm["missed"]
+        last = rows[-1]
+        assert last["ref_elevation"] == pytest.approx(-0.1) and last["ref_pitch"] == pytest.approx(0.1, abs=1e-3)
+    else:           # stopped in a period after the last flown: the periods lost before it counted too
+        assert tm["missed"] >= lost_before_last and tm["ticks"] + tm["missed"] < tm["expected"], tm
     # the safe stop, on the rig's own account: disarmed, no fault, its watchdog never needed, armed once
     assert rs["armed"] is False and rs["fault"] == "none" and rc["watchdog_trips"] == 0 and rc["arms"] == 1
     assert s["rig_confirmed_disarmed"] is True
@@ -377,35 +440,46 @@ def test_can_logger_records_a_rig_session_and_can_player_replays_it(tmp_path):
 ROGUE_V = (17.777, 18.333)   # no command of the host's slew ramp
 
 
-@pytest.mark.timeout(900)
-def test_a_rogue_cansend_on_vcan0_stops_the_host_and_never_flies_the_rig(tmp_path):
-    """Issue 10's attack with can-utils: while the host flies, ``cansend`` puts one MotorCommand on vcan0
-    with the host's latest sequence number + 1 and about 18 V both motors.  The host sees a frame it did not
-    send and stops (second_sender): on the wire, after the rogue frame, at most the one command of the tick
-    it was in, then the safe stop's 0 V.  The rig applies the rogue's voltage at most until the host's next
-    frame (same sequence, another payload: second_sender latched) or its safe stop, and ends at 0 V."""
-    cansend = shutil.which("cansend")
-    assert cansend, "cansend not found: apt-get install can-utils (scripts/socketcan-guest does)"
-    cfg = _host_config(tmp_path, 120.0)
-    dump = Candump(tmp_path / "candump.log")
+def _rogue_once(d, cansend: str) -> tuple[bool, str]:
+    """One try in ``d``: fly (candump, host, rig), send the rogue 2 s into the flight, until the host exits.
+
+    Returns (True, "") once the rogue went out.  (False, why) when the host stopped before it could, for
+    the guest's sake alone: a stall of the rig's watchdog (_stalled_by_the_guest), or stopped in flight on a state
+    limit with the guest's lost time on record (completed_or_stopped_by_the_machine); anything else fails.
+    """
+    cfg = _host_config(d, 120.0)
+    dump = Candump(d / "candump.log")
     rig = host = None
+    sent = False
     try:
         dump.start(timeout=60)
         host = Child([sys.executable, "-m", "heli_hil", "run", str(cfg), "--bus", BUS, "--rate", str(RATE),
-                      "--log-dir", str(tmp_path / "host")])
+                      "--log-dir", str(d / "host")])
         _wait_host_on_the_bus(host, dump)
-        rig = _rig(tmp_path, wait=False)
-        wait_for_frame_in(dump.path, P.MOTOR_COMMAND, 2 * START_TIMEOUT, dump.proc, resend=False)   # flying
-        time.sleep(2.0)
+        rig = _rig(d, wait=False)
+        f = None
         with open_transport(BUS) as listener:
-            end = time.monotonic() + 60.0
-            while (f := listener.recv(0.5)) is None or f[0] != P.MOTOR_COMMAND:
-                assert time.monotonic() < end and host.proc.poll() is None, host.stderr_text()[-2000:]
-        _, _, seq, ref = P.decode_motor_command(f[1])
-        payload = P.encode_motor_command(*ROGUE_V, (seq + 1) & 0xFFFF, ref)
-        subprocess.run([cansend, CHANNEL, f"{P.MOTOR_COMMAND:03X}#{payload.hex().upper()}"], check=True,
-                       timeout=120)
-        assert host.wait(timeout=2 * START_TIMEOUT) == 1, host.stderr_text()[-3000:]
+            # flying: the host's MotorCommands on the bus; then 2 s more, and the rogue after its latest
+            end = time.monotonic() + 2 * START_TIMEOUT
+            flying_since = None
+            while host.proc.poll() is None and time.monotonic() < end:
+                got = listener.recv(0.5)
+                if got is None or got[0] != P.MOTOR_COMMAND:
+                    continue
+                flying_since = flying_since or time.monotonic()
+                if time.monotonic() - flying_since >= 2.0:
+                    f = got
+                    while (nxt := listener.recv(0.0)) is not None:   # the newest command queued, not the first
+                        if nxt[0] == P.MOTOR_COMMAND:
+                            f = nxt
+                    break
+        if f is not None and host.proc.poll() is None:
+            _, _, seq, ref = P.decode_motor_command(f[1])
+            payload = P.encode_motor_command(*ROGUE_V, (seq + 1) & 0xFFFF, ref)
+            subprocess.run([cansend, CHANNEL, f"{P.MOTOR_COMMAND:03X}#{payload.hex().upper()}"], check=True,
+                           timeout=120)
+            sent = True
+        code = host.wait(timeout=2 * START_TIMEOUT)
         _stop_rig(rig)
         rig = None
         cap = dump.stop(timeout=60)
@@ -414,6 +488,40 @@ def test_a_rogue_cansend_on_vcan0_stops_the_host_and_never_flies_the_rig(tmp_pat
             if child is not None:
                 child.terminate(timeout=START_TIMEOUT)
         dump.close()
+    s = summary(d / "host")
+    kinds = [x["kind"] for x in s["faults"]]
+    if sent and kinds == ["second_sender"]:
+        assert code == 1, host.stderr_text()[-3000:]
+        return True, ""
+    # the host stopped before the rogue met it: only for the guest's sake, and then flown afresh
+    assert "second_sender" not in kinds and code != 0, (code, kinds, host.stderr_text()[-3000:])
+    why = _stalled_by_the_guest(code, s, cap.between_markers())
+    if why is None:
+        completed_or_stopped_by_the_machine(code, s, RATE, host.stderr_text())
+        why = f"the host stopped safely on {kinds[0]}, the guest's lost time on record"
+    return False, why
+
+
+@pytest.mark.timeout(2700)
+def test_a_rogue_cansend_on_vcan0_stops_the_host_and_never_flies_the_rig(tmp_path):
+    """Issue 10's attack with can-utils: while the host flies, ``cansend`` puts one MotorCommand on vcan0
+    with the host's latest sequence number + 1 and about 18 V both motors.  The host sees a frame it did not
+    send and stops (second_sender): on the wire, after the rogue frame, at most the one command of the tick
+    it was in, then the safe stop's 0 V.  The rig applies the rogue's voltage at most until the host's next
+    frame (same sequence, another payload: second_sender latched) or its safe stop, and ends at 0 V."""
+    cansend = shutil.which("cansend")
+    assert cansend, "cansend not found: apt-get install can-utils (scripts/socketcan-guest does)"
+    for attempt in range(1, AIRBORNE_ATTEMPTS + 1):
+        d = tmp_path / f"attempt-{attempt}"
+        d.mkdir()
+        sent, why = _rogue_once(d, cansend)
+        if sent:
+            break
+        print(f"attempt {attempt}: no rogue sent, {why}; starting afresh")
+    else:
+        pytest.fail(f"the host never flew long enough for the rogue in {AIRBORNE_ATTEMPTS} attempts")
+    tmp_path = d   # what is checked below: the attempt the rogue was sent in
+    cap = read_log(d / "candump.log")
     s = summary(tmp_path / "host")
     assert [f["kind"] for f in s["faults"]] == ["second_sender"] and "MotorCommand" in s["faults"][0]["detail"]
     frames = cap.between_markers()
