@@ -26,7 +26,8 @@ import pytest
 
 from heli_hil.cli import main
 from heli_hil.scope.config import DEFAULT_HOST, DEFAULT_PORT, parse_scope_arg
-from heli_hil.scope.ring import (ENDED, FIELDS, HEADER_BYTES, W_HEARTBEAT, Ring, RingReader, make_tees)
+from heli_hil.scope.ring import (ENDED, FIELDS, HEADER_BYTES, TEE_FILENAME, W_HEARTBEAT, Ring, RingReader,
+                                 make_tees)
 from heli_hil.schema import ConfigError
 from tests._procs import Child, free_port, listening_addresses, spawn_python
 from tests._runs import rig_log, summary, telemetry, write_config
@@ -281,15 +282,20 @@ def test_the_tees_allocate_nothing_that_stays_and_pass_every_row_on():
                 tel.row(0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, k, 3, 0.5, 0.6, 0.7)
                 tim.row(k, 1e-6, 2e-6, 3e-6, 4e-6, 0)
         fly(5000)
-        tracemalloc.start()
+        # Only what the tees' own code allocated counts: the process's total also moves with whatever
+        # another thread of it does meanwhile (pytest-xdist's channel to its controller: seen +32 bytes).
+        tracemalloc.start(25)
         try:
             fly(1000)
-            before = tracemalloc.get_traced_memory()[0]
+            before = tracemalloc.take_snapshot()
             fly(50_000)
-            after = tracemalloc.get_traced_memory()[0]
+            after = tracemalloc.take_snapshot()
         finally:
             tracemalloc.stop()
-        assert after - before <= 0
+        tees = [tracemalloc.Filter(True, TEE_FILENAME, all_frames=True)]
+        grown = [d for d in after.filter_traces(tees).compare_to(before.filter_traces(tees), "lineno")
+                 if d.size_diff > 0]
+        assert not grown, [str(d) for d in grown[:3]]
         assert t_sink.rows == g_sink.rows == ring.written == 56_000
         tel.close()
         tim.close()

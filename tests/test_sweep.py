@@ -230,20 +230,28 @@ def test_a_worker_sigkilled_mid_sweep_and_the_sweep_still_completes(sweep_file, 
         _stop(*(w for w, _ in workers), sched)
 
 
+#: runs of the Ctrl-C test: 2 controllers x (nominal + 24 draws).  The Ctrl-C must land before the last
+#: run finishes; after the second, 48 remain, about 9 s of flying on two workers here (a 12 s flight
+#: takes 0.36 s), against the time this process takes to read a line from a pipe and send a signal.
+#: (With 8 runs, 1.1 s remained, and one loaded run saw the sweep finish first: exit 0.)
+CTRL_C_DRAWS, CTRL_C_RUNS = 24, 50
+
+
 def test_ctrl_c_cancels_the_sweep_and_writes_what_finished(sweep_file, tmp_path):
     out = tmp_path / "out"
     sweep = Child([sys.executable, "-m", "heli_hil", "sweep", str(sweep_file), "--workers", "2",
-                   "--duration", DURATION, "--out", str(out)])
+                   "--duration", DURATION, "--draws", str(CTRL_C_DRAWS), "--out", str(out)])
     try:
-        sweep.wait_for_line("[2/8]", timeout=90)
+        sweep.wait_for_line(f"[2/{CTRL_C_RUNS}]", timeout=90)
         os.killpg(sweep.pid, signal.SIGINT)     # a Ctrl-C on the terminal: the whole process group
         assert sweep.wait(timeout=60) == 130, sweep.stderr_text()
     finally:
         sweep.terminate()
     doc = _doc(out)
     assert doc["interrupted"] is True and not doc["complete"]
+    assert len(doc["runs"]) == CTRL_C_RUNS
     done = [r for r in doc["runs"] if r["status"] is not None]
-    assert 2 <= len(done) < 8 and len(doc["missing"]) == 8 - len(done)
+    assert 2 <= len(done) < CTRL_C_RUNS and len(doc["missing"]) == CTRL_C_RUNS - len(done)
     assert "Interrupted" in (out / "sweep.md").read_text()
     assert "interrupted" in sweep.stderr_text() and "Traceback" not in sweep.stderr_text()
 

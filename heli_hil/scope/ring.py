@@ -214,6 +214,10 @@ def timing_row(tick, late_s, compute_s, latency_s, rig_latency_s, missed):
 """
 
 
+#: the file name the tees' generated code carries (tracebacks, and what tracemalloc attributes to it)
+TEE_FILENAME = "<heli_hil.scope.ring tees>"
+
+
 def make_tees(ring: Ring, telemetry, timing_log, status_source=None):
     """Wrap the loop's telemetry and timing sinks: each call goes to the sink, then into the ring.
 
@@ -232,7 +236,7 @@ def make_tees(ring: Ring, telemetry, timing_log, status_source=None):
           "every": STATUS_EVERY - 1, "status_source": status_source, "write_status": ring.write_status,
           "W_WRITE": W_WRITE, "TIMING_OFFSET": _TIMING_OFFSET, "w": 0, "off": HEADER_BYTES}
     args = ", ".join(f"c{i}_{name}" for i, name in enumerate(TELEMETRY_COLUMNS))
-    exec(_TEE_SOURCE.format(args=args), ns)   # noqa: S102 - our own template, our own names
+    exec(compile(_TEE_SOURCE.format(args=args), TEE_FILENAME, "exec"), ns)   # noqa: S102 - our own template
     return _Tee(telemetry, ns["telemetry_row"]), _Tee(timing_log, ns["timing_row"])
 
 
