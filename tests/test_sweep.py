@@ -243,8 +243,13 @@ def test_ctrl_c_cancels_the_sweep_and_writes_what_finished(sweep_file, tmp_path)
                    "--duration", DURATION, "--draws", str(CTRL_C_DRAWS), "--out", str(out)])
     try:
         sweep.wait_for_line(f"[2/{CTRL_C_RUNS}]", timeout=90)
+        # how the sweep holds SIGINT as it is sent (ignored, blocked, caught: /proc), for the message
+        masks = [ln for ln in Path(f"/proc/{sweep.pid}/status").read_text().splitlines()
+                 if ln.startswith(("SigBlk", "SigIgn", "SigCgt"))]
         os.killpg(sweep.pid, signal.SIGINT)     # a Ctrl-C on the terminal: the whole process group
-        assert sweep.wait(timeout=60) == 130, sweep.stderr_text()
+        code = sweep.wait(timeout=60)
+        assert code == 130, (f"exit {code} after SIGINT at [2/{CTRL_C_RUNS}]; the sweep's {masks}; its last "
+                             f"lines {sweep.lines[-3:]}; stderr {sweep.stderr_text()[-2000:]}")
     finally:
         sweep.terminate()
     doc = _doc(out)
