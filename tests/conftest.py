@@ -8,6 +8,7 @@ that goes to a file in the test's tmp dir, shown when the hub fails to start.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import uuid
 
@@ -16,6 +17,22 @@ import pytest
 sys.path.insert(0, os.path.dirname(__file__))  # so test files can `import _procs`
 
 import _procs  # noqa: E402
+
+
+def pytest_configure(config):
+    """The processes a test starts get SIGINT as a terminal gives it, however the suite was started.
+
+    A non-interactive shell starts a background job (``scripts/stress-suite ... &``) with SIGINT
+    ignored; an ignored signal stays ignored across fork and exec, and a Python started so installs
+    no KeyboardInterrupt handler: every process a test started would ignore its Ctrl-C (seen: the
+    sweep's Ctrl-C test, SigIgn 0x1001007, the sweep flying all 50 runs to exit 0).  A handler, unlike
+    an ignore, does not survive exec: with pytest's own SIGINT handled again, children start at the
+    default.  (Run in each pytest-xdist worker too; off the main thread signal.signal is refused.)"""
+    try:
+        if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+    except ValueError:
+        pass
 
 
 @pytest.fixture(autouse=True)

@@ -232,8 +232,9 @@ def test_a_worker_sigkilled_mid_sweep_and_the_sweep_still_completes(sweep_file, 
 
 #: runs of the Ctrl-C test: 2 controllers x (nominal + 24 draws).  The Ctrl-C must land before the last
 #: run finishes; after the second, 48 remain, about 9 s of flying on two workers here (a 12 s flight
-#: takes 0.36 s), against the time this process takes to read a line from a pipe and send a signal.
-#: (With 8 runs, 1.1 s remained, and one loaded run saw the sweep finish first: exit 0.)
+#: takes 0.36 s; with 8 runs 1.1 s remained), against the time this process takes to read a line from a
+#: pipe and send a signal.  (The failures that made this test look racy were a suite started in the
+#: background, SIGINT ignored in every process: tests/conftest.py's pytest_configure.)
 CTRL_C_DRAWS, CTRL_C_RUNS = 24, 50
 
 
