@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from tests._procs import REPO, Child, clean_env, free_port, wait_for_port
+from tests._procs import REPO, Child, clean_env, free_port
 
 DURATION = "12"   # s: take-off and hover, the steps at 10 s, two seconds of them
 DASK = str(Path(sys.executable).parent / "dask")
@@ -161,21 +161,29 @@ def test_a_sign_flipped_controller_fails_on_every_draw_and_is_not_averaged_into_
 
 
 def _start_cluster(tmp_path: Path, n_workers: int = 2):
-    port = free_port()
-    sched = Child([DASK, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                  stderr_path=str(tmp_path / "scheduler.log"))
-    wait_for_port(port, timeout=30, child=sched)
-    addr = f"tcp://127.0.0.1:{port}"
-    workers = []
-    for i in range(n_workers):
-        wport = free_port()
-        workers.append((Child([DASK, "worker", addr, "--host", "127.0.0.1", "--worker-port", str(wport),
-                               "--nthreads", "1", "--no-nanny", "--no-dashboard", "--name", f"w{i}"],
-                              stderr_path=str(tmp_path / f"worker{i}.log")), f"tcp://127.0.0.1:{wport}"))
+    """A dask scheduler and ``n_workers`` worker processes on 127.0.0.1, each on a port of its own choosing
+    (port 0: a port picked free beforehand can be taken by another process before it binds, as happened
+    to a worker here); the scheduler's address from its --scheduler-file, the workers' from the scheduler."""
+    sfile = tmp_path / "scheduler.json"
+    sched = Child([DASK, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                   "--scheduler-file", str(sfile)], stderr_path=str(tmp_path / "scheduler.log"))
+    deadline = time.monotonic() + 30
+    while True:
+        try:
+            addr = json.loads(sfile.read_text())["address"]
+            break
+        except (FileNotFoundError, json.JSONDecodeError, KeyError):
+            assert time.monotonic() < deadline and sched.proc.poll() is None, \
+                f"no dask scheduler: {(tmp_path / 'scheduler.log').read_text()[-2000:]}"
+            time.sleep(0.05)
+    children = [Child([DASK, "worker", "--scheduler-file", str(sfile), "--host", "127.0.0.1", "--nthreads", "1",
+                       "--no-nanny", "--no-dashboard", "--name", f"w{i}"],
+                      stderr_path=str(tmp_path / f"worker{i}.log")) for i in range(n_workers)]
     from distributed import Client
     with Client(addr, timeout=20) as c:
         c.wait_for_workers(n_workers, timeout=60)
-    return sched, addr, workers
+        by_name = {w["name"]: a for a, w in c.scheduler_info()["workers"].items()}
+    return sched, addr, [(child, by_name[f"w{i}"]) for i, child in enumerate(children)]
 
 
 def _stop(*children: Child) -> None:
