@@ -1,14 +1,20 @@
 """Config errors name the key; the registry knows the contract's names; update() never raises for finite inputs."""
 import math
 import random
+import tomllib
 
 import pytest
 
 from firmware_sim.params import RigParams
 from heli_hil.controllers import CONTROLLERS, ControllerConfigError, make_controller
 from heli_hil.controllers.base import Reference
+from tests._procs import REPO
 
 RIG = RigParams(model="paper-linear")
+#: every controller with its defaults, and every shipped config's [controller] table (the variants)
+TABLES = {name: {"name": name} for name in CONTROLLERS}
+TABLES.update({p.stem: tomllib.loads(p.read_text())["controller"]
+               for p in sorted((REPO / "configs").glob("*.toml"))})
 
 
 def test_registry_has_the_contract_names():
@@ -26,6 +32,7 @@ def test_registry_has_the_contract_names():
     ({"name": "lqr", "q": [1.0, 2.0]}, "q", "list of 8"),
     ({"name": "lqr", "r": [0.05, -1.0]}, "r[1]", "must be >"),
     ({"name": "lqr", "q": [0.0] * 8}, "q", "stabilising"),
+    ({"name": "lqr", "pitch_integral_q": -1.0}, "pitch_integral_q", "must be >="),
     ({"name": "pid", "v_limit": 0.0}, "v_limit", "must be >"),
     ({"name": "pid", "pitch_ref_limit_deg": 45.0}, "pitch_ref_limit_deg", "must be <="),
     ({"name": "pid", "travel_kp": -1.0}, "travel_kp", "must be >="),
@@ -44,9 +51,9 @@ def test_bad_time_step_is_rejected():
         make_controller({"name": "pid"}, RIG, 0.0)
 
 
-@pytest.mark.parametrize("name", CONTROLLERS)
+@pytest.mark.parametrize("name", TABLES)
 def test_update_never_raises_and_stays_within_limits_for_any_finite_input(name):
-    ctl = make_controller({"name": name}, RIG, 0.002)
+    ctl = make_controller(TABLES[name], RIG, 0.002)
     rnd = random.Random(4)
     ref = Reference()
     big = (1e-3, 1.0, 1e3, 1e9)
@@ -62,9 +69,9 @@ def test_update_never_raises_and_stays_within_limits_for_any_finite_input(name):
     ctl.reset()
 
 
-@pytest.mark.parametrize("name", CONTROLLERS)
+@pytest.mark.parametrize("name", TABLES)
 def test_design_is_reported_and_reset_restores_the_first_output(name):
-    ctl = make_controller({"name": name}, RIG, 0.002)
+    ctl = make_controller(TABLES[name], RIG, 0.002)
     assert ctl.design()
     ref = Reference(elevation=0.1, pitch=0.05)
     first = ctl.update(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ref)

@@ -2,6 +2,7 @@
 import json
 
 import numpy as np
+import pytest
 from scipy.linalg import expm
 
 from _closed_loop import DT
@@ -35,6 +36,37 @@ def test_default_weights_are_the_lab_values_and_gains_are_symmetric_in_elevation
     k = np.array(d["K"])
     # Both motors lift equally for elevation, and oppose each other for pitch (V_s / V_d structure).
     assert np.isclose(k[0, 0], k[1, 0]) and np.isclose(k[0, 1], -k[1, 1])
+
+
+def test_the_pitch_integrator_variant_designs_a_stable_attitude_loop_and_leaves_the_rest_alone():
+    base = make_controller({"name": "lqr"}, RigParams(model="paper-linear"), DT)
+    ctl = make_controller({"name": "lqr", "pitch_integral_q": 20.0}, RigParams(model="paper-linear"), DT)
+    att = ctl.design()["attitude"]
+    assert np.array(att["K"]).shape == (2, 6) and all(re < 0 for re, _ in att["poles"])
+    assert "attitude" not in base.design()
+    assert np.allclose(ctl.k, base.k)                  # travel flights: the rig maker's design itself
+    ka = np.array(att["K"])
+    # the integrator of pitch drives V_d only (front and back opposite), that of elevation V_s only
+    assert np.isclose(ka[0, 5], -ka[1, 5]) and abs(ka[0, 5]) > 0 and np.isclose(ka[0, 4], ka[1, 4])
+
+
+def test_the_pitch_integrator_hands_its_share_over_when_the_travel_loop_takes_over_and_back():
+    """At a switch between the attitude and the travel design, the integrators' share of V_s and V_d
+    carries over: with every error state zero the command is the integrators' alone, and equal on both
+    sides of the switch."""
+    from heli_hil.controllers.base import Reference
+    ctl = make_controller({"name": "lqr", "pitch_integral_q": 20.0}, RigParams(model="paper-linear"), DT)
+    ref = Reference(elevation=0.1, pitch=0.05, travel=0.3)
+    for _ in range(500):                               # errors on elevation and pitch build both integrators
+        ctl.update(0.09, 0.03, 0.0, 0.0, 0.0, 0.0, ref)
+    assert ctl.ir != 0.0 and ctl.ie != 0.0
+    held = ctl.update(0.1, 0.05, 0.0, 0.0, 0.0, 0.0, ref)           # attitude, every error zero
+    ref.track_travel = True
+    after = ctl.update(0.1, 0.0, 0.3, 0.0, 0.0, 0.0, ref)           # travel, every error zero
+    assert after == pytest.approx(held, abs=1e-9) and ctl.ir == 0.0 and ctl.il != 0.0
+    ref.track_travel = False
+    back = ctl.update(0.1, 0.05, 0.0, 0.0, 0.0, 0.0, ref)
+    assert back == pytest.approx(held, abs=1e-9)
 
 
 # -- the rig maker's published figures, reproduced ----------------------------------------------

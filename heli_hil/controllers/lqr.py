@@ -18,6 +18,17 @@ travel 60 deg steps: 16 % against 16 %; ``tests/test_controllers_lqr.py``).  Fee
 reference's rates into the rate states (``"shaped"``) is a different, much more aggressive
 controller: on the travel steps it pitched past the 32 deg stops within 0.4 s.
 
+Pitch integrator (``pitch_integral_q`` > 0; ``configs/lqr-pi.toml``, not the rig maker's): in attitude
+experiments (travel free) the rig maker's design has no integral of the pitch error, so a rig whose
+rotors differ by a few percent, or whose pitch encoder was zeroed by eye, holds its pitch off the
+reference for good (the robustness sweep: 1.3-2.6 deg).  The 8-state design cannot take one: with
+``lam'' = b3 rho`` the pitch integral and the travel rate are both integrals of the pitch, an
+uncontrollable mode at s = 0.  So attitude flights get a design of their own over
+``[eps, rho, eps', rho', int eps, int rho]`` (the same Q entries, ``pitch_integral_q`` on ``int rho``;
+the same R), and travel flights keep the 8-state one, whose travel integrator is already integral
+action on V_d.  Switching between the two (the travel loop taking over, or handing back) carries each
+integrator's share of V_s and V_d over to the other design's integrators, so the command does not jump.
+
 Travel: the LQR handles it through its state, not through the travel PID.
 With ``ref.track_travel`` False the pitch reference is tracked directly and
 travel is left free (travel columns of K and the travel integrator off): a
@@ -53,6 +64,9 @@ class LqrController(Controller):
         "r": Param(list(_R_LAB), list, 0.0, 1e6, lo_open=True, doc="diag R over [V_f, V_b]"),
         "integrator_limit_v": Param(7.5, float, 0.0, 100.0, doc="V, integrators' share of each motor voltage"),
         "pitch_ref_limit_deg": Param(20.0, float, 0.0, 32.0, lo_open=True, doc="deg, direct pitch reference limit"),
+        "pitch_integral_q": Param(0.0, float, 0.0, 1e6,
+                                  doc="Q on the integral of the pitch error in attitude flights (0: none, the "
+                                      "rig maker's design; > 0: a 6-state attitude design with it)"),
         "rate_reference": Param("zero", ("zero", "shaped"),
                                 doc="rate states: measured rates (zero, the rig maker's) or errors from the "
                                     "shaped reference's rates (shaped)"),
@@ -69,32 +83,47 @@ class LqrController(Controller):
         b = np.zeros((8, 2))
         b[3] = (c.b1, c.b1)
         b[4] = (c.b2, -c.b2)
-        q = np.diag(self.p["q"])
         r = np.diag(self.p["r"])
-        try:
-            pmat = solve_continuous_are(a, b, q, r)
-        except (np.linalg.LinAlgError, ValueError) as exc:
-            raise ControllerConfigError(f"controller.q: no stabilising LQR for this Q and R ({exc})") from None
-        k = np.linalg.solve(r, b.T @ pmat)
-        poles = np.linalg.eigvals(a - b @ k)
-        if not np.all(np.isfinite(k)) or np.max(poles.real) >= 0.0:
-            raise ControllerConfigError("controller.q: Q and R give no stabilising gain "
-                                        "(every state must be detectable through Q)")
+        k, poles = _lqr(a, b, np.diag(self.p["q"]), r, "controller.q")
         self.a, self.b, self.k, self.poles = a, b, k, poles
         self.kf = tuple(float(v) for v in k[0])
         self.kb = tuple(float(v) for v in k[1])
+        # the attitude design with a pitch integrator: [eps, rho, eps', rho', int eps, int rho]
+        self.pitch_int = self.p["pitch_integral_q"] > 0.0
+        self.ka = self.poles_a = None
+        if self.pitch_int:
+            aa = np.zeros((6, 6))
+            aa[0, 2] = aa[1, 3] = 1.0
+            aa[4, 0] = 1.0
+            aa[5, 1] = 1.0
+            ba = np.zeros((6, 2))
+            ba[2] = (c.b1, c.b1)
+            ba[3] = (c.b2, -c.b2)
+            qv = self.p["q"]
+            qa = np.diag([qv[0], qv[1], qv[3], qv[4], qv[6], self.p["pitch_integral_q"]])
+            self.ka, self.poles_a = _lqr(aa, ba, qa, r, "controller.pitch_integral_q")
+        self.kaf = tuple(float(v) for v in self.ka[0]) if self.pitch_int else None
+        self.kab = tuple(float(v) for v in self.ka[1]) if self.pitch_int else None
         self.int_limit = self.p["integrator_limit_v"]
         self.rate_ff = 1.0 if self.p["rate_reference"] == "shaped" else 0.0
         self.pitch_limit = math.radians(self.p["pitch_ref_limit_deg"])
         self.ie = 0.0
         self.il = 0.0
+        self.ir = 0.0              # the pitch integrator (attitude design only)
+        self._travel_mode = False  # which design flew the last tick (the pitch-integrator variant)
 
     def reset(self) -> None:
-        self.ie = self.il = 0.0
+        self.ie = self.il = self.ir = 0.0
+        self._travel_mode = False
         self.pitch_ref = 0.0
         self.saturated = False
 
     def update(self, eps, rho, lam, eps_d, rho_d, lam_d, ref):
+        if self.pitch_int:
+            if ref.track_travel != self._travel_mode:
+                self._hand_over(ref.track_travel)
+            if not ref.track_travel:
+                return self._update_attitude(eps, rho, eps_d, rho_d, ref)
         kf, kb = self.kf, self.kb
         x0 = eps - ref.elevation
         ff = self.rate_ff
@@ -131,11 +160,95 @@ class LqrController(Controller):
         ub = -(kb[0] * x0 + kb[1] * x1 + kb[2] * x2 + kb[3] * x3 + kb[4] * x4 + kb[5] * x5 + cb)
         return self._voltages(uf + ub, uf - ub)
 
+    def _pitch_ref(self, ref) -> float:
+        r_rho = ref.pitch
+        if r_rho > self.pitch_limit:
+            return self.pitch_limit
+        if r_rho < -self.pitch_limit:
+            return -self.pitch_limit
+        return r_rho
+
+    def _update_attitude(self, eps, rho, eps_d, rho_d, ref):
+        """The attitude design with the pitch integrator: travel free, the pitch reference tracked."""
+        kf, kb = self.kaf, self.kab
+        ff = self.rate_ff
+        r_rho = self._pitch_ref(ref)
+        self.pitch_ref = r_rho
+        x0 = eps - ref.elevation
+        x1 = rho - r_rho
+        x2 = eps_d - ff * ref.elevation_d
+        x3 = rho_d - ff * ref.pitch_d
+        # the integrators, with the lab's anti-windup as in the 8-state law
+        ie = self.ie + self.dt * x0
+        ir = self.ir + self.dt * x1
+        cf_old = kf[4] * self.ie + kf[5] * self.ir
+        cb_old = kb[4] * self.ie + kb[5] * self.ir
+        cf = kf[4] * ie + kf[5] * ir
+        cb = kb[4] * ie + kb[5] * ir
+        grow = abs(cf) > abs(cf_old) or abs(cb) > abs(cb_old)
+        lim = self.int_limit
+        if not ((abs(cf) > lim or abs(cb) > lim or self.saturated) and grow):
+            self.ie, self.ir = ie, ir
+        else:
+            cf, cb = cf_old, cb_old
+        uf = -(kf[0] * x0 + kf[1] * x1 + kf[2] * x2 + kf[3] * x3 + cf)
+        ub = -(kb[0] * x0 + kb[1] * x1 + kb[2] * x2 + kb[3] * x3 + cb)
+        return self._voltages(uf + ub, uf - ub)
+
+    def _hand_over(self, to_travel: bool) -> None:
+        """Carry the integrators' shares of V_s (front + back) and V_d (front - back) from one design to
+        the other's integrators: int eps carries V_s, int rho (attitude) or int lam (travel) carries V_d.
+        (On the decoupled linear model with equal R each design's integrator drives one channel only.)"""
+        self._travel_mode = to_travel
+        kf, kb, af, ab = self.kf, self.kb, self.kaf, self.kab
+        if to_travel:   # attitude (ie, ir) -> travel (ie, il)
+            s = (af[4] + ab[4]) * self.ie + (af[5] + ab[5]) * self.ir
+            d = (af[4] - ab[4]) * self.ie + (af[5] - ab[5]) * self.ir
+            m = ((kf[6] + kb[6], kf[7] + kb[7]), (kf[6] - kb[6], kf[7] - kb[7]))
+        else:           # travel (ie, il) -> attitude (ie, ir)
+            s = (kf[6] + kb[6]) * self.ie + (kf[7] + kb[7]) * self.il
+            d = (kf[6] - kb[6]) * self.ie + (kf[7] - kb[7]) * self.il
+            m = ((af[4] + ab[4], af[5] + ab[5]), (af[4] - ab[4], af[5] - ab[5]))
+        (m00, m01), (m10, m11) = m
+        det = m00 * m11 - m01 * m10
+        if abs(det) <= 1e-12 * (abs(m00 * m11) + abs(m01 * m10)):
+            return   # (cannot happen for a stabilising design: each integrator has its own channel)
+        ie = (s * m11 - m01 * d) / det
+        other = (m00 * d - m10 * s) / det
+        self.ie = ie
+        if to_travel:
+            self.il, self.ir = other, 0.0
+        else:
+            self.ir = other
+
     def design(self) -> dict[str, Any]:
-        return {"state": ["eps", "rho", "lam", "eps_d", "rho_d", "lam_d", "int_eps", "int_lam"],
-                "inputs": ["v_front", "v_back"],
-                "Q_diag": list(self.p["q"]), "R_diag": list(self.p["r"]),
-                "K": [[float(v) for v in row] for row in self.k],
-                "poles": [[float(z.real), float(z.imag)] for z in sorted(self.poles, key=lambda z: z.real)],
-                "integrator_limit_v": self.int_limit, "rate_reference": self.p["rate_reference"],
-                "v_op": self.lin.v_op, "v_limit": self.v_limit}
+        d = {"state": ["eps", "rho", "lam", "eps_d", "rho_d", "lam_d", "int_eps", "int_lam"],
+             "inputs": ["v_front", "v_back"],
+             "Q_diag": list(self.p["q"]), "R_diag": list(self.p["r"]),
+             "K": [[float(v) for v in row] for row in self.k],
+             "poles": _poles(self.poles),
+             "integrator_limit_v": self.int_limit, "rate_reference": self.p["rate_reference"],
+             "v_op": self.lin.v_op, "v_limit": self.v_limit}
+        if self.pitch_int:
+            d["attitude"] = {"state": ["eps", "rho", "eps_d", "rho_d", "int_eps", "int_rho"],
+                             "pitch_integral_q": self.p["pitch_integral_q"],
+                             "K": [[float(v) for v in row] for row in self.ka], "poles": _poles(self.poles_a)}
+        return d
+
+
+def _lqr(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, key: str) -> tuple[np.ndarray, np.ndarray]:
+    """K = R^-1 B^T P and the closed loop's poles; a Q and R with no stabilising gain is the config's error."""
+    try:
+        pmat = solve_continuous_are(a, b, q, r)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ControllerConfigError(f"{key}: no stabilising LQR for this Q and R ({exc})") from None
+    k = np.linalg.solve(r, b.T @ pmat)
+    poles = np.linalg.eigvals(a - b @ k)
+    if not np.all(np.isfinite(k)) or np.max(poles.real) >= 0.0:
+        raise ControllerConfigError(f"{key}: Q and R give no stabilising gain "
+                                    "(every state must be detectable through Q)")
+    return k, poles
+
+
+def _poles(poles) -> list:
+    return [[float(z.real), float(z.imag)] for z in sorted(poles, key=lambda z: z.real)]
