@@ -2,8 +2,10 @@
 with the runs it failed in; a suite that always passes gives no table and exit 0; the hogs are gone after."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
+import uuid
 from pathlib import Path
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "stress-suite"
@@ -25,9 +27,22 @@ def test_always_passes():
 '''
 
 
-def _stress(tmp_path, *args: str) -> subprocess.CompletedProcess:
+def _stress(tmp_path, *args: str, env: dict | None = None) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, str(SCRIPT), "--python", sys.executable, "--out", str(tmp_path / "out"),
-                           *args], capture_output=True, text=True, timeout=300)
+                           *args], capture_output=True, text=True, timeout=300, env=env)
+
+
+def _processes_with(token: str) -> list[int]:
+    """Processes whose environment holds ``token`` (what they inherited from the run that set it)."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if token.encode() in (d / "environ").read_bytes():
+                    found.append(int(d.name))
+            except OSError:   # gone meanwhile, or not ours to read
+                pass
+    return found
 
 
 def test_a_test_failing_every_second_run_is_in_the_table(tmp_path):
@@ -51,11 +66,14 @@ def test_a_green_suite_with_a_hog_exits_0_and_leaves_no_hog(tmp_path):
     suite = tmp_path / "green"
     suite.mkdir()
     (suite / "test_green.py").write_text("def test_one():\n    assert 1 + 1 == 2\n")
-    p = _stress(tmp_path, "-n", "2", "--hog", "1", "--", str(suite / "test_green.py"))
+    # This run's hogs are told from any other (a stress run of the whole suite has its own hog busy
+    # meanwhile) by a token in the environment they inherit: none may be left once it has exited.
+    token = f"HELI_STRESS_TEST_TOKEN={uuid.uuid4().hex}"
+    env = dict(os.environ, HELI_STRESS_TEST_TOKEN=token.split("=", 1)[1])
+    p = _stress(tmp_path, "-n", "2", "--hog", "1", "--", str(suite / "test_green.py"), env=env)
     assert p.returncode == 0, p.stdout + p.stderr
     assert "no test failed in any run" in p.stdout and "(hog 1 on CPU" in p.stdout
-    hogs = subprocess.run(["pgrep", "-f", "^" + sys.executable + " -c while True: pass$"], capture_output=True)
-    assert hogs.stdout == b""
+    assert _processes_with(token) == []
 
 
 def test_bad_usage_is_exit_2(tmp_path):
