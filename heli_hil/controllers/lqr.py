@@ -144,18 +144,9 @@ class LqrController(Controller):
         self.pitch_ref = r_rho
         x1 = rho - r_rho
         # Integrators with the lab's anti-windup.
-        ie = self.ie + self.dt * x0
-        il = self.il + self.dt * x2 if ref.track_travel else self.il
-        cf_old = kf[6] * self.ie + kf[7] * self.il
-        cb_old = kb[6] * self.ie + kb[7] * self.il
-        cf = kf[6] * ie + kf[7] * il
-        cb = kb[6] * ie + kb[7] * il
-        grow = abs(cf) > abs(cf_old) or abs(cb) > abs(cb_old)
-        lim = self.int_limit
-        if not ((abs(cf) > lim or abs(cb) > lim or self.saturated) and grow):
-            self.ie, self.il = ie, il
-        else:
-            cf, cb = cf_old, cb_old
+        self.ie, self.il, cf, cb = self._integrate(kf[6], kf[7], kb[6], kb[7], self.ie, self.il,
+                                                   self.ie + self.dt * x0,
+                                                   self.il + self.dt * x2 if ref.track_travel else self.il)
         uf = -(kf[0] * x0 + kf[1] * x1 + kf[2] * x2 + kf[3] * x3 + kf[4] * x4 + kf[5] * x5 + cf)
         ub = -(kb[0] * x0 + kb[1] * x1 + kb[2] * x2 + kb[3] * x3 + kb[4] * x4 + kb[5] * x5 + cb)
         return self._voltages(uf + ub, uf - ub)
@@ -178,22 +169,26 @@ class LqrController(Controller):
         x1 = rho - r_rho
         x2 = eps_d - ff * ref.elevation_d
         x3 = rho_d - ff * ref.pitch_d
-        # the integrators, with the lab's anti-windup as in the 8-state law
-        ie = self.ie + self.dt * x0
-        ir = self.ir + self.dt * x1
-        cf_old = kf[4] * self.ie + kf[5] * self.ir
-        cb_old = kb[4] * self.ie + kb[5] * self.ir
-        cf = kf[4] * ie + kf[5] * ir
-        cb = kb[4] * ie + kb[5] * ir
-        grow = abs(cf) > abs(cf_old) or abs(cb) > abs(cb_old)
-        lim = self.int_limit
-        if not ((abs(cf) > lim or abs(cb) > lim or self.saturated) and grow):
-            self.ie, self.ir = ie, ir
-        else:
-            cf, cb = cf_old, cb_old
+        self.ie, self.ir, cf, cb = self._integrate(kf[4], kf[5], kb[4], kb[5], self.ie, self.ir,
+                                                   self.ie + self.dt * x0, self.ir + self.dt * x1)
         uf = -(kf[0] * x0 + kf[1] * x1 + kf[2] * x2 + kf[3] * x3 + cf)
         ub = -(kb[0] * x0 + kb[1] * x1 + kb[2] * x2 + kb[3] * x3 + cb)
         return self._voltages(uf + ub, uf - ub)
+
+    def _integrate(self, kf_a, kf_b, kb_a, kb_b, a, b, a_new, b_new):
+        """Two integrators stepped with the lab's anti-windup: the step ``(a, b) -> (a_new, b_new)`` is
+        skipped when it would grow their share of a motor voltage (gains ``kf_*`` front, ``kb_*`` back)
+        past ``integrator_limit_v``, or while the output is clipped.  Returns the integrators and their
+        shares of the front and back voltage, (a, b, cf, cb)."""
+        cf_old = kf_a * a + kf_b * b
+        cb_old = kb_a * a + kb_b * b
+        cf = kf_a * a_new + kf_b * b_new
+        cb = kb_a * a_new + kb_b * b_new
+        grow = abs(cf) > abs(cf_old) or abs(cb) > abs(cb_old)
+        lim = self.int_limit
+        if (abs(cf) > lim or abs(cb) > lim or self.saturated) and grow:
+            return a, b, cf_old, cb_old
+        return a_new, b_new, cf, cb
 
     def _hand_over(self, to_travel: bool) -> None:
         """Carry the integrators' shares of V_s (front + back) and V_d (front - back) from one design to
