@@ -181,8 +181,9 @@ def test_rig_sigkilled_on_the_hub_host_stops_within_its_stale_limit(tmp_path, ca
 def test_the_pty_closed_under_the_host(tmp_path):
     """The host's line goes away (the relay between host and rig SIGKILLed: its pty closes under the host):
     a transport fault naming the hang-up, exit 1, no hang, no link for the safe stop (None).  The rig,
-    left alone, trips its watchdog (250 ms here) and its own log shows 0 V from then on."""
-    rig, rig_port = _rig(tmp_path, watchdog_ms=250.0)
+    left alone, trips its watchdog (the suite's 1 s: a shorter one could trip on a stall before the kill)
+    and its own log shows 0 V from then on."""
+    rig, rig_port = _rig(tmp_path)
     try:
         relay, port = _relay(tmp_path, rig_port)
         host = _host(tmp_path, f"serial:{port}", 30.0)
@@ -204,7 +205,7 @@ def test_the_pty_closed_under_the_host(tmp_path):
     trip = next(i for i, r in enumerate(rows) if int(r["flags"]) & P.FLAG_WATCHDOG)
     assert all(r["v_front"] == 0.0 and r["v_back"] == 0.0 and not r["armed"] for r in rows[trip:])
     fed = max(float(r["t"]) for r in _rows(tmp_path / "rig" / "rig_rx.csv") if r["verdict"] in ("applied", "heartbeat_fed"))
-    assert 0.250 - 1e-6 <= rows[trip]["t"] - fed <= 0.251 + 1e-6
+    assert 1.000 - 1e-6 <= rows[trip]["t"] - fed <= 1.001 + 1e-6
     print(f"pty closed under the host: host exited {t_exit - t_kill:.2f} s after the relay's kill ({s['faults'][0]['detail']}); "
           f"the rig tripped {(rows[trip]['t'] - fed) * 1e3:.1f} ms after the last frame that fed its watchdog")
     _assert_rig_log_ends_safe(tmp_path / "rig")
@@ -298,9 +299,16 @@ def test_frame_loss_and_garbage_through_a_relay_are_counted_exactly(tmp_path, lo
 def test_a_megabyte_of_random_bytes_into_a_live_rig_pty(tmp_path):
     """A second writer on the rig's pty (the host is the first) writes 1 MB of random bytes in 4 KB writes
     over about 2 s while the host flies: the rig keeps flying the host's commands.  Each write lands between
-    two of the host's frames and can take at most the one after it with it."""
-    rig, port = _rig(tmp_path, watchdog_ms=250.0)
-    writes = []
+    two of the host's frames and can take at most the one after it with it.
+
+    The rig's watchdog is the suite's 1 s, as in the other cases: how long the junk can hold a command
+    back is not bounded by the code.  A 4 KB write into a pty whose buffer is full blocks holding the
+    tty's write lock, so while the rig is held off the CPU the host's non-blocking writes fail
+    (tx_errors), and a command that does get in waits behind up to the pty's 64 KB of junk: a stall of
+    the rig process, amplified, not a rule of the rig's (a CI run on a loaded machine tripped a 250 ms
+    watchdog so).  The longest gap between applied commands is printed."""
+    rig, port = _rig(tmp_path)
+    writes, failed = [], []
     try:
         host = _host(tmp_path, f"serial:{port}", 4.0)
         _flying(host)
@@ -314,6 +322,8 @@ def test_a_megabyte_of_random_bytes_into_a_live_rig_pty(tmp_path):
                     writes.append(n)
                     left -= n
                     time.sleep(0.008)
+            except OSError as exc:   # the rig went away (EIO): what the assertions below then say
+                failed.append(exc)
             finally:
                 os.close(fd)
         th = threading.Thread(target=garbage, daemon=True)
@@ -322,7 +332,7 @@ def test_a_megabyte_of_random_bytes_into_a_live_rig_pty(tmp_path):
         th.join(timeout=30)
     finally:
         rig.terminate()
-    assert sum(writes) == 1 << 20
+    assert sum(writes) == 1 << 20, failed
     s = summary(tmp_path / "l")
     rs = json.loads((tmp_path / "rig" / "rig_summary.json").read_text())
     c = rs["counters"]
