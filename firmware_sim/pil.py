@@ -32,6 +32,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 BOARD_DIR = REPO / "firmware" / "board" / "mps2-an385"
+#: the deepest-stack tool every board's ``make size`` runs (firmware/board/common/)
+STACK_DEPTH = REPO / "firmware" / "board" / "common" / "stack_depth.py"
 BUILD_ROOT = REPO / "firmware" / "build"
 DEFAULT_IMAGE = BUILD_ROOT / "mps2-an385" / "heli-fw.elf"
 TOOLS = {"arm-none-eabi-gcc": "gcc-arm-none-eabi", "qemu-system-arm": "qemu-system-arm"}

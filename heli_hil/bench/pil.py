@@ -2,7 +2,7 @@
 
 - ``image``: flash (text + data) and RAM (data + bss, the 1.5 KiB stack reserve included) from
   ``arm-none-eabi-size`` of firmware/build/mps2-an385/heli-fw.elf, and the deepest stack from GCC's
-  ``-fstack-usage`` call graphs (firmware/board/mps2-an385/stack_depth.py: the main path, one handler and
+  ``-fstack-usage`` call graphs (firmware/board/common/stack_depth.py: the main path, one handler and
   the exception frame the processor pushes); the issue's targets beside them.
 - one row per flight: ADRC on paper-attitude with ``heli-hil run`` on UART0's pty, ``heli-rig plant`` on
   UART1's (firmware_sim/pil.py), at the host rate and rig sample rate of the row: the host's ticks,
@@ -40,7 +40,7 @@ def _image_row() -> dict:
     elf = pil.build_image()
     out = subprocess.run(["arm-none-eabi-size", str(elf)], capture_output=True, text=True, check=True).stdout
     text, data, bss = (int(x) for x in out.splitlines()[1].split()[:3])
-    st = subprocess.run([sys.executable, str(pil.BOARD_DIR / "stack_depth.py"), str(elf.parent / "obj"), "--json"],
+    st = subprocess.run([sys.executable, str(pil.STACK_DEPTH), str(elf.parent / "obj"), "--json"],
                         capture_output=True, text=True, check=True)
     deepest = json.loads(st.stdout)["deepest_bytes"]
     return {"case": "image", "flash_bytes": text + data, "ram_bytes": data + bss, "stack_bytes": deepest,

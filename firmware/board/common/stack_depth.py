@@ -3,9 +3,10 @@
     python3 stack_depth.py BUILD/obj [--json]
 
 Each function's frame is its -fstack-usage figure; the deepest path is the largest sum of frames along
-a call chain from an entry point (Reset_Handler -> main, and each interrupt handler), plus, for the
-main stack, the deepest handler above it and the exception frame the Cortex-M3 pushes (8 words) for
-each: the handlers all have one priority (board.c), so they never nest.  A frame GCC marks "dynamic"
+a call chain from an entry point (Reset_Handler -> main, and each exception handler: every function
+named *_Handler, the names a board's vector table uses), plus, for the main stack, the deepest handler
+above it and the exception frame the Cortex-M pushes (8 words) for it: the handlers all have one
+priority (each board's board.c), so they never nest.  A frame GCC marks "dynamic"
 or a call it cannot see (through a pointer) makes the figure a lower bound: both are reported.
 No dependencies beyond the standard library (a board build runs it with any python3).
 """
@@ -17,8 +18,6 @@ import sys
 from pathlib import Path
 
 EXC_FRAME = 32   # bytes: r0-r3, r12, lr, pc, xpsr
-HANDLERS = ("SysTick_Handler", "UART0_RX_Handler", "UART0_TX_Handler", "UART1_RX_Handler", "UART1_TX_Handler",
-            "Default_Handler")
 NODE = re.compile(r'node: \{ title: "([^"]+)" label: "([^"]*)"')
 EDGE = re.compile(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"')
 
@@ -65,7 +64,7 @@ def main(argv: list[str]) -> int:
     frames, dynamic, edges = load(obj)
     unknown = sorted({c for cs in edges.values() for c in cs if c not in frames and not c.startswith("__")})
     main_d, main_c = deepest("Reset_Handler", frames, edges)
-    isr = {h: deepest(h, frames, edges) for h in HANDLERS if h in frames}
+    isr = {h: deepest(h, frames, edges) for h in sorted(frames) if h.endswith("_Handler") and h != "Reset_Handler"}
     isr_d, isr_h = max(((d, h) for h, (d, _) in isr.items()), default=(0, None))
     total = main_d + EXC_FRAME + isr_d
     report = {"deepest_bytes": total, "main_path_bytes": main_d, "main_path": main_c,
