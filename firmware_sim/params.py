@@ -108,6 +108,37 @@ def linear_coefficients(p: RigParams) -> LinearCoefficients:
     return LinearCoefficients(b1, b2, b3, v_op)
 
 
+@dataclass(frozen=True)
+class Authority:
+    """What the rig can do to each axis about hover: the accelerations the voltage clamp leaves.
+
+    From the linear model's coefficients (the thrust map about hover) and the supervisor's clamp
+    ``v``: both motors at +v gives elevation ``b1 (2v - 2 v_op)`` upwards, both at -v
+    ``b1 (2v + 2 v_op)`` downwards (braking a fall has the first, braking a rise the second);
+    the motors' difference with their sum at hover gives pitch ``b2 2 (v - v_op)`` either way; a
+    pitch angle ``travel_pitch`` gives travel ``|b3| travel_pitch``.  ``lag_s``: how fast the
+    thrust follows a command, the rotor lag or the slew limit over the whole swing, whichever is
+    slower (the jerk a reference may ask)."""
+    elevation_up: float     # rad/s^2
+    elevation_down: float   # rad/s^2
+    pitch: float            # rad/s^2, either way
+    travel: float           # rad/s^2, either way
+    lag_s: float            # s
+
+
+def authority(p: RigParams, v_clamp: float, slew_v_per_s: float, travel_pitch: float) -> Authority:
+    """The rig's authority under the clamp ``v_clamp`` (V, each motor; the rig's own v_max if lower)
+    and the slew limit (V/s); ``travel_pitch`` (rad) the pitch the travel loop may lean on.  Raises
+    ValueError (naming the numbers) when the clamp leaves no thrust above hover: no reference flies."""
+    c = linear_coefficients(p)
+    v = min(v_clamp, p.v_max)
+    if v <= c.v_op:
+        raise ValueError(f"a clamp of {v:g} V leaves no thrust above the hover voltage {c.v_op:.3g} V")
+    lag = max(p.rotor_tau, 2.0 * v / slew_v_per_s if slew_v_per_s > 0 else 0.0)
+    return Authority(elevation_up=c.b1 * 2.0 * (v - c.v_op), elevation_down=c.b1 * 2.0 * (v + c.v_op),
+                     pitch=c.b2 * 2.0 * (v - c.v_op), travel=abs(c.b3) * travel_pitch, lag_s=lag)
+
+
 # --- validation ------------------------------------------------------------------
 
 _POSITIVE = {"kf", "m_f", "m_b", "m_w", "l_h", "l_a", "l_w", "g", "j_e", "j_p", "j_t", "v_max",

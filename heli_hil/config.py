@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from drivers.busspec import BusSpecError, parse_bus_spec
-from firmware_sim.params import CONFIG_DIR, RigConfigError, read_toml
+from firmware_sim.params import CONFIG_DIR, RigConfigError, authority, read_toml
 from firmware_sim.params import resolve_named_file as _resolve_named
 
 from .scenario import Scenario, load_scenario, scenario_from_table
@@ -408,7 +408,7 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     if spin_us * 1e-6 > 0.5 / rate:
         raise ConfigError(f"{lt.where} spin_us: {spin_us:g} us is more than half the period at {rate:g} Hz "
                           f"(the loop would spin most of the time)")
-    if scenario.shaper_wn / rate >= 0.5:
+    if scenario.shaper == "model" and scenario.shaper_wn / rate >= 0.5:
         raise ConfigError(f"{scenario.source} [scenario] shaper_wn: {scenario.shaper_wn:g} rad/s is too fast for "
                           f"{rate:g} Hz (needs shaper_wn / rate < 0.5 for the shaper to be stable)")
     if spec == "sim":
@@ -478,6 +478,11 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     _check_soft_limits(safety, stops, s.where)
     s.done()
     _check_references(scenario, safety, s.where)
+    if scenario.shaper == "authority":
+        try:
+            authority(rig.params, safety.v_max, safety.slew_v_per_s, 0.0)
+        except ValueError as exc:
+            raise ConfigError(f"{scenario.source} [scenario] shaper: \"authority\": {s.where} v_max: {exc}") from None
 
     gt = Table(doc.get("log", {}), f"{f}: [log]")
     ldir = Path(gt.string("dir", str(Path("runs") / path.stem)))
@@ -521,6 +526,16 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
             raise ConfigError(str(exc)) from None
     build_controller(cfg)  # the design itself is part of the validation
     return cfg
+
+
+def shapers_for(cfg: RunConfig) -> dict:
+    """The scenario's reference shapers, for the rig the controller designs from and the supervisor's
+    clamp and slew limit (heli_hil.reference.make_shapers); travel leans on the controller's own
+    ``pitch_ref_limit_deg`` where it has one."""
+    from .reference import DEFAULT_TRAVEL_PITCH_DEG, make_shapers
+    lean = cfg.controller.get("pitch_ref_limit_deg", DEFAULT_TRAVEL_PITCH_DEG)
+    return make_shapers(cfg.scenario, cfg.rig.params, cfg.safety.v_max, cfg.safety.slew_v_per_s,
+                        1.0 / cfg.rate_hz, math.radians(lean))
 
 
 def build_controller(cfg: RunConfig):

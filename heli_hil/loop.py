@@ -36,7 +36,6 @@ from drivers.realtime import sleep_until
 from .controllers.base import Reference
 from .estimator import Estimator
 from .metrics import AxisAccumulator, TimingRecorder
-from .reference import Shaper
 from .rig_link import RigLink
 from .safety import Fault, Supervisor
 
@@ -199,7 +198,7 @@ class StopRequested(Exception):
 
 class HilLoop:
     def __init__(self, *, link: RigLink, clock, controller, estimator: Estimator, supervisor: Supervisor,
-                 scenario, rate_hz: float, duration_s: float, telemetry=None, timing_log=None,
+                 scenario, shapers: dict, rate_hz: float, duration_s: float, telemetry=None, timing_log=None,
                  status=None, stop=None, trigger: str = "deadline") -> None:
         self.link = link
         self.clock = clock
@@ -238,7 +237,8 @@ class HilLoop:
         self.ref = Reference()
         dt = self.period
         sc = scenario
-        self.shapers = {ax: Shaper(sc.shaper_wn, sc.rate_limit, dt) for ax in ("elevation", "pitch", "travel")}
+        #: the axes' reference shapers (heli_hil.reference.make_shapers): the runner's, made for the rig
+        self.shapers = shapers
 
     def _check_signal(self) -> None:
         if self.stop.signame is not None:

@@ -21,7 +21,7 @@ from drivers.realtime import RealtimeReport, release_realtime, request_realtime
 from drivers.transport import TransportError, open_transport
 
 from .clock import LockstepClock, RealtimeClock
-from .config import RunConfig, build_controller
+from .config import RunConfig, build_controller, shapers_for
 from .estimator import Estimator
 from .loop import HilLoop, StopRequested
 from .rig_link import RigLink
@@ -187,6 +187,7 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
         loop = HilLoop(link=link, clock=clock, controller=controller,
                        estimator=Estimator(cfg.calibration, diffs),
                        supervisor=Supervisor(cfg.safety, 1.0 / cfg.rate_hz), scenario=cfg.scenario,
+                       shapers=shapers_for(cfg),
                        rate_hz=cfg.rate_hz, duration_s=duration, telemetry=telemetry, timing_log=timing_log,
                        status=status, stop=stop, trigger=trigger)
         if trigger_why:

@@ -7,8 +7,11 @@ A scenario file holds one ``[scenario]`` table::
     duration_s = 40.0
     travel_from_s = 20.0        # from here the travel PID makes the pitch reference
     index_from_s = 5.0          # the performance indices' window opens here (after a take-off)
-    shaper_wn = 3.0             # rad/s of the reference model (0 = pure rate limit)
-    rate_limit_deg_s = 45.0     # the rig maker's reference rate limit
+    shaper = "authority"        # the rig's authority shapes the references (default); "model": a
+                                # linear reference model (shaper_wn), the seed paper's experiments'
+    shaper_authority = 0.5      # the share of the rig's authority a reference may use
+    shaper_wn = 3.0             # rad/s of the reference model (0 = pure rate limit); "model" only
+    rate_limit_deg_s = 45.0     # the rig maker's reference rate limit (both shapers)
     [[scenario.elevation]]
     kind = "step"
     value = 0.2                 # rad (or value_deg)
@@ -42,6 +45,7 @@ from .reference import SEGMENT_KINDS, RawReference, Segment
 from .schema import ConfigError, Table
 
 AXES = ("elevation", "pitch", "travel")
+SHAPERS = ("authority", "model")
 
 
 @dataclass(frozen=True)
@@ -56,10 +60,13 @@ class Scenario:
     faults: list[dict] = field(default_factory=list)
     source: str = ""
     index_from_s: float = 0.0
+    shaper: str = "authority"              # "authority" (reference.AuthorityShaper) or "model" (reference.Shaper)
+    shaper_authority: float = 0.5          # the share of the rig's authority the references may use
 
     def to_dict(self) -> dict:
         return {"name": self.name, "duration_s": self.duration_s, "travel_from_s": self.travel_from_s,
                 "index_from_s": self.index_from_s,
+                "shaper": self.shaper, "shaper_authority": self.shaper_authority,
                 "shaper_wn": self.shaper_wn, "rate_limit_deg_s": math.degrees(self.rate_limit),
                 "segments": {ax: [s.__dict__ | {"end": (None if math.isinf(s.end) else s.end)}
                                   for s in r.segments] for ax, r in self.references.items()},
@@ -99,6 +106,8 @@ def scenario_from_table(data, where: str) -> Scenario:
     t = Table(data, f"{where} [scenario]")
     name = t.string("name", "unnamed")
     duration = t.number("duration_s", min=0.0, exclusive_min=True, max=24 * 3600.0)
+    shaper = t.string("shaper", "authority", choices=SHAPERS)
+    share = t.number("shaper_authority", 0.5, min=0.0, exclusive_min=True, max=1.0)
     shaper_wn = t.number("shaper_wn", 3.0, min=0.0, max=1000.0)
     rate_limit = math.radians(t.number("rate_limit_deg_s", 45.0, min=0.0, exclusive_min=True))
     refs: dict[str, RawReference] = {}
@@ -118,7 +127,7 @@ def scenario_from_table(data, where: str) -> Scenario:
     faults = t.tables("faults")
     t.done()
     return Scenario(name, duration, travel_from, shaper_wn, rate_limit, refs, disturbances, faults, where,
-                    index_from)
+                    index_from, shaper, share)
 
 
 def load_scenario(path: str | Path) -> Scenario:

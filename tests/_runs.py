@@ -15,6 +15,7 @@ SHORT_SCENARIO = """
 name = "short"
 duration_s = {duration}
 travel_from_s = 1e9
+shaper = "{shaper}"
 [[scenario.elevation]]
 kind = "step"
 value = 0.2
@@ -64,9 +65,11 @@ def completed_or_stopped_by_the_machine(code: int, s: dict, rate: float, stderr:
 
 def write_config(tmp_path: Path, controller: str = "adrc", *, rig: Path | str = RIGS / "quanser.toml",
                  scenario: str | None = None, duration: float = 6.0, extra: str = "",
-                 name: str = "run.toml") -> Path:
-    """A run config flying ``controller`` on ``rig``; ``scenario`` is a file path or None for a short inline one."""
-    sc = f'[scenario]\nfile = "{scenario}"\n' if scenario else SHORT_SCENARIO.format(duration=duration)
+                 name: str = "run.toml", shaper: str = "authority") -> Path:
+    """A run config flying ``controller`` on ``rig``; ``scenario`` is a file path or None for a short inline one
+    (its references shaped by ``shaper``: "model" is the linear reference model, whose take-off asks for
+    more than the rig's authority)."""
+    sc = f'[scenario]\nfile = "{scenario}"\n' if scenario else SHORT_SCENARIO.format(duration=duration, shaper=shaper)
     # The timing fault off, unless the test sets it: a flight a test flies is about what the test names,
     # not about this machine keeping time (a stall of the machine is what the timing fault is for, and
     # tests/test_timing_fault.py drives it)

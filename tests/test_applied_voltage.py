@@ -37,7 +37,8 @@ class Recorder(ControllerWrapper):
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_the_controller_knows_the_voltage_the_rig_applied(tmp_path, monkeypatch, name):
     made = fly_with_double(monkeypatch, Recorder)
-    cfg = write_config(tmp_path, name, duration=4.0, extra=f"[safety]\nv_max = {V_MAX}\n")
+    # the linear reference model's take-off asks for more than the clamp (the authority shaper would not)
+    cfg = write_config(tmp_path, name, duration=4.0, extra=f"[safety]\nv_max = {V_MAX}\n", shaper="model")
     assert main(["run", str(cfg), "--log-dir", str(tmp_path / "l")]) == 0
     s = summary(tmp_path / "l")
     assert s["timing"]["supervisor"]["clamped_ticks"] > 0     # the take-off asks for more than 12 V
@@ -83,7 +84,7 @@ def test_the_adrc_observer_is_fed_what_the_rig_was_sent(tmp_path, monkeypatch):
     from heli_hil.controllers.adrc import ESO
 
     made = fly_with_double(monkeypatch, EsoWatch)
-    cfg = write_config(tmp_path, "adrc", duration=3.0, extra=f"[safety]\nv_max = {V_MAX}\n")
+    cfg = write_config(tmp_path, "adrc", duration=3.0, extra=f"[safety]\nv_max = {V_MAX}\n", shaper="model")
     assert main(["run", str(cfg), "--log-dir", str(tmp_path / "l")]) == 0
     rows = telemetry(tmp_path / "l")
     w = made[0]

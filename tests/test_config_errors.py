@@ -178,7 +178,7 @@ def test_loop_cpu_is_read_and_pinning_is_reported(tmp_path):
 
 def test_shaper_too_fast_for_the_rate(tmp_path, capsys):
     p = _write(tmp_path, BASE.replace(f'[scenario]\nfile = "{SCEN}"\n',
-                                      "[scenario]\nduration_s = 5.0\nshaper_wn = 400.0\n"))
+                                      "[scenario]\nduration_s = 5.0\nshaper = \"model\"\nshaper_wn = 400.0\n"))
     _one_line_error(capsys, ["check-config", str(p)], "shaper_wn")
 
 

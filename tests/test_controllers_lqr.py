@@ -85,7 +85,7 @@ def _step_run(tmp_path, axis: str, value_deg: float, duration: float):
 
     travel = axis == "travel"
     sc = tmp_path / "step.toml"
-    sc.write_text(f'[scenario]\nname = "step"\nduration_s = {duration}\nindex_from_s = 5.0\nshaper_wn = 0.0\n'
+    sc.write_text(f'[scenario]\nname = "step"\nduration_s = {duration}\nindex_from_s = 5.0\nshaper = "model"\nshaper_wn = 0.0\n'
                   f'rate_limit_deg_s = 45.0\n' + ('travel_from_s = 5.0\n' if travel else '')
                   + f'[[scenario.{axis}]]\nkind = "step"\nstart = 5.0\nvalue_deg = {value_deg}\n')
     p = subprocess.run([sys.executable, "-m", "heli_hil", "run", str(REPO / "configs" / "lqr.toml"), "--rig",

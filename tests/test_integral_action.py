@@ -25,6 +25,7 @@ SCENARIO = f"""[scenario]
 name = "attitude-steps"
 duration_s = {DURATION_S}
 index_from_s = {STEP_S}
+shaper = "model"
 shaper_wn = 3.0
 rate_limit_deg_s = 45.0
 [[scenario.elevation]]

@@ -144,9 +144,27 @@ def test_shipped_scenarios_load(path):
 
 def test_unknown_scenario_key_is_named(tmp_path):
     p = tmp_path / "s.toml"
-    p.write_text("[scenario]\nduration_s = 3.0\nshaper = 'fast'\n")
-    with pytest.raises(ConfigError, match="shaper"):
+    p.write_text("[scenario]\nduration_s = 3.0\nshaper_speed = 'fast'\n")
+    with pytest.raises(ConfigError, match="shaper_speed"):
         load_scenario(p)
+
+
+@pytest.mark.parametrize("line,key", [("shaper = 'fast'", "shaper"), ("shaper_authority = 1.5", "shaper_authority"),
+                                      ("shaper_authority = 0", "shaper_authority")])
+def test_a_bad_shaper_is_named(tmp_path, line, key):
+    p = tmp_path / "s.toml"
+    p.write_text(f"[scenario]\nduration_s = 3.0\n{line}\n")
+    with pytest.raises(ConfigError, match=rf"\[scenario\] {key}\b"):
+        load_scenario(p)
+
+
+def test_a_clamp_below_hover_is_the_configs_error_with_the_authority_shaper(tmp_path, capsys):
+    from heli_hil.cli import main
+    from tests._runs import write_config
+    cfg = write_config(tmp_path, extra="[safety]\nv_max = 7.0\n")
+    assert main(["check-config", str(cfg)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "v_max" in err[0] and "hover" in err[0] and "Traceback" not in err[0], err
 
 
 def test_status_line_once_a_second(tmp_path, capsys):
