@@ -61,3 +61,23 @@ def test_a_nan_measurement_comes_out_as_nan_and_leaves_the_integrator_alone():
     assert math.isnan(pid.update(1.0, float("nan"), 0.0))
     assert pid.integral == integral
     assert math.isfinite(pid.update(1.0, 0.5, 0.0))     # and it flies on when the measurement is back
+
+
+def test_the_pitch_integral_learns_while_pitch_is_tracked_and_holds_under_the_travel_loop():
+    """pid-pi's rule: the pitch error is integrated while pitch is tracked directly; while the travel
+    loop makes the pitch reference the integral holds the trim it learned (docs/controllers.md)."""
+    from heli_hil.controllers.pid import PidController
+    ctrl = PidController({"name": "pid", "pitch_ki": 30.0}, RigParams(), 0.002)
+    ctrl.reset()
+    ref = Reference(elevation=0.0, pitch=0.1)
+    for _ in range(500):                          # 1 s of a 0.1 rad pitch error, pitch tracked directly
+        ctrl.update(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ref)
+    learned = ctrl.pitch.integral
+    assert learned > 0.0
+    ref.track_travel, ref.travel = True, 0.5      # the travel loop takes over, far from its reference
+    for _ in range(500):
+        ctrl.update(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ref)
+        assert ctrl.pitch.integral == learned
+    ref.track_travel = False
+    ctrl.update(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ref)
+    assert ctrl.pitch.integral != learned         # and learns again once pitch is tracked directly

@@ -38,7 +38,7 @@ start = {STEP_S}
 value = 0.1
 """
 #: the variant with integral action on pitch, and the published design it is built on
-PAIRS = [("lqr-pi", "lqr"), ("fuzzy-pi", "fuzzy")]
+PAIRS = [("lqr-pi", "lqr"), ("fuzzy-pi", "fuzzy"), ("pid-pi", "pid")]
 
 
 def _worst_pitch_hold_error(tmp_path, config: str) -> float:

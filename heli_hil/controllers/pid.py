@@ -197,7 +197,16 @@ class PidController(Controller):
         r_rho = self.travel.update(ref, lam, lam_d, rho)
         self.pitch_ref = r_rho
         u_s = self.elev.update(ref.elevation, eps, eps_d)
-        u_d = self.pitch.update(r_rho, rho, rho_d)
+        pitch = self.pitch
+        if ref.track_travel:
+            # The pitch integral holds the trim it learned while pitch was tracked directly: under the
+            # travel cascade (tuned for a fast inner loop) its lag made the travel loop oscillate, growing
+            # until the pitch limit (pitch_ki 30 on `paper`: 30.1 deg at 45 s)
+            held = pitch.integral
+            u_d = pitch.update(r_rho, rho, rho_d)
+            pitch.integral = held
+        else:
+            u_d = pitch.update(r_rho, rho, rho_d)
         self._u_s, self._u_d = u_s, u_d
         self._pre_unwind = (self.elev.integral, self.pitch.integral)
         vf, vb = self._voltages(u_s, u_d)
