@@ -3,13 +3,13 @@
     python -m firmware_sim.pil [--rate HZ] [--rig RIG.toml] [--scenario NAME] [--duration S] [--out DIR]
                                [--no-compare]
 
-(``./dev pil``.)  Builds the image (firmware/board/mps2-an385, ``make``), boots it in
-``qemu-system-arm -M mps2-an385`` held at reset (``-S``) with UART0 (the host link) and UART1 (the
-plant link) on ptys, starts ``heli-rig plant`` on UART1's pty, lets the processor run (the plant is
-the board's hardware: it is there before the firmware's first sample, or the firmware would latch
-encoder_silent at power-on), prints the host port and flies ``heli-hil run configs/adrc.toml
---bus serial:<UART0's pty>`` against it; then the same flight against the Python ``heli-rig --bus
-serial:pty`` on the same rig file, and the two flights' tracking indices side by side.  Exit 0 when
+(``./dev pil``.)  Builds the image (firmware/board/lm3s6965evb, ``make``), boots it in
+``qemu-system-arm -M lm3s6965evb`` held at reset (``-S``) with UART0 (the host link) and UART1 (the
+plant link) on ptys, starts ``heli-rig plant`` on UART1's pty (the plant is the board's hardware: it
+is there before the firmware's first sample, or the firmware would latch encoder_silent at power-on)
+and ``heli-hil run configs/adrc.toml --bus serial:<UART0's pty>`` on UART0's, lets the processor run
+once the host has started, and prints the host port; then the same flight against the Python
+``heli-rig --bus serial:pty`` on the same rig file, and the two flights' tracking indices side by side.  Exit 0 when
 the PIL flight flew (ran to its end), 1 when it did not, 3 when the toolchain or QEMU is missing
 (one line saying what and how to install it), 2 bad usage.
 
@@ -31,11 +31,14 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-BOARD_DIR = REPO / "firmware" / "board" / "mps2-an385"
+#: the PIL board: its folder under firmware/board/ (and its build folder's name) and QEMU's machine
+BOARD = "lm3s6965evb"
+MACHINE = "lm3s6965evb"
+BOARD_DIR = REPO / "firmware" / "board" / BOARD
 #: the deepest-stack tool every board's ``make size`` runs (firmware/board/common/)
 STACK_DEPTH = REPO / "firmware" / "board" / "common" / "stack_depth.py"
 BUILD_ROOT = REPO / "firmware" / "build"
-DEFAULT_IMAGE = BUILD_ROOT / "mps2-an385" / "heli-fw.elf"
+DEFAULT_IMAGE = BUILD_ROOT / BOARD / "heli-fw.elf"
 TOOLS = {"arm-none-eabi-gcc": "gcc-arm-none-eabi", "qemu-system-arm": "qemu-system-arm"}
 APT_PACKAGES = ("gcc-arm-none-eabi", "libnewlib-arm-none-eabi", "qemu-system-arm")
 INDICES = ("ise", "iae", "itae", "rmse")
@@ -62,12 +65,12 @@ def child_env() -> dict:
 def build_image(rig: str | Path | None = None) -> Path:
     """``make`` the image: the committed default configuration, or one generated from ``rig``.
 
-    Returns the ELF (firmware/build/mps2-an385[-<rig name>]/heli-fw.elf)."""
-    args = ["make", "-s", "-C", str(BOARD_DIR), f"PYTHON={sys.executable}"]
-    out = BUILD_ROOT / "mps2-an385"
+    Returns the ELF (firmware/build/lm3s6965evb[-<rig name>]/heli-fw.elf)."""
+    args = ["make", "-s", "-C", str(REPO / "firmware" / "board" / BOARD), f"PYTHON={sys.executable}"]
+    out = BUILD_ROOT / BOARD
     if rig is not None:
         rig = Path(rig).resolve()
-        out = BUILD_ROOT / f"mps2-an385-{rig.stem}"
+        out = BUILD_ROOT / f"{BOARD}-{rig.stem}"
         args += [f"RIG={rig}", f"OUT={out}"]
     r = subprocess.run(args, cwd=REPO, env=child_env(), capture_output=True, text=True)
     if r.returncode != 0:
@@ -76,9 +79,9 @@ def build_image(rig: str | Path | None = None) -> Path:
 
 
 #: SCHED_FIFO priority the emulator gets when the system allows it (asked for, never required; the virtual
-#: rig's, below the host's 80).  QEMU's CMSDK UART moves one byte per hand-off between its I/O thread and
-#: the vCPU thread: each hand-off waits for a thread to be scheduled, which on a busy machine is what
-#: the link's throughput is made of (docs/firmware.md, "Processor-in-the-loop timing").
+#: rig's, below the host's 80).  QEMU's I/O thread reads each received byte into the PL011's FIFO in a pass
+#: of its own, and the vCPU thread takes the interrupts: on a busy machine, whether those threads get a core
+#: is what the emulated lines' delays are made of (docs/firmware.md, "Processor-in-the-loop timing").
 QEMU_PRIORITY = 70
 
 
@@ -93,11 +96,11 @@ def _may_fifo(priority: int) -> bool:
 
 
 class Qemu:
-    """``qemu-system-arm -M mps2-an385`` with UART0, UART1 and its monitor on ptys, held at reset until ``run``."""
+    """``qemu-system-arm -M lm3s6965evb`` with UART0, UART1 and its monitor on ptys, held at reset until ``run``."""
 
     def __init__(self, elf: str | Path, log_path: str | Path | None = None, timeout: float = 30.0,
                  extra: tuple[str, ...] = (), priority: int | None = QEMU_PRIORITY) -> None:
-        self.argv = ["qemu-system-arm", "-M", "mps2-an385", "-nographic", "-S", "-monitor", "pty",
+        self.argv = ["qemu-system-arm", "-M", MACHINE, "-nographic", "-S", "-monitor", "pty",
                      "-kernel", str(elf), "-serial", "pty", "-serial", "pty", *extra]
         self._log = open(log_path, "w") if log_path else None
         self.scheduler = "SCHED_OTHER"
@@ -248,30 +251,64 @@ def _stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> int | None:
     return proc.returncode
 
 
+def _host_settled(pid: int, timeout: float) -> bool:
+    """Wait until a starting ``heli-hil run`` has done its real-time set-up (SCHED_FIFO, memory locked:
+    ``VmLck`` in /proc), the seconds of start-up work that take a core; False on the timeout or its exit."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            status = Path(f"/proc/{pid}/status").read_text()
+        except OSError:
+            return False
+        m = re.search(r"^VmLck:\s+(\d+)", status, flags=re.M)
+        if m and int(m.group(1)) > 0:
+            time.sleep(HOST_SETTLE_S)       # the collector's pass after the lock
+            return True
+        time.sleep(0.05)
+    return False
+
+
+#: s: after the host's memory is locked, what its real-time set-up still does (gc.collect and freeze)
+HOST_SETTLE_S = 0.5
+
+
 def fly_pil(elf: Path, out: Path, rate: float, scenario: str, duration: float | None, rig: str | Path | None,
             echo=print) -> dict:
-    """One PIL flight into ``out`` (host/, plant/, qemu.log); its host summary, with exit codes."""
+    """One PIL flight into ``out`` (host/, plant/, qemu.log); its host summary, with exit codes.
+
+    The order: QEMU held at reset, the plant on UART1 (the board's hardware: there before the first
+    sample), the host on UART0 waiting to arm, then the processor runs.  The host's start-up (imports,
+    locking its memory, a collector's pass: a second of a core at SCHED_FIFO 80) comes before the
+    firmware's first sample, as a lab PC's would come before a rig's power-on: started after it, that
+    second of a busy core held the plant link up for 55 ms, past the default rig's 20-sample
+    encoder_silent, and the firmware latched it before the host ever armed."""
     out.mkdir(parents=True, exist_ok=True)
     qemu = Qemu(elf, out / "qemu.log")
     plant = host = None
+    code = None
     try:
         plant = _start(plant_argv(f"serial:{qemu.plant_pty}", out / "plant", rig, scenario), out / "plant.err")
         _wait_line(plant, "heli-rig plant: ready", 60.0)
-        # QEMU looks for a pty's peer once a second (chardev/char-pty.c's timer) and drops what the
-        # guest writes until it has seen one: the plant must be seen before the first sample
-        time.sleep(PTY_POLL_S)
-        qemu.run()
-        echo(f"pil: firmware running in qemu-system-arm (mps2-an385, pid {qemu.pid}); host link "
-             f"serial:{qemu.host_pty}, plant link {qemu.plant_pty}")
-        host = subprocess.run(host_argv(f"serial:{qemu.host_pty}", out / "host", rate, scenario, duration,
-                                        host_config(out)),
-                              cwd=REPO, env=child_env(), stdin=subprocess.DEVNULL, capture_output=True, text=True)
-        (out / "host.out").write_text(host.stdout + host.stderr)
+        with open(out / "host.out", "wb") as host_out:
+            host = subprocess.Popen(host_argv(f"serial:{qemu.host_pty}", out / "host", rate, scenario, duration,
+                                              host_config(out)),
+                                    cwd=REPO, env=child_env(), stdin=subprocess.DEVNULL, stdout=host_out,
+                                    stderr=subprocess.STDOUT, start_new_session=True)
+            t0 = time.monotonic()
+            _host_settled(host.pid, 30.0)
+            # QEMU looks for a pty's peer once a second (chardev/char-pty.c's timer) and drops what the
+            # guest writes until it has seen one: both ends must be seen before the first sample
+            time.sleep(max(0.0, PTY_POLL_S - (time.monotonic() - t0)))
+            qemu.run()
+            echo(f"pil: firmware running in qemu-system-arm ({MACHINE}, pid {qemu.pid}); host link "
+                 f"serial:{qemu.host_pty}, plant link {qemu.plant_pty}")
+            code = host.wait()
     finally:
         qemu_cpu = qemu.cpu_seconds()
+        _stop(host)
         _stop(plant)
         qemu.kill()
-    r = _result(out / "host", host.returncode if host else None)
+    r = _result(out / "host", code)
     r["qemu_cpu_s"] = qemu_cpu
     try:
         r["plant"] = json.loads((out / "plant" / "plant_summary.json").read_text())

@@ -1,7 +1,7 @@
 """``heli-rig plant --bus serial:PORT``: the plant alone, serving a microcontroller what its timers and PWM would.
 
 Processor-in-the-loop (``./dev pil``, tests/test_pil.py): the real firmware runs on an emulated
-Cortex-M (firmware/board/mps2-an385 under qemu-system-arm); its UART1 is this process's line.  Each
+Cortex-M (firmware/board/lm3s6965evb under qemu-system-arm); its UART1 is this process's line.  Each
 sample the firmware sends a PlantSample (its sample number, the millivolts its "PWM registers" held
 over the period that just ended, the low byte of the last applied MotorCommand.seq and its state);
 the plant steps one period per sample number advanced, with those voltages held (zero-order hold),

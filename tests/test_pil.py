@@ -1,21 +1,17 @@
 """Processor-in-the-loop: the C firmware on an emulated Cortex-M3, flown by heli-hil, the plant on its UART1.
 
-Real processes: ``qemu-system-arm -M mps2-an385`` running firmware/build/mps2-an385-<rig>/heli-fw.elf,
+Real processes: ``qemu-system-arm -M lm3s6965evb`` running firmware/build/lm3s6965evb-<rig>/heli-fw.elf,
 ``heli-rig plant`` on UART1's pty (plant_log.csv: what the motors got, every sample -- the independent
 observer), ``heli-hil run`` on UART0's pty.  Runs from ``scripts/pil`` (HELI_HIL_PIL=1, ``-m pil``);
 elsewhere skipped with that reason.
 
-Rates.  QEMU's CMSDK UART model holds one byte and moves it per hand-off between QEMU's I/O thread and
-the vCPU thread; measured on the 2-vCPU machines this is built on, 95-330 us a byte in bursts (25-40 us
-in a continuous stream), so a line carries 3-10 kB/s.  The plant's answer is 15 bytes a sample and a
-host tick 26 bytes (MotorCommand and HostHeartbeat): a 1 kHz rig needs 15 kB/s on UART1 and a 500 Hz
-host 13 kB/s on UART0, beyond it.  So the suite flies the host at 100 Hz and the rig at 200 Hz (2.6 and
-3 kB/s), where the lines have room, as the SocketCAN guest's suite does for its emulated kernel; the
-500 Hz / 1 kHz figures are heli_hil/bench/pil.py's (``heli-hil bench``), never asserted.  The rig's
+Rates: the issue's, the host at 500 Hz against the rig at 1 kHz.  The LM3S6965's PL011 UARTs, FIFOs on,
+take 16 received bytes without the processor reading one, so QEMU's I/O thread delivers a frame back to
+back: a plant answer (15 bytes) crosses the emulated UART1 well within a 1 ms sample.  The rig's
 watchdog is 1 s here (a host held off the CPU on a loaded machine for longer than 50 ms must not end a
-flight that tests something else) and encoder_silent latches after 400 samples (2 s: the emulated
-plant link was measured silent for over 0.5 s at load 10 on 2 vCPUs).  Every bound below is counted
-in the plant's samples, never in wall-clock time.
+flight that tests something else) and encoder_silent latches after 2,000 samples (2 s: a plant link
+held up for 0.1 s was seen with the machine's other core running another suite's real-time rig and
+host).  Every bound below is counted in the plant's samples, never in wall-clock time.
 
 The indices against the Python rig's flight.  Both flights are real time on a shared machine: a pair in
 which either host lost more than 3 % of its ticks, or the PIL firmware more than 5 % of its samples to the
@@ -34,8 +30,11 @@ import os
 import random
 import signal
 import sys
+import select
 import termios
+import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -55,10 +54,10 @@ pytestmark = [
     pytest.mark.skipif(bool(pil.missing_tools()), reason=f"needs {' '.join(pil.missing_tools())}: run scripts/pil"),
 ]
 
-HOST_RATE = 100.0
-RIG_RATE = 200.0
+HOST_RATE = 500.0
+RIG_RATE = 1000.0
 WATCHDOG_MS = 1000.0
-SILENT_SAMPLES = 400
+SILENT_SAMPLES = 2000
 WATCHDOG_SAMPLES = round(WATCHDOG_MS / 1000.0 * RIG_RATE)
 RIG_FIRMWARE = (f"\n[firmware]\nsample_rate_hz = {RIG_RATE}\nwatchdog_ms = {WATCHDOG_MS}\n"
                 f"encoder_silent_samples = {SILENT_SAMPLES}\n")
@@ -163,6 +162,37 @@ def host_write(path: str, data: bytes) -> None:
         os.close(fd)
 
 
+@contextmanager
+def rig_output_read(path: str):
+    """The rig's output on the host's line read and dropped while no host is on it, as a real serial port's
+    receiver takes what the rig sends whether or not a program reads it.  A pty keeps it instead, and QEMU's
+    PL011 writes each byte out with the vCPU waiting until the pty takes it (qemu_chr_fe_write_all): with
+    the pty's slave held open by a writer that never reads, the rig's output fills it (64 KiB, 3 s of
+    Encoders frames at 1 kHz) and the emulator stops, the writer's own bytes then stuck behind it."""
+    fd = os.open(path, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+    stop = threading.Event()
+
+    def drain() -> None:
+        while not stop.is_set():
+            r, _, _ = select.select([fd], [], [], 0.05)
+            if r:
+                try:
+                    os.read(fd, 65536)
+                except BlockingIOError:
+                    pass
+                except OSError:
+                    return
+
+    t = threading.Thread(target=drain, name="rig-output", daemon=True)
+    t.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        t.join(timeout=5)
+        os.close(fd)
+
+
 def assert_commands_accounted(rows: list[dict], host_dir: Path) -> int:
     """Every voltage the plant got is the host command the firmware names as applied, and the last one
     applied is the host's last: nothing else ever reached the motors.  Returns the commands seen."""
@@ -224,6 +254,7 @@ def test_pil_flight_completes_every_command_accounted_and_indices_match_the_pyth
         dirty = [f"PIL: {w}" for w in [_clean(s, expected)] if w] + [f"Python: {w}" for w in [_clean(py, expected)] if w]
         if dirty:   # real time did not hold for one of the two: not a comparison of the firmwares; fly again
             why.append("; ".join(dirty))
+            print(f"PIL / Python rig (attempt {attempt}): flown again: {why[-1]}")
             continue
         ratios = {f"{axis} {k}": s["tracking"][axis][k] / py["tracking"][axis][k]
                   for axis in ("elevation", "pitch") for k in ("ise", "iae", "itae", "rmse")}
@@ -297,12 +328,14 @@ def test_one_megabyte_of_random_bytes_on_uart0_applies_nothing_and_trips_nothing
     garbage = rnd.randbytes(1 << 20)
     assert not FrameDecoder().feed(garbage), "the seed makes a valid frame: choose another"
     wait_rows(tmp_path / "plant", lambda rs: len(rs) >= int(RIG_RATE), START_TIMEOUT, "1 s of samples")
-    fd = os.open(rig.qemu.host_pty, os.O_WRONLY | os.O_NOCTTY)   # blocking: as fast as the line takes them
-    try:
-        for i in range(0, len(garbage), 4096):
-            os.write(fd, garbage[i:i + 4096])
-    finally:
-        os.close(fd)
+    with rig_output_read(rig.qemu.host_pty):
+        fd = os.open(rig.qemu.host_pty, os.O_WRONLY | os.O_NOCTTY)   # blocking: as fast as the line takes them
+        try:
+            for i in range(0, len(garbage), 4096):
+                os.write(fd, garbage[i:i + 4096])
+            termios.tcdrain(fd)
+        finally:
+            os.close(fd)
     n_garbage = len(plant_rows(tmp_path / "plant"))
     host = rig.start_host(duration=8.0)
     assert host.wait(timeout=300) == 0, host.stderr_text()[-2000:]

@@ -1,7 +1,7 @@
 """Processor-in-the-loop figures: the Cortex-M3 image's sizes and stack, and flights against it in QEMU.
 
 - ``image``: flash (text + data) and RAM (data + bss, the 1.5 KiB stack reserve included) from
-  ``arm-none-eabi-size`` of firmware/build/mps2-an385/heli-fw.elf, and the deepest stack from GCC's
+  ``arm-none-eabi-size`` of firmware/build/lm3s6965evb/heli-fw.elf, and the deepest stack from GCC's
   ``-fstack-usage`` call graphs (firmware/board/common/stack_depth.py: the main path, one handler and
   the exception frame the processor pushes); the issue's targets beside them.
 - one row per flight: ADRC on paper-attitude with ``heli-hil run`` on UART0's pty, ``heli-rig plant`` on
@@ -30,10 +30,11 @@ REPO = Path(__file__).resolve().parents[2]
 RIGS = REPO / "configs" / "rigs"
 COLUMNS = ["case", "host_hz", "rig_hz", "flash_bytes", "ram_bytes", "stack_bytes", "target", "ticks", "overruns",
            "missed", "exit", "samples", "stale", "skipped", "late", "qemu_cpu_us_per_sample", "wall_rate_hz"]
-TITLE = ("processor-in-the-loop: the mps2-an385 image, and ADRC flown against it in qemu-system-arm "
+TITLE = ("processor-in-the-loop: the lm3s6965evb image, and ADRC flown against it in qemu-system-arm "
          "(one real-time run each on this machine)")
-#: (host rate, rig sample rate): the issue's two host rates against the default 1 kHz rig, and the suite's
-FLIGHTS = ((500.0, 1000.0), (1000.0, 1000.0), (100.0, 200.0))
+#: (host rate, rig sample rate): the issue's two host rates against the default 1 kHz rig (the first is the
+#: suite's and ``./dev pil``'s)
+FLIGHTS = ((500.0, 1000.0), (1000.0, 1000.0))
 
 
 def _image_row() -> dict:

@@ -177,7 +177,7 @@ def _pil(rows) -> list[Row]:
     img = next((r for r in rows if r.get("case") == "image"), None)
     if img is None:
         return [("processor-in-the-loop (qemu-system-arm)", (rows[0].get("exit") if rows else None) or "-", "")]
-    out = [("Cortex-M3 image (mps2-an385): flash, RAM, deepest stack",
+    out = [("Cortex-M3 image (lm3s6965evb): flash, RAM, deepest stack",
             f"{img['flash_bytes']} B, {img['ram_bytes']} B, {img['stack_bytes']} B",
             "<= 32 KiB, 8 KiB, 1 KiB")]
     for r in rows:

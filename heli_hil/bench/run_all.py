@@ -74,7 +74,7 @@ SECTIONS: tuple[Section, ...] = (
             "COLUMNS"),
     Section("firmware", "firmware", "firmware core: cost per sample and per received frame (target <= 1 us), and the "
             "embedded rig's lockstep speed, per core", "COLUMNS"),
-    Section("pil", "pil", "processor-in-the-loop: the mps2-an385 image (targets: flash <= 32 KiB, RAM <= 8 KiB, "
+    Section("pil", "pil", "processor-in-the-loop: the lm3s6965evb image (targets: flash <= 32 KiB, RAM <= 8 KiB, "
             "stack <= 1 KiB), and ADRC flown against it in qemu-system-arm", "COLUMNS"),
 )
 BY_NAME = {s.name: s for s in SECTIONS}
