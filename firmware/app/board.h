@@ -4,7 +4,7 @@
  *
  * A board directory (firmware/board/<name>/) implements this and hal.h; the application and the
  * core never see a register.  On a lab's board the encoder counters are latched at the sample
- * instant (timer capture) and read back at once; on the PIL board (mps2-an385 under QEMU) a
+ * instant (timer capture) and read back at once; on the PIL board (lm3s6965evb under QEMU) a
  * plant process answers them over UART1 -- the application cannot tell the difference.
  */
 #ifndef HELI_BOARD_H

@@ -4,22 +4,24 @@
  *
  *   UART0   the host link: the project's serial framing (firmware/codec), as drivers/serial_framing.py
  *   UART1   the plant link (plant_link.h): what timers and PWM give a real board
- *   Timer0A the sample instants: 32-bit periodic at the sample period, one interrupt an instant
- *   SysTick free-running (24 bits at 50 MHz, a wrap every 335 ms, no interrupt): how long ago an instant
- *           was, within a sample (hal_time_us) and across an interrupt that came late
+ *   Timer0A the sample instants: 32-bit periodic at the sample period, an interrupt at each
+ *   SysTick free-running (24 bits at 50 MHz, a wrap every 335 ms, no interrupt): the time, read by the
+ *           timer's interrupt
  *
- * The clock (docs/firmware.md, "The PIL board").  The sample count is the timer's instants: a periodic
- * timer reloads from its previous deadline, not from when its interrupt was served, so its instants
- * keep their pace however late each interrupt is taken (QEMU's model does the same: gptm_reload adds
- * the period to the last deadline).  What an interrupt count alone would lose: a time-out flag that is
- * already set when the next deadline passes stays one flag, so two instants that pass before the
- * handler runs are one interrupt (an emulator held off the CPU for longer than a period).  The handler
- * therefore measures on SysTick how long it has been since the last instant it counted, and counts
- * every whole period of it: `lead` (SysTick cycles from that instant to the handler's own SysTick
- * reading, `latch`) carries the phase from one interrupt to the next, and an interrupt always counts
- * at least one instant.  That is exact for an interrupt up to 2^24 cycles (335 ms) late.  The
- * microseconds within a sample are the same measure, clamped below one period.  The GPTM's current
- * count (TAR) would serve as well on silicon, but QEMU 7.2 does not model reading it.
+ * The clock (docs/firmware.md, "The PIL board").  Instant n is n sample periods after the timer's start,
+ * on the timer's deadlines (a periodic timer reloads from its previous deadline, not from when its
+ * interrupt was served).  Its interrupt does not count them one by one: a time-out flag that is already
+ * set when the next deadline passes stays one flag, so an interrupt taken late can stand for several
+ * instants, and QEMU can raise one for an instant already counted (its I/O thread runs the timer's
+ * deadline after the vCPU has read the time past it).  So the interrupt reads SysTick and counts the
+ * whole periods since the last instant it counted: `lead` (SysTick cycles from that instant to the
+ * interrupt's own reading, `latch`) carries the phase from one interrupt to the next, and an interrupt
+ * counts zero, one or several instants.  SysTick counts the processor clock, computed in QEMU from its
+ * virtual clock when read, and its wraps fall on their deadlines too: the count is the time elapsed,
+ * whole periods of it, and cannot drift from it; exact as long as the interrupt runs at least once a
+ * SysTick wrap (335 ms).  The microseconds within a sample are the same measure, clamped below one
+ * period.  The timer's current count (TAR) would serve on silicon, but QEMU 7.2 does not model reading
+ * it.
  *
  * The board's state is one file-scope struct: the interrupt handlers have no other way to reach
  * their UART, and nothing outside this file touches it.
@@ -59,7 +61,6 @@ static struct {
     volatile uint32_t ticks;      /* sample instants since power-on (the timer's interrupt only) */
     volatile uint32_t latch;      /* SysTick when the timer's interrupt last ran */
     volatile uint32_t lead;       /* cycles from the last counted instant to latch (< period_cycles) */
-    volatile uint32_t merged;     /* instants counted from interrupts that stood for more than one */
     pl011_uart host, plant;
     uint8_t host_rx[HOST_RX_SIZE], host_tx[HOST_TX_SIZE];
     uint8_t plant_rx[PLANT_RX_SIZE], plant_tx[PLANT_TX_SIZE];
@@ -98,18 +99,11 @@ void Timer0A_Handler(void)
     if ((TIMER_MIS(TIMER0_BASE) & TIMER_TATO) == 0u)
         return;                               /* not a time-out (the last one's clear came late) */
     TIMER_ICR(TIMER0_BASE) = TIMER_TATO;      /* (a clear that lands after the return re-enters: MIS is 0) */
-    /* SysTick counts down: the cycles since the last counted instant, and the instants in them */
+    /* SysTick counts down: the cycles since the last counted instant, and the whole periods in them */
     since = B.lead + ((B.latch - now) & SYST_MASK);
     n = since / B.period_cycles;
-    if (n == 0u) {
-        /* sooner than a period after the instant counted last: the time-out is this interrupt's
-           instant, and SysTick's phase is taken from here (it never counts ahead of the timer) */
-        n = 1u;
-        since = B.period_cycles;
-    }
     B.lead = since - n * B.period_cycles;
     B.latch = now;
-    B.merged += n - 1u;
     B.ticks += n;
 }
 
@@ -154,7 +148,6 @@ int board_init(uint32_t sample_period_us)
     B.period_cycles = sample_period_us * CYCLES_PER_US;
     B.ticks = 0;
     B.lead = 0;
-    B.merged = 0;
     pl011_init(&B.host, UART0_BASE, UART_IBRD_1M, UART_FBRD_1M, B.host_rx, HOST_RX_SIZE, B.host_tx,
                HOST_TX_SIZE);
     pl011_init(&B.plant, UART1_BASE, UART_IBRD_1M, UART_FBRD_1M, B.plant_rx, PLANT_RX_SIZE, B.plant_tx,
@@ -178,9 +171,10 @@ int board_init(uint32_t sample_period_us)
     /* one priority for everything: no handler preempts another (the rings and the clock assume it) */
     NVIC_IPR(IRQ_UART0) = NVIC_IPR(IRQ_UART1) = NVIC_IPR(IRQ_TIMER0A) = 0x80u;
     NVIC_ISER0 = (1u << IRQ_UART0) | (1u << IRQ_UART1) | (1u << IRQ_TIMER0A);
-    /* instant 0 is now: SysTick read after the start, so its phase is never ahead of the timer's */
-    TIMER_CTL(TIMER0_BASE) = TIMER_CTL_TAEN;
+    /* instant 0 is the timer's start: SysTick read just before it, so that SysTick's instants fall a
+       few cycles before the timer's deadlines and the interrupt of each finds it counted */
     B.latch = SYST_CVR;
+    TIMER_CTL(TIMER0_BASE) = TIMER_CTL_TAEN;
     return 0;
 }
 

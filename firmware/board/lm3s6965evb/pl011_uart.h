@@ -4,7 +4,7 @@
  *
  * Why the FIFOs: with them a PL011 takes 16 received bytes without the processor reading one, so an
  * emulator's I/O thread (QEMU's) delivers a frame's bytes back to back instead of waiting for the guest
- * to read each before it offers the next; without them it holds one byte, as a CMSDK UART does.
+ * to read each before it offers the next; without them it holds one byte.
  * Receive: the one interrupt line of the UART (receive, receive timeout) drains the FIFO into a ring the
  * main loop reads, so no byte is lost while the main loop is busy with a sample.  Transmit: whole frames
  * are queued and pumped into the FIFO from the main loop; the transmit interrupt is enabled only while
