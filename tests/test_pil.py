@@ -16,11 +16,12 @@ host).  Every bound below is counted in the plant's samples, never in wall-clock
 The indices against the Python rig's flight.  Both flights are real time on a shared machine: a pair in
 which either host lost more than 3 % of its ticks, or the PIL firmware more than 5 % of its samples to the
 emulated line, is flown again (up to 3 times; the host's tick count and the plant's log say which, not a
-clock).  ISE and RMSE (dominated by the steps' transients) are held within 5 %.  IAE and ITAE are reported, not held: they are dominated by the small residual after the
-transients, where the samples the emulated line did not carry in time (the firmware republishes the
-last counts; the plant steps over skipped sample numbers at one voltage: 1-10 % of the samples here,
-with the machine's load) and the ~1 ms a command takes across the emulated UART0 weigh most --
-measured PIL/Python 0.98-1.10 (IAE) and 0.92-1.18 (ITAE) against 0.97-1.00 between two Python flights.
+clock).  ISE and RMSE (dominated by the steps' transients) are held within 5 %.  IAE and ITAE are
+reported, not held: they are dominated by the small residual after the transients, where the samples
+the emulated line did not carry in time (the firmware republishes the last counts; the plant steps
+over skipped sample numbers at one voltage: 2-6 % of the samples with another suite running beside)
+and the ~0.7 ms more a command takes across the emulated UART0 weigh most -- measured PIL/Python
+0.999-1.005 (IAE) and 0.996-1.013 (ITAE), ISE and RMSE 0.998-1.001.
 """
 from __future__ import annotations
 
@@ -319,11 +320,11 @@ def test_a_second_sender_latches_motors_off(rig, tmp_path):
 def test_one_megabyte_of_random_bytes_on_uart0_applies_nothing_and_trips_nothing(rig, tmp_path):
     """1 MiB of random bytes into UART0 as fast as the emulated line takes them, then a flight.
 
-    Not during a flight: the emulated UART carries 5-40 kB/s here (module docstring), so 1 MiB holds the
-    line for 25-200 s, in which no host frame would reach the firmware either (on a real 1 Mbaud line,
-    10 s): a flight would end on its watchdog, which is the rule working, not the garbage getting in.
-    So the bytes go in while the firmware samples, disarmed; then the host arms and flies on the line
-    the garbage went through."""
+    Not during a flight: the emulated UART takes about 50 kB/s (1 MiB in 20 s), and the pty holds up to
+    64 KiB of the junk ahead of the host's next frame, over a second of the line: a flight would end on
+    its watchdog, which is the rule working, not the garbage getting in.  So the bytes go in while the
+    firmware samples, disarmed, its output read and dropped meanwhile (rig_output_read); then the host
+    arms and flies on the line the garbage went through."""
     rnd = random.Random(18)
     garbage = rnd.randbytes(1 << 20)
     assert not FrameDecoder().feed(garbage), "the seed makes a valid frame: choose another"
