@@ -10,6 +10,7 @@ the checkout (configs, scenarios, the nominal rig) must be at the same path on e
 from __future__ import annotations
 
 import itertools
+import os
 import shlex
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -77,7 +78,20 @@ def _absolutise(doc: dict, base: Path) -> dict:
     return doc
 
 
+def shown_path(p) -> str:
+    """``p`` as a report shows it: relative to the working directory when it lies inside it (a report
+    committed with the project names its own files, not the machine it was made on), else as given."""
+    s = str(p)
+    if not os.path.isabs(s):
+        return s
+    try:
+        return str(Path(s).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return s
+
+
 def _cmd(*parts) -> str:
+    """A command line to fly a run again from the sweep's directory (its files' paths as they are)."""
     return " ".join(shlex.quote(str(p)) for p in parts if p is not None)
 
 

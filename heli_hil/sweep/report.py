@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .draws import deviations
-from .plan import Plan
+from .plan import Plan, shown_path
 from .spec import INDICES
 from .tomlw import dumps
 
@@ -249,7 +249,7 @@ def markdown(doc: dict, plan: Plan, figures: list[str]) -> str:
     n_failed = sum(1 for r in doc["runs"] if r["status"] == "failed")
     title = "robustness" if spec.tuning is None else f"tuning of {spec.controllers[0][0]}"
     out = [f"# Sweep `{spec.name}`: {title} on {spec.experiment[0]}", ""]
-    out.append(f"Seed {spec.seed}; nominal rig `{plan.nominal_path}` ({plan.model}); "
+    out.append(f"Seed {spec.seed}; nominal rig `{shown_path(plan.nominal_path)}` ({plan.model}); "
                f"{len(plan.draws)} draws around it; {plan.duration_s:g} s flights; index `{spec.index}` "
                f"(lower is better; judged axes: {', '.join(plan.index_axes)}).  {n_runs} runs, {n_failed} failed; "
                f"{ex.get('where', '?')}, {ex.get('tasks_wall_s', 0):.1f} s.")
