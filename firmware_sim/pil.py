@@ -184,6 +184,26 @@ def plant_argv(bus: str, log_dir: str | Path, rig: str | Path | None = None,
     return argv
 
 
+#: the firmware's guards widened for an emulated rig (the rig file of ``./dev pil`` without ``--rig``, of the
+#: bench and of the suite): the watchdog at 1 s and encoder_silent after 2 s of samples at 1 kHz, where the
+#: default rig has 50 ms and 20 samples.  The emulated links are ptys, whose bytes the kernel moves in a
+#: worker thread of ordinary priority: with another suite's processes busy on both cores, the plant link
+#: was held up past 20 ms before arming in one of four 1 kHz flights, and the firmware latched
+#: encoder_silent (the rule working, on a loaded machine, not a fault of the firmware's)
+PIL_FIRMWARE = {"watchdog_ms": 1000.0, "encoder_silent_samples": 2000}
+
+
+def pil_rig_file(out: Path, sample_rate_hz: float | None = None, base: Path = REPO / "configs" / "rigs" / "quanser.toml",
+                 firmware: dict | None = None) -> Path:
+    """``base`` (the Quanser rig, the default rig's file) with PIL_FIRMWARE (and ``firmware``) as its
+    ``[firmware]`` table, written into ``out``: the configuration compiled into the image and the plant's."""
+    fw = dict(PIL_FIRMWARE, **({"sample_rate_hz": sample_rate_hz} if sample_rate_hz else {}), **(firmware or {}))
+    out.mkdir(parents=True, exist_ok=True)
+    p = out / f"pil-rig-{fw.get('sample_rate_hz', 1000.0):g}.toml"
+    p.write_text(base.read_text() + "\n[firmware]\n" + "".join(f"{k} = {v!r}\n" for k, v in fw.items()))
+    return p
+
+
 #: the host's guards widened for an emulated rig, as the SocketCAN guest's suite does: QEMU's clock follows
 #: the host's, and a QEMU held off the CPU (measured: up to 0.25 s on a loaded 2-vCPU machine) loses those
 #: ticks and then delivers the samples queued behind its UART in a burst: the rate filter sees several
@@ -251,18 +271,41 @@ def _stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> int | None:
     return proc.returncode
 
 
-def _host_settled(pid: int, timeout: float) -> bool:
+def _open_files(pid: int) -> set[str]:
+    """What a process has open (/proc/PID/fd), skipping descriptors closed while they are read."""
+    out = set()
+    try:
+        for fd in Path(f"/proc/{pid}/fd").iterdir():
+            try:
+                out.add(os.readlink(fd))
+            except OSError:
+                pass
+    except OSError:
+        pass
+    return out
+
+
+def _host_settled(pid: int, port: str, timeout: float = 10.0) -> bool:
     """Wait until a starting ``heli-hil run`` has done its real-time set-up (SCHED_FIFO, memory locked:
-    ``VmLck`` in /proc), the seconds of start-up work that take a core; False on the timeout or its exit."""
+    ``VmLck`` in /proc), the second of start-up work that takes a core; without the right to lock (no root,
+    no memlock limit) until it has had the port open for twice HOST_SETTLE_S.  False on the timeout or its exit
+    (below the relaxed arm_timeout_s: the host is still waiting when the processor runs)."""
     deadline = time.monotonic() + timeout
+    opened = None
     while time.monotonic() < deadline:
         try:
             status = Path(f"/proc/{pid}/status").read_text()
         except OSError:
             return False
+        if re.search(r"^State:\s+Z", status, flags=re.M):
+            return False                    # it has exited (not reaped yet)
+        if opened is None and port in _open_files(pid):
+            opened = time.monotonic()
         m = re.search(r"^VmLck:\s+(\d+)", status, flags=re.M)
         if m and int(m.group(1)) > 0:
             time.sleep(HOST_SETTLE_S)       # the collector's pass after the lock
+            return True
+        if opened is not None and time.monotonic() - opened > 2 * HOST_SETTLE_S:
             return True
         time.sleep(0.05)
     return False
@@ -295,7 +338,7 @@ def fly_pil(elf: Path, out: Path, rate: float, scenario: str, duration: float | 
                                     cwd=REPO, env=child_env(), stdin=subprocess.DEVNULL, stdout=host_out,
                                     stderr=subprocess.STDOUT, start_new_session=True)
             t0 = time.monotonic()
-            _host_settled(host.pid, 30.0)
+            _host_settled(host.pid, qemu.host_pty)
             # QEMU looks for a pty's peer once a second (chardev/char-pty.c's timer) and drops what the
             # guest writes until it has seen one: both ends must be seen before the first sample
             time.sleep(max(0.0, PTY_POLL_S - (time.monotonic() - t0)))
@@ -368,8 +411,9 @@ def side_by_side(pil: dict, py: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="./dev pil", description="fly ADRC against the firmware on an emulated Cortex-M3")
     ap.add_argument("--rate", type=float, default=500.0, help="the host's loop rate, Hz (default 500)")
-    ap.add_argument("--rig", help="rig file: the firmware's configuration (compiled in) and the plant's "
-                                  "(default: the Quanser rig, FirmwareConfig's defaults)")
+    ap.add_argument("--rig", help="rig file: the firmware's configuration (compiled in) and the plant's, as "
+                                  "it is (default: the Quanser rig with the PIL's watchdog of 1 s and "
+                                  "encoder_silent after 2,000 samples, firmware_sim.pil.PIL_FIRMWARE)")
     ap.add_argument("--scenario", default="paper-attitude")
     ap.add_argument("--duration", type=float, help="stop the flights after S s")
     ap.add_argument("--out", default=str(REPO / "runs" / "pil"))
@@ -383,11 +427,15 @@ def main(argv: list[str] | None = None) -> int:
         return 3
     out = Path(args.out)
     try:
-        elf = build_image(args.rig)
+        rig = args.rig if args.rig else pil_rig_file(out)
+        if not args.rig:
+            print(f"pil: rig: the Quanser rig at 1 kHz, the firmware's guards widened for an emulated rig: "
+                  f"{', '.join(f'{k} {v:g}' for k, v in PIL_FIRMWARE.items())} ({rig})")
+        elf = build_image(rig)
         print(f"pil: image {elf.relative_to(REPO) if elf.is_relative_to(REPO) else elf}")
         size = subprocess.run(["arm-none-eabi-size", str(elf)], capture_output=True, text=True).stdout
         print(size.rstrip())
-        pil = fly_pil(elf, out / "pil", args.rate, args.scenario, args.duration, args.rig)
+        pil = fly_pil(elf, out / "pil", args.rate, args.scenario, args.duration, rig)
     except PilError as exc:
         print(f"pil: {exc}", file=sys.stderr)
         return 1
@@ -395,7 +443,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"pil: PIL flight {'flew' if flew else 'did not fly'} ({pil.get('exit_reason', 'no summary')}); "
           f"logs {out / 'pil'}")
     if not args.no_compare:
-        py = fly_python_rig(out / "python", args.rate, args.scenario, args.duration, args.rig)
+        py = fly_python_rig(out / "python", args.rate, args.scenario, args.duration, rig)
         print(side_by_side(pil, py))
     return 0 if flew else 1
 

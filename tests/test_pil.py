@@ -14,14 +14,14 @@ held up for 0.1 s was seen with the machine's other core running another suite's
 host).  Every bound below is counted in the plant's samples, never in wall-clock time.
 
 The indices against the Python rig's flight.  Both flights are real time on a shared machine: a pair in
-which either host lost more than 3 % of its ticks, or the PIL firmware more than 5 % of its samples to the
+which either host lost more than 3 % of its ticks, or the PIL firmware more than 30 % of its samples to the
 emulated line, is flown again (up to 3 times; the host's tick count and the plant's log say which, not a
 clock).  ISE and RMSE (dominated by the steps' transients) are held within 5 %.  IAE and ITAE are
 reported, not held: they are dominated by the small residual after the transients, where the samples
 the emulated line did not carry in time (the firmware republishes the last counts; the plant steps
-over skipped sample numbers at one voltage: 2-6 % of the samples with another suite running beside)
-and the ~0.7 ms more a command takes across the emulated UART0 weigh most -- measured PIL/Python
-0.999-1.005 (IAE) and 0.996-1.013 (ITAE), ISE and RMSE 0.998-1.001.
+over skipped sample numbers at one voltage: 2-25 % of the samples, with the machine's load) and the
+~0.7 ms more a command takes across the emulated UART0 weigh most -- measured PIL/Python 0.999-1.005
+(IAE) and 0.996-1.03 (ITAE), ISE and RMSE 0.994-1.004.
 """
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ from drivers.serial_framing import FrameDecoder, encode_frame
 from firmware_sim import pil
 from firmware_sim.plant_link import STATE_FAULT_MASK, STATE_FAULT_SHIFT  # noqa: F401 (the layout the log uses)
 from tests._procs import Child
-from tests._runs import RIGS, summary, telemetry
+from tests._runs import summary, telemetry
 
 pytestmark = [
     pytest.mark.pil,
@@ -57,11 +57,9 @@ pytestmark = [
 
 HOST_RATE = 500.0
 RIG_RATE = 1000.0
-WATCHDOG_MS = 1000.0
-SILENT_SAMPLES = 2000
+WATCHDOG_MS = pil.PIL_FIRMWARE["watchdog_ms"]              # 1 s
+SILENT_SAMPLES = pil.PIL_FIRMWARE["encoder_silent_samples"]  # 2,000
 WATCHDOG_SAMPLES = round(WATCHDOG_MS / 1000.0 * RIG_RATE)
-RIG_FIRMWARE = (f"\n[firmware]\nsample_rate_hz = {RIG_RATE}\nwatchdog_ms = {WATCHDOG_MS}\n"
-                f"encoder_silent_samples = {SILENT_SAMPLES}\n")
 SCENARIO = "paper-attitude"
 START_TIMEOUT = 60.0
 #: the indices held to the Python rig's flight (see above), and the tolerance of issue 18
@@ -70,16 +68,15 @@ TOLERANCE = 0.05
 #: a flight whose host lost more than this share of its ticks, or whose firmware had more than CLEAN_STALE
 #: of its samples stale or skipped, measured the machine's load, not the firmware: the pair is flown again
 CLEAN_LOST = 0.03   # measured: at 2-3 % lost the ISE/RMSE ratios stayed within 1 %; at 5.5 % RMSE moved 4.5 %
-CLEAN_STALE = 0.05
+CLEAN_STALE = 0.30  # measured at 1 kHz: with 16-25 % stale or skipped, the ISE/RMSE ratios stayed within 0.6 %
 ATTEMPTS = 3
 ROGUE_V = 15.0
 
 
 @pytest.fixture(scope="module")
 def rig_file(tmp_path_factory) -> Path:
-    p = tmp_path_factory.mktemp("pil-rig") / "pil-rig.toml"
-    p.write_text((RIGS / "quanser.toml").read_text() + RIG_FIRMWARE)
-    return p
+    """The rig ./dev pil flies: the Quanser rig with the PIL's watchdog and encoder_silent, at RIG_RATE."""
+    return pil.pil_rig_file(tmp_path_factory.mktemp("pil-rig"), RIG_RATE)
 
 
 @pytest.fixture(scope="module")
@@ -88,8 +85,13 @@ def image(rig_file) -> Path:
 
 
 def plant_rows(log_dir: Path) -> list[dict]:
-    with open(Path(log_dir) / "plant_log.csv", newline="") as fh:
-        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+    """plant_log.csv's complete rows: read while the plant writes it, the file can end inside a row (a
+    write is not atomic for a reader of a regular file: seen in CI, a last row without its last fields)."""
+    text = (Path(log_dir) / "plant_log.csv").read_text()
+    lines = text.splitlines(keepends=True)
+    if lines and not lines[-1].endswith("\n"):
+        lines.pop()
+    return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(lines)]
 
 
 class Pil:
@@ -279,8 +281,18 @@ def test_host_sigkilled_mid_flight_motors_at_zero_within_the_watchdog_and_one_pe
     first_last = next(i for i, r in enumerate(rows) if int(r["seq"]) == last_seq)   # last command applied
     zero = next(i for i in range(first_last, len(rows))
                 if rows[i]["v_front"] == 0.0 and rows[i]["v_back"] == 0.0 and not rows[i]["armed"])
-    periods = rows[zero]["sample"] - rows[first_last]["sample"]
-    assert periods <= WATCHDOG_SAMPLES + 1, f"0 V {periods:.0f} samples after the last command"
+    # The watchdog runs from when the firmware took the last frame that fed it (its clock then), and the
+    # log places that frame only by the sample it took effect in.  Two things put the feed later than that
+    # sample's instant: (1) a sample served late (the plant's `late`: QEMU held off the CPU, the samples
+    # behind it then served in a burst) carries a command the firmware took at the burst's time, up to
+    # the first sample served on time after it (seen: three samples late, the command taken at the third);
+    # (2) the host's HostHeartbeat, written after its last MotorCommand in the same write, feeds it too and
+    # across the emulated UART0 can land in the next sample.  So: from the first on-time sample at or
+    # after the last command's, the watchdog plus one period plus that heartbeat's one.
+    on_time = next(i for i in range(first_last, len(rows)) if not rows[i]["late"])
+    periods = rows[zero]["sample"] - rows[on_time]["sample"]
+    assert periods <= WATCHDOG_SAMPLES + 2, \
+        f"0 V {periods:.0f} samples after the last command's first on-time sample ({rows[on_time]['sample']:.0f})"
     assert (int(rows[zero]["fault"])) == P.FAULT_WATCHDOG
     assert all(r["v_front"] == 0.0 and r["v_back"] == 0.0 for r in rows[zero:])
 

@@ -27,7 +27,6 @@ from firmware_sim import pil
 from heli_hil.bench.timing import print_table
 
 REPO = Path(__file__).resolve().parents[2]
-RIGS = REPO / "configs" / "rigs"
 COLUMNS = ["case", "host_hz", "rig_hz", "flash_bytes", "ram_bytes", "stack_bytes", "target", "ticks", "overruns",
            "missed", "exit", "samples", "stale", "skipped", "late", "qemu_cpu_us_per_sample", "wall_rate_hz"]
 TITLE = ("processor-in-the-loop: the lm3s6965evb image, and ADRC flown against it in qemu-system-arm "
@@ -48,14 +47,8 @@ def _image_row() -> dict:
             "target": "flash <= 32768, RAM <= 8192, stack <= 1024"}
 
 
-def _rig_file(tmp: Path, rate: float) -> Path:
-    p = tmp / f"rig-{rate:g}.toml"
-    p.write_text((RIGS / "quanser.toml").read_text() + f"\n[firmware]\nsample_rate_hz = {rate}\n")
-    return p
-
-
 def _flight_row(tmp: Path, host_hz: float, rig_hz: float, duration: float) -> dict:
-    rig = _rig_file(tmp, rig_hz)
+    rig = pil.pil_rig_file(tmp, rig_hz)   # the rig ./dev pil flies (the firmware's guards widened)
     elf = pil.build_image(rig)
     r = pil.fly_pil(elf, tmp / f"pil-{host_hz:g}-{rig_hz:g}", host_hz, "paper-attitude", duration, rig,
                     echo=lambda *_: None)
