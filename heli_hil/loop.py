@@ -199,7 +199,7 @@ class StopRequested(Exception):
 class HilLoop:
     def __init__(self, *, link: RigLink, clock, controller, estimator: Estimator, supervisor: Supervisor,
                  scenario, shapers: dict, rate_hz: float, duration_s: float, telemetry=None, timing_log=None,
-                 status=None, stop=None, trigger: str = "deadline") -> None:
+                 status=None, status_period_s: float = 1.0, stop=None, trigger: str = "deadline") -> None:
         self.link = link
         self.clock = clock
         self.ctrl = controller
@@ -212,7 +212,10 @@ class HilLoop:
         self.n_expected = max(1, int(round(duration_s * rate_hz)))
         self.telemetry = telemetry
         self.timing_log = timing_log
+        #: called between ticks every ``status_period_s`` of the loop's periods (a missed period counts):
+        #: the status line, systemd's watchdog and status (heli_hil.runner.FlightHooks)
         self.status = status
+        self.status_period_s = status_period_s
         if trigger not in ("deadline", "sample"):
             raise ValueError(f"trigger {trigger!r}: not deadline or sample")
         if trigger == "sample" and getattr(link.transport, "wait", None) is None:
@@ -349,7 +352,8 @@ class HilLoop:
         period = self.period
         v_op2 = 2.0 * ctrl.lin.v_op
         hb_every = max(1, int(round(P.HOST_HEARTBEAT_PERIOD * self.rate)))
-        status_every = max(1, int(round(self.rate)))
+        status_every = max(1, int(round(self.rate * self.status_period_s)))
+        status_next = 0
         telemetry, timing_log, status = self.telemetry, self.timing_log, self.status
         timing = self.timing
         perf = time.perf_counter
@@ -507,8 +511,9 @@ class HilLoop:
                     lock.at_open += 1
             for flush in flushes:
                 flush()
-            if status is not None and k % status_every == 0:
+            if status is not None and k >= status_next:   # k >=, not k %: lost periods skip k
                 status(self, t)
+                status_next = k + status_every
             k += 1
         return "duration"
 

@@ -27,6 +27,7 @@ from .loop import HilLoop, StopRequested
 from .rig_link import RigLink
 from .safety import Fault, Supervisor
 from .schema import ConfigError
+from .sd_notify import Notifier, NotifyError
 from .simbus import SimTransport
 from .telemetry import TelemetryLog, TimingLog
 
@@ -67,14 +68,15 @@ def link_quality(link, stats) -> tuple[float, int, int]:
 
 
 class StatusLine:
-    """Once a second on a terminal: time, rate, lateness p99, angles, link quality, faults so far."""
+    """Once a second: time, rate, lateness p99, angles, link quality, faults so far (on a terminal, and
+    systemd's ``STATUS=``)."""
 
-    def __init__(self, stream) -> None:
+    def __init__(self, stream=None) -> None:
         self.stream = stream
         self._last_ticks = 0
         self._last_wall = time.monotonic()
 
-    def __call__(self, loop: HilLoop, t: float) -> None:
+    def text(self, loop: HilLoop, t: float) -> str:
         import numpy as np
         now = time.monotonic()
         rate = (loop.ticks - self._last_ticks) / max(1e-9, now - self._last_wall)
@@ -84,11 +86,39 @@ class StatusLine:
         p99 = float(np.percentile(recent, 99)) * 1e6 if len(recent) else 0.0
         e = loop.est
         lost, rejected, tx_errors = link_quality(loop.link, loop.link.transport.stats)
-        self.stream.write(f"\rt {t:7.1f} s  rate {rate:7.1f} Hz  late p99 {p99:7.0f} us  "
-                          f"elev {math.degrees(e.eps):6.1f}  pitch {math.degrees(e.rho):6.1f}  "
-                          f"travel {math.degrees(e.lam):7.1f} deg  missed {loop.missed}  "
-                          f"lost {lost:4.1f} %  rej {rejected}  txerr {tx_errors}  ")
-        self.stream.flush()
+        return (f"t {t:7.1f} s  rate {rate:7.1f} Hz  late p99 {p99:7.0f} us  "
+                f"elev {math.degrees(e.eps):6.1f}  pitch {math.degrees(e.rho):6.1f}  "
+                f"travel {math.degrees(e.lam):7.1f} deg  missed {loop.missed}  "
+                f"lost {lost:4.1f} %  rej {rejected}  txerr {tx_errors}")
+
+
+
+class FlightHooks:
+    """What the loop calls between two ticks every ``period_s``: systemd's watchdog fed at every call
+    (the loop's ticking is what feeds it: a loop that stops ticking stops feeding it), and once a second
+    the status line, on the terminal and as systemd's ``STATUS=``."""
+
+    def __init__(self, rate_hz: float, line_stream=None, notifier=None) -> None:
+        self.line = StatusLine(line_stream)
+        self.notifier = notifier
+        self.feed = notifier is not None and notifier.feed_period_s is not None
+        self.period_s = min(1.0, notifier.feed_period_s) if self.feed else 1.0
+        self._every = max(1, int(round(rate_hz)))   # periods a second
+        self._next = 0
+
+    def __call__(self, loop: HilLoop, t: float) -> None:
+        if self.feed:
+            self.notifier.watchdog()
+        k = loop.ticks + loop.missed
+        if k < self._next:
+            return
+        self._next = k + self._every
+        text = self.line.text(loop, t)
+        if self.line.stream is not None:
+            self.line.stream.write("\r" + text + "  ")
+            self.line.stream.flush()
+        if self.notifier is not None:
+            self.notifier.status(text)
 
 
 class StopFlag:
@@ -145,8 +175,29 @@ def _check_sim_core(cfg: RunConfig) -> None:
             raise ConfigError(f'{cfg.sim_rig_path or "default rig"}: [firmware] core: "c": {exc}') from None
 
 
+def _notifier():
+    """systemd's notify socket when started as a notify service (heli_hil.sd_notify); one that cannot
+    be used is a ConfigError (exit 2) before anything is flown."""
+    try:
+        return Notifier.from_env()
+    except (NotifyError, OSError) as exc:
+        raise ConfigError(f"systemd notify: {exc}") from None
+
+
+def _say_realtime_refused(rt: RealtimeReport, stderr) -> None:
+    """One line when the loop did not get its real-time settings, and how a user gets them."""
+    refused = [n for n in rt.notes if n.startswith(("SCHED_FIFO", "mlockall"))]
+    if refused:
+        print(f"heli-hil: real time not granted ({'; '.join(refused)}): the loop runs {rt.scheduler}"
+              f"{'' if rt.memory_locked else ', memory not locked'}; run it as root, under the shipped unit "
+              f"(deploy/systemd/heli-hil.service: LimitRTPRIO=, LimitMEMLOCK=), or give the user rtprio and "
+              f"memlock in /etc/security/limits.d/ (docs/daemon.md)", file=stderr)
+
+
 def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
     _check_sim_core(cfg)
+    notifier = _notifier()
+    line = None
     log_dir = cfg.log_dir
     try:
         log_dir.mkdir(parents=True, exist_ok=True)
@@ -181,15 +232,15 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
         timing_log = TimingLog(log_dir / "timing.csv", cfg.rate_hz)
         if scope is not None:   # each row also into the scope's ring (no system call, no allocation, no lock)
             telemetry, timing_log = scope.tee(telemetry, timing_log)
-        status = None
-        if cfg.status_line == "on" or (cfg.status_line == "auto" and stderr.isatty()):
-            status = StatusLine(stderr)
+        line = stderr if cfg.status_line == "on" or (cfg.status_line == "auto" and stderr.isatty()) else None
+        hooks = FlightHooks(cfg.rate_hz, line, notifier) if line is not None or notifier is not None else None
         loop = HilLoop(link=link, clock=clock, controller=controller,
                        estimator=Estimator(cfg.calibration, diffs),
                        supervisor=Supervisor(cfg.safety, 1.0 / cfg.rate_hz), scenario=cfg.scenario,
                        shapers=shapers_for(cfg),
                        rate_hz=cfg.rate_hz, duration_s=duration, telemetry=telemetry, timing_log=timing_log,
-                       status=status, stop=stop, trigger=trigger)
+                       status=hooks, status_period_s=hooks.period_s if hooks is not None else 1.0,
+                       stop=stop, trigger=trigger)
         if trigger_why:
             print(f"heli-hil: [loop] trigger = \"sample\": {trigger_why}: the ticks start at their deadlines",
                   file=stderr)
@@ -198,7 +249,14 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
         if clock_kind == "realtime":
             rt = request_realtime(priority=cfg.priority, lock_memory=cfg.lock_memory, cpu=cfg.cpu,
                                   cpu_latency_us=cfg.cpu_latency_us)
+            if cfg.priority is not None:
+                _say_realtime_refused(rt, stderr)
+        if notifier is not None:
+            notifier.status(f"arming the rig on {cfg.bus}")
         loop.arm(cfg.safety.arm_timeout_s, cfg.safety.startup_frames)
+        if notifier is not None:   # READY only now: the rig is armed and the flight's first tick is next
+            notifier.ready(f"armed: {cfg.controller_name} flying {cfg.scenario.name} on {cfg.bus} at "
+                           f"{cfg.rate_hz:g} Hz")
         cpu0, wall0 = time.process_time(), time.monotonic()
         try:
             exit_reason = loop.fly()
@@ -224,10 +282,12 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
         code = EXIT_FAULT
     finally:
         # Each step on its own: one failing must not skip the others (least of all the safe stop).
+        if notifier is not None:
+            _quietly(lambda: notifier.stopping(f"safe stop: {exit_reason}"), stderr, "systemd notify")
         if loop is not None:
             confirmed = _quietly(loop.safe_stop, stderr, "safe stop")
         _quietly(lambda: release_realtime(rt), stderr, "releasing real-time settings")
-        if loop is not None and loop.status is not None:
+        if line is not None:
             _quietly(lambda: stderr.write("\n"), stderr, "status line")
         for log in (telemetry, timing_log):
             if log is not None:
@@ -236,6 +296,10 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
             _quietly(transport.close, stderr, f"closing {cfg.bus}")
         summary = build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, duration)
         summary["rig_confirmed_disarmed"] = confirmed
+        if notifier is not None:
+            _quietly(lambda: notifier.status(f"stopped: {exit_reason}"), stderr, "systemd notify")
+            summary["systemd"] = notifier.to_dict()
+            notifier.close()
         if scope is not None:
             summary["scope"] = _quietly(lambda: scope.finish(exit_reason, faults), stderr, "stopping the scope")
         _write_summary(summary, log_dir, stderr)

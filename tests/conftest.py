@@ -119,7 +119,7 @@ def firmware_core(request, monkeypatch) -> str:
 WALL_CLOCK_FILES = frozenset({
     "test_cpu_latency", "test_fault_suite", "test_firmware_rules", "test_one_sender", "test_pil",
     "test_plant_link", "test_rig_process", "test_runtime_realtime", "test_runtime_safety",
-    "test_sample_trigger", "test_scope", "test_socketcan", "test_stress_suite", "test_timing_fault",
+    "test_sample_trigger", "test_scope", "test_sd_notify", "test_socketcan", "test_stress_suite", "test_timing_fault",
     "test_transports",
 })
 
