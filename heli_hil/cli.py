@@ -45,6 +45,15 @@ def _parser() -> argparse.ArgumentParser:
                         "(heli-rig --scenario FILE), or not flown (default: refused; see docs/safety.md)")
     r.add_argument("--scope", nargs="?", const="", metavar="HOST:PORT",
                    help="live scopes in a browser while it flies (default 127.0.0.1:8765; see docs/scope.md)")
+    r.add_argument("--operate", action="store_true",
+                   help="take set-points, gains and controller switches while flying, from heli-hil ctl on "
+                        "<log-dir>/control.sock (see docs/operate.md)")
+    o = sub.add_parser("ctl", help="one request to a running flight: status, set, switch, resume, stop")
+    o.add_argument("target", metavar="LOG_DIR_OR_SOCKET")
+    o.add_argument("request", nargs=argparse.REMAINDER,
+                   help="status | set reference AXIS=ANGLE... | set gain NAME=VALUE... | switch CONFIG | "
+                        "resume [AXIS...] | stop")
+    o.add_argument("--json", action="store_true", help="print the answer as JSON")
     c = sub.add_parser("check-config", help="validate a configuration without touching a bus")
     c.add_argument("config")
     m = sub.add_parser("compare", help="every controller on the seed paper's experiments, beside its Table 4")
@@ -141,6 +150,10 @@ def main(argv: list[str] | None = None) -> int:
         return bench_main(out=args.out, quick=args.quick, long=args.long, only=args.only,
                           list_sections=args.list_sections, markdown=args.markdown)
 
+    if args.cmd == "ctl":
+        from .operate.ctl import main as ctl_main
+        return ctl_main(args.target, args.request, as_json=args.json)
+
     from .config import load_config
     try:
         if args.cmd == "check-config":
@@ -160,6 +173,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.scope is not None:
             from .scope.config import parse_scope_arg
             cfg.scope = parse_scope_arg(args.scope, cfg.scope)
+        if args.operate:
+            from .operate.config import OperateConfig
+            cfg.operate = OperateConfig(enabled=True)
     except ConfigError as exc:
         print(f"heli-hil: {exc}", file=sys.stderr)
         return EXIT_USAGE

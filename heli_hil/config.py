@@ -35,7 +35,8 @@ from firmware_sim.params import resolve_named_file as _resolve_named
 from .scenario import Scenario, load_scenario, scenario_from_table
 from .schema import ConfigError, Table
 
-TABLES = ("controller", "estimator", "rig", "calibration", "scenario", "bus", "loop", "safety", "log", "scope")
+TABLES = ("controller", "estimator", "rig", "calibration", "scenario", "bus", "loop", "safety", "log", "scope",
+          "operate")
 CLOCKS = ("auto", "lockstep", "realtime")
 #: when a real-time tick starts: at its deadline, or at the arrival of the encoder sample it is for (heli_hil.loop)
 TRIGGERS = ("deadline", "sample")
@@ -125,6 +126,7 @@ class RunConfig:
     rig: Any = None          # firmware_sim.rig_config.RigSetup of rig_path
     sim_rig: Any = None      # RigSetup of the embedded plant
     scope: Any = None        # heli_hil.scope.ScopeConfig of [scope] (and --scope)
+    operate: Any = None      # heli_hil.operate.config.OperateConfig of [operate] (and --operate)
     extra: dict = field(default_factory=dict)
     disturbances_on: str | None = None   # [scenario] disturbances_on: "rig", "none" or unset
     cpu_latency_us: int | None = 0       # [loop] cpu_latency_us: the wake-up latency bound held (None: none)
@@ -506,6 +508,8 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
                     mcap=mcap, rig=rig, sim_rig=sim_rig, cpu_latency_us=cpu_latency, trigger=trig)
     from .scope.config import scope_from_table
     cfg.scope = scope_from_table(doc.get("scope", {}), f"{f}: [scope]")
+    from .operate.config import operate_from_table
+    cfg.operate = operate_from_table(doc.get("operate", {}), f"{f}: [operate]")
     if cfg.effective_clock() == "lockstep" and spec != "sim":
         raise ConfigError(f"--clock lockstep: only the embedded rig (bus sim) can run in simulated time, "
                           f"not {spec!r}")

@@ -8,7 +8,9 @@ messages with a JSON Schema per channel (the tools' well-known ``jsonschema`` en
   the encoder sample counter and the rig's status flags;
 * ``/heli/command``: the motor voltages sent (V);
 * ``/heli/timing``: lateness, compute, latency (us) and the missed periods so far;
-* ``/heli/faults``: each fault of the run (time, phase, kind, detail).
+* ``/heli/faults``: each fault of the run (time, phase, kind, detail);
+* ``/heli/events``: each request of the control channel and its outcome (events.csv, when the
+  flight was operated: time, tick, request, outcome, detail).
 
 Log and publish time are the sample's own time (the flight clock, in ns), so a lockstep run
 reads in simulated time.  A value the CSV holds as ``nan`` (no reference input yet) is ``null``.
@@ -58,7 +60,8 @@ def write_mcap(log_dir: str | Path, faults: list[dict] | None = None) -> Path:
         for topic, title, fields in (("/heli/state", "heli.State", state_fields),
                                      ("/heli/command", "heli.Command", [f for f in COMMAND_FIELDS if f in header]),
                                      ("/heli/timing", "heli.Timing", theader),
-                                     ("/heli/faults", "heli.Fault", ("t", "phase", "kind", "detail"))):
+                                     ("/heli/faults", "heli.Fault", ("t", "phase", "kind", "detail")),
+                                     ("/heli/events", "heli.Event", ("t", "tick", "request", "outcome", "detail"))):
             sid = w.register_schema(name=title, encoding="jsonschema", data=_schema(title, fields))
             ch[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
         idx = {f: header.index(f) for f in header}
@@ -82,5 +85,25 @@ def write_mcap(log_dir: str | Path, faults: list[dict] | None = None) -> Path:
             ns = int(round(max(0.0, float(f.get("t") or 0.0)) * 1e9))
             msg = {k: f.get(k) for k in ("t", "phase", "kind", "detail")}
             w.add_message(ch["/heli/faults"], log_time=ns, publish_time=ns, sequence=i, data=dumps(msg).encode())
+        for i, e in enumerate(read_events(log_dir)):
+            ns = int(round(max(0.0, e["t"]) * 1e9))
+            w.add_message(ch["/heli/events"], log_time=ns, publish_time=ns, sequence=i, data=dumps(e).encode())
         w.finish()
+    return out
+
+
+def read_events(log_dir: str | Path) -> list[dict]:
+    """The rows of ``events.csv`` (heli_hil.operate's log of requests), t and tick as numbers; [] without it.
+    A last line cut short (a flight killed mid-write) is left out."""
+    path = Path(log_dir) / "events.csv"
+    if not path.is_file():
+        return []
+    out = []
+    with open(path, newline="", encoding="utf-8") as fh:
+        for row in csv.DictReader(fh):
+            try:
+                out.append({"t": float(row["t"]), "tick": int(row["tick"]), "request": row["request"],
+                            "outcome": row["outcome"], "detail": row["detail"] or ""})
+            except (KeyError, TypeError, ValueError):
+                continue
     return out

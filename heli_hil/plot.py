@@ -72,6 +72,17 @@ def mark_faults(axs, faults: list[dict]) -> None:
                         fontsize=8, ha="right", va="top", rotation=90)
 
 
+def mark_events(axs, events: list[dict]) -> None:
+    """The control channel's applied changes (events.csv): a dashed line and the request, on every axis."""
+    for e in events:
+        if e["outcome"] != "applied":
+            continue
+        for ax in axs:
+            ax.axvline(e["t"], color="0.4", lw=0.8, ls="--")
+        axs[0].annotate(e["request"][:40], (e["t"], 0.0), xycoords=("data", "axes fraction"), color="0.3",
+                        fontsize=7, ha="right", va="bottom", rotation=90)
+
+
 def run_figure(log_dir: Path):
     """The figure of one run (a matplotlib Figure) and its summary."""
     log_dir = Path(log_dir)
@@ -99,6 +110,8 @@ def run_figure(log_dir: Path):
     axs[-1].set_xlabel("t (s, flight time)")
     faults = summary.get("faults") or []
     mark_faults(list(axs), faults)
+    from .mcap_log import read_events
+    mark_events(list(axs), read_events(log_dir))
     title = (f"{summary.get('controller', '?')} on {summary.get('bus', '?')} ({summary.get('rig', '?')}), "
              f"scenario {summary.get('scenario', '?')}: {summary.get('exit_reason', 'no summary')}")
     fig.suptitle(title, fontsize=10, color="red" if faults else "black")

@@ -220,6 +220,15 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
     if getattr(cfg, "scope", None) is not None and cfg.scope.enabled:
         from .scope import start_scope   # before the flight: a scope that cannot come up is exit 2, no flight
         scope = start_scope(cfg, stdout)
+    operate = None
+    if getattr(cfg, "operate", None) is not None and cfg.operate.enabled:
+        from .operate import start_operate   # before the flight: a channel that cannot listen is exit 2
+        try:
+            operate = start_operate(cfg, stop)
+        except ConfigError:
+            if scope is not None:
+                scope.finish("not started", [])
+            raise
     try:
         if bs.kind == "sim":
             transport = _open_sim(cfg, clock, log_dir)
@@ -240,7 +249,10 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
                        shapers=shapers_for(cfg),
                        rate_hz=cfg.rate_hz, duration_s=duration, telemetry=telemetry, timing_log=timing_log,
                        status=hooks, status_period_s=hooks.period_s if hooks is not None else 1.0,
-                       stop=stop, trigger=trigger)
+                       stop=stop, trigger=trigger, changes=operate.slot if operate is not None else None)
+        if operate is not None:
+            operate.attach(loop)
+            print(f"heli-hil: operate: heli-hil ctl {log_dir} status (control socket {operate.path})", file=stderr)
         if trigger_why:
             print(f"heli-hil: [loop] trigger = \"sample\": {trigger_why}: the ticks start at their deadlines",
                   file=stderr)
@@ -302,6 +314,8 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
             notifier.close()
         if scope is not None:
             summary["scope"] = _quietly(lambda: scope.finish(exit_reason, faults), stderr, "stopping the scope")
+        if operate is not None:
+            summary["operate"] = _quietly(operate.finish, stderr, "stopping the control channel")
         _write_summary(summary, log_dir, stderr)
         if cfg.mcap and telemetry is not None:
             from .mcap_log import write_mcap   # after the flight, from the CSV logs: never in the loop

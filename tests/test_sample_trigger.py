@@ -33,7 +33,7 @@ import pytest
 from drivers import protocol as P
 from drivers.transport import CanTransport, open_can_bus, open_pty_master, open_transport
 from heli_hil.cli import main
-from heli_hil.loop import LOCK_GAIN, LOCK_RATE_TOLERANCE, SampleLock
+from heli_hil.sample_lock import LOCK_GAIN, LOCK_RATE_TOLERANCE, SampleLock
 from heli_hil.rig_link import RigLink
 from tests._procs import Child, clean_env, REPO
 from tests._runs import RIGS, summary, telemetry, write_config
@@ -113,7 +113,7 @@ def test_rate_meter_sees_through_one_sided_delays_and_a_backlog(rig_hz):
     loop feeds the newest sample of each read: one point, stamped at that read), across the 16-bit
     wrap: the least-delayed arrivals of each block give the rate to 0.05 % over 0.6 s, where one
     late endpoint alone would bias a two-point figure by up to (5 ms / 0.6 s) 0.8 %."""
-    from heli_hil.loop import RateMeter
+    from heli_hil.sample_lock import RateMeter
     rng = random.Random(7)
     T, Tr = 1e-3, 1.0 / rig_hz
     m = RateMeter(T)

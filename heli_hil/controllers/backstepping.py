@@ -89,6 +89,17 @@ class BacksteppingController(Controller):
         self.pitch_ref = 0.0
         self.saturated = False
 
+    def _absorb(self, d_sum: float, d_diff: float) -> tuple[float, float]:
+        """E1 of each axis takes its channel's difference: the law moves by c2 a1 / b per unit of E1."""
+        rest = []
+        for axis, d in ((self.elev, d_sum), (self.pitch, d_diff)):
+            g = axis.c2 * axis.a1 / axis.b
+            if g != 0.0:
+                axis.E1 += d / g
+                d = 0.0
+            rest.append(d)
+        return rest[0], rest[1]
+
     def update(self, eps, rho, lam, eps_d, rho_d, lam_d, ref):
         tl = self.travel
         tl.update(ref, lam, lam_d, rho)

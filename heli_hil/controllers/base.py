@@ -112,6 +112,10 @@ COMMON_PARAMS: dict[str, Param] = {
 }
 
 
+#: V: a handover offset this small is over (1 mV: below what a motor amplifier resolves)
+OFFSET_END_V = 1e-3
+
+
 def clip(v: float, limit: float) -> float:
     """``v`` clipped to [-limit, limit].  NaN stays NaN: a controller that has lost its numbers must
     say so, so that the runtime's supervisor stops the flight (0 V here would let the beam fall while
@@ -154,6 +158,10 @@ class Controller:
         #: ``applied``, by the supervisor)
         self.saturated = False
         self._vf_raw = self._vb_raw = 0.0   # what the law asked for on the last tick, before any clip
+        # the handover offset (``take_over``): added to the law's output, decaying, after a switch
+        self._off_f = self._off_b = 0.0
+        self._off_decay = 1.0
+        self._off_on = False
 
     def _voltages(self, u_sum: float, u_diff: float) -> tuple[float, float]:
         """Paper eqs. 27-28 plus the hover feedforward: deviations -> clipped absolute (V_f, V_b).
@@ -166,6 +174,13 @@ class Controller:
         lim = self.v_limit
         vf_raw = v_op + 0.5 * (u_sum + u_diff)
         vb_raw = v_op + 0.5 * (u_sum - u_diff)
+        if self._off_on:   # taking over from another controller: its last voltages, handed over decaying
+            vf_raw += self._off_f
+            vb_raw += self._off_b
+            self._off_f *= self._off_decay
+            self._off_b *= self._off_decay
+            if -OFFSET_END_V < self._off_f < OFFSET_END_V and -OFFSET_END_V < self._off_b < OFFSET_END_V:
+                self._off_on = False
         vf = clip(vf_raw, lim)
         vb = clip(vb_raw, lim)
         self._vf_raw, self._vb_raw = vf_raw, vb_raw
@@ -195,11 +210,45 @@ class Controller:
     def reset(self) -> None:
         """Forget all internal state (integrators, observers, filters)."""
 
+    def seed(self, eps: float, rho: float, lam: float, eps_d: float, rho_d: float, lam_d: float,
+             ref: Reference, v_front: float, v_back: float) -> None:
+        """Start from a flight in progress (after ``reset``): the measured state and the voltages applied
+        on the last tick.  A law with a state that can carry the applied voltage sets it here (ADRC's
+        disturbance estimate) so that its first output is close to those voltages; ``take_over`` hands
+        over the rest.  The default sets nothing."""
+
+    def take_over(self, v_front: float, v_back: float, tau_s: float) -> tuple[float, float]:
+        """Bumpless handover, after this law's first ``update`` in a running flight: its output becomes
+        the voltages applied on the last tick (``v_front``, ``v_back``) and the difference between them
+        and what the law asked for is added to its output from now on, decaying with time constant
+        ``tau_s`` (a disturbance its own feedback and integral action take over smoothly).  The voltages
+        change at the switch by what the flight itself changes, not by the difference between two laws.
+        Returns this tick's voltages."""
+        d_sum = (v_front + v_back) - (self._vf_raw + self._vb_raw)
+        d_diff = (v_front - v_back) - (self._vf_raw - self._vb_raw)
+        rest_sum, rest_diff = self._absorb(d_sum, d_diff)
+        self._off_f = 0.5 * (rest_sum + rest_diff)
+        self._off_b = 0.5 * (rest_sum - rest_diff)
+        self._off_decay = math.exp(-self.dt / tau_s) if tau_s > 0.0 else 0.0
+        self._off_on = True
+        self._vf_raw, self._vb_raw = v_front, v_back
+        v_op = self.lin.v_op
+        self.saturated = False
+        self.u_sum_applied = v_front + v_back - 2.0 * v_op
+        self.u_diff_applied = v_front - v_back
+        return v_front, v_back
+
     def update(self, eps: float, rho: float, lam: float,
                eps_d: float, rho_d: float, lam_d: float,
                ref: Reference) -> tuple[float, float]:
         """One control step -> (v_front, v_back) in volts."""
         raise NotImplementedError
+
+    def _absorb(self, d_sum: float, d_diff: float) -> tuple[float, float]:
+        """Move what the law's output lacks of the applied voltages (``d_sum`` on V_f + V_b, ``d_diff`` on
+        V_f - V_b) into its integrators, back-calculated, as far as it has them; return the rest, which
+        ``take_over`` hands over as a decaying offset.  The default has no integrator: all of it."""
+        return d_sum, d_diff
 
     def design(self) -> dict[str, Any]:
         """The derived design (gains, poles, K...) as plain JSON-able values for summary.json."""

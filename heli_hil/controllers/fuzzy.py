@@ -307,6 +307,16 @@ class FuzzyController(Controller):
             u_d = de_p
         return self._voltages(u_s, u_d)
 
+    def _absorb(self, d_sum: float, d_diff: float) -> tuple[float, float]:
+        """The integrals outside the map take their channel's difference, where their gain is not 0."""
+        if self.ki_e != 0.0:
+            self.int_e += d_sum / self.ki_e
+            d_sum = 0.0
+        if self.ki_p != 0.0:
+            self.int_p += d_diff / self.ki_p
+            d_diff = 0.0
+        return d_sum, d_diff
+
     def design(self) -> dict[str, Any]:
         d: dict[str, Any] = {"case": self.p["case"], "rules": "PD anti-diagonal, out = clip(i_e + i_de - 2)",
                              "sets": SET_NAMES, "table": f"{GRID}x{GRID} bilinear",

@@ -111,6 +111,7 @@ class LqrController(Controller):
         self.il = 0.0
         self.ir = 0.0              # the pitch integrator (attitude design only)
         self._travel_mode = False  # which design flew the last tick (the pitch-integrator variant)
+        self._tracking = False     # whether the last tick tracked travel (its integrator live)
 
     def reset(self) -> None:
         self.ie = self.il = self.ir = 0.0
@@ -119,6 +120,7 @@ class LqrController(Controller):
         self.saturated = False
 
     def update(self, eps, rho, lam, eps_d, rho_d, lam_d, ref):
+        self._tracking = ref.track_travel
         if self.pitch_int:
             if ref.track_travel != self._travel_mode:
                 self._hand_over(ref.track_travel)
@@ -215,6 +217,33 @@ class LqrController(Controller):
             self.il, self.ir = other, 0.0
         else:
             self.ir = other
+
+    def _absorb(self, d_sum: float, d_diff: float) -> tuple[float, float]:
+        """The live integrators of the design that flew this tick take the difference: the same 2 x 2
+        solve as ``_hand_over`` (int eps carries V_s, int rho or int lam V_d; u = -(K x + c)).  In an
+        attitude flight of the rig maker's design only int eps integrates: the travel integrator is held,
+        and a share of V_d parked there would hold the pitch off its reference for good, so V_d's
+        difference is handed over as the decaying offset instead."""
+        if self.pitch_int and not self._travel_mode:
+            gf, gb, other = (self.kaf[4], self.kaf[5]), (self.kab[4], self.kab[5]), "ir"
+        elif self._tracking:
+            gf, gb, other = (self.kf[6], self.kf[7]), (self.kb[6], self.kb[7]), "il"
+        else:
+            m00, m10 = self.kf[6] + self.kb[6], self.kf[6] - self.kb[6]
+            if m00 == 0.0:
+                return d_sum, d_diff
+            die = -d_sum / m00
+            self.ie += die
+            return 0.0, d_diff + m10 * die
+        m00, m01 = gf[0] + gb[0], gf[1] + gb[1]
+        m10, m11 = gf[0] - gb[0], gf[1] - gb[1]
+        det = m00 * m11 - m01 * m10
+        if abs(det) <= 1e-12 * (abs(m00 * m11) + abs(m01 * m10)):
+            return d_sum, d_diff
+        s, d = -d_sum, -d_diff
+        self.ie += (s * m11 - m01 * d) / det
+        setattr(self, other, getattr(self, other) + (m00 * d - m10 * s) / det)
+        return 0.0, 0.0
 
     def design(self) -> dict[str, Any]:
         d = {"state": ["eps", "rho", "lam", "eps_d", "rho_d", "lam_d", "int_eps", "int_lam"],

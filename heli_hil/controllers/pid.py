@@ -213,6 +213,17 @@ class PidController(Controller):
         self._after_applied()
         return vf, vb
 
+    def _absorb(self, d_sum: float, d_diff: float) -> tuple[float, float]:
+        """Each loop's integrator (in output units) takes its channel's difference, where it has one."""
+        rest = []
+        for pid, d in ((self.elev, d_sum), (self.pitch, d_diff)):
+            if pid.ki != 0.0:
+                pid.integral += d
+                d = 0.0
+            rest.append(d)
+        self._pre_unwind = (self.elev.integral, self.pitch.integral)
+        return rest[0], rest[1]
+
     def _after_applied(self) -> None:
         # Feed the motor clip back (the PID's own limits cannot see the split), with the latest word
         # on what was applied: the law's own clip first, then the supervisor's when the loop calls

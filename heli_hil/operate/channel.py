@@ -1,0 +1,329 @@
+"""The control channel of a running flight: ``<log-dir>/control.sock``, one thread, one answer a request.
+
+The thread accepts any number of clients (``selectors``), reads newline-delimited JSON requests,
+checks and prepares each (heli_hil.operate.requests: a design, a set-point's limits) and offers the
+change to the loop in its slot (heli_hil.handover).  It then waits, polling, for the loop to say at
+which tick it applied it, and answers one line.  Requests are served one at a time, in the order
+their lines complete: two clients at once are each answered, in turn.
+
+The loop never waits for the channel.  While the channel prepares a change it holds the
+interpreter's lock for at most ``PREPARE_SWITCH_S`` at a time (``sys.setswitchinterval``), so a
+design in Python delays a tick by a fraction of a period, not CPython's 5 ms default.  Idle, the
+thread sleeps in ``select``.
+
+Every request and its outcome goes to ``events.csv`` (``t, tick, request, outcome, detail``), written
+by this thread, never by the loop.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import selectors
+import socket
+import stat
+import sys
+import threading
+import time
+from pathlib import Path
+
+from ..handover import AXES, ChangeSlot
+from ..schema import ConfigError
+from .config import SOCKET_NAME
+from .requests import MAX_LINE, Preparer, Refused, describe, parse
+
+#: s: how long a request waits for the loop to take its change before it is refused (a loop stalled
+#: this long is the supervisor's business, and the change must not land later, unannounced)
+TAKE_TIMEOUT_S = 2.0
+#: s: the interpreter's switch interval while a change is prepared (the loop's tick waits at most this
+#: long for the lock a design in the channel's thread holds)
+PREPARE_SWITCH_S = 1e-4
+#: s: how often the channel looks whether the loop has taken a change
+POLL_S = 2e-4
+EVENT_FIELDS = ("t", "tick", "request", "outcome", "detail")
+
+
+def short_unix_path(path: Path) -> tuple[str, int | None]:
+    """A name for ``path`` that fits AF_UNIX's 108 bytes: the path itself, or, when it is longer, the
+    file through ``/proc/self/fd/N`` of its directory opened O_PATH (Linux).  Returns (name, fd to close)."""
+    s = str(path)
+    if len(s.encode()) < 100:
+        return s, None
+    fd = os.open(path.parent, os.O_PATH | os.O_DIRECTORY)
+    return f"/proc/self/fd/{fd}/{path.name}", fd
+
+
+def _claim(path: Path) -> None:
+    """Make room for our socket: nothing there, or a socket of ours nobody listens on (a flight of ours
+    that ended without removing it).  Anything else is refused: another flight flying here, or a file
+    that is not ours, is never unlinked."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    if not stat.S_ISSOCK(st.st_mode) or st.st_uid != os.geteuid():
+        raise ConfigError(f"{path}: exists and is not a control socket of this user's: not removed (move it, "
+                          f"or fly with another --log-dir)")
+    name, fd = short_unix_path(path)
+    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        probe.connect(name)
+    except (ConnectionRefusedError, FileNotFoundError):
+        os.unlink(path)   # ours, and dead
+        return
+    finally:
+        probe.close()
+        if fd is not None:
+            os.close(fd)
+    raise ConfigError(f"{path}: another flight is listening on it (one flight a log directory)")
+
+
+class ControlChannel:
+    """The channel of one flight.  ``start`` binds the socket (before the flight: exit 2 if it cannot);
+    ``attach`` gives it the loop; ``finish`` stops it and says what it did (summary.json ``operate``)."""
+
+    def __init__(self, cfg, stop) -> None:
+        self.cfg = cfg
+        self.stop = stop
+        self.path = Path(cfg.log_dir) / SOCKET_NAME
+        self.slot = ChangeSlot()
+        self.prep = Preparer(cfg)
+        self.loop = None
+        self.follows = {ax: "scenario" for ax in AXES}   # what each axis follows, as last applied
+        self.counts = {"requests": 0, "applied": 0, "refused": 0, "answered": 0}
+        self.applied: list[dict] = []
+        self._sock: socket.socket | None = None
+        self._sel = selectors.DefaultSelector()
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._thread: threading.Thread | None = None
+        self._events = None
+        self._events_csv = None
+        self._closing = False
+
+    # -- life ------------------------------------------------------------------------------
+    def start(self) -> "ControlChannel":
+        _claim(self.path)
+        name, fd = short_unix_path(self.path)
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        old = os.umask(0o177)   # born 0600: no instant at which another user could connect
+        try:
+            sock.bind(name)
+            os.chmod(self.path, 0o600)
+            sock.listen(8)
+        except OSError as exc:
+            sock.close()
+            raise ConfigError(f"{self.path}: cannot listen: {exc.strerror or exc}") from None
+        finally:
+            os.umask(old)
+            if fd is not None:
+                os.close(fd)
+        sock.setblocking(False)
+        self._sock = sock
+        self._events = open(self.path.parent / "events.csv", "w", newline="", encoding="utf-8")
+        self._events_csv = csv.writer(self._events)
+        self._events_csv.writerow(EVENT_FIELDS)
+        self._events.flush()
+        self._sel.register(sock, selectors.EVENT_READ, None)
+        self._sel.register(self._wake_r, selectors.EVENT_READ, "wake")
+        self._thread = threading.Thread(target=self._serve, name="heli-hil control channel", daemon=True)
+        self._thread.start()
+        return self
+
+    def attach(self, loop) -> None:
+        self.loop = loop
+
+    def finish(self) -> dict:
+        self._closing = True
+        try:
+            self._wake_w.send(b"x")
+        except OSError:
+            pass
+        if self._thread is not None:
+            self._thread.join(timeout=TAKE_TIMEOUT_S + 1.0)
+        for s in list(self._sel.get_map().values()):
+            try:
+                s.fileobj.close()
+            except OSError:
+                pass
+        self._sel.close()
+        self._wake_w.close()
+        try:
+            if self._sock is not None and stat.S_ISSOCK(os.lstat(self.path).st_mode):
+                os.unlink(self.path)
+        except OSError:
+            pass
+        if self._events is not None:
+            self._events.close()
+        return {"enabled": True, "socket": str(self.path), **self.counts,
+                "controller": self.prep.label, "follows": dict(self.follows), "changes": self.applied}
+
+    # -- the thread ------------------------------------------------------------------------
+    def _serve(self) -> None:
+        buffers: dict[socket.socket, bytearray] = {}
+        while not self._closing:
+            for key, _ in self._sel.select(timeout=0.5):
+                if key.data == "wake":
+                    return
+                if key.fileobj is self._sock:
+                    try:
+                        conn, _ = self._sock.accept()
+                    except OSError:
+                        continue
+                    conn.setblocking(False)
+                    buffers[conn] = bytearray()
+                    self._sel.register(conn, selectors.EVENT_READ, "client")
+                    continue
+                conn = key.fileobj
+                try:
+                    data = conn.recv(65536)
+                except (BlockingIOError, InterruptedError):
+                    continue
+                except OSError:
+                    data = b""
+                if not data:   # gone (mid-line or not): what it had not finished is dropped
+                    self._sel.unregister(conn)
+                    conn.close()
+                    buffers.pop(conn, None)
+                    continue
+                buf = buffers[conn]
+                buf += data
+                while True:
+                    nl = buf.find(b"\n")
+                    if nl < 0:
+                        if len(buf) > MAX_LINE:
+                            self._reply(conn, self._refuse("(too long)", f"a request line is at most {MAX_LINE} "
+                                                                        f"bytes"))
+                            buf.clear()
+                        break
+                    line = bytes(buf[:nl])
+                    del buf[:nl + 1]
+                    if line.strip():
+                        self._reply(conn, self._handle(line))
+
+    def _reply(self, conn: socket.socket, answer: dict) -> None:
+        data = (json.dumps(answer, separators=(",", ":")) + "\n").encode()
+        conn.setblocking(True)
+        conn.settimeout(1.0)
+        try:
+            conn.sendall(data)
+        except OSError:
+            pass   # the client went away: its answer is in events.csv
+        finally:
+            try:
+                conn.setblocking(False)
+            except OSError:
+                pass
+
+    # -- one request -----------------------------------------------------------------------
+    def _now(self) -> tuple[float, int]:
+        loop = self.loop
+        if loop is None:
+            return 0.0, 0
+        return (loop.flight_time if loop.phase == "flight" else loop.arming_time), loop.ticks
+
+    def _event(self, t: float, tick: int, request: str, outcome: str, detail: str) -> None:
+        self._events_csv.writerow((f"{t:.6f}", tick, request, outcome, detail))
+        self._events.flush()
+
+    def _refuse(self, request: str, why: str) -> dict:
+        t, tick = self._now()
+        self.counts["requests"] += 1
+        self.counts["refused"] += 1
+        self._event(t, tick, request, "refused", why)
+        return {"ok": False, "outcome": "refused", "t": t, "tick": tick, "detail": why}
+
+    def _handle(self, line: bytes) -> dict:
+        try:
+            op, args = parse(line)
+        except Refused as exc:
+            return self._refuse("(malformed)", str(exc))
+        text = describe(op, args)
+        loop = self.loop
+        if op == "status":
+            self.counts["requests"] += 1
+            self.counts["answered"] += 1
+            t, tick = self._now()
+            self._event(t, tick, text, "answered", "")
+            return self._status()
+        if loop is None or loop.phase != "flight":
+            phase = "arming" if loop is None else loop.phase
+            return self._refuse(text, f"the flight is {phase}: changes are taken while it flies")
+        if op == "stop":
+            self.stop.signame = "heli-hil ctl stop"
+            t, tick = self._now()
+            self.counts["requests"] += 1
+            self.counts["applied"] += 1
+            self._event(t, tick, text, "applied", "safe stop requested")
+            self.applied.append({"t": t, "tick": tick, "request": text})
+            return {"ok": True, "outcome": "applied", "t": t, "tick": tick, "detail": "safe stop requested"}
+        old = sys.getswitchinterval()
+        sys.setswitchinterval(PREPARE_SWITCH_S)
+        try:
+            after = None
+            if op == "set_reference":
+                change = self.prep.reference(args)
+                detail = ", ".join(f"{ax} held at {v:.6g} rad" for ax, v in change.values.items())
+            elif op == "resume":
+                change = self.prep.resume(args)
+                detail = ", ".join(f"{ax} follows the scenario" for ax in change.values)
+            elif op == "set_gain":
+                change, table = self.prep.gains(args)
+                after = ("gains", table)
+                detail = f"{self.prep.label}: " + ", ".join(f"{k}={v}" for k, v in args.items())
+            else:
+                change, table, est, label = self.prep.switch(args)
+                after = ("switch", table, est, label)
+                detail = f"{label} ({table['name']}) designed for {self.cfg.rig.params.name} at {self.cfg.rate_hz:g} Hz"
+        except Refused as exc:
+            return self._refuse(text, str(exc))
+        finally:
+            sys.setswitchinterval(old)
+        asked = loop.ticks
+        if not self.slot.offer(change):   # cannot happen: one request at a time, each waits for its take
+            return self._refuse(text, "the loop has not taken the last change yet")
+        end = time.monotonic() + TAKE_TIMEOUT_S
+        while not change.done:
+            if loop.phase != "flight" or time.monotonic() > end:
+                if self.slot.pending is change:
+                    self.slot.pending = None
+                if change.done:   # taken in that instant after all
+                    break
+                return self._refuse(text, "the flight ended before the loop took the change"
+                                    if loop.phase != "flight" else
+                                    f"the loop did not take the change within {TAKE_TIMEOUT_S:g} s")
+            time.sleep(POLL_S)
+        if change.refused is not None:
+            self.counts["requests"] += 1
+            self.counts["refused"] += 1
+            self._event(change.t, change.tick, text, "refused", change.refused)
+            return {"ok": False, "outcome": "refused", "t": change.t, "tick": change.tick, "detail": change.refused}
+        if after is not None and after[0] == "gains":
+            self.prep.controller = after[1]
+        elif after is not None:
+            self.prep.controller, self.prep.estimator, self.prep.label = after[1], after[2], after[3]
+        for ax in change.values:
+            self.follows[ax] = "scenario" if change.kind == "resume" else f"{change.values[ax]:.6g} rad"
+        detail += f"; asked at tick {asked}"
+        self.counts["requests"] += 1
+        self.counts["applied"] += 1
+        self._event(change.t, change.tick, text, "applied", detail)
+        self.applied.append({"t": change.t, "tick": change.tick, "request": text})
+        return {"ok": True, "outcome": "applied", "t": change.t, "tick": change.tick, "detail": detail}
+
+    def _status(self) -> dict:
+        loop = self.loop
+        t, tick = self._now()
+        out = {"ok": True, "outcome": "status", "t": t, "tick": tick,
+               "phase": "arming" if loop is None else loop.phase,
+               "controller": self.prep.label, "law": self.prep.controller["name"],
+               "follows": dict(self.follows), "params": self.prep.status_params()}
+        if loop is not None:
+            est = loop.est
+            out.update(missed=loop.missed, angles_rad={"elevation": est.eps, "pitch": est.rho, "travel": est.lam},
+                       travel_tracked=loop.ref.track_travel)
+        return out
+
+
+def start_operate(cfg, stop) -> ControlChannel:
+    """The flight's control channel, listening (a ConfigError, exit 2, when it cannot)."""
+    return ControlChannel(cfg, stop).start()
