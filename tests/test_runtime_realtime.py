@@ -156,7 +156,9 @@ def test_flight_against_heli_rig_in_another_process(tmp_path, can_hub, kind, rat
     # frames counted on both sides equal: nothing lost unnoticed
     fr, rc = s["frames"], rs["counters"]
     assert fr["rejected"] == 0 and rc["rejected"] == 0
-    assert rc["rx"] == fr["tx"]                                # every frame the host sent reached the rig
+    # every frame the host sent reached the rig; a send the transport reported failed may have reached it
+    # too (python-can's slcan times out after its bytes went out, under load: counted in tx_errors, as above)
+    assert fr["tx"] <= rc["rx"] <= fr["tx"] + fr["tx_errors"], (rc["rx"], fr)
     # every rig sample from the host's first to its last arrived or was counted missed, as the rig logged them
     with open(tmp_path / "rig" / "rig_log.csv", newline="") as fh:
         rig_samples = sum(1 for r in csv.DictReader(fh) if fr["encoder_first"] <= int(r["sample"]) <= fr["encoder_last"])
