@@ -70,6 +70,8 @@ CASES = [
     ("safety-elevation-order", BASE + "[safety]\nelevation_min_deg = 10.0\nelevation_max_deg = 5.0\n",
      "elevation_min_deg"),
     ("safety-stale-zero", BASE + "[safety]\nstale_ticks = 0\n", "stale_ticks"),
+    ("operate-unknown-key", BASE + "[operate]\nenable = true\n", "[operate] enable"),
+    ("operate-not-a-bool", BASE + "[operate]\nenabled = 1\n", "[operate] enabled"),
     ("safety-missed-share-zero", BASE + "[safety]\nmax_missed_share = 0.0\n", "max_missed_share"),
     ("safety-missed-share-over-one", BASE + "[safety]\nmax_missed_share = 1.5\n", "max_missed_share"),
     ("safety-missed-window-text", BASE + "[safety]\nmissed_window_s = \"1s\"\n", "missed_window_s"),

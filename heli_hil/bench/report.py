@@ -159,6 +159,19 @@ def _scope(rows) -> list[Row]:
     return [("live scope on, added per tick at 1 kHz", _g(r.get("added") if r else None, "us"), "<= 2 us")]
 
 
+def _operate(rows) -> list[Row]:
+    def row(start):
+        return next((r for r in rows if str(r.get("what", "")).startswith(start)), {})
+    sw = [r["median"] for r in rows if str(r.get("what", "")).startswith("switch tick") and r.get("median") is not None]
+    req = row("request -> applied")
+    return [("control channel on and idle, added per tick (the loop's branch)", _g(row("idle: the loop").get("median"), "us"),
+             "<= 0.5 us"),
+            ("the tick that takes a controller switch, added (median, the slowest config)",
+             _g(max(sw) if sw else None, "us"), "<= 20 us"),
+            ("request -> applied at 500 Hz (median / max)", f"{_g(req.get('median'))} / {_g(req.get('max'))} ticks",
+             "<= 2 ticks")]
+
+
 def _firmware(rows) -> list[Row]:
     def med(case, core, path_start):
         return next((r.get("median_us") for r in rows if r.get("case") == case and r.get("core") == core
@@ -193,7 +206,7 @@ SUMMARIES: dict[str, Callable[[list], list[Row]]] = {
     "controllers": _controllers, "tick_compute": _tick, "codec": _codec, "plant": _plant, "replay": _replay,
     "identify": _identify, "compare": _compare, "sweep": _sweep, "lockstep": _lockstep, "realtime": _realtime,
     "tick_stages": _stages, "faults": _faults, "missed": _missed, "transports": _transports, "scope": _scope,
-    "firmware": _firmware, "pil": _pil,
+    "operate": _operate, "firmware": _firmware, "pil": _pil,
 }
 
 

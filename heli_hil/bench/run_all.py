@@ -72,6 +72,8 @@ SECTIONS: tuple[Section, ...] = (
             ("transport", "median_us", "p99_us", "max_us", "round_trips", "lost", "note", "error")),
     Section("scope", "scope", "live scope, the loop's cost scope on vs off (target <= 2 us median added at 1 kHz)",
             "COLUMNS"),
+    Section("operate", "operate", "the control channel: the idle channel's cost a tick (target <= 0.5 us at 1 kHz), "
+            "the switch tick (target <= 20 us added), request -> applied (target <= 2 ticks)", "COLUMNS"),
     Section("firmware", "firmware", "firmware core: cost per sample and per received frame (target <= 1 us), and the "
             "embedded rig's lockstep speed, per core", "COLUMNS"),
     Section("pil", "pil", "processor-in-the-loop: the lm3s6965evb image (targets: flash <= 32 KiB, RAM <= 8 KiB, "
