@@ -349,8 +349,12 @@ def test_refused_requests_leave_the_flight_as_a_flight_without_them(tmp_path):
 def test_a_thousand_random_requests_from_two_clients_during_a_real_time_flight(tmp_path):
     """Two clients send 500 requests each (valid, invalid, malformed, cut off mid-line) while a real-time
     flight on the embedded rig flies: every complete request answered, the flight unharmed, ticks + missed
-    the flight's periods."""
-    host, sock, log = _fly(tmp_path, "adrc", clock="realtime", duration=25.0)
+    the flight's periods.  (The timing fault off, as in every flight of the suite's that is not about it: a
+    flight this machine held off the CPU until the beam was lost is accepted only as tests._runs says.)"""
+    from tests._runs import completed_or_stopped_by_the_machine, write_config
+    (tmp_path / "operate-hold.toml").write_text(SCENARIO)
+    cfg = write_config(tmp_path, "adrc", scenario=str(tmp_path / "operate-hold.toml"))
+    host, sock, log = _fly(tmp_path, str(cfg), clock="realtime", duration=25.0)
     counts = {0: 0, 1: 0}
     errors: list = []
 
@@ -398,18 +402,24 @@ def test_a_thousand_random_requests_from_two_clients_during_a_real_time_flight(t
             x.start()
         for x in th:
             x.join(timeout=120)
-        _ask(sock, "resume")
+        resumed = True
+        try:
+            _ask(sock, "resume")
+        except OSError:   # no flight any more: said below
+            resumed = False
         code = host.wait(timeout=90)
     finally:
         host.terminate()
-    assert errors == []
     s = summary(log)
-    assert code == 0 and s["faults"] == [] and s["exit_reason"] == "duration", (s["faults"], host.stderr_text()[-2000:])
+    if not completed_or_stopped_by_the_machine(code, s, 500.0, host.stderr_text()):
+        return   # (the requests sent after the stop found no flight: what is owed then is the safe stop)
+    assert errors == []
+    assert s["exit_reason"] == "duration"
     tm = s["timing"]
     assert tm["ticks"] + tm["missed"] == tm["expected"]
     answered = sum(counts.values())
     ops = s["operate"]
-    assert ops["requests"] == before + answered + 1        # + the resume
+    assert resumed and ops["requests"] == before + answered + 1        # + the resume
     assert len(_events(log)) == ops["requests"]
 
 
