@@ -306,22 +306,7 @@ BAD_REQUESTS = [
 
 
 def _raw(sock: Path, payload: bytes) -> dict:
-    name, fd = ctl.short_unix_path(sock)
-    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    s.settimeout(10)
-    try:
-        s.connect(name)
-        s.sendall(payload)
-        buf = b""
-        while not buf.endswith(b"\n"):
-            chunk = s.recv(65536)
-            assert chunk, "the channel closed without an answer"
-            buf += chunk
-        return json.loads(buf)
-    finally:
-        s.close()
-        if fd is not None:
-            os.close(fd)
+    return ctl.send_line(sock, payload)
 
 
 def test_refused_requests_leave_the_flight_as_a_flight_without_them(tmp_path):

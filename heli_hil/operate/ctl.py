@@ -107,12 +107,17 @@ def socket_of(target: str) -> Path:
 
 def send(path: Path, request: dict, timeout: float = TIMEOUT_S) -> dict:
     """One request, its answer (OSError when the flight is not there)."""
+    return send_line(path, (json.dumps(request) + "\n").encode(), timeout)
+
+
+def send_line(path: Path, line: bytes, timeout: float = TIMEOUT_S) -> dict:
+    """One request line as bytes (whatever they are: the channel judges them), its answer."""
     name, fd = short_unix_path(path)
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     s.settimeout(timeout)
     try:
         s.connect(name)
-        s.sendall((json.dumps(request) + "\n").encode())
+        s.sendall(line)
         buf = b""
         while not buf.endswith(b"\n"):
             chunk = s.recv(65536)
