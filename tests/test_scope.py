@@ -608,3 +608,82 @@ def test_the_page_in_a_real_browser(tmp_path, flights):
         assert not errors, errors
     finally:
         drv.quit()
+
+
+def test_the_operate_panel_in_a_real_browser(tmp_path, flights):
+    """A flight with --operate: the page's panel sets a set-point typed in it (applied at the tick its
+    answer names: the reference input from that telemetry row, the beam following it 5 s later where the
+    loop kept its periods), and a refused change shows its reason on the page, with nothing applied."""
+    drv = _browser()
+    try:
+        f = Flight(tmp_path, f"127.0.0.1:{free_port()}", args=("--operate",))
+        flights.append(f)
+        f.wait_flying()
+        drv.get(f.base + "/")
+        _wait_js(drv, "window.heliOperate && heliOperate.enabled")
+        assert drv.find_element("id", "operate").is_displayed()
+        assert _js(drv, "heliOperate.status.controller") == "run"   # the config file's name
+        box = drv.find_element("id", "op-elevation")
+        box.send_keys("5")
+        drv.find_element("id", "op-set").click()
+        applied = _wait_js(drv, "heliOperate.last")
+        assert applied["ok"] and applied["outcome"] == "applied", applied
+        assert drv.find_element("id", "op-outcome").text.startswith(f"applied at tick {applied['tick']}")
+        box.clear()
+        box.send_keys("80")
+        drv.find_element("id", "op-set").click()
+        refused = _wait_js(drv, "heliOperate.last && heliOperate.last.ok === false && heliOperate.last")
+        text = drv.find_element("id", "op-outcome").text
+        assert text.startswith("refused") and "soft limits" in text, text
+        _wait_js(drv, f"heliScope.lastDrawn && heliScope.lastDrawn.t > {applied['t']!r} + 5.5", timeout=60)
+        drv.find_element("id", "stop").click()
+        assert f.wait(timeout=30) == 0
+    finally:
+        drv.quit()
+    rows = telemetry(f.log_dir)
+    n = applied["tick"]
+    five = math.radians(5.0)
+    assert rows[n - 1]["input_elevation"] == pytest.approx(0.2)
+    assert all(r["input_elevation"] == pytest.approx(five) for r in rows[n:])   # the 80 deg never applied
+    with open(f.log_dir / "timing.csv", newline="") as fh:
+        missed = [int(r["missed_total"]) for r in csv.DictReader(fh)]
+    later = n + 5 * 500
+    if missed[later] == missed[n]:
+        assert abs(rows[later]["elevation"] - five) <= math.radians(1.0), rows[later]
+    s = summary(f.log_dir)
+    assert s["operate"]["applied"] == 1 and s["operate"]["refused"] == 1, s["operate"]
+    assert refused["detail"] in (f.log_dir / "events.csv").read_text()
+
+
+def test_the_operate_api_is_the_pages_own_and_says_off_without_operate(tmp_path, flights):
+    """POST /api/operate needs the page's header (another site's page cannot steer the flight) and one
+    request in its body; a flight without --operate answers "off" to the page and 404 to a change."""
+    for d in ("a", "b"):
+        (tmp_path / d).mkdir()
+    f = Flight(tmp_path / "a", f"127.0.0.1:{free_port()}", args=("--operate",))
+    flights.append(f)
+    f.wait_flying()
+    code, _ = request(f.base + "/api/operate", method="POST")
+    assert code == 403
+    code, body = request(f.base + "/api/operate", method="POST",
+                         headers={"X-Heli-Scope": "operate", "Origin": "http://evil.example"})
+    assert code == 403
+    code, body = request(f.base + "/api/operate", method="POST", headers={"X-Heli-Scope": "operate"})
+    assert code == 200 and json.loads(body)["outcome"] == "refused"
+    code, body = request(f.base + "/api/operate")
+    assert code == 200 and json.loads(body)["outcome"] == "status"
+    os.kill(f.child.pid, signal.SIGINT)
+    assert f.wait() == 0
+    g = Flight(tmp_path / "b", f"127.0.0.1:{free_port()}")
+    flights.append(g)
+    g.wait_flying()
+    code, body = request(g.base + "/api/operate")
+    assert code == 200 and json.loads(body)["outcome"] == "off"
+    req = urllib.request.Request(g.base + "/api/operate", method="POST", data=b'{"op": "stop"}',
+                                 headers={"X-Heli-Scope": "operate"})
+    with pytest.raises(urllib.error.HTTPError) as e:
+        urllib.request.urlopen(req, timeout=10)
+    assert e.value.code == 404
+    assert g.child.proc.poll() is None   # and it flies on
+    os.kill(g.child.pid, signal.SIGINT)
+    assert g.wait() == 0

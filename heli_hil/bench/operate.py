@@ -9,8 +9,10 @@
   rate filters' handover, take_over; the design is done before, in the channel's thread), target <= 20 us;
 - request -> applied: ``heli-hil run --operate`` in real time on the embedded rig at 500 Hz, set-point
   requests through the socket one after another: ticks from the tick the channel had the request to the
-  tick that applied it (target <= 2), and the client's round trip.
-Reported, never asserted.  (The scope page's channel, issue 21 item 5, is not built: no figure for it.)
+  tick that applied it (target <= 2), the client's round trip, and the same request from the live
+  scope's page (an HTTP POST to the scope server, which passes it to the channel) to its answer
+  (target <= 50 ms).
+Reported, never asserted.
 """
 from __future__ import annotations
 
@@ -117,8 +119,13 @@ def request_to_applied(quick: bool) -> list[dict]:
     from heli_hil.operate.ctl import send
     with tempfile.TemporaryDirectory() as tmpd:
         log = Path(tmpd) / "l"
+        import socket as _socket
+        with _socket.socket() as probe:
+            probe.bind(("127.0.0.1", 0))
+            port = probe.getsockname()[1]
         proc = subprocess.Popen([sys.executable, "-m", "heli_hil", "run", str(REPO / "configs" / "adrc.toml"),
-                                 "--operate", "--clock", "realtime", "--duration", "600", "--log-dir", str(log)],
+                                 "--operate", "--clock", "realtime", "--duration", "600", "--log-dir", str(log),
+                                 f"--scope=127.0.0.1:{port}"],
                                 env=bench_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             sock = log / "control.sock"
@@ -140,6 +147,20 @@ def request_to_applied(quick: bool) -> list[dict]:
                 rtt.append((time.perf_counter() - t0) * 1e3)
                 if not a["ok"]:
                     raise RuntimeError(f"refused: {a}")
+            import http.client
+            import json
+            page = []
+            for i in range(n):
+                conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+                body = json.dumps({"op": "set_reference", "args": {"elevation": 0.2 if i % 2 else 0.19}})
+                t0 = time.perf_counter()
+                conn.request("POST", "/api/operate", body=body, headers={"X-Heli-Scope": "operate",
+                                                                         "Content-Type": "application/json"})
+                a = json.loads(conn.getresponse().read())
+                page.append((time.perf_counter() - t0) * 1e3)
+                conn.close()
+                if not a.get("ok"):
+                    raise RuntimeError(f"refused through the scope: {a}")
             send(sock, {"op": "stop"})
             proc.wait(timeout=30)
         finally:
@@ -156,7 +177,10 @@ def request_to_applied(quick: bool) -> list[dict]:
              "median": statistics.median(waits), "max": max(waits), "noise": None, "n": len(waits),
              "target": "<= 2 ticks"},
             {"what": "request -> answer, the client's round trip", "unit": "ms", "median": statistics.median(rtt),
-             "max": max(rtt), "noise": None, "n": len(rtt), "target": "-"}]
+             "max": max(rtt), "noise": None, "n": len(rtt), "target": "-"},
+            {"what": "scope page -> applied, the page's POST to its answer", "unit": "ms",
+             "median": statistics.median(page), "max": max(page), "noise": None, "n": len(page),
+             "target": "<= 50"}]
 
 
 def measure(quick: bool = False) -> list[dict]:

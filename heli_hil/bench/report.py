@@ -169,7 +169,9 @@ def _operate(rows) -> list[Row]:
             ("the tick that takes a controller switch, added (median, the slowest config)",
              _g(max(sw) if sw else None, "us"), "<= 20 us"),
             ("request -> applied at 500 Hz (median / max)", f"{_g(req.get('median'))} / {_g(req.get('max'))} ticks",
-             "<= 2 ticks")]
+             "<= 2 ticks"),
+            ("the scope page's change -> its answer (median / max)",
+             f"{_g(row('scope page').get('median'), 'ms')} / {_g(row('scope page').get('max'), 'ms')}", "<= 50 ms")]
 
 
 def _firmware(rows) -> list[Row]:

@@ -316,7 +316,8 @@ class ControlChannel:
         out = {"ok": True, "outcome": "status", "t": t, "tick": tick,
                "phase": "arming" if loop is None else loop.phase,
                "controller": self.prep.label, "law": self.prep.controller["name"],
-               "follows": dict(self.follows), "params": self.prep.status_params()}
+               "follows": dict(self.follows), "params": self.prep.status_params(),
+               "configs": self.prep.shipped_configs()}
         if loop is not None:
             est = loop.est
             out.update(missed=loop.missed, angles_rad={"elevation": est.eps, "pitch": est.rho, "travel": est.lam},

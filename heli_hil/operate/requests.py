@@ -160,6 +160,12 @@ class Preparer:
         change = self._design(dict(ctrl), dict(est), f"switch {path}")
         return change, dict(ctrl), dict(est), path.stem
 
+    @staticmethod
+    def shipped_configs() -> list[str]:
+        """The controller configs ``switch`` takes by name (configs/*.toml)."""
+        from ..config import CONFIG_DIR
+        return sorted(p.stem for p in CONFIG_DIR.glob("*.toml"))
+
     def status_params(self) -> dict:
         """The flying controller's parameters: value, kind and range each (what set_gain takes)."""
         from ..controllers import controller_class

@@ -180,10 +180,13 @@ def start_scope(cfg, out=None) -> Scope:
             log_path = Path(log_dir) / "scope.log"
             stderr = open(log_path, "w")
         clock = cfg.effective_clock() if hasattr(cfg, "effective_clock") else ""
+        operate = getattr(cfg, "operate", None)
+        control = (["--control", str(Path(log_dir) / "control.sock")]
+                   if operate is not None and operate.enabled and log_dir is not None else [])
         try:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "heli_hil.scope.server", "--shm", ring.name, "--fd", str(sock.fileno()),
-                 "--parent", str(os.getpid()), "--window", f"{scfg.window_s:g}", "--clock", clock],
+                 "--parent", str(os.getpid()), "--window", f"{scfg.window_s:g}", "--clock", clock, *control],
                 pass_fds=(sock.fileno(),), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=stderr,
                 env=env, close_fds=True)
         finally:

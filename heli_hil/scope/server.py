@@ -11,16 +11,22 @@ largest of the n), and serves, with the standard library only:
     GET  /stream        Server-Sent Events: ``hello`` (fields, rate, window), ``rows``, ``status``
     GET  /api/state     the latest status as JSON
     POST /api/stop      the safe stop: SIGINT to the flying process, exactly as Ctrl-C; nothing else
+    GET  /api/operate   the control channel's ``status`` (with ``--operate``; else ``outcome: off``)
+    POST /api/operate   with ``--operate``: one request (the channel's JSON) passed to the flight's
+                        control channel (heli_hil.operate), its answer passed back
 
-Nothing here can arm the rig or change a setting: the only thing it ever sends the flying
-process is SIGINT, and only while that process is its parent and the flight has not ended.
+Nothing here can arm the rig.  It sends the flying process SIGINT (the stop, only while that process
+is its parent and the flight has not ended) and, when the flight was started with ``--operate``, the
+requests of the page's operate panel to the flight's control socket, where the channel checks them
+as it checks ``heli-hil ctl``'s: the page can do nothing the command line cannot.
 
 Every request carries the token when the server has one (bound anywhere but 127.0.0.1, or a
 token configured): ``?token=``, ``Authorization: Bearer`` or ``X-Scope-Token``; otherwise it is
 refused (403).  Without a token, requests must name this server in their Host header (127.0.0.1
 or localhost and its port): a page elsewhere cannot reach it through DNS rebinding.  The stop
 also needs an ``X-Heli-Scope: stop`` header and, when the browser sends an Origin, this origin:
-another site's page cannot stop a flight either.
+another site's page cannot stop a flight either; a request to the control channel likewise needs
+``X-Heli-Scope: operate``.
 
 A slow or stopped reader costs the flying process nothing: the ring overwrites, and the records
 this process found overwritten are counted in the ring's header.
@@ -53,6 +59,7 @@ STATIC = Path(__file__).resolve().parent / "static"
 #: the files the page may load, and their types; nothing else under static/ is served
 STATIC_FILES = {
     "scope.js": "text/javascript; charset=utf-8",
+    "operate.js": "text/javascript; charset=utf-8",
     "scope.css": "text/css; charset=utf-8",
     "vendor/uPlot.iife.min.js": "text/javascript; charset=utf-8",
     "vendor/uPlot.min.css": "text/css; charset=utf-8",
@@ -85,7 +92,8 @@ def _finite(v: float):
 class Hub:
     """The ring read into a minute of display rows and a status, shared by every stream."""
 
-    def __init__(self, ring: Ring, parent: int, window_s: float, clock: str) -> None:
+    def __init__(self, ring: Ring, parent: int, window_s: float, clock: str, control: str | None = None) -> None:
+        self.control = Path(control) if control else None   # the flight's control socket (--operate)
         self.ring = ring
         self.parent = parent
         self.window_s = window_s
@@ -293,6 +301,11 @@ class Handler(BaseHTTPRequestHandler):
             with self.hub.cond:
                 st = dict(self.hub.status)
             self._json(200, st)
+        elif path == "/api/operate":
+            if self.hub.control is None:   # the page asks on load: "off" is an answer, not an error
+                self._json(200, {"ok": False, "outcome": "off", "detail": "this flight was started without --operate"})
+            else:
+                self._operate(b'{"op": "status"}\n')
         elif path == "/favicon.ico":
             self._send(204, b"")
         else:
@@ -304,12 +317,23 @@ class Handler(BaseHTTPRequestHandler):
             return
         path, _ = g
         n = int(self.headers.get("Content-Length") or 0)
-        if n:
-            self.rfile.read(min(n, 4096))
-        if path != "/api/stop":
+        body = self.rfile.read(min(n, 65536)) if n else b""
+        if path not in ("/api/stop", "/api/operate"):
             self._send(404, b"not found\n")
             return
         origin = self.headers.get("Origin")
+        if path == "/api/operate":
+            if self.headers.get("X-Heli-Scope") != "operate" or (
+                    origin is not None and origin != f"http://{self.headers.get('Host', '')}"):
+                self._send(403, b"forbidden: changes are requested by the scope's own page\n")
+                return
+            if n > 65536 or b"\n" in body or not body.strip():
+                self._json(200, {"ok": False, "outcome": "refused",
+                                 "detail": "a request is one JSON object of at most 64 KiB"})
+                return
+            self._operate(body + b"\n")
+            _log(f"operate request by {self.client_address[0]}: {body[:200]!r}")
+            return
         if self.headers.get("X-Heli-Scope") != "stop" or (
                 origin is not None and origin != f"http://{self.headers.get('Host', '')}"):
             self._send(403, b"forbidden: the stop is requested by the scope's own page\n")
@@ -317,6 +341,19 @@ class Handler(BaseHTTPRequestHandler):
         code, body = self.hub.request_stop()
         _log(f"stop requested by {self.client_address[0]}: {body}")
         self._json(code, body)
+
+    def _operate(self, line: bytes) -> None:
+        """One request to the flight's control channel, its answer back as it came (the channel checks)."""
+        if self.hub.control is None:
+            self._send(404, b"this flight was started without --operate\n")
+            return
+        from heli_hil.operate.ctl import send_line
+        try:
+            answer = send_line(self.hub.control, line, timeout=5.0)
+        except (OSError, ValueError) as exc:
+            self._json(503, {"ok": False, "outcome": "refused", "detail": f"no flight answering: {exc}"})
+            return
+        self._json(200, answer)
 
     # -- the stream ---------------------------------------------------------------------------
     def _event(self, name: str, obj) -> None:
@@ -337,7 +374,8 @@ class Handler(BaseHTTPRequestHandler):
         try:
             self._event("hello", {"fields": DISPLAY_FIELDS, "rate_hz": hub.ring.rate_hz, "stride": hub.stride,
                                   "display_hz": hub.display_hz, "window_s": hub.window_s, "clock": hub.clock,
-                                  "token_required": self.token is not None})
+                                  "token_required": self.token is not None,
+                                  "operate": hub.control is not None})
             self.wfile.flush()
             while hub.running:
                 with hub.cond:
@@ -397,6 +435,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--parent", type=int, required=True)
     ap.add_argument("--window", type=float, default=30.0)
     ap.add_argument("--clock", default="")
+    ap.add_argument("--control", default=None, help="the flight's control socket (heli-hil run --operate)")
     args = ap.parse_args(argv)
     token = os.environ.pop("HELI_SCOPE_TOKEN", "") or None
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C on the terminal is the flight's; we end with it
@@ -408,7 +447,7 @@ def main(argv: list[str] | None = None) -> int:
     ring = Ring.attach(args.shm)
     sock = socket.socket(fileno=args.fd)
     port = sock.getsockname()[1]
-    hub = Hub(ring, args.parent, args.window, args.clock)
+    hub = Hub(ring, args.parent, args.window, args.clock, args.control)
     handler = type("H", (Handler,), {"hub": hub, "token": token, "port": port, "page": _page(token)})
     httpd = ScopeHTTPServer(sock, handler)
 
