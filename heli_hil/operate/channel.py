@@ -32,9 +32,8 @@ from ..schema import ConfigError
 from .config import SOCKET_NAME
 from .requests import MAX_LINE, Preparer, Refused, describe, parse
 
-#: s: how long a request waits for the loop to take its change before it is refused (a loop stalled
-#: this long is the supervisor's business, and the change must not land later, unannounced)
-TAKE_TIMEOUT_S = 2.0
+#: s: how long ``finish`` waits for the channel's thread to end
+JOIN_TIMEOUT_S = 3.0
 #: s: the interpreter's switch interval while a change is prepared (the loop's tick waits at most this
 #: long for the lock a design in the channel's thread holds)
 PREPARE_SWITCH_S = 1e-4
@@ -139,7 +138,7 @@ class ControlChannel:
         except OSError:
             pass
         if self._thread is not None:
-            self._thread.join(timeout=TAKE_TIMEOUT_S + 1.0)
+            self._thread.join(timeout=JOIN_TIMEOUT_S)
         for s in list(self._sel.get_map().values()):
             try:
                 s.fileobj.close()
@@ -281,16 +280,15 @@ class ControlChannel:
         asked = loop.ticks
         if not self.slot.offer(change):   # cannot happen: one request at a time, each waits for its take
             return self._refuse(text, "the loop has not taken the last change yet")
-        end = time.monotonic() + TAKE_TIMEOUT_S
+        # Until the loop has taken it, or can no longer: it flies (phase "flight") only inside fly(), so a
+        # change still in the slot once the phase has moved on was never taken and never will be.  No
+        # time limit: a change withdrawn while the loop might still be taking it could land unannounced.
         while not change.done:
-            if loop.phase != "flight" or time.monotonic() > end:
-                if self.slot.pending is change:
-                    self.slot.pending = None
-                if change.done:   # taken in that instant after all
+            if loop.phase != "flight":
+                if change.done:
                     break
-                return self._refuse(text, "the flight ended before the loop took the change"
-                                    if loop.phase != "flight" else
-                                    f"the loop did not take the change within {TAKE_TIMEOUT_S:g} s")
+                self.slot.pending = None
+                return self._refuse(text, "the flight ended before the loop took the change")
             time.sleep(POLL_S)
         if change.refused is not None:
             self.counts["requests"] += 1
