@@ -71,6 +71,16 @@ class Differentiator:
             self.angle = float(angle)
             self._primed = True
 
+    def seed(self, angle: float, rate: float) -> None:
+        """Start as if it had followed ``angle`` moving at ``rate`` for long: its steady state on a ramp,
+        the filtered angle 2 zeta / wn behind (x1' = x2 = rate, x2' = 0).  A filter handed over from
+        another with other dynamics (a controller switch) then goes on from that rate instead of
+        ringing from the other filter's lag."""
+        wn = 2.0 * math.pi * self.cutoff_hz
+        self.angle = float(angle) - 2.0 * self.zeta * rate / wn
+        self.rate = float(rate)
+        self._primed = True
+
     def update(self, angle: float) -> float:
         """Feed the angle measured this tick (rad); return the filtered rate (rad/s).
 

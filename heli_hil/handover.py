@@ -12,10 +12,7 @@ names is the first whose reference, control and telemetry row show it.
 """
 from __future__ import annotations
 
-#: s: the time constant of the handover offset after a switch or a gain change (Controller.take_over):
-#: what the incoming law's output lacks of the applied voltages decays over the elevation loop's own
-#: time constant (ADRC's omega_c = 2 rad/s: 0.5 s), as fast as the loop can follow, no faster
-HANDOVER_TAU_S = 0.5
+from .controllers.base import HANDOVER_TAU_S  # noqa: F401 (the loop's, from the laws that define it)
 
 AXES = ("elevation", "pitch", "travel")
 
@@ -76,7 +73,8 @@ class ChangeSlot:
         return True
 
 
-def hand_over_differentiators(old, new) -> None:
-    """The incoming rate filters start where the flying ones are (angle and rate), not at rest."""
-    for o, n in zip(old, new):
-        n.angle, n.rate, n._primed = o.angle, o.rate, o._primed
+def hand_over_differentiators(old, new, angles) -> None:
+    """The incoming rate filters start at the flying ones' rates, each in its own steady state there
+    (Differentiator.seed), not at rest: a switch while the beam moves must not ramp the rates up again."""
+    for o, n, angle in zip(old, new, angles):
+        n.seed(angle, o.rate)

@@ -319,8 +319,8 @@ class HilLoop:
                 if ch.kind == "controller":
                     incoming = ch
                 else:
+                    slot.pending = None   # cleared before it is said done: the channel may offer the next at once
                     raw_e, raw_p, raw_t = self._set_references(ch, raw_e, raw_p, raw_t, t)
-                    slot.pending = None
             # reference
             in_e = raw_e.at(t)
             in_p = raw_p.at(t)
@@ -342,13 +342,13 @@ class HilLoop:
                 sh_t.reset(est.lam)
                 ref.travel, ref.travel_d, ref.travel_dd = sh_t.r, 0.0, 0.0
             # control
-            if incoming is not None:   # the incoming law starts from the flight as it is
-                ctrl = self._switch_to(incoming)
-            vf, vb = ctrl.update(est.eps, est.rho, est.lam, est.eps_d, est.rho_d, est.lam_d, ref)
-            if incoming is not None:   # and its first output is the voltages applied on the last tick
-                vf, vb = ctrl.take_over(sup.v_front, sup.v_back, HANDOVER_TAU_S)
-                self._done(incoming, t)
-                slot.pending = incoming = None
+            if incoming is None:
+                vf, vb = ctrl.update(est.eps, est.rho, est.lam, est.eps_d, est.rho_d, est.lam_d, ref)
+            else:   # the incoming law, from the flight as it is (or, if it fails, the flying one, on)
+                ctrl, vf, vb = self._switch_to(incoming, ctrl, t)
+                slot.pending = None
+                self._done(incoming, t, incoming.refused)
+                incoming = None
             # safety
             vf, vb = sup.command(vf, vb)
             ctrl.applied(vf, vb)   # what goes out, told back: observers and anti-windup see the truth
@@ -413,25 +413,37 @@ class HilLoop:
             if "travel" in ch.values and not track:
                 self._done(ch, t, f"travel is not tracked yet (from t = {self.scenario.travel_from_s:g} s)")
                 return raw_e, raw_p, raw_t
-            held = {ax: Held(v) for ax, v in ch.values.items()}
+            # (a travel set-point counts from where the travel loop took over, as the scenario's travel does)
+            held = {ax: Held(v + (refs["travel"].base if ax == "travel" else 0.0)) for ax, v in ch.values.items()}
         else:
             held = {ax: refs[ax] for ax in ch.values}
         self._done(ch, t)
         return held.get("elevation", raw_e), held.get("pitch", raw_p), held.get("travel", raw_t)
 
-    def _switch_to(self, ch: Change):
-        """The incoming controller, started from the flight: its state reset, then seeded from the
-        measured state and the voltages applied on the last tick (Controller.seed); the incoming rate
-        filters, if any, continue from the flying ones'."""
-        est, sup, new = self.est, self.sup, ch.controller
-        if ch.differentiators is not None:
-            old = (est.d_eps, est.d_rho, est.d_lam)
-            hand_over_differentiators(old, ch.differentiators)
-            est.d_eps, est.d_rho, est.d_lam = ch.differentiators
-        new.reset()
-        new.seed(est.eps, est.rho, est.lam, est.eps_d, est.rho_d, est.lam_d, self.ref, sup.v_front, sup.v_back)
+    def _switch_to(self, ch: Change, flying, t: float):
+        """This tick's controller and voltages with the incoming one: reset, seeded from the measured state,
+        the voltages applied on the last tick and the flying law's pitch reference (Controller.seed), its
+        rate filters (if the change brings its own) continuing from the flying ones', its first update,
+        and its output made those voltages (Controller.take_over).  An incoming law that raises is not
+        flown: the flying one and its filters stay, fly this tick, and the change is refused with why."""
+        est, sup, ref, new = self.est, self.sup, self.ref, ch.controller
+        old_diffs = (est.d_eps, est.d_rho, est.d_lam)
+        try:
+            if ch.differentiators is not None:
+                hand_over_differentiators(old_diffs, ch.differentiators, (est.eps, est.rho, est.lam))
+                est.d_eps, est.d_rho, est.d_lam = ch.differentiators
+            new.reset()
+            new.seed(est.eps, est.rho, est.lam, est.eps_d, est.rho_d, est.lam_d, ref, sup.v_front, sup.v_back,
+                     flying.pitch_ref)
+            new.update(est.eps, est.rho, est.lam, est.eps_d, est.rho_d, est.lam_d, ref)
+            vf, vb = new.take_over(sup.v_front, sup.v_back, HANDOVER_TAU_S)
+        except Exception as exc:   # noqa: BLE001 - a law that cannot fly this flight is refused, not flown
+            est.d_eps, est.d_rho, est.d_lam = old_diffs
+            ch.refused = f"the incoming controller failed on its first tick: {type(exc).__name__}: {exc}"[:300]
+            vf, vb = flying.update(est.eps, est.rho, est.lam, est.eps_d, est.rho_d, est.lam_d, ref)
+            return flying, vf, vb
         self.ctrl = new
-        return new
+        return new, vf, vb
 
     def safe_stop(self, confirm_s: float = 0.3) -> bool | None:
         """Zero volts, disarm, and wait (up to ``confirm_s``) for the rig to say it is disarmed.

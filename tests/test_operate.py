@@ -254,36 +254,63 @@ def test_switches_and_a_set_point_in_a_real_time_flight_against_heli_rig_on_a_pt
     assert steps and max(steps) <= SLEW_STEP_V + 1e-6, max(steps)
 
 
-def test_a_set_point_and_a_gain_change_show_from_the_tick_the_answer_names(tmp_path):
-    """Lockstep, so a flight is the same every time: the flight with a set-point step and a gain change
-    equals the flight without them row for row up to the tick each answer names, and differs from there
-    (the set-point in input_elevation from that row; the gain in the voltages)."""
-    plain_host, _, plain_log = _fly(tmp_path / "a", "adrc", duration=14.0)
+def test_a_set_point_shows_from_the_tick_the_answer_names(tmp_path):
+    """Lockstep, so a flight is the same every time: the flight with a set-point step equals the flight
+    without it row for row up to the tick the answer names, and from that row on the set-point is the
+    reference input."""
+    plain_host, _, plain_log = _fly(tmp_path / "a", "adrc", duration=12.0)
     assert plain_host.wait(timeout=120) == 0, plain_host.stderr_text()[-2000:]
-    host, sock, log = _fly(tmp_path / "b", "adrc", duration=14.0)
+    host, sock, log = _fly(tmp_path / "b", "adrc", duration=12.0)
     try:
         _until(sock, 6.0, host)
         ref = _ask(sock, "set_reference", elevation=math.radians(5.0))
         assert ref["ok"], ref
-        _until(sock, ref["t"] + 3.0, host)
-        gain = _ask(sock, "set_gain", omega_c_pitch=5.0)
-        assert gain["ok"], gain
         assert host.wait(timeout=120) == 0, host.stderr_text()[-2000:]
     finally:
         host.terminate()
-    plain, rows = telemetry(plain_log), telemetry(log)
+    rows = telemetry(log)
     n = ref["tick"]
     lines = (log / "telemetry.csv").read_text().splitlines()
     plain_lines = (plain_log / "telemetry.csv").read_text().splitlines()
     assert lines[:n + 1] == plain_lines[:n + 1] and lines[n + 1] != plain_lines[n + 1]   # (+1: the header)
     assert rows[n - 1]["input_elevation"] == pytest.approx(0.15)
     assert all(r["input_elevation"] == pytest.approx(math.radians(5.0)) for r in rows[n:])
-    g = gain["tick"]
-    assert g > n
-    assert rows[g - 1]["v_front"] != rows[g]["v_front"] or rows[g + 1]["v_front"] != rows[g + 2]["v_front"]
-    assert summary(log)["operate"]["applied"] == 2
     ev = [e for e in _events(log) if e["outcome"] == "applied"]
-    assert [int(e["tick"]) for e in ev] == [n, g]
+    assert [int(e["tick"]) for e in ev] == [n] and summary(log)["operate"]["applied"] == 1
+
+
+def _pitch_iae(rows: list[dict], tick: int, seconds: float = 3.0) -> float:
+    """rad s: the pitch's absolute error against the shaped reference it follows, over ``seconds`` from ``tick``."""
+    return sum(abs(r["pitch"] - r["ref_pitch"]) for r in rows[tick:tick + int(seconds * 500)]) / 500.0
+
+
+def test_a_gain_change_flies_the_law_with_the_new_gain(tmp_path):
+    """ADRC's pitch bandwidth from 3.5 to 1.0 rad/s in flight, then a pitch step of 0.1 rad: the pitch
+    follows its shaped reference with more than twice the error (IAE over 3 s) of the same step in a
+    flight without the change (measured: 2.6 times; lockstep, so the same every run): the law with the
+    new gain flies, and the channel's status says so."""
+    def flight(d: Path, gain: bool) -> float:
+        host, sock, log = _fly(d, "adrc", duration=24.0)
+        try:
+            t = 6.0
+            if gain:
+                _until(sock, t, host)
+                a = _ask(sock, "set_gain", omega_c_pitch=1.0)
+                assert a["ok"], a
+                st = _ask(sock, "status")
+                assert st["params"]["omega_c_pitch"]["value"] == 1.0, st["params"]["omega_c_pitch"]
+                t = a["t"] + 2.0
+            _until(sock, t, host)
+            step = _ask(sock, "set_reference", pitch=-0.05)
+            assert step["ok"], step
+            assert host.wait(timeout=120) == 0, host.stderr_text()[-2000:]
+        finally:
+            host.terminate()
+        return _pitch_iae(telemetry(log), step["tick"])
+
+    slow, fast = flight(tmp_path / "gain", True), flight(tmp_path / "plain", False)
+    print(f"pitch IAE over 3 s after a 0.1 rad step: {slow:.5f} rad s with omega_c_pitch 1.0, {fast:.5f} with 3.5")
+    assert slow > 2.0 * fast, (slow, fast)
 
 
 BAD_REQUESTS = [
@@ -302,11 +329,15 @@ BAD_REQUESTS = [
     b'{"op": "switch", "args": {"config": "no-such-controller"}}\n',
     b'{"op": "switch", "args": {"config": "/etc/passwd"}}\n',
     b'{"op": "resume", "args": {"axes": ["yaw"]}}\n',
+    b'{"op": "resume", "args": {"axes": 0}}\n',
+    b'{"op": "set_reference", "args": {"elevation": 1' + b"0" * 400 + b'}}\n',   # no float holds it
+    b"[" * 5000 + b"\n",                                                       # nested past the parser
+    b" " * 200_000 + b'{"op": "stop"}\n',   # too long: refused, and its tail never read as a request
 ]
 
 
-def _raw(sock: Path, payload: bytes) -> dict:
-    return ctl.send_line(sock, payload)
+def _raw(sock: Path, payload: bytes, timeout: float = ctl.TIMEOUT_S) -> dict:
+    return ctl.send_line(sock, payload, timeout)
 
 
 def test_refused_requests_leave_the_flight_as_a_flight_without_them(tmp_path):
@@ -333,13 +364,14 @@ def test_refused_requests_leave_the_flight_as_a_flight_without_them(tmp_path):
 
 def test_a_thousand_random_requests_from_two_clients_during_a_real_time_flight(tmp_path):
     """Two clients send 500 requests each (valid, invalid, malformed, cut off mid-line) while a real-time
-    flight on the embedded rig flies: every complete request answered, the flight unharmed, ticks + missed
-    the flight's periods.  (The timing fault off, as in every flight of the suite's that is not about it: a
-    flight this machine held off the CPU until the beam was lost is accepted only as tests._runs says.)"""
+    flight on the embedded rig flies (until a stop after the last: however long this machine takes):
+    every complete request answered, the flight unharmed, ticks + missed the periods it flew.  (The
+    timing fault off, as in every flight of the suite's that is not about it: a flight this machine held
+    off the CPU until the beam was lost is accepted only as tests._runs says.)"""
     from tests._runs import completed_or_stopped_by_the_machine, write_config
     (tmp_path / "operate-hold.toml").write_text(SCENARIO)
     cfg = write_config(tmp_path, "adrc", scenario=str(tmp_path / "operate-hold.toml"))
-    host, sock, log = _fly(tmp_path, str(cfg), clock="realtime", duration=25.0)
+    host, sock, log = _fly(tmp_path, str(cfg), clock="realtime", duration=3600.0)
     counts = {0: 0, 1: 0}
     errors: list = []
 
@@ -373,7 +405,7 @@ def test_a_thousand_random_requests_from_two_clients_during_a_real_time_flight(t
                         if fd is not None:
                             os.close(fd)
                     continue
-                a = _raw(sock, payload)
+                a = _raw(sock, payload, timeout=60.0)
                 assert a["outcome"] in ("applied", "refused", "status"), a
                 counts[i] += 1
         except Exception as exc:   # noqa: BLE001 - reported by the test below
@@ -390,21 +422,24 @@ def test_a_thousand_random_requests_from_two_clients_during_a_real_time_flight(t
         resumed = True
         try:
             _ask(sock, "resume")
+            _ask(sock, "stop")
         except OSError:   # no flight any more: said below
             resumed = False
         code = host.wait(timeout=90)
     finally:
         host.terminate()
     s = summary(log)
-    if not completed_or_stopped_by_the_machine(code, s, 500.0, host.stderr_text()):
+    if code != 0 and not completed_or_stopped_by_the_machine(code, s, 500.0, host.stderr_text()):
         return   # (the requests sent after the stop found no flight: what is owed then is the safe stop)
     assert errors == []
-    assert s["exit_reason"] == "duration"
+    assert s["exit_reason"] == "stopped by heli-hil ctl stop"
     tm = s["timing"]
-    assert tm["ticks"] + tm["missed"] == tm["expected"]
+    with open(log / "timing.csv", newline="") as fh:
+        last_k = int(list(csv.DictReader(fh))[-1]["tick"])
+    assert tm["ticks"] + tm["missed"] == last_k + 1   # every period up to the stop flown or counted lost
     answered = sum(counts.values())
     ops = s["operate"]
-    assert resumed and ops["requests"] == before + answered + 1        # + the resume
+    assert resumed and ops["requests"] == before + answered + 2        # + the resume and the stop
     assert len(_events(log)) == ops["requests"]
 
 
@@ -457,3 +492,70 @@ def test_ctl_says_what_happened_in_one_line_and_its_exit_code(tmp_path):
         host.terminate()
     gone = Child([sys.executable, "-m", "heli_hil", "ctl", str(log), "status"])
     assert gone.wait(timeout=30) == 2 and "no such control socket" in gone.stderr_text()
+
+
+TRAVEL_SCENARIO = """
+[scenario]
+name = "operate-travel"
+duration_s = 1000.0
+travel_from_s = 5.0
+[[scenario.elevation]]
+kind = "step"
+value = 0.0
+[[scenario.travel]]
+kind = "ramp"                 # the beam turning at 0.3 rad/s from 5 s on (travel has no stops)
+start = 5.0
+end = 1000.0
+value = 298.5
+"""
+TRAVEL_CHAIN = ("adrc", "fuzzy-pi", "backstepping", "lqr-pi", "pid", "fuzzy", "pid-pi")
+#: rad a tick: the pitch reference's steps after a switch under the travel loop.  Turning at 0.3 rad/s
+#: the flying laws move it by at most 0.03 deg a tick; an incoming law whose travel-rate filter started
+#: at rest (or at another filter's lag) ramps it by 0.3 deg a tick (measured: 9 deg in the first 0.1 s)
+REF_PITCH_STEP_RAD = math.radians(0.1)
+
+
+def test_switches_while_the_travel_loop_moves_the_beam(tmp_path):
+    """Under the travel loop, with the beam turning (a travel ramp of 0.3 rad/s): the
+    voltages unchanged at the switch tick and at most a quarter of the slew step a tick for 0.2 s after,
+    and the pitch reference the incoming travel loop makes continuing from the flying one's (its rate
+    filter starts at the measured travel rate, its integrator, where it has one, at the flying pitch
+    reference, what it cannot carry handed over decaying): no more than REF_PITCH_STEP_RAD a tick over the
+    0.5 s after the switch (the tick itself excepted: the rig maker's LQR makes no pitch reference under
+    the travel loop, and the one logged for it is 0)."""
+    sc = tmp_path / "operate-travel.toml"
+    sc.write_text(TRAVEL_SCENARIO)
+    log = tmp_path / "l"
+    host = Child([sys.executable, "-m", "heli_hil", "run", str(REPO / "configs" / "pid-pi.toml"), "--operate",
+                  "--clock", "lockstep", "--duration", "1000", "--scenario", str(sc), "--log-dir", str(log)])
+    sock = log / "control.sock"
+    end = time.monotonic() + 30
+    while not sock.exists():
+        assert host.proc.poll() is None and time.monotonic() < end, host.stderr_text()[-2000:]
+        time.sleep(0.01)
+    switches = []
+    try:
+        t = 12.0
+        for target in TRAVEL_CHAIN:
+            _until(sock, t, host)
+            a = _ask(sock, "switch", config=target)
+            assert a["ok"], a
+            switches.append((a["tick"], target))
+            t = a["t"] + 5.0
+        _until(sock, t, host)
+        _stop(sock, host)
+    finally:
+        host.terminate()
+    s = summary(log)
+    assert s["faults"] == [], s["faults"]
+    rows = telemetry(log)
+    for tick, what in switches:
+        assert abs(rows[tick]["travel_rate"]) > 0.05, (what, rows[tick]["travel_rate"])   # it was turning
+        _check_switch(rows, tick, 500.0, what, held=False)
+        steps = [abs(rows[k]["ref_pitch"] - rows[k - 1]["ref_pitch"]) for k in range(tick + 1, tick + 250)]
+        natural = max(abs(rows[k]["ref_pitch"] - rows[k - 1]["ref_pitch"]) for k in range(tick - 250, tick))
+        assert max(steps) <= REF_PITCH_STEP_RAD, (what, math.degrees(max(steps)))
+        jump = abs(rows[tick]["ref_pitch"] - rows[tick - 1]["ref_pitch"])
+        print(f"{what}: travel rate {rows[tick]['travel_rate']:.3f} rad/s, ref_pitch step max after "
+              f"{math.degrees(max(steps)):.3f} deg (before {math.degrees(natural):.3f}), at the switch "
+              f"{math.degrees(jump):.3f} deg")

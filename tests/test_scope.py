@@ -618,8 +618,9 @@ def test_the_operate_panel_in_a_real_browser(tmp_path, flights):
     try:
         f = Flight(tmp_path, f"127.0.0.1:{free_port()}", args=("--operate",))
         flights.append(f)
+        assert f.token   # a page that can steer the flight needs its token, on 127.0.0.1 too
         f.wait_flying()
-        drv.get(f.base + "/")
+        drv.get(f.url)
         _wait_js(drv, "window.heliOperate && heliOperate.enabled")
         assert drv.find_element("id", "operate").is_displayed()
         assert _js(drv, "heliOperate.status.controller") == "run"   # the config file's name
@@ -656,21 +657,29 @@ def test_the_operate_panel_in_a_real_browser(tmp_path, flights):
 
 
 def test_the_operate_api_is_the_pages_own_and_says_off_without_operate(tmp_path, flights):
-    """POST /api/operate needs the page's header (another site's page cannot steer the flight) and one
-    request in its body; a flight without --operate answers "off" to the page and 404 to a change."""
+    """With --operate the scope needs its token on 127.0.0.1 too (any local user reaches 127.0.0.1: the
+    control socket is the flight's user's alone), and POST /api/operate the page's header (another site's
+    page cannot steer the flight) and one request in its body; a flight without --operate answers "off"
+    to the page and 404 to a change."""
     for d in ("a", "b"):
         (tmp_path / d).mkdir()
     f = Flight(tmp_path / "a", f"127.0.0.1:{free_port()}", args=("--operate",))
     flights.append(f)
+    tok = f.token
+    assert tok
     f.wait_flying()
-    code, _ = request(f.base + "/api/operate", method="POST")
+    code, _ = request(f.base + "/api/operate", method="POST", headers={"X-Heli-Scope": "operate"})
+    assert code == 403                                  # no token: another local user's request
+    code, _ = request(f.base + "/", method="GET")
+    assert code == 403                                  # nor the page that holds it
+    code, _ = request(f.base + "/api/operate", tok, method="POST")
     assert code == 403
-    code, body = request(f.base + "/api/operate", method="POST",
+    code, body = request(f.base + "/api/operate", tok, method="POST",
                          headers={"X-Heli-Scope": "operate", "Origin": "http://evil.example"})
     assert code == 403
-    code, body = request(f.base + "/api/operate", method="POST", headers={"X-Heli-Scope": "operate"})
+    code, body = request(f.base + "/api/operate", tok, method="POST", headers={"X-Heli-Scope": "operate"})
     assert code == 200 and json.loads(body)["outcome"] == "refused"
-    code, body = request(f.base + "/api/operate")
+    code, body = request(f.base + "/api/operate", tok)
     assert code == 200 and json.loads(body)["outcome"] == "status"
     os.kill(f.child.pid, signal.SIGINT)
     assert f.wait() == 0

@@ -97,7 +97,7 @@ def switch_tick(quick: bool) -> list[dict]:
         for _ in range(reps):
             new, new_diffs = build_controller(cfg)          # designed before the tick, as the channel does
             t0 = perf()
-            hand_over_differentiators(diffs, new_diffs)
+            hand_over_differentiators(diffs, new_diffs, state[:3])
             new.reset()
             new.seed(*state, ref, *v)
             new.update(*state, ref)

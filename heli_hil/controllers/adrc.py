@@ -100,18 +100,17 @@ class AdrcController(Controller):
         self.pitch_ref = 0.0
         self.u_sum_applied = self.u_diff_applied = 0.0
 
-    def seed(self, eps, rho, lam, eps_d, rho_d, lam_d, ref, v_front, v_back):
-        """Each ESO starts on the measured angle and rate, its disturbance estimate set so that the law's
-        output is the applied voltage (pitch: on the direct pitch reference, or, under the travel loop,
-        on the measured pitch: its reference is not made yet)."""
+    def seed(self, eps, rho, lam, eps_d, rho_d, lam_d, ref, v_front, v_back, pitch_ref=0.0):
+        """Each ESO starts on the measured angle and rate, its disturbance estimate the one that explains
+        the applied voltage on a beam that is not accelerating (f = -b0 u: what the observer would
+        converge to, so it does not move off at once); the law's PD terms on the current errors are then
+        the difference from the applied voltages that ``take_over`` hands over, decaying."""
+        self.travel.seed(ref, lam, lam_d, pitch_ref)
         u_s = v_front + v_back - 2.0 * self.lin.v_op
         u_d = v_front - v_back
-        r_p, r_pd, r_pdd = ((rho, 0.0, 0.0) if ref.track_travel else (ref.pitch, ref.pitch_d, ref.pitch_dd))
-        for eso, y, y_d, r, r_d, r_dd, kp, kd, u in (
-                (self.eso_e, eps, eps_d, ref.elevation, ref.elevation_d, ref.elevation_dd, self.kp_e, self.kd_e, u_s),
-                (self.eso_p, rho, rho_d, r_p, r_pd, r_pdd, self.kp_p, self.kd_p, u_d)):
+        for eso, y, y_d, u in ((self.eso_e, eps, eps_d, u_s), (self.eso_p, rho, rho_d, u_d)):
             eso.x1, eso.x2 = y, y_d
-            eso.x3 = kp * (r - y) + kd * (r_d - y_d) + r_dd - eso.b0 * u
+            eso.x3 = -eso.b0 * u
             eso._primed = True
         self.u_sum_applied, self.u_diff_applied = u_s, u_d
 

@@ -89,6 +89,10 @@ class BacksteppingController(Controller):
         self.pitch_ref = 0.0
         self.saturated = False
 
+    def seed(self, eps, rho, lam, eps_d, rho_d, lam_d, ref, v_front, v_back, pitch_ref=0.0):
+        """The travel loop at the flying pitch reference (the law reads the shared rates as they are)."""
+        self.travel.seed(ref, lam, lam_d, pitch_ref)
+
     def _absorb(self, d_sum: float, d_diff: float) -> tuple[float, float]:
         """E1 of each axis takes its channel's difference: the law moves by c2 a1 / b per unit of E1."""
         rest = []

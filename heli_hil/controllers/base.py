@@ -114,6 +114,10 @@ COMMON_PARAMS: dict[str, Param] = {
 
 #: V: a handover offset this small is over (1 mV: below what a motor amplifier resolves)
 OFFSET_END_V = 1e-3
+#: s: the time constant of the handover offsets after a switch or a gain change (``take_over``, and the
+#: travel loop's pitch reference): what the incoming law lacks of the flying one's output decays over the
+#: elevation loop's own time constant (ADRC's omega_c = 2 rad/s: 0.5 s), as fast as the loop can follow
+HANDOVER_TAU_S = 0.5
 
 
 def clip(v: float, limit: float) -> float:
@@ -211,11 +215,13 @@ class Controller:
         """Forget all internal state (integrators, observers, filters)."""
 
     def seed(self, eps: float, rho: float, lam: float, eps_d: float, rho_d: float, lam_d: float,
-             ref: Reference, v_front: float, v_back: float) -> None:
-        """Start from a flight in progress (after ``reset``): the measured state and the voltages applied
-        on the last tick.  A law with a state that can carry the applied voltage sets it here (ADRC's
-        disturbance estimate) so that its first output is close to those voltages; ``take_over`` hands
-        over the rest.  The default sets nothing."""
+             ref: Reference, v_front: float, v_back: float, pitch_ref: float = 0.0) -> None:
+        """Start from a flight in progress (after ``reset``): the measured state, the voltages applied on
+        the last tick and the pitch reference the flying law tracked.  A law's filters of the measured
+        rates start at those rates (not at rest: a switch while the beam moves would ramp them up from
+        0), its travel loop at the flying pitch reference where it has the integrator to hold it, and a
+        state that can carry the applied voltage (ADRC's disturbance estimate) is set so that its first
+        output is close to those voltages; ``take_over`` hands over the rest.  The default sets nothing."""
 
     def take_over(self, v_front: float, v_back: float, tau_s: float) -> tuple[float, float]:
         """Bumpless handover, after this law's first ``update`` in a running flight: its output becomes

@@ -280,6 +280,11 @@ class FuzzyController(Controller):
         self.pitch_ref = 0.0
         self.saturated = False
 
+    def seed(self, eps, rho, lam, eps_d, rho_d, lam_d, ref, v_front, v_back, pitch_ref=0.0):
+        """The rate filters at the measured rates, the travel loop at the flying pitch reference."""
+        self.rate_e, self.rate_p = eps_d, rho_d
+        self.travel.seed(ref, lam, lam_d, pitch_ref)
+
     def update(self, eps, rho, lam, eps_d, rho_d, lam_d, ref):
         tl = self.travel
         tl.update(ref, lam, lam_d, rho)

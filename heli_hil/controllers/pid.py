@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping
 
-from .base import COMMON_PARAMS, Controller, Param, Reference
+from .base import COMMON_PARAMS, HANDOVER_TAU_S, Controller, Param, Reference
 
 
 class PID:
@@ -104,7 +104,7 @@ TRAVEL_PARAMS: dict[str, Param] = {
 class TravelLoop:
     """Travel reference -> pitch reference (with its rate), or the direct pitch reference, bumplessly."""
 
-    __slots__ = ("pid", "b3", "r", "r_d", "r_dd", "limit")
+    __slots__ = ("pid", "b3", "r", "r_d", "r_dd", "limit", "r_off", "off_decay")
 
     def __init__(self, p: Mapping[str, Any], b3: float, dt: float) -> None:
         self.limit = math.radians(p["pitch_ref_limit_deg"])
@@ -112,16 +112,39 @@ class TravelLoop:
         self.pid = PID(p["travel_kp"] / b3, p["travel_ki"] / b3, p["travel_kd"] / b3, dt,
                        -self.limit, self.limit, tf=p["travel_tf"])
         self.r = self.r_d = self.r_dd = 0.0
+        self.r_off = 0.0   # after a handover: what this loop's pitch reference lacks of the flying one's
+        self.off_decay = math.exp(-dt / HANDOVER_TAU_S)
 
     def reset(self) -> None:
         self.pid.reset()
         self.r = self.r_d = self.r_dd = 0.0
+        self.r_off = 0.0
+
+    def seed(self, ref: Reference, lam: float, lam_d: float, pitch_ref: float) -> None:
+        """Start in a flight in progress (Controller.seed): the travel rate's filter at the measured
+        rate; under travel tracking, the pitch reference continuing from the flying law's: the PID's
+        integrator takes the difference where it has one (PID.track), and what it cannot carry is added
+        to the reference, decaying over HANDOVER_TAU_S (a jump of the pitch reference would kick the
+        pitch loop that follows it)."""
+        pid = self.pid
+        pid.d_state = lam_d   # (track's filter step then keeps it there)
+        if ref.track_travel:
+            pid.track(pitch_ref, ref.travel, lam, lam_d)
+            own = pid.kp * (ref.travel - lam) + pid.integral - pid.kd * pid.d_state
+            self.r_off = pitch_ref - own
+            self.r = pitch_ref
 
     def update(self, ref: Reference, lam: float, lam_d: float, rho: float) -> float:
         """Set ``r, r_d, r_dd`` (the pitch reference and its derivatives); return ``r``."""
         if ref.track_travel:
             pid = self.pid
             r = pid.update(ref.travel, lam, lam_d)
+            if self.r_off != 0.0:   # handing over from another law's pitch reference
+                r += self.r_off
+                self.r_off *= self.off_decay
+                if -1e-7 < self.r_off < 1e-7:
+                    self.r_off = 0.0
+                r = self.limit if r > self.limit else (-self.limit if r < -self.limit else r)
             self.r = r
             if -self.limit < r < self.limit:
                 self.r_d = (pid.kp * (ref.travel_d - lam_d) + pid.ki * (ref.travel - lam)
@@ -185,6 +208,7 @@ class PidController(Controller):
         self.travel = TravelLoop(p, self.lin.b3, self.dt)
         self._u_s = self._u_d = 0.0
         self._pre_unwind = (0.0, 0.0)
+        self._tracking = False   # the last tick tracked travel (the pitch integral then held)
 
     def reset(self) -> None:
         self.elev.reset()
@@ -193,7 +217,14 @@ class PidController(Controller):
         self.pitch_ref = 0.0
         self._pre_unwind = (0.0, 0.0)
 
+    def seed(self, eps, rho, lam, eps_d, rho_d, lam_d, ref, v_front, v_back, pitch_ref=0.0):
+        """The rate filters at the measured rates, the travel loop at the flying pitch reference."""
+        self.elev.d_state = eps_d
+        self.pitch.d_state = rho_d
+        self.travel.seed(ref, lam, lam_d, pitch_ref)
+
     def update(self, eps, rho, lam, eps_d, rho_d, lam_d, ref):
+        self._tracking = ref.track_travel
         r_rho = self.travel.update(ref, lam, lam_d, rho)
         self.pitch_ref = r_rho
         u_s = self.elev.update(ref.elevation, eps, eps_d)
@@ -214,10 +245,12 @@ class PidController(Controller):
         return vf, vb
 
     def _absorb(self, d_sum: float, d_diff: float) -> tuple[float, float]:
-        """Each loop's integrator (in output units) takes its channel's difference, where it has one."""
+        """Each loop's integrator (in output units) takes its channel's difference, where it has one that
+        integrates: under travel tracking the pitch integral is held, and V_d's difference parked there
+        would stay for good, so it is handed over as the decaying offset instead."""
         rest = []
         for pid, d in ((self.elev, d_sum), (self.pitch, d_diff)):
-            if pid.ki != 0.0:
+            if pid.ki != 0.0 and not (pid is self.pitch and self._tracking):
                 pid.integral += d
                 d = 0.0
             rest.append(d)

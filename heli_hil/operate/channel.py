@@ -98,6 +98,7 @@ class ControlChannel:
         self._events = None
         self._events_csv = None
         self._closing = False
+        self._ours: tuple[int, int] | None = None   # (device, inode) of the socket we bound: the one we remove
 
     # -- life ------------------------------------------------------------------------------
     def start(self) -> "ControlChannel":
@@ -108,6 +109,8 @@ class ControlChannel:
         try:
             sock.bind(name)
             os.chmod(self.path, 0o600)
+            st = os.lstat(self.path)
+            self._ours = (st.st_dev, st.st_ino)
             sock.listen(8)
         except OSError as exc:
             sock.close()
@@ -147,7 +150,8 @@ class ControlChannel:
         self._sel.close()
         self._wake_w.close()
         try:
-            if self._sock is not None and stat.S_ISSOCK(os.lstat(self.path).st_mode):
+            st = os.lstat(self.path)
+            if self._ours == (st.st_dev, st.st_ino):   # ours, not one put there since
                 os.unlink(self.path)
         except OSError:
             pass
@@ -159,6 +163,7 @@ class ControlChannel:
     # -- the thread ------------------------------------------------------------------------
     def _serve(self) -> None:
         buffers: dict[socket.socket, bytearray] = {}
+        skipping: set[socket.socket] = set()   # clients whose too-long line is dropped up to its newline
         while not self._closing:
             for key, _ in self._sel.select(timeout=0.5):
                 if key.data == "wake":
@@ -183,21 +188,33 @@ class ControlChannel:
                     self._sel.unregister(conn)
                     conn.close()
                     buffers.pop(conn, None)
+                    skipping.discard(conn)
                     continue
                 buf = buffers[conn]
                 buf += data
                 while True:
                     nl = buf.find(b"\n")
-                    if nl < 0:
-                        if len(buf) > MAX_LINE:
-                            self._reply(conn, self._refuse("(too long)", f"a request line is at most {MAX_LINE} "
-                                                                        f"bytes"))
+                    if conn in skipping:   # the rest of a line already refused: dropped, never read as a request
+                        if nl < 0:
                             buf.clear()
+                            break
+                        del buf[:nl + 1]
+                        skipping.discard(conn)
+                        continue
+                    if nl < 0 and len(buf) <= MAX_LINE:
                         break
+                    if nl < 0 or nl > MAX_LINE:   # too long: one answer, and the line dropped to its end
+                        self._reply(conn, self._refuse("(too long)", f"a request line is at most {MAX_LINE} bytes"))
+                        if nl < 0:
+                            buf.clear()
+                            skipping.add(conn)
+                            break
+                        del buf[:nl + 1]
+                        continue
                     line = bytes(buf[:nl])
                     del buf[:nl + 1]
                     if line.strip():
-                        self._reply(conn, self._handle(line))
+                        self._reply(conn, self._answer(line))
 
     def _reply(self, conn: socket.socket, answer: dict) -> None:
         data = (json.dumps(answer, separators=(",", ":")) + "\n").encode()
@@ -231,6 +248,14 @@ class ControlChannel:
         self._event(t, tick, request, "refused", why)
         return {"ok": False, "outcome": "refused", "t": t, "tick": tick, "detail": why}
 
+    def _answer(self, line: bytes) -> dict:
+        """One answer whatever the line: a request that trips over something no check foresaw is refused
+        with what it was, and the channel serves on (it must never fall silent while the flight flies)."""
+        try:
+            return self._handle(line)
+        except Exception as exc:   # noqa: BLE001 - the channel's boundary
+            return self._refuse("(request)", f"not handled: {type(exc).__name__}: {exc}"[:300])
+
     def _handle(self, line: bytes) -> dict:
         try:
             op, args = parse(line)
@@ -244,10 +269,7 @@ class ControlChannel:
             t, tick = self._now()
             self._event(t, tick, text, "answered", "")
             return self._status()
-        if loop is None or loop.phase != "flight":
-            phase = "arming" if loop is None else loop.phase
-            return self._refuse(text, f"the flight is {phase}: changes are taken while it flies")
-        if op == "stop":
+        if op == "stop":   # in any phase, as SIGINT: while arming too
             self.stop.signame = "heli-hil ctl stop"
             t, tick = self._now()
             self.counts["requests"] += 1
@@ -255,6 +277,9 @@ class ControlChannel:
             self._event(t, tick, text, "applied", "safe stop requested")
             self.applied.append({"t": t, "tick": tick, "request": text})
             return {"ok": True, "outcome": "applied", "t": t, "tick": tick, "detail": "safe stop requested"}
+        if loop is None or loop.phase != "flight":
+            phase = "arming" if loop is None else loop.phase
+            return self._refuse(text, f"the flight is {phase}: changes are taken while it flies")
         old = sys.getswitchinterval()
         sys.setswitchinterval(PREPARE_SWITCH_S)
         try:

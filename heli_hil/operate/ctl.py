@@ -151,6 +151,10 @@ def main(target: str, words: list[str], as_json: bool = False) -> int:
         return EXIT_USAGE
     try:
         answer = send(path, req)
+    except socket.timeout:
+        print(f"heli-hil ctl: {path}: no answer within {TIMEOUT_S:g} s: the request may still be applied "
+              f"(heli-hil ctl {target} status, and events.csv, say what came of it)", file=sys.stderr)
+        return EXIT_USAGE
     except (OSError, ValueError) as exc:
         print(f"heli-hil ctl: {path}: no flight answering ({exc})", file=sys.stderr)
         return EXIT_USAGE

@@ -36,8 +36,8 @@ def parse(line: bytes) -> tuple[str, dict]:
     """(op, args) of one request line."""
     try:
         req = json.loads(line)
-    except (UnicodeDecodeError, ValueError) as exc:
-        raise Refused(f"not JSON: {exc}") from None
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:   # (RecursionError: nesting too deep)
+        raise Refused(f"not JSON: {type(exc).__name__}: {str(exc)[:200]}") from None
     if not isinstance(req, dict):
         raise Refused("a request is a JSON object {\"op\": ..., \"args\": {...}}")
     op = req.get("op")
@@ -60,9 +60,13 @@ def describe(op: str, args: dict) -> str:
 
 
 def _finite(name: str, v) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise Refused(f"{name}: expected a finite number (rad), got {v!r}")
-    return float(v)
+    try:
+        x = float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
+    except OverflowError:   # an integer too large for a float
+        x = math.nan
+    if not math.isfinite(x):
+        raise Refused(f"{name}: expected a finite number (rad), got {str(v)[:40]!r}")
+    return x
 
 
 class Preparer:
@@ -101,8 +105,8 @@ class Preparer:
         unknown = sorted(set(args) - {"axes"})
         if unknown:
             raise Refused(f"resume: unknown key {unknown[0]!r} (resume takes axes)")
-        axes = args.get("axes") or list(AXES)
-        if not isinstance(axes, list) or not all(a in AXES for a in axes):
+        axes = args.get("axes", list(AXES))   # no key: every axis; anything else must name them
+        if not isinstance(axes, list) or not axes or not all(isinstance(a, str) and a in AXES for a in axes):
             raise Refused(f"resume axes: expected a list of {', '.join(AXES)}, got {axes!r}")
         return Change("resume", values={a: None for a in axes})
 

@@ -160,7 +160,11 @@ def start_scope(cfg, out=None) -> Scope:
     scfg: ScopeConfig = cfg.scope
     out = sys.stdout if out is None else out
     token = scfg.token
-    if token is None and scfg.host != DEFAULT_HOST:
+    operate = getattr(cfg, "operate", None)
+    operating = operate is not None and operate.enabled
+    # Off 127.0.0.1 a token always; on it too when the page can steer the flight (--operate): any local
+    # user can reach 127.0.0.1, and the control socket's 0600 is the flight's user alone
+    if token is None and (scfg.host != DEFAULT_HOST or operating):
         token = secrets.token_urlsafe(18)
     sock = _bind(scfg)
     host, port = sock.getsockname()[:2]
@@ -180,9 +184,7 @@ def start_scope(cfg, out=None) -> Scope:
             log_path = Path(log_dir) / "scope.log"
             stderr = open(log_path, "w")
         clock = cfg.effective_clock() if hasattr(cfg, "effective_clock") else ""
-        operate = getattr(cfg, "operate", None)
-        control = (["--control", str(Path(log_dir) / "control.sock")]
-                   if operate is not None and operate.enabled and log_dir is not None else [])
+        control = ["--control", str(Path(log_dir) / "control.sock")] if operating and log_dir is not None else []
         try:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "heli_hil.scope.server", "--shm", ring.name, "--fd", str(sock.fileno()),

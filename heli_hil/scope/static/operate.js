@@ -94,7 +94,7 @@
   $('op-apply').addEventListener('click', function () {
     var args = {};
     Array.prototype.forEach.call(document.querySelectorAll('#op-gains input'), function (inp) {
-      if (inp.value === inp.dataset.was) return;
+      if (inp.value === '' || inp.value === inp.dataset.was) return;   // an emptied box is not a 0
       args[inp.dataset.gain] = inp.dataset.kind === 'int' ? parseInt(inp.value, 10) : Number(inp.value);
     });
     if (!Object.keys(args).length) { show({ok: false, detail: 'no gain changed'}); return; }
