@@ -309,7 +309,10 @@ def test_wait_sample_across_the_counter_wrap(pty_link):
     _readable(host)
     assert link.wait_sample(time.monotonic() + 0.5, 0xFFFE) == 1
     th = _later(0.010, lambda: rig.send(*_enc(0x0000)))   # 0xFFFF lost, 0 is later than 0xFFFF
-    assert link.wait_sample(time.monotonic() + 2.0, 0xFFFF) == 2
+    # taken as the sample waited for, whether it came during the wait (2) or, on a machine that held this
+    # thread off the CPU past the sender's 10 ms, was there at its first read (1): a wrap read wrongly (0
+    # taken as earlier than 0xFFFF) would wait the 2 s out and return 0
+    assert link.wait_sample(time.monotonic() + 2.0, 0xFFFF) in (1, 2)
     th.join(2)
     assert link.sample == 0 and link.missed == 1
 
