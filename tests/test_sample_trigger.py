@@ -251,18 +251,26 @@ def test_wait_sample_there_at_the_first_read(pty_link):
     assert link.wait_sample(time.monotonic() + 0.5, 43) == 1 and link.sample == 45
 
 
+#: attempts at a frame sent 20 ms after the wait began that land in the wait: one lands before it only when
+#: this thread was held off the CPU for those 20 ms before its first read, which ten in a row never are
+DURING_WAIT_ATTEMPTS = 10
+
+
 def test_wait_sample_arrives_during_the_wait(pty_link):
     rig, link, host = pty_link
     rig.send(*_enc(6))
     _readable(host)
     assert link.wait_sample(time.monotonic() + 0.5, 6) == 1
-    th = _later(0.020, lambda: rig.send(*_enc(7)))
-    t = time.monotonic()
-    how = link.wait_sample(t + 2.0, 7)
-    back = time.monotonic()
-    th.join(2)
-    assert how == 2                               # it came during the wait (1: there at once; 0: timed out)
-    assert link.sample == 7
+    for n in range(7, 7 + DURING_WAIT_ATTEMPTS):
+        th = _later(0.020, lambda n=n: rig.send(*_enc(n)))
+        t = time.monotonic()
+        how = link.wait_sample(t + 2.0, n)
+        back = time.monotonic()
+        th.join(2)
+        assert how in (1, 2) and link.sample == n      # taken (0: timed out)
+        if how == 2:                                   # it came during the wait (1: there at the first read)
+            break
+    assert how == 2, "every attempt found the frame already in: this thread was never on the CPU in 20 ms"
     # it returned on the arrival: after the frame was written, before the end of its 2 s window (how
     # long after the write is the machine's: not bounded here)
     assert th.sent[0] <= back < t + 2.0
@@ -379,10 +387,14 @@ def test_can_wait_holds_the_frame_for_the_next_recv():
         assert host.stats.rx == 1
         # RigLink over CAN: the same wait_sample
         link = RigLink(host)
-        th = _later(0.020, lambda: rig.send(*_enc(78)))
-        assert link.wait_sample(time.monotonic() + 2.0, 78) == 2
-        th.join(2)
-        assert link.sample == 78
+        for n in range(78, 78 + DURING_WAIT_ATTEMPTS):   # (as in test_wait_sample_arrives_during_the_wait)
+            th = _later(0.020, lambda n=n: rig.send(*_enc(n)))
+            how = link.wait_sample(time.monotonic() + 2.0, n)
+            th.join(2)
+            assert how in (1, 2) and link.sample == n
+            if how == 2:
+                break
+        assert how == 2
     finally:
         host.close()
         rig.close()
