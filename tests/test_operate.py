@@ -246,12 +246,15 @@ def test_switches_and_a_set_point_in_a_real_time_flight_against_heli_rig_on_a_pt
             _check_switch(rows, tick, 500.0, what, held=missed[end] == missed[tick], band=BAND_REALTIME_RAD)
     if sp is not None:
         assert all(r["input_elevation"] == 0.1 for r in rows[sp["tick"]:])
-    with open(tmp_path / "rig" / "rig_log.csv", newline="") as fh:
-        rig_rows = list(csv.DictReader(fh))
-    # (while armed: the safe stop's 0 V is a step by design)
-    steps = [max(abs(float(b["cmd_front"]) - float(a["cmd_front"])), abs(float(b["cmd_back"]) - float(a["cmd_back"])))
-             for a, b in zip(rig_rows, rig_rows[1:]) if a["armed"] == b["armed"] == "1"]
-    assert steps and max(steps) <= SLEW_STEP_V + 1e-6, max(steps)
+    # the rig's own log: each command it applied within the slew step of the one it applied before (the
+    # commands, not its samples: a rig sample held off the CPU takes two commands' steps at once; and
+    # before the safe stop, whose 0 V is a step by design)
+    with open(tmp_path / "rig" / "rig_rx.csv", newline="") as fh:
+        applied = [(float(r["a"]), float(r["b"])) for r in csv.DictReader(fh)
+                   if r["frame"] == "MotorCommand" and r["verdict"] == "applied"]
+    flown = [v for v in applied[:-1]] if applied and applied[-1] == (0.0, 0.0) else applied
+    steps = [max(abs(b[0] - a[0]), abs(b[1] - a[1])) for a, b in zip(flown, flown[1:])]
+    assert steps and max(steps) <= SLEW_STEP_V + 0.002, max(steps)   # (the log's 1 mV, twice)
 
 
 def test_a_set_point_shows_from_the_tick_the_answer_names(tmp_path):
