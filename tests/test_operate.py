@@ -52,10 +52,11 @@ def _events(log_dir: Path) -> list[dict]:
 
 
 def _fly(tmp_path: Path, config: str, *, clock: str = "lockstep", duration: float = 1000.0, bus=None,
-         log_dir=None, extra=()) -> tuple[Child, Path, Path]:
+         log_dir=None, extra=(), scenario: str = SCENARIO) -> tuple[Child, Path, Path]:
+    """``heli-hil run CONFIG --operate`` on ``scenario`` (a TOML text), once its control socket is there."""
     tmp_path.mkdir(parents=True, exist_ok=True)
-    sc = tmp_path / "operate-hold.toml"
-    sc.write_text(SCENARIO)
+    sc = tmp_path / "operate-scenario.toml"
+    sc.write_text(scenario)
     log = log_dir or tmp_path / "l"
     cfg = config if config.endswith(".toml") else str(REPO / "configs" / f"{config}.toml")
     argv = [sys.executable, "-m", "heli_hil", "run", cfg, "--operate", "--clock", clock,
@@ -90,6 +91,20 @@ def _until(sock: Path, t: float, host: Child, timeout: float = 120.0) -> dict:
         assert host.proc.poll() is None, host.stderr_text()[-3000:]
         assert time.monotonic() < end, st
         time.sleep(0.005)
+
+
+def _switch_along(sock: Path, host: Child, targets, t: float, hold: float, switches: list) -> float:
+    """Switch to each config of ``targets`` in turn, the first at flight time ``t``, each flying ``hold`` s;
+    each switch's (tick, target) appended to ``switches`` as it is applied (a flight cut short keeps what
+    it flew).  Returns once the last has flown its ``hold``: that flight time."""
+    for target in targets:
+        _until(sock, t, host)
+        a = _ask(sock, "switch", config=target)
+        assert a["ok"] and a["outcome"] == "applied", a
+        switches.append((a["tick"], target))
+        t = a["t"] + hold
+    _until(sock, t, host)
+    return t
 
 
 def _stop(sock: Path, host: Child) -> dict:
@@ -164,20 +179,14 @@ def test_every_pair_of_shipped_controllers_switched_both_ways_in_flight(tmp_path
     full rig): every switch applied, no fault, no kick at the switch, both axes held 5 s after."""
     others = CONFIGS[CONFIGS.index(first) + 1:]
     host, sock, log = _fly(tmp_path, first)
-    switches = []
-    t = 8.0
+    applied = []
     try:
-        for other in others:
-            for target in (other, first):
-                _until(sock, t, host)
-                a = _ask(sock, "switch", config=target)
-                assert a["ok"] and a["outcome"] == "applied", a
-                switches.append((a["tick"], f"{first}->{target}" if target == other else f"{other}->{first}"))
-                t = a["t"] + HOLD_S
-        _until(sock, t, host)
+        _switch_along(sock, host, [c for other in others for c in (other, first)], 8.0, HOLD_S, applied)
         _stop(sock, host)
     finally:
         host.terminate()
+    switches = [(tick, f"{first}->{target}" if target != first else f"{others[i // 2]}->{first}")
+                for i, (tick, target) in enumerate(applied)]
     s = summary(log)
     assert s["faults"] == [] and s["exit_reason"] == "stopped by heli-hil ctl stop", s["faults"]
     assert s["operate"]["applied"] == len(switches) + 1 and s["operate"]["controller"] == first
@@ -214,14 +223,7 @@ def test_switches_and_a_set_point_in_a_real_time_flight_against_heli_rig_on_a_pt
     sp = None
     try:
         try:
-            t = 7.0
-            for target in CHAIN:
-                _until(sock, t, host)
-                a = _ask(sock, "switch", config=target)
-                assert a["ok"], a
-                switches.append((a["tick"], target))
-                t = a["t"] + 5.5
-            _until(sock, t, host)
+            _switch_along(sock, host, CHAIN, 7.0, 5.5, switches)
             sp = _ask(sock, "set_reference", elevation=0.1)
             assert sp["ok"], sp
             _until(sock, sp["t"] + 2.0, host)
@@ -526,26 +528,10 @@ def test_switches_while_the_travel_loop_moves_the_beam(tmp_path):
     reference, what it cannot carry handed over decaying): no more than REF_PITCH_STEP_RAD a tick over the
     0.5 s after the switch (the tick itself excepted: the rig maker's LQR makes no pitch reference under
     the travel loop, and the one logged for it is 0)."""
-    sc = tmp_path / "operate-travel.toml"
-    sc.write_text(TRAVEL_SCENARIO)
-    log = tmp_path / "l"
-    host = Child([sys.executable, "-m", "heli_hil", "run", str(REPO / "configs" / "pid-pi.toml"), "--operate",
-                  "--clock", "lockstep", "--duration", "1000", "--scenario", str(sc), "--log-dir", str(log)])
-    sock = log / "control.sock"
-    end = time.monotonic() + 30
-    while not sock.exists():
-        assert host.proc.poll() is None and time.monotonic() < end, host.stderr_text()[-2000:]
-        time.sleep(0.01)
+    host, sock, log = _fly(tmp_path, "pid-pi", scenario=TRAVEL_SCENARIO)
     switches = []
     try:
-        t = 12.0
-        for target in TRAVEL_CHAIN:
-            _until(sock, t, host)
-            a = _ask(sock, "switch", config=target)
-            assert a["ok"], a
-            switches.append((a["tick"], target))
-            t = a["t"] + 5.0
-        _until(sock, t, host)
+        _switch_along(sock, host, TRAVEL_CHAIN, 12.0, 5.0, switches)
         _stop(sock, host)
     finally:
         host.terminate()
