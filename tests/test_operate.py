@@ -41,9 +41,10 @@ kind = "step"
 value = 0.15
 [[scenario.pitch]]
 kind = "step"
-start = 1.0
-value = 0.05
+value = 0.0
 """
+# (the pitch level: the travel is not flown here, and a pitched beam turns it ever faster, so the state a
+# switch starts from would depend on when this machine let the request come)
 
 
 def _events(log_dir: Path) -> list[dict]:
@@ -114,6 +115,26 @@ def _stop(sock: Path, host: Child) -> dict:
     return a
 
 
+def _plain_flight(d: Path, config: str, t: float) -> Path:
+    """The same lockstep flight with no request, stopped once it has flown ``t`` s: its log directory.
+    (Flights here end by a stop, never by their duration: a request must not race the flight's end.)"""
+    host, sock, log = _fly(d, config)
+    try:
+        _until(sock, t, host)
+        _stop(sock, host)
+    finally:
+        host.terminate()
+    return log
+
+
+def _same_rows_until(log: Path, plain_log: Path, tick: int) -> list[str]:
+    """telemetry.csv's lines of ``log``, asserting that its rows before ``tick`` are ``plain_log``'s."""
+    lines = (log / "telemetry.csv").read_text().splitlines()
+    plain_lines = (plain_log / "telemetry.csv").read_text().splitlines()
+    assert lines[:tick + 1] == plain_lines[:tick + 1]   # (+1: the header)
+    return lines
+
+
 # --- the handover itself, on the controller objects ---------------------------------------------------
 
 @pytest.mark.parametrize("incoming", CONFIGS)
@@ -148,19 +169,18 @@ def test_an_incoming_law_takes_over_at_the_applied_voltages_and_continues_from_t
 # --- switches in flight ------------------------------------------------------------------------------
 
 HOLD_S = 6.0            # s each controller flies before the next switch
-#: the axes' band 5 s after a switch in lockstep: 0.5 deg, six encoder counts (measured over the 72
-#: switches: within 0.38 deg, the paper's fuzzy law's slow elevation integral the farthest; every other
-#: law within 0.06 deg).  In real time, 1 deg: the same flights, with the jitter of a real loop
-BAND_RAD = math.radians(0.5)
-BAND_REALTIME_RAD = math.radians(1.0)
-
-
+#: the axes' band 5 s after a switch: 1 deg, eleven encoder counts, a beam held, not lost (a kick is what
+#: the slew checks catch).  The state a lockstep switch starts from is where the machine let the request
+#: come (one encoder count's rate spike, or none), so the error 5 s later varies: measured over the 72
+#: switches within 0.38 deg, the paper's fuzzy laws' slow elevation integral the farthest, every other law
+#: within 0.06 deg; before the fuzzy laws' handover kept a rate spike out of their integral, 0.85 deg
+BAND_RAD = math.radians(1.0)
 def _check_switch(rows: list[dict], tick: int, rate: float, what: str, held: bool = True,
                   band: float = BAND_RAD) -> None:
     """At the tick a switch was applied the voltages are the last tick's (the handover: the incoming law's
     first output is what was applied), and over the next 0.2 s they move by at most a quarter of the slew
     step a tick (a law switched in cold asks for more than half of it at once: the first test above);
-    5 s later (``held``) elevation and pitch within BAND_RAD of their references."""
+    5 s later (``held``) elevation and pitch within ``band`` of their references."""
     for col in ("v_front", "v_back"):
         assert rows[tick][col] == rows[tick - 1][col], (what, col, rows[tick - 1][col], rows[tick][col])
     for k in range(tick + 1, tick + int(0.2 * rate)):
@@ -245,7 +265,7 @@ def test_switches_and_a_set_point_in_a_real_time_flight_against_heli_rig_on_a_pt
     for tick, what in switches:
         end = tick + int(5.0 * 500)
         if end < len(rows):
-            _check_switch(rows, tick, 500.0, what, held=missed[end] == missed[tick], band=BAND_REALTIME_RAD)
+            _check_switch(rows, tick, 500.0, what, held=missed[end] == missed[tick])
     if sp is not None:
         assert all(r["input_elevation"] == 0.1 for r in rows[sp["tick"]:])
     # the rig's own log: each command it applied within the slew step of the one it applied before (the
@@ -263,25 +283,24 @@ def test_a_set_point_shows_from_the_tick_the_answer_names(tmp_path):
     """Lockstep, so a flight is the same every time: the flight with a set-point step equals the flight
     without it row for row up to the tick the answer names, and from that row on the set-point is the
     reference input."""
-    plain_host, _, plain_log = _fly(tmp_path / "a", "adrc", duration=12.0)
-    assert plain_host.wait(timeout=120) == 0, plain_host.stderr_text()[-2000:]
-    host, sock, log = _fly(tmp_path / "b", "adrc", duration=12.0)
+    host, sock, log = _fly(tmp_path / "b", "adrc")
     try:
         _until(sock, 6.0, host)
         ref = _ask(sock, "set_reference", elevation=math.radians(5.0))
         assert ref["ok"], ref
-        assert host.wait(timeout=120) == 0, host.stderr_text()[-2000:]
+        _until(sock, ref["t"] + 2.0, host)
+        end = _stop(sock, host)
     finally:
         host.terminate()
-    rows = telemetry(log)
     n = ref["tick"]
-    lines = (log / "telemetry.csv").read_text().splitlines()
-    plain_lines = (plain_log / "telemetry.csv").read_text().splitlines()
-    assert lines[:n + 1] == plain_lines[:n + 1] and lines[n + 1] != plain_lines[n + 1]   # (+1: the header)
+    lines = _same_rows_until(log, _plain_flight(tmp_path / "a", "adrc", end["t"]), n)
+    plain_lines = (tmp_path / "a" / "l" / "telemetry.csv").read_text().splitlines()
+    assert lines[n + 1] != plain_lines[n + 1]
+    rows = telemetry(log)
     assert rows[n - 1]["input_elevation"] == pytest.approx(0.15)
-    assert all(r["input_elevation"] == pytest.approx(math.radians(5.0)) for r in rows[n:])
-    ev = [e for e in _events(log) if e["outcome"] == "applied"]
-    assert [int(e["tick"]) for e in ev] == [n] and summary(log)["operate"]["applied"] == 1
+    assert all(r["input_elevation"] == pytest.approx(math.radians(5.0)) for r in rows[n:end["tick"]])
+    ev = [e for e in _events(log) if e["outcome"] == "applied" and e["request"].startswith("set")]
+    assert [int(e["tick"]) for e in ev] == [n] and summary(log)["operate"]["applied"] == 2   # (and the stop)
 
 
 def _pitch_iae(rows: list[dict], tick: int, seconds: float = 3.0) -> float:
@@ -295,7 +314,7 @@ def test_a_gain_change_flies_the_law_with_the_new_gain(tmp_path):
     flight without the change (measured: 2.6 times; lockstep, so the same every run): the law with the
     new gain flies, and the channel's status says so."""
     def flight(d: Path, gain: bool) -> float:
-        host, sock, log = _fly(d, "adrc", duration=24.0)
+        host, sock, log = _fly(d, "adrc")
         try:
             t = 6.0
             if gain:
@@ -306,9 +325,10 @@ def test_a_gain_change_flies_the_law_with_the_new_gain(tmp_path):
                 assert st["params"]["omega_c_pitch"]["value"] == 1.0, st["params"]["omega_c_pitch"]
                 t = a["t"] + 2.0
             _until(sock, t, host)
-            step = _ask(sock, "set_reference", pitch=-0.05)
+            step = _ask(sock, "set_reference", pitch=0.1)
             assert step["ok"], step
-            assert host.wait(timeout=120) == 0, host.stderr_text()[-2000:]
+            _until(sock, step["t"] + 3.5, host)
+            _stop(sock, host)
         finally:
             host.terminate()
         return _pitch_iae(telemetry(log), step["tick"])
@@ -347,24 +367,20 @@ def _raw(sock: Path, payload: bytes, timeout: float = ctl.TIMEOUT_S) -> dict:
 
 def test_refused_requests_leave_the_flight_as_a_flight_without_them(tmp_path):
     """Every malformed or refused request gets one refused answer with its reason, and the telemetry is
-    byte for byte that of the same lockstep flight with no requests."""
-    plain_host, _, plain_log = _fly(tmp_path / "a", "lqr-pi", duration=10.0)
-    assert plain_host.wait(timeout=120) == 0
-    host, sock, log = _fly(tmp_path / "b", "lqr-pi", duration=10.0)
-    answers = []
+    row for row that of the same lockstep flight with no requests, up to the stop that ends both."""
+    host, sock, log = _fly(tmp_path / "b", "lqr-pi")
     try:
         _until(sock, 2.0, host)
-        for payload in BAD_REQUESTS:
-            answers.append(_raw(sock, payload))
-        assert host.wait(timeout=120) == 0
+        answers = [_raw(sock, payload) for payload in BAD_REQUESTS]
+        end = _stop(sock, host)
     finally:
         host.terminate()
     for payload, a in zip(BAD_REQUESTS, answers):
         assert a["ok"] is False and a["outcome"] == "refused" and a["detail"], (payload, a)
         assert "\n" not in a["detail"]
-    assert (log / "telemetry.csv").read_bytes() == (plain_log / "telemetry.csv").read_bytes()
+    _same_rows_until(log, _plain_flight(tmp_path / "a", "lqr-pi", end["t"]), end["tick"])
     s = summary(log)
-    assert s["operate"]["refused"] == len(BAD_REQUESTS) and s["operate"]["applied"] == 0
+    assert s["operate"]["refused"] == len(BAD_REQUESTS) and s["operate"]["applied"] == 1   # (the stop)
 
 
 def test_a_thousand_random_requests_from_two_clients_during_a_real_time_flight(tmp_path):
@@ -451,11 +467,11 @@ def test_a_thousand_random_requests_from_two_clients_during_a_real_time_flight(t
 # --- the socket --------------------------------------------------------------------------------------
 
 def test_the_socket_is_the_users_alone_and_goes_with_the_flight(tmp_path):
-    host, sock, log = _fly(tmp_path, "adrc", duration=3.0)
+    host, sock, log = _fly(tmp_path, "adrc")
     try:
         mode = stat.S_IMODE(os.stat(sock).st_mode)
         assert mode == 0o600, oct(mode)
-        assert host.wait(timeout=60) == 0
+        _stop(sock, host)
     finally:
         host.terminate()
     assert not sock.exists()

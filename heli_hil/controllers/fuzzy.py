@@ -276,6 +276,7 @@ class FuzzyController(Controller):
     def reset(self) -> None:
         self.int_e = self.int_p = 0.0
         self.rate_e = self.rate_p = 0.0
+        self._e_e = self._de_e = self._e_p = self._de_p = 0.0
         self.travel.reset()
         self.pitch_ref = 0.0
         self.saturated = False
@@ -302,6 +303,7 @@ class FuzzyController(Controller):
         self.rate_p = a * self.rate_p + (1.0 - a) * rho_d
         de_e = ref.elevation_d - self.rate_e
         de_p = tl.r_d - self.rate_p
+        self._e_e, self._de_e, self._e_p, self._de_p = e_e, de_e, e_p, de_p   # (for a handover's _absorb)
         u_s = self.gain_e * self.map_e(e_e * _DEG, de_e * _DEG) + self.ki_e * self.int_e
         u_d = self.gain_p * self.map_p(e_p * _DEG, de_p * _DEG) + self.ki_p * self.int_p
         # The map reads a NaN input as 0 (a hole-free table); a NaN rate must not fly on without its D
@@ -313,13 +315,22 @@ class FuzzyController(Controller):
         return self._voltages(u_s, u_d)
 
     def _absorb(self, d_sum: float, d_diff: float) -> tuple[float, float]:
-        """The integrals outside the map take their channel's difference, where their gain is not 0."""
+        """The integrals outside the map take what their channel lacks of the applied voltages *at rest*:
+        the difference with the map's output at this error and a zero rate error, where their gain is not 0.
+        The map's rate part of this tick (a rate that is the quantisation of one encoder count, or motion
+        that ends) is handed over as the decaying offset instead: an integral that absorbed it would keep
+        it after the rate has settled, an offset the slow integral of the paper's law takes seconds to
+        work off (0.9 V, 1.6 deg of elevation, measured on a switch at one count's rate spike)."""
         if self.ki_e != 0.0:
-            self.int_e += d_sum / self.ki_e
-            d_sum = 0.0
+            rate_part = self.gain_e * (self.map_e(self._e_e * _DEG, self._de_e * _DEG)
+                                       - self.map_e(self._e_e * _DEG, 0.0))
+            self.int_e += (d_sum + rate_part) / self.ki_e
+            d_sum = -rate_part
         if self.ki_p != 0.0:
-            self.int_p += d_diff / self.ki_p
-            d_diff = 0.0
+            rate_part = self.gain_p * (self.map_p(self._e_p * _DEG, self._de_p * _DEG)
+                                       - self.map_p(self._e_p * _DEG, 0.0))
+            self.int_p += (d_diff + rate_part) / self.ki_p
+            d_diff = -rate_part
         return d_sum, d_diff
 
     def design(self) -> dict[str, Any]:
