@@ -143,16 +143,19 @@ def _check_switch(rows: list[dict], tick: int, rate: float, what: str, held: boo
         assert abs(later["pitch"] - later["ref_pitch"]) <= band, (what, later)
 
 
-def fly_switches_on_a_pty(tmp_path: Path, first: str, targets, hold: float, set_point: float | None = None) -> list:
-    """``heli-rig`` on a pty and ``heli-hil run FIRST --operate`` in real time on it: the flying law hands
-    over along ``targets`` (the first at 7 s, each flying ``hold`` s), then (``set_point``, rad) an
+def fly_switches_on_a_pty(tmp_path: Path, controller: str, targets, hold: float, set_point: float | None = None) -> list:
+    """``heli-rig`` on a pty and ``heli-hil run --operate`` in real time on it, flying ``controller`` (a
+    controller's name: tests._runs.write_config's flight) until it hands over along ``targets`` (shipped
+    configs; the first at 7 s, each flying ``hold`` s), then (``set_point``, rad) an
     elevation set-point step, then a stop.  Every change applied, no fault, no kick at any switch in the
     host's telemetry, and the rig's own log shows no step of applied voltage above the slew step.  The
-    axes' band 5 s after a switch is checked where the loop kept its periods (this machine's load is not
-    the handover's: missed periods are what the timing fault is for).  The guards are widened as in the
+    axes' band 5 s after a switch is checked where the loop kept its periods through the outgoing law's
+    hold and those 5 s (this machine's load is not the handover's: missed periods are what the timing
+    fault is for).  The guards are widened as in the
     other real-time suites (stale 0.5 s, the rig's watchdog 1 s); a flight this machine still held off
     the CPU until the beam was lost is accepted only as tests._runs says, with what it flew checked.
     Returns the switches applied: (tick, target)."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
     rig_cfg = tmp_path / "rig.toml"
     rig_cfg.write_text((REPO / "configs" / "rigs" / "quanser.toml").read_text() + "\n[firmware]\nwatchdog_ms = 1000.0\n")
     rig = Child([sys.executable, "-m", "firmware_sim", "--config", str(rig_cfg), "--bus", "serial:pty",
@@ -160,7 +163,7 @@ def fly_switches_on_a_pty(tmp_path: Path, first: str, targets, hold: float, set_
     port = rig.wait_for_line("serial port", timeout=20).split()[-1]
     rig.wait_for_line("ready", timeout=20)
     (tmp_path / "operate-hold.toml").write_text(SCENARIO)
-    cfg = write_config(tmp_path, first, scenario=str(tmp_path / "operate-hold.toml"),
+    cfg = write_config(tmp_path, controller, scenario=str(tmp_path / "operate-hold.toml"),
                        extra="[safety]\nstale_ticks = 250\n")
     host, sock, log = _fly(tmp_path, str(cfg), clock="realtime", duration=3600.0, bus=f"serial:{port}")
     switches = []
@@ -187,10 +190,13 @@ def fly_switches_on_a_pty(tmp_path: Path, first: str, targets, hold: float, set_
     rows = telemetry(log)
     with open(log / "timing.csv", newline="") as fh:
         missed = [int(r["missed_total"]) for r in csv.DictReader(fh)]
-    for tick, what in switches:
+    # held: where the loop kept its periods from the outgoing law's own take-over (or the flight's start)
+    # to 5 s after the switch (a hold the machine broke up before the switch hands over a beam anywhere:
+    # seen, a switch at -20 V in an oscillation of a thousand lost periods)
+    for (tick, what), since in zip(switches, [0] + [t for t, _ in switches]):
         end = tick + int(5.0 * 500)
         if end < len(rows):
-            _check_switch(rows, tick, 500.0, what, held=missed[end] == missed[tick])
+            _check_switch(rows, tick, 500.0, what, held=missed[end] == missed[since])
     if sp is not None:
         assert all(r["input_elevation"] == set_point for r in rows[sp["tick"]:])
     # the rig's own log: each command it applied within the slew step of the one it applied before (the

@@ -18,6 +18,7 @@ from tests._operate import CONFIGS, fly_switches_on_a_pty
 
 pytestmark = [
     pytest.mark.long,
+    pytest.mark.timeout(900),    # (a flight of 18 switches is about 110 s; cut short, up to three)
     pytest.mark.skipif(os.environ.get("HELI_HIL_LONG") != "1",
                        reason="minutes of real-time flight: a stage of ./dev test of its own (HELI_HIL_LONG=1)"),
 ]
@@ -52,15 +53,17 @@ def test_the_walk_takes_every_ordered_pair_once():
 
 @pytest.mark.parametrize("flight", range(FLIGHTS))
 def test_every_pair_of_shipped_controllers_switched_both_ways_against_heli_rig_on_a_pty(tmp_path, flight):
-    """Flight ``flight`` of the walk: its first law flies, the next PER_FLIGHT take over in turn."""
+    """Flight ``flight`` of the walk: its first config takes over from the ADRC the flight starts with (the
+    real-time suites' own flight config: guards widened for a loaded machine), then the next PER_FLIGHT
+    take over in turn."""
     legs = WALK[flight * PER_FLIGHT:(flight + 1) * PER_FLIGHT + 1]
     todo = legs
     for attempt in range(3):
+        switches = fly_switches_on_a_pty(tmp_path / f"flight-{attempt}", "adrc", todo, HOLD_S)
+        assert [target for _, target in switches] == todo[:len(switches)], switches
         # a flight this machine held off the CPU until the beam was lost (accepted by the helper only as
-        # tests._runs says) leaves the rest of its legs to a new flight, from the law that was flying
-        switches = fly_switches_on_a_pty(tmp_path / f"flight-{attempt}", todo[0], todo[1:], HOLD_S)
-        assert [target for _, target in switches] == todo[1:len(switches) + 1], switches
-        todo = todo[len(switches):]
+        # tests._runs says) leaves the rest of the walk to a new flight, from the config flying then
+        todo = todo[max(0, len(switches) - 1):]
         if len(todo) == 1:
             break
     assert len(todo) == 1, f"three flights cut short by this machine; not flown: {todo}"
