@@ -308,6 +308,30 @@ def test_a_thousand_random_requests_from_two_clients_during_a_real_time_flight(t
 
 # --- the socket --------------------------------------------------------------------------------------
 
+WARM_CHECK = """
+import sys
+from heli_hil.config import load_config
+from heli_hil.controllers import fuzzy
+from heli_hil.operate.channel import ControlChannel
+cfg = load_config(sys.argv[1])
+assert fuzzy._unit_table.cache_info().currsize == 0, "the map is built already: the test cannot fail"
+channel = ControlChannel(cfg, None)
+built = fuzzy._unit_table.cache_info()
+assert built.currsize == 1, built
+channel.prep.switch({"config": "fuzzy-narrow"})
+assert fuzzy._unit_table.cache_info().misses == built.misses, fuzzy._unit_table.cache_info()
+"""
+
+
+def test_what_a_design_computes_once_is_done_before_the_flight_not_in_a_switch():
+    """The channel designs every shipped config when it is made (before the flight): the fuzzy laws' map
+    (about a second of numpy holding the interpreter's lock for tens of milliseconds at a time) is built
+    then, in a process flying ADRC, and a switch to a fuzzy law during the flight builds nothing (a first
+    switch to one stalled a real-time loop past the rig's watchdog)."""
+    p = Child([sys.executable, "-c", WARM_CHECK, str(REPO / "configs" / "adrc.toml")])
+    assert p.wait(timeout=120) == 0, p.stderr_text()[-2000:]
+
+
 def test_the_socket_is_the_users_alone_and_goes_with_the_flight(tmp_path):
     host, sock, log = _fly(tmp_path, "adrc")
     try:

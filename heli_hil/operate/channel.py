@@ -87,6 +87,7 @@ class ControlChannel:
         self.path = Path(cfg.log_dir) / SOCKET_NAME
         self.slot = ChangeSlot()
         self.prep = Preparer(cfg)
+        self.prep.warm()
         self.loop = None
         self.follows = {ax: "scenario" for ax in AXES}   # what each axis follows, as last applied
         self.counts = {"requests": 0, "applied": 0, "refused": 0, "answered": 0}

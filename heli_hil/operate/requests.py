@@ -81,6 +81,18 @@ class Preparer:
         self.estimator = dict(cfg.estimator)
         self.label = Path(cfg.path).stem
 
+    def warm(self) -> None:
+        """Design every shipped config once for this flight, before it flies (and throw the designs away):
+        what a design computes once per process is then done (the fuzzy laws' map, about a second of
+        numpy that holds the interpreter's lock for tens of milliseconds at a time: in the channel's
+        thread during a flight, a first switch to a fuzzy law stalled the loop past the rig's watchdog).
+        A config that does not design for this flight is said so only when it is asked for."""
+        for name in self.shipped_configs():
+            try:
+                self.switch({"config": name})
+            except Refused:
+                pass
+
     # -- set-points ------------------------------------------------------------------------
     def reference(self, args: dict) -> Change:
         if not args:
