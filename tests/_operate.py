@@ -50,10 +50,14 @@ def _fly(tmp_path: Path, config: str, *, clock: str = "lockstep", duration: floa
     host = Child(argv)
     sock = log / "control.sock"
     end = time.monotonic() + 30.0
-    while not sock.exists():
-        assert host.proc.poll() is None, host.stderr_text()[-3000:]
-        assert time.monotonic() < end, "no control socket within 30 s"
-        time.sleep(0.01)
+    try:
+        while not sock.exists():
+            assert host.proc.poll() is None, host.stderr_text()[-3000:]
+            assert time.monotonic() < end, "no control socket within 30 s"
+            time.sleep(0.01)
+    except AssertionError:
+        host.terminate()
+        raise
     return host, sock, log
 
 
@@ -160,15 +164,16 @@ def fly_switches_on_a_pty(tmp_path: Path, controller: str, targets, hold: float,
     rig_cfg.write_text((REPO / "configs" / "rigs" / "quanser.toml").read_text() + "\n[firmware]\nwatchdog_ms = 1000.0\n")
     rig = Child([sys.executable, "-m", "firmware_sim", "--config", str(rig_cfg), "--bus", "serial:pty",
                  "--log-dir", str(tmp_path / "rig")])
-    port = rig.wait_for_line("serial port", timeout=20).split()[-1]
-    rig.wait_for_line("ready", timeout=20)
-    (tmp_path / "operate-hold.toml").write_text(SCENARIO)
-    cfg = write_config(tmp_path, controller, scenario=str(tmp_path / "operate-hold.toml"),
-                       extra="[safety]\nstale_ticks = 250\n")
-    host, sock, log = _fly(tmp_path, str(cfg), clock="realtime", duration=3600.0, bus=f"serial:{port}")
     switches = []
     sp = None
+    host = None
     try:
+        port = rig.wait_for_line("serial port", timeout=20).split()[-1]
+        rig.wait_for_line("ready", timeout=20)
+        (tmp_path / "operate-hold.toml").write_text(SCENARIO)
+        cfg = write_config(tmp_path, controller, scenario=str(tmp_path / "operate-hold.toml"),
+                           extra="[safety]\nstale_ticks = 250\n")
+        host, sock, log = _fly(tmp_path, str(cfg), clock="realtime", duration=3600.0, bus=f"serial:{port}")
         try:
             _switch_along(sock, host, targets, 7.0, hold, switches)
             if set_point is not None:
@@ -181,7 +186,8 @@ def fly_switches_on_a_pty(tmp_path: Path, controller: str, targets, hold: float,
             if code == 0 or completed_or_stopped_by_the_machine(code, summary(log), 500.0, host.stderr_text()):
                 raise
     finally:
-        host.terminate()
+        if host is not None:
+            host.terminate()
         rig.terminate()
     s = summary(log)
     stopped = s["exit_reason"] == "stopped by heli-hil ctl stop"
