@@ -332,6 +332,34 @@ def test_what_a_design_computes_once_is_done_before_the_flight_not_in_a_switch()
     assert p.wait(timeout=120) == 0, p.stderr_text()[-2000:]
 
 
+def test_the_sockets_name_appears_only_once_it_listens(tmp_path, monkeypatch):
+    """The channel binds and listens under a name of its own and only then links the socket into place:
+    at the moment ``control.sock`` appears, a client connects (a test that waited for the file and then
+    connected was refused under load, the flight between bind and listen)."""
+    from heli_hil.operate import channel as ch
+    cfg = load_config(REPO / "configs" / "adrc.toml", log_dir=str(tmp_path))
+    seen = []
+    real_link = os.link
+
+    def link(src, dst):
+        probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            probe.connect(str(src))
+            seen.append(("connected", Path(dst).name))
+        finally:
+            probe.close()
+        return real_link(src, dst)
+
+    monkeypatch.setattr(ch.os, "link", link)
+    channel = ch.ControlChannel(cfg, None).start()
+    try:
+        assert seen == [("connected", "control.sock")], seen
+        assert stat.S_ISSOCK(os.lstat(tmp_path / "control.sock").st_mode)
+        assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".control.sock")] == []
+    finally:
+        channel.finish()
+
+
 def test_the_socket_is_the_users_alone_and_goes_with_the_flight(tmp_path):
     host, sock, log = _fly(tmp_path, "adrc")
     try:

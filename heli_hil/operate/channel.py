@@ -104,15 +104,21 @@ class ControlChannel:
     # -- life ------------------------------------------------------------------------------
     def start(self) -> "ControlChannel":
         _claim(self.path)
-        name, fd = short_unix_path(self.path)
+        # Bound and listening under a name of its own first, then linked into place: the socket's name
+        # appears only once it listens (a client that sees the file never finds it refusing: seen, a
+        # connect between bind and listen on a loaded machine), and the link never replaces a file
+        # another flight put there since _claim.
+        staging = self.path.with_name(f".{self.path.name}.{os.getpid()}")
+        name, fd = short_unix_path(staging)
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         old = os.umask(0o177)   # born 0600: no instant at which another user could connect
         try:
             sock.bind(name)
-            os.chmod(self.path, 0o600)
-            st = os.lstat(self.path)
-            self._ours = (st.st_dev, st.st_ino)
+            os.chmod(staging, 0o600)
             sock.listen(8)
+            st = os.lstat(staging)
+            self._ours = (st.st_dev, st.st_ino)
+            os.link(staging, self.path)
         except OSError as exc:
             sock.close()
             raise ConfigError(f"{self.path}: cannot listen: {exc.strerror or exc}") from None
@@ -120,6 +126,10 @@ class ControlChannel:
             os.umask(old)
             if fd is not None:
                 os.close(fd)
+            try:
+                os.unlink(staging)
+            except OSError:
+                pass
         sock.setblocking(False)
         self._sock = sock
         self._events = open(self.path.parent / "events.csv", "w", newline="", encoding="utf-8")
