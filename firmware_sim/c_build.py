@@ -77,15 +77,15 @@ def compiler() -> str:
     return path
 
 
-def _key(cc: str, sources, extra: tuple[str, ...]) -> str:
+def _key(cc: str, sources, extra: tuple[str, ...], headers=HEADERS, flags=CFLAGS) -> str:
     h = hashlib.sha256()
     try:
         version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
     except OSError as exc:
         raise BuildError(f"C compiler {cc}: {exc}") from None
     h.update(version.encode())
-    h.update(" ".join(CFLAGS + extra).encode())
-    for p in tuple(sources) + HEADERS:
+    h.update(" ".join(tuple(flags) + extra).encode())
+    for p in tuple(sources) + tuple(headers):
         try:
             h.update(p.name.encode() + b"\0" + p.read_bytes())
         except OSError as exc:
@@ -93,18 +93,19 @@ def _key(cc: str, sources, extra: tuple[str, ...]) -> str:
     return h.hexdigest()[:16]
 
 
-def _compile(cc: str, out: Path, sources, extra: tuple[str, ...]) -> Path:
+def _compile(cc: str, out: Path, sources, extra: tuple[str, ...], includes=(CORE, CODEC), flags=CFLAGS,
+             what: str = "firmware/core") -> Path:
     if out.exists():
         return out
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name + ".", suffix=".tmp")
     os.close(fd)
-    cmd = [cc, *CFLAGS, *extra, f"-I{CORE}", f"-I{CODEC}", *map(str, sources), "-o", tmp]
+    cmd = [cc, *flags, *extra, *(f"-I{d}" for d in includes), *map(str, sources), "-o", tmp]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         os.unlink(tmp)
         first = (r.stderr.strip() or r.stdout.strip()).splitlines()
-        raise BuildError(f"firmware/core: the host build failed: {first[0] if first else r.returncode}")
+        raise BuildError(f"{what}: the host build failed: {first[0] if first else r.returncode}")
     os.replace(tmp, out)
     return out
 
@@ -123,13 +124,13 @@ def build_bench() -> Path:
     return _compile(cc, BUILD / _key(cc, sources, ()) / "heli_fw_bench", sources, ())
 
 
-def _cdef(cc: str) -> str:
-    """The declarations of CDEF_HEADERS as cffi reads them: the #includes dropped, the rest
+def _cdef(cc: str, headers=CDEF_HEADERS, what: str = "firmware/core") -> str:
+    """The declarations of ``headers`` as cffi reads them: the #includes dropped, the rest
     preprocessed (macros expanded, comments gone), integer suffixes removed."""
-    text = "".join(re.sub(r"(?m)^\s*#\s*include.*$", "", p.read_text()) + "\n" for p in CDEF_HEADERS)
+    text = "".join(re.sub(r"(?m)^\s*#\s*include.*$", "", p.read_text()) + "\n" for p in headers)
     r = subprocess.run([cc, "-E", "-P", "-x", "c", "-"], input=text, capture_output=True, text=True)
     if r.returncode != 0:
-        raise BuildError(f"firmware/core: preprocessing the headers failed: {r.stderr.strip()[:200]}")
+        raise BuildError(f"{what}: preprocessing the headers failed: {r.stderr.strip()[:200]}")
     return re.sub(r"\b(0x[0-9A-Fa-f]+|\d+)[uU]\b", r"\1", r.stdout)
 
 
@@ -139,11 +140,11 @@ LOAD_MODE = None
 _API_MODULE = "_heli_fw_cffi"
 
 
-def _cached_cdef(path: Path) -> str:
+def _cached_cdef(path: Path, headers=CDEF_HEADERS, what: str = "firmware/core") -> str:
     cache = path.with_name("cdef.h")
     if cache.exists():
         return cache.read_text()
-    cdef = _cdef(compiler())
+    cdef = _cdef(compiler(), headers, what)
     fd, tmp = tempfile.mkstemp(dir=cache.parent, suffix=".tmp")
     with os.fdopen(fd, "w") as f:
         f.write(cdef)
@@ -151,22 +152,27 @@ def _cached_cdef(path: Path) -> str:
     return cdef
 
 
-def _load_api(cffi, cdef: str, key_dir: Path):
-    """The core as a cffi extension module (API mode, built next to the strict build, once); None when
-    this Python cannot build one (no Python.h, no setuptools): then the dlopen'ed library serves."""
+_FW_API = (_API_MODULE, '#include "heli_fw.h"\n#include "heli_framing.h"\n#include "heli_rig.h"\n',
+           SOURCES, (CORE, CODEC), ("-std=c99", "-O2"))
+
+
+def _load_api(cffi, cdef: str, key_dir: Path, api=_FW_API):
+    """A library as a cffi extension module (API mode, built next to the strict build, once); None when
+    this Python cannot build one (no Python.h, no setuptools): then the dlopen'ed library serves.
+    ``api``: (module name, the C text that includes the headers, sources, include dirs, C flags)."""
     import importlib.machinery
     import importlib.util
     import sysconfig
+    module, includes_text, sources, include_dirs, cflags = api
     suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
-    target = key_dir / (_API_MODULE + suffix)
+    target = key_dir / (module + suffix)
     if not target.exists():
         if not (Path(sysconfig.get_paths()["include"]) / "Python.h").exists():
             return None
         ffi = cffi.FFI()
         ffi.cdef(cdef)
-        ffi.set_source(_API_MODULE, '#include "heli_fw.h"\n#include "heli_framing.h"\n#include "heli_rig.h"\n',
-                       sources=[str(p) for p in SOURCES], include_dirs=[str(CORE), str(CODEC)],
-                       extra_compile_args=["-std=c99", "-O2"])
+        ffi.set_source(module, includes_text, sources=[str(p) for p in sources],
+                       include_dirs=[str(d) for d in include_dirs], extra_compile_args=list(cflags))
         try:
             with tempfile.TemporaryDirectory(dir=key_dir) as tmp:
                 import contextlib
@@ -176,38 +182,50 @@ def _load_api(cffi, cdef: str, key_dir: Path):
                 os.replace(built, target)
         except Exception:   # noqa: BLE001 -- any failure of the optional fast path leaves the ABI one
             return None
-    spec = importlib.util.spec_from_file_location(_API_MODULE, target)
+    spec = importlib.util.spec_from_file_location(module, target)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod.ffi, mod.lib
 
 
-def load():
-    """``(ffi, lib)``: the core through cffi, built if needed (once per process).
+def load_library(what: str, build_dir: Path, lib_name: str, sources, cdef_headers, headers, includes,
+                 flags, api) -> tuple:
+    """``(ffi, lib, mode)``: one of the project's C libraries through cffi, built if needed.
 
-    The library is always built first with the strict flags (``build_host``: the gate every source
-    passes); the calls then go through a cffi extension module compiled from the same sources where
-    this Python can build one (API mode), else through that library dlopen'ed (ABI mode)."""
+    The library is always built first with the strict flags ``flags`` (the gate every source passes),
+    cached under ``build_dir/<hash of sources, headers, flags, compiler>/``; the calls then go through
+    a cffi extension module compiled from the same sources where this Python can build one (``api``:
+    see ``_load_api``; mode "api"), else through that library dlopen'ed (mode "abi").  ``what`` names
+    the library in the one line of a BuildError."""
+    try:
+        import cffi
+    except ImportError:
+        raise BuildError(f"{what}: needs cffi (pip install cffi; it is in pyproject.toml's dependencies)") from None
+    cc = compiler()
+    extra = ("-fPIC", "-shared")
+    path = _compile(cc, build_dir / _key(cc, sources, extra, headers, flags) / lib_name, sources, extra,
+                    includes, flags, what)
+    cdef = _cached_cdef(path, cdef_headers, what)
+    got = _load_api(cffi, cdef, path.parent, api)
+    if got is not None:
+        return got[0], got[1], "api"
+    ffi = cffi.FFI()
+    try:
+        ffi.cdef(cdef)
+        lib = ffi.dlopen(str(path))
+    except (cffi.CDefError, OSError) as exc:
+        raise BuildError(f"{what}: cannot load {path}: {str(exc).splitlines()[0]}") from None
+    return ffi, lib, "abi"
+
+
+def load():
+    """``(ffi, lib)``: the firmware core through cffi, built if needed (once per process; ``load_library``:
+    ``build_host``'s library, then API mode where this Python can build it)."""
     global _LOADED, LOAD_MODE
     if _LOADED is None:
-        try:
-            import cffi
-        except ImportError:
-            raise BuildError("the C firmware core needs cffi (pip install cffi; it is in "
-                             "pyproject.toml's dependencies)") from None
-        path = build_host()
-        cdef = _cached_cdef(path)
-        api = _load_api(cffi, cdef, path.parent)
-        if api is not None:
-            _LOADED, LOAD_MODE = api, "api"
-            return _LOADED
-        ffi = cffi.FFI()
-        try:
-            ffi.cdef(cdef)
-            lib = ffi.dlopen(str(path))
-        except (cffi.CDefError, OSError) as exc:
-            raise BuildError(f"firmware/core: cannot load {path}: {str(exc).splitlines()[0]}") from None
-        _LOADED, LOAD_MODE = (ffi, lib), "abi"
+        ffi, lib, mode = load_library("firmware/core", BUILD, "libheli_fw.so", SOURCES, CDEF_HEADERS,
+                                      HEADERS, (CORE, CODEC), CFLAGS, _FW_API)
+        _LOADED, LOAD_MODE = (ffi, lib), mode
     return _LOADED
 
 

@@ -162,6 +162,12 @@ def main(argv: list[str] | None = None) -> int:
             where = "--firmware c" if core_key == "--firmware" else f'{config}: [firmware] core: "c"'
             print(f"{PROG}: {where}: {exc}", file=sys.stderr)
             return 2
+    if setup.params.plant == "c":
+        from .compiled_plant import compiled_available
+        why = compiled_available()
+        if why is not None:
+            print(f'{PROG}: {config}: [rig] plant: "c": {why}', file=sys.stderr)
+            return 2
     from .rig_process import run_rig
 
     return run_rig(setup, args.bus, args.log_dir, args.duration, config_name=config or "default rig",

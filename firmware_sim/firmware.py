@@ -306,8 +306,7 @@ class RigFirmware:
                 self.core.stop_motors(False)
                 self._collect()
                 raise
-        x = plant.state
-        eps, rho, lam = x[0], x[1], x[2]
+        eps, rho, lam = plant.angles
         current = (0, 0)
         fresh = True
         if inj is not None:
@@ -355,6 +354,7 @@ class RigFirmware:
             "rig_time_s": self.now,
             "sample_rate_hz": self.config.sample_rate_hz,
             "model": self.plant.name,
+            "plant": getattr(self.plant, "core", "python"),   # which implementation stepped it: "c" or "python"
             "firmware": {f: getattr(self.config, f) for f in FIRMWARE_FIELDS},
         }
 

@@ -1,4 +1,8 @@
-"""Plant models of the 3-DOF helicopter, selectable by name (``RigParams.model``).
+"""Plant models of the 3-DOF helicopter, selectable by name (``RigParams.model``): the reference.
+
+What the rig steps is these models compiled (``compiled_plant``, csrc/heli_plant.c, the same
+arithmetic in C), which the tests hold to these classes step for step; ``make_plant`` gives the
+compiled one wherever it builds and one of these where it cannot.
 
 Every model takes absolute motor voltages (V) and integrates with one shared
 fixed-step RK4 (``params.substeps`` sub-steps per call of ``step``).  State
@@ -27,7 +31,7 @@ from __future__ import annotations
 
 import math
 
-from .params import RigParams, linear_coefficients, validate
+from .params import PLANT_CORES, RigParams, linear_coefficients, validate
 
 _sin = math.sin
 _cos = math.cos
@@ -42,6 +46,7 @@ class Plant:
     """Base class: the one fixed-step RK4 on ``derivatives``; subclasses give the physics."""
 
     name = "base"
+    core = "python"        # the reference implementation (compiled_plant.CompiledPlant: "c")
     n_states = 6
     has_stops = False      # elevation/pitch end stops (inelastic)
     saturates = False      # clamp voltages to +-v_max
@@ -500,10 +505,20 @@ MODEL_CLASSES: dict[str, type[Plant]] = {
 }
 
 
-def make_plant(params: RigParams) -> Plant:
-    """The plant model ``params.model`` names."""
+def make_plant(params: RigParams, core: str | None = None):
+    """The plant model ``params.model`` names, stepped by the implementation ``core`` names (default the
+    rig's ``plant``; params.PLANT_CORES): "auto" the compiled one (``compiled_plant``) where it builds,
+    else this module's class of it; ``plant.core`` says which ran ("c" or "python")."""
+    core = params.plant if core is None else core
     try:
         cls = MODEL_CLASSES[params.model]
     except KeyError:
         raise PlantError(f"rig model {params.model!r} is not one of {', '.join(sorted(MODEL_CLASSES))}") from None
-    return cls(params)
+    if core == "python":
+        return cls(params)
+    from .compiled_plant import CompiledPlant, make_compiled_or_reference
+    if core == "c":
+        return CompiledPlant(params)
+    if core != "auto":
+        raise PlantError(f"plant core {core!r} is not one of {', '.join(PLANT_CORES)}")
+    return make_compiled_or_reference(params)

@@ -14,6 +14,8 @@ from pathlib import Path
 from typing import Any, Mapping
 
 MODELS = ("paper-linear", "quanser-nonlinear", "full", "brentari")
+#: ``[rig] plant``: which implementation steps the model (firmware_sim.models.make_plant)
+PLANT_CORES = ("auto", "c", "python")
 
 
 class RigConfigError(ValueError):
@@ -71,6 +73,10 @@ class RigParams:
     pitch_limit_deg: float = 32.0
     # Simulation.
     substeps: int = 1           # RK4 sub-steps per control period
+    #: which implementation steps the model: "auto" (the compiled one, firmware_sim/compiled_plant.py,
+    #: wherever it builds, else the Python reference, said on stderr), "c" (the compiled one or an
+    #: error), "python" (the reference models: slower, the same numbers)
+    plant: str = "auto"
     brentari: BrentariParams = field(default_factory=BrentariParams)
 
     @property
@@ -161,6 +167,8 @@ def validate(p: RigParams, where: str = "rig") -> RigParams:
                 raise RigConfigError(f"{where}: {f.name}: must be >= 0, got {v!r}")
     if p.model not in MODELS:
         raise RigConfigError(f"{where}: model: {p.model!r} is not one of {', '.join(MODELS)}")
+    if p.plant not in PLANT_CORES:
+        raise RigConfigError(f"{where}: plant: {p.plant!r} is not one of {', '.join(PLANT_CORES)}")
     if isinstance(p.substeps, bool) or not isinstance(p.substeps, int) or not 1 <= p.substeps <= 100:
         raise RigConfigError(f"{where}: substeps: must be a whole number from 1 to 100, got {p.substeps!r}")
     if not p.elevation_min_deg < 0 < p.elevation_max_deg:
@@ -189,7 +197,7 @@ def params_from_table(table: Mapping[str, Any], where: str = "rig") -> RigParams
                     raise RigConfigError(f"{where}: brentari.{bk}: unknown key")
             kw[key] = BrentariParams(**{k: (float(v) if isinstance(v, int) and not isinstance(v, bool) else v)
                                          for k, v in value.items()})
-        elif key in ("name", "model"):
+        elif key in ("name", "model", "plant"):
             if not isinstance(value, str):
                 raise RigConfigError(f"{where}: {key}: expected a string, got {value!r}")
             kw[key] = value

@@ -47,6 +47,7 @@ from drivers.busspec import BusSpecError, parse_bus_spec
 from drivers.serial_framing import FrameDecoder
 from drivers.transport import TransportError, open_pty_master, open_transport
 
+from .c_build import BuildError
 from .models import PlantError, make_plant
 from .params import RigConfigError
 from .rig_config import RigSetup
@@ -258,6 +259,7 @@ class PlantServer:
         return {
             "counters": asdict(c),
             "model": self.plant.name,
+            "plant": getattr(self.plant, "core", "python"),   # which implementation stepped it: "c" or "python"
             "sample_rate_hz": self.setup.firmware.sample_rate_hz,
             "plant_time_s": self.n * self.T,
             "last_sample": self.sample,
@@ -314,6 +316,9 @@ def run_plant(setup: RigSetup, bus: str, log_dir: str | None = None, model: str 
         server = PlantServer(setup, log, injection_clock)
     except (PlantError, RigConfigError) as exc:
         print(f"heli-rig plant: {config_name}: [rig] model: {exc}", file=err)
+        return 2
+    except BuildError as exc:   # [rig] plant = "c" where the compiled plant cannot be built
+        print(f'heli-rig plant: {config_name}: [rig] plant: "c": {exc}', file=err)
         return 2
     try:
         tr = open_plant_transport(bus, out)

@@ -73,6 +73,8 @@ def replay_arrays(plant, t: np.ndarray, v_front: np.ndarray, v_back: np.ndarray,
     vb = np.clip(v_back, -v_limit, v_limit).tolist()
     dt = np.diff(t).tolist()
     plant.reset(*initial)
+    if hasattr(plant, "run"):   # the compiled plant: the whole run in one call
+        return plant.run(vf[:-1], vb[:-1], dt)
     e = [0.0] * n
     r = [0.0] * n
     lam = [0.0] * n

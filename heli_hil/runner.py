@@ -165,14 +165,19 @@ def run(cfg: RunConfig, stdout=None, stderr=None) -> int:
 
 
 def _check_sim_core(cfg: RunConfig) -> None:
-    """A rig file whose ``[firmware] core = "c"`` cannot be built or loaded here: a ConfigError (exit 2)
-    before anything is flown or written."""
+    """A rig file whose ``[firmware] core = "c"`` or ``[rig] plant = "c"`` cannot be built or loaded
+    here: a ConfigError (exit 2) before anything is flown or written."""
     if cfg.bus == "sim" and cfg.sim_rig is not None and cfg.sim_rig.firmware.core == "c":
         from firmware_sim.c_build import BuildError, load
         try:
             load()
         except BuildError as exc:
             raise ConfigError(f'{cfg.sim_rig_path or "default rig"}: [firmware] core: "c": {exc}') from None
+    if cfg.bus == "sim" and cfg.sim_rig is not None and cfg.sim_rig.params.plant == "c":
+        from firmware_sim.compiled_plant import compiled_available
+        why = compiled_available()
+        if why is not None:
+            raise ConfigError(f'{cfg.sim_rig_path or "default rig"}: [rig] plant: "c": {why}')
 
 
 def _notifier():
@@ -399,6 +404,13 @@ def _injection(cfg) -> dict | None:
     return {"disturbances": len(sc.disturbances), "faults": len(sc.faults), "injected_by": by}
 
 
+def _rig_plant(cfg, transport) -> str | None:
+    """Which implementation stepped the embedded rig's plant: "c" (compiled) or "python" (the
+    reference); None off the sim bus, where the rig process says it in its own rig_summary.json."""
+    fw = getattr(transport, "firmware", None) if cfg.bus == "sim" else None
+    return fw.plant.core if fw is not None else None
+
+
 def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, duration) -> dict:
     timing = {"ticks": 0, "missed": 0, "expected": 0, "overruns": 0,
               "lateness_us": {}, "compute_us": {}, "latency_us": {}}
@@ -456,6 +468,7 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
         "config": str(cfg.path),
         "rig": cfg.sim_rig.params.name if cfg.bus == "sim" else cfg.rig.params.name,
         "rig_model": cfg.sim_rig.params.model if cfg.bus == "sim" else None,
+        "rig_plant": _rig_plant(cfg, transport),
         "bus": cfg.bus,
         "scenario": cfg.scenario.name,
         # where the scenario's [[disturbances]] / [[faults]] were injected: the embedded rig, the rig

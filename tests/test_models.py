@@ -1,4 +1,5 @@
-"""Plant models: equilibria, stops, input maps, small-signal agreement, energy, RK4 order, validation."""
+"""Plant models (the Python reference): equilibria, stops, input maps, small-signal agreement, energy, RK4 order,
+validation."""
 from __future__ import annotations
 
 import math
@@ -15,7 +16,9 @@ DT = 0.001
 
 
 def plant(model: str, **kw):
-    return make_plant(P0.with_(model=model, **kw))
+    """The reference (Python) model: the physics these tests check; tests/test_compiled_plant.py holds
+    the compiled one that the rig steps to it."""
+    return make_plant(P0.with_(model=model, **kw), core="python")
 
 
 def spin_up(pl, vf: float, vb: float) -> None:

@@ -50,16 +50,33 @@ def tick_compute(quick: bool = False) -> list[dict]:
     return rows
 
 
+#: (rig file, host rate, plant implementation, firmware core): every model at 1 kHz on the compiled
+#: plant; the full rig also on the Python reference plant (the figure before the plant was compiled)
+#: and with the C firmware core ([firmware] core = "c"), at 1 kHz and 500 Hz
+LOCKSTEP_PLAN = [("quanser", 1000.0, "python", "python"), ("quanser", 1000.0, "c", "python"),
+                 ("quanser", 1000.0, "c", "c"), ("quanser", 500.0, "python", "python"),
+                 ("quanser", 500.0, "c", "python"), ("quanser", 500.0, "c", "c"),
+                 ("quanser-linear", 1000.0, "c", "python"), ("quanser-simple", 1000.0, "c", "python"),
+                 ("brentari", 1000.0, "c", "python")]
+
+
 def lockstep_speed(quick: bool = False) -> list[dict]:
     rows = []
     dur = 5.0 if quick else 20.0
     with tempfile.TemporaryDirectory() as tmp:
-        for rig in ("quanser", "quanser-linear", "quanser-simple", "brentari"):
-            from heli_hil.config import load_config
-            _ = load_config  # imported above for the in-process runs
-            s, wall = _run_inprocess(CONFIGS / "adrc.toml", Path(tmp) / rig, duration_s=dur, rate_hz=1000.0,
-                                     rig_override=str(CONFIGS / "rigs" / f"{rig}.toml"))
-            rows.append({"rig": rig, "model": s["rig_model"], "host_hz": 1000, "sim_s": dur,
+        for rig, hz, plant, fw_core in LOCKSTEP_PLAN:
+            rig_file = CONFIGS / "rigs" / f"{rig}.toml"
+            if (plant, fw_core) != ("c", "python"):
+                text = rig_file.read_text().replace("[rig]\n", f'[rig]\nplant = "{plant}"\n', 1)
+                text = text.replace("[firmware]\n", f'[firmware]\ncore = "{fw_core}"\n', 1) if "[firmware]\n" in text \
+                    else text + f'\n[firmware]\ncore = "{fw_core}"\n'
+                rig_file = Path(tmp) / f"{rig}-{plant}-{fw_core}.toml"
+                rig_file.write_text(text)
+            log = Path(tmp) / f"{rig}-{hz:g}-{plant}-{fw_core}"
+            s, wall = _run_inprocess(CONFIGS / "adrc.toml", log, duration_s=dur, rate_hz=hz, rig_override=str(rig_file))
+            rs = json.loads((log / "rig_summary.json").read_text())
+            rows.append({"rig": rig, "model": s["rig_model"], "plant": rs.get("plant"),
+                         "firmware": rs.get("firmware", {}).get("core"), "host_hz": int(hz), "sim_s": dur,
                          "wall_s": wall, "speed_x": dur / wall, "exit": s["exit_reason"]})
     return rows
 
@@ -168,7 +185,8 @@ def main(argv: list[str] | None = None) -> int:
     print_table(tick_compute(quick), ["controller config", "ticks", "compute_p50_us", "compute_p99_us",
                                       "compute_max_us"], title="tick compute, lockstep, full rig, 500 Hz")
     print()
-    print_table(lockstep_speed(quick), ["rig", "model", "host_hz", "sim_s", "wall_s", "speed_x", "exit"],
+    print_table(lockstep_speed(quick), ["rig", "model", "plant", "firmware", "host_hz", "sim_s", "wall_s", "speed_x",
+                                        "exit"],
                 title="lockstep speed (simulated s per wall s)")
     print()
     print_table(realtime(quick, "--long" in argv), REALTIME_COLUMNS,

@@ -1,17 +1,22 @@
-"""Benchmark: cost of one control period of each plant model, and a 60 s simulation of the full model.
+"""Benchmark: one control period of each plant model, compiled and reference; a batch; the first build.
 
-``python -m heli_hil.bench.plant [--quick]``.  Per-call cost of ``Plant.step``
-at 1 kHz (RK4 with 1 and 4 sub-steps) while the beam flies near hover with a
-small, changing input (so that stops and saturation do not short-cut the
-physics), plus the wall time of 60 s of simulated flight at 1 kHz with the
-full model, the figure that bounds the lockstep runs.  Numbers are reported,
-never asserted.
+``python -m heli_hil.bench.plant [--quick]``.  Per-call cost of ``step`` at 1 kHz (RK4 with 1 and 4
+sub-steps) while the beam flies near hover with a small, changing input (so that stops and saturation
+do not short-cut the physics), for the compiled plant (firmware_sim/compiled_plant.py, what the rig
+steps) and the Python reference models; a batch of 1,000 states stepped in one call (``PlantBatch``);
+the wall time of 60 s of simulated flight at 1 kHz with the full model; and the compiled plant's
+first build into an empty cache (the system C compiler and the cffi extension module, in a fresh
+process).  Numbers are reported, never asserted.
 """
 from __future__ import annotations
 
 import math
+import subprocess
 import sys
+import tempfile
 import time
+
+import numpy as np
 
 from firmware_sim.injection import Injection
 from firmware_sim.models import MODEL_CLASSES, make_plant
@@ -19,11 +24,12 @@ from firmware_sim.params import RigParams, linear_coefficients
 from heli_hil.bench.timing import print_table, time_call
 
 DT = 0.001
+CORES = ("c", "python")
 
 
-def _stepper(model: str, substeps: int):
+def _stepper(model: str, substeps: int, core: str):
     params = RigParams(model=model, substeps=substeps)
-    pl = make_plant(params)
+    pl = make_plant(params, core=core)
     v_op = linear_coefficients(params).v_op
     if model == "brentari":
         v_op = 5.0   # its pendulum rests near 5 deg here: flying, not lying
@@ -41,9 +47,9 @@ def _stepper(model: str, substeps: int):
     return call
 
 
-def _sixty_seconds(quick: bool) -> dict:
+def _sixty_seconds(quick: bool, core: str) -> dict:
     params = RigParams(model="full")
-    pl = make_plant(params)
+    pl = make_plant(params, core=core)
     inj = Injection.none()
     v_op = linear_coefficients(params).v_op
     n = 10_000 if quick else 60_000
@@ -59,21 +65,59 @@ def _sixty_seconds(quick: bool) -> dict:
         vd = -10.0 * rho - 2.0 * drho
         pl.step(0.5 * (vs + vd), 0.5 * (vs - vd), DT, de, dr)
     wall = time.perf_counter() - t0
-    return {"case": f"full, {n * DT:.0f} s sim @1 kHz", "wall_s": wall,
+    return {"case": f"full, {n * DT:.0f} s sim @1 kHz", "plant": pl.core, "wall_s": wall,
             "x_realtime": n * DT / wall, "per_step_us": wall / n * 1e6,
             "final_eps_deg": math.degrees(pl.angles[0])}
 
 
+def _batch(quick: bool, n_states: int = 1000) -> dict:
+    from firmware_sim.compiled_plant import PlantBatch
+
+    params = RigParams(model="full")
+    v_op = linear_coefficients(params).v_op
+    rng = np.random.default_rng(1)
+    batch = PlantBatch([params] * n_states)
+    x = batch.states
+    x[:, 0] = rng.uniform(-0.2, 0.2, n_states)
+    x[:, 6:8] = v_op
+    batch.states = x
+    vf = v_op + rng.uniform(-0.5, 0.5, n_states)
+    vb = v_op + rng.uniform(-0.5, 0.5, n_states)
+    steps = 200 if quick else 2000
+    batch.step(vf, vb, DT)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        batch.step(vf, vb, DT)
+    wall = time.perf_counter() - t0
+    return {"case": f"full, a batch of {n_states} states one 1 kHz period (PlantBatch.step)", "steps": steps,
+            "per_state_ns": wall / (steps * n_states) * 1e9, "per_call_us": wall / steps * 1e6}
+
+
+def first_build_s() -> float | None:
+    """Seconds for a fresh process to build and load the compiled plant into an empty cache (None
+    where it cannot be built)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        code = ("import sys, time; t = time.perf_counter(); from firmware_sim import compiled_plant as c; "
+                "c.build(sys.argv[1]); print(time.perf_counter() - t)")
+        r = subprocess.run([sys.executable, "-c", code, tmp], capture_output=True, text=True)
+        return float(r.stdout) if r.returncode == 0 else None
+
+
 def measure(quick: bool = False) -> list[dict]:
-    """Rows: per-model step cost (median, p99 in us) for 1 and 4 sub-steps, then the 60 s wall time."""
+    """Rows: per-model step cost (median, p99 in us) for 1 and 4 sub-steps on each implementation, the
+    batch, the 60 s wall time on each, the first build."""
     n = 4000 if quick else 40000
     rows: list[dict] = []
-    for model in MODEL_CLASSES:
-        for sub in (1, 4):
-            r = time_call(_stepper(model, sub), n=n, batch=10, warmup=500)
-            rows.append({"case": f"{model} step, {sub} sub-step{'s' if sub > 1 else ''}",
-                         "median_us": r["median_us"], "p99_us": r["p99_us"], "calls": r["calls"]})
-    rows.append(_sixty_seconds(quick))
+    for core in CORES:
+        for model in MODEL_CLASSES:
+            for sub in (1, 4):
+                r = time_call(_stepper(model, sub, core), n=n, batch=10, warmup=500)
+                rows.append({"case": f"{model} step, {sub} sub-step{'s' if sub > 1 else ''}", "plant": core,
+                             "median_us": r["median_us"], "p99_us": r["p99_us"], "calls": r["calls"]})
+    rows.append(_batch(quick))
+    for core in CORES:
+        rows.append(_sixty_seconds(quick, core))
+    rows.append({"case": "compiled plant, first build into an empty cache (fresh process)", "build_s": first_build_s()})
     return rows
 
 
@@ -81,11 +125,16 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     quick = "--quick" in argv
     rows = measure(quick=quick)
-    print_table([r for r in rows if "median_us" in r], ["case", "median_us", "p99_us", "calls"],
-                title="Plant.step, one 1 kHz control period (RK4); target full/1 sub-step <= 30 us median")
+    print_table([r for r in rows if "median_us" in r], ["case", "plant", "median_us", "p99_us", "calls"],
+                title="plant step, one 1 kHz control period (RK4); target full/1 sub-step <= 1 us median (compiled)")
     print()
-    print_table([r for r in rows if "wall_s" in r], ["case", "wall_s", "x_realtime", "per_step_us", "final_eps_deg"],
-                title="Simulation wall time")
+    print_table([r for r in rows if "per_state_ns" in r], ["case", "steps", "per_state_ns", "per_call_us"],
+                title="a batch of states; target <= 50 ns a state")
+    print()
+    print_table([r for r in rows if "wall_s" in r], ["case", "plant", "wall_s", "x_realtime", "per_step_us",
+                                                      "final_eps_deg"], title="Simulation wall time")
+    print()
+    print_table([r for r in rows if "build_s" in r], ["case", "build_s"], title="first build; target <= 20 s")
     return 0
 
 

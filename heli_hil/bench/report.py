@@ -55,8 +55,16 @@ def _codec(rows) -> list[Row]:
 
 
 def _plant(rows) -> list[Row]:
-    full = next((r for r in rows if str(r.get("case", "")).startswith("full step, 1 sub-step")), {})
-    return [("`full` plant, one 1 kHz period, RK4 1 sub-step", _g(full.get("median_us"), "us"), "<= 30 us")]
+    def step(core):
+        return next((r for r in rows if str(r.get("case", "")).startswith("full step, 1 sub-step")
+                     and r.get("plant", "python") == core), {}).get("median_us")
+    batch = next((r for r in rows if "per_state_ns" in r), {})
+    build = next((r for r in rows if "build_s" in r), {})
+    return [("`full` plant, one 1 kHz period, RK4 1 sub-step: compiled (Python reference)",
+             f"{_g(step('c'), 'us')} ({_g(step('python'), 'us')})", "<= 1 us"),
+            ("`full` plant, a batch of 1,000 states one period", _g(batch.get("per_state_ns"), "ns a state"),
+             "<= 50 ns"),
+            ("compiled plant, first build (empty cache)", _g(build.get("build_s"), "s"), "<= 20 s")]
 
 
 def _replay(rows) -> list[Row]:
@@ -83,9 +91,16 @@ def _sweep(rows) -> list[Row]:
 
 
 def _lockstep(rows) -> list[Row]:
-    by = {r.get("rig"): r.get("speed_x") for r in rows}
-    return [("lockstep speed, `full` rig, host at 1 kHz (linear model)",
-             f"{_g(by.get('quanser'), 'x', 3)} ({_g(by.get('quanser-linear'), 'x', 3)})", ">= 50x")]
+    def x(rig, hz, plant, fw):
+        return next((r.get("speed_x") for r in rows if r.get("rig") == rig and r.get("host_hz", 1000) == hz
+                     and r.get("plant", "python") == plant and r.get("firmware", "python") == fw), None)
+    out = []
+    for hz, target in ((1000, ">= 50x"), (500, ">= 80x")):
+        out.append((f"lockstep speed, `full` rig, host at {hz} Hz: compiled plant, Python firmware core "
+                    "(the plant in Python; with the C firmware core)",
+                    f"{_g(x('quanser', hz, 'c', 'python'), 'x', 3)} ({_g(x('quanser', hz, 'python', 'python'), 'x', 3)}; "
+                    f"{_g(x('quanser', hz, 'c', 'c'), 'x', 3)})", target))
+    return out
 
 
 def _realtime(rows) -> list[Row]:

@@ -1,0 +1,354 @@
+"""The plant models compiled (firmware_sim/csrc/heli_plant.c) behind ``models.Plant``'s interface.
+
+``make_plant`` gives one of these wherever the C library can be built: the virtual rig, the rig
+process, the embedded ``sim`` bus, ``heli-rig plant`` and replay all step the compiled dynamics.  The
+Python classes of ``models`` are the reference the tests hold it to, step for step (the C keeps their
+arithmetic operation for operation, built without contraction into fused multiply-adds, so both give
+the same doubles), and what runs where no C compiler or cffi is: ``make_plant`` then says so once on
+stderr, and ``plant.core`` (in rig_summary.json, ``plant``) names the one that ran.
+
+The build is the firmware host build's (``c_build.load_library``: the system C compiler, the strict
+flags, cached by a hash of the sources, a cffi extension module where this Python can build one).
+"""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .c_build import BuildError, load_library
+from .models import MODEL_CLASSES, PlantError
+from .params import RigParams, linear_coefficients, validate
+
+CSRC = Path(__file__).resolve().parent / "csrc"
+SOURCES = (CSRC / "heli_plant.c",)
+HEADERS = (CSRC / "heli_plant.h",)
+BUILD = Path(__file__).resolve().parent.parent / "firmware" / "build" / "plant"
+#: -ffp-contract=off: no a*b+c fused into one rounding (the reference rounds twice);
+#: -fno-builtin-pow: pow(v, 2.0) is libm's, as Python's v ** 2 is, not folded into v * v
+CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-ffp-contract=off", "-fno-builtin-pow")
+_API = ("_heli_plant_cffi", '#include "heli_plant.h"\n', SOURCES, (CSRC,),
+        ("-std=c99", "-O2", "-ffp-contract=off", "-fno-builtin-pow"))
+MODEL_IDS = {"paper-linear": 0, "quanser-nonlinear": 1, "full": 2, "brentari": 3}
+assert set(MODEL_IDS) == set(MODEL_CLASSES)
+
+_LOADED = None
+LOAD_MODE = None
+_WARNED = False
+
+
+def build(build_dir: Path = BUILD) -> tuple:
+    """``(ffi, lib, mode)``: the library built under ``build_dir`` (or found there), loaded."""
+    return load_library("firmware_sim/csrc (the compiled plant)", Path(build_dir), "libheli_plant.so",
+                        SOURCES, HEADERS, HEADERS, (CSRC,), CFLAGS, _API)
+
+
+def load():
+    """``(ffi, lib)`` of the compiled plant, built if needed (once per process); BuildError says why not."""
+    global _LOADED, LOAD_MODE
+    if _LOADED is None:
+        ffi, lib, mode = build()
+        _LOADED, LOAD_MODE = (ffi, lib), mode
+    return _LOADED
+
+
+_PARAM_FIELDS = ("kf", "m_f", "m_b", "m_w", "l_h", "l_a", "l_w", "g", "j_e", "j_p", "j_t", "mu_e", "mu_p", "mu_t",
+                 "coulomb_e", "coulomb_p", "coulomb_t", "friction_smoothing", "rotor_tau", "v_max",
+                 "elevation_min", "elevation_max", "pitch_limit")
+_BRENTARI_FIELDS = ("c_lambda", "b_lambda", "a_eps1", "a_eps2", "c_eps", "b_eps", "a_theta", "c_theta", "b_theta")
+
+
+def _fill(ffi, p: RigParams):
+    hp = ffi.new("hp_params *")
+    hp.model = MODEL_IDS[p.model]
+    hp.substeps = p.substeps
+    for name in _PARAM_FIELDS:
+        setattr(hp, name, float(getattr(p, name)))
+    lin = linear_coefficients(p)
+    hp.b1, hp.b2, hp.b3, hp.v_op = lin.b1, lin.b2, lin.b3, lin.v_op
+    for name in _BRENTARI_FIELDS:
+        setattr(hp, name, float(getattr(p.brentari, name)))
+    return hp
+
+
+class _StateList(list):
+    """A copy of the plant's state whose item assignments also go to the C state they came from."""
+
+    __slots__ = ("_x",)
+
+    def __init__(self, x, values) -> None:
+        super().__init__(values)
+        self._x = x
+
+    def __setitem__(self, i, v) -> None:
+        super().__setitem__(i, v)
+        n = len(self)
+        for k in range(n)[i] if isinstance(i, slice) else (i % n,):
+            self._x[k] = list.__getitem__(self, k)
+
+
+class CompiledPlant:
+    """One rig's plant in C memory, with ``models.Plant``'s interface: ``step``, ``reset``, ``state``,
+    ``angles``, ``rates``, the fault hooks (``thrust_front``/``thrust_back``, ``extra_viscous``/
+    ``extra_coulomb``), ``set_rotor_voltages``; ``derivatives`` for the tests."""
+
+    core = "c"
+
+    def __init__(self, params: RigParams) -> None:
+        self.params = p = validate(params)
+        if p.model not in MODEL_IDS:
+            raise PlantError(f"rig model {p.model!r} is not one of {', '.join(sorted(MODEL_IDS))}")
+        self._ffi, self._lib = ffi, lib = load()
+        self._pl = pl = ffi.new("hp_plant *")
+        if lib.hp_init(pl, _fill(ffi, p)) != 0:   # pragma: no cover - validate() refused these already
+            raise PlantError(f"{p.model}: the compiled plant refused the rig's parameters")
+        self.name = p.model
+        self.n_states = pl.n_states
+        self.has_stops = bool(pl.has_stops)
+        self.saturates = bool(pl.saturates)
+        self._x = pl.x
+        self._hp_step = lib.hp_step
+        self._emin, self._emax, self._plim = p.elevation_min, p.elevation_max, p.pitch_limit
+        self.thrust_front = p.kf_front_scale
+        self.thrust_back = p.kf_back_scale
+        self.reset()
+
+    # -- the fault hooks, in the C struct ------------------------------------------------------
+    @property
+    def thrust_front(self) -> float:
+        return self._pl.thrust_front
+
+    @thrust_front.setter
+    def thrust_front(self, v: float) -> None:
+        self._pl.thrust_front = v
+
+    @property
+    def thrust_back(self) -> float:
+        return self._pl.thrust_back
+
+    @thrust_back.setter
+    def thrust_back(self, v: float) -> None:
+        self._pl.thrust_back = v
+
+    @property
+    def extra_viscous(self) -> tuple[float, float, float]:
+        return tuple(self._pl.extra_viscous)
+
+    @extra_viscous.setter
+    def extra_viscous(self, v) -> None:
+        self._pl.extra_viscous = [float(a) for a in v]
+
+    @property
+    def extra_coulomb(self) -> tuple[float, float, float]:
+        return tuple(self._pl.extra_coulomb)
+
+    @extra_coulomb.setter
+    def extra_coulomb(self, v) -> None:
+        self._pl.extra_coulomb = [float(a) for a in v]
+
+    # -- state --------------------------------------------------------------------------------
+    @property
+    def state(self) -> list[float]:
+        """The state vector ``x = [eps, rho, lam, deps, drho, dlam, ...]``, as a list that writes an
+        item set on it through to the plant (as the reference's own list is its state)."""
+        return _StateList(self._x, self._ffi.unpack(self._x, self.n_states))
+
+    @state.setter
+    def state(self, x) -> None:
+        if len(x) != self.n_states:
+            raise PlantError(f"{self.name}: a state of {len(x)} values, the model has {self.n_states}")
+        for i, v in enumerate(x):
+            self._x[i] = v
+
+    @property
+    def t(self) -> float:
+        return self._pl.t
+
+    @t.setter
+    def t(self, v: float) -> None:
+        self._pl.t = v
+
+    @property
+    def angles(self) -> tuple[float, float, float]:
+        x = self._x
+        return x[0], x[1], x[2]
+
+    @property
+    def rates(self) -> tuple[float, float, float]:
+        x = self._x
+        return x[3], x[4], x[5]
+
+    @property
+    def rotor_voltages(self) -> tuple[float, float]:
+        """Effective (lagged) motor voltages; without lag, 0, 0 (the inputs act at once)."""
+        return (self._x[6], self._x[7]) if self.n_states >= 8 else (0.0, 0.0)
+
+    def rest_elevation(self) -> float:
+        """Where the beam is when nothing drives it: the lower stop for models with stops, else 0."""
+        return self._emin if self.has_stops else 0.0
+
+    def reset(self, elevation: float | None = None, pitch: float = 0.0, travel: float = 0.0) -> None:
+        """Put the beam at rest at the given angles (rad); extra states (rotor lag) at zero."""
+        eps = self.rest_elevation() if elevation is None else float(elevation)
+        rho, lam = float(pitch), float(travel)
+        for name, v in (("elevation", eps), ("pitch", rho), ("travel", lam)):
+            if not math.isfinite(v):
+                raise PlantError(f"{self.name}: reset {name} is not finite ({v!r})")
+        if self.has_stops:
+            p = self.params
+            if not self._emin - 1e-12 <= eps <= self._emax + 1e-12:
+                raise PlantError(f"{self.name}: reset elevation {math.degrees(eps):.2f} deg is outside the "
+                                 f"stops [{p.elevation_min_deg}, {p.elevation_max_deg}] deg")
+            if abs(rho) > self._plim + 1e-12:
+                raise PlantError(f"{self.name}: reset pitch {math.degrees(rho):.2f} deg is outside the "
+                                 f"stops +-{p.pitch_limit_deg} deg")
+        self.state = [eps, rho, lam] + [0.0] * (self.n_states - 3)
+        self._pl.t = 0.0
+
+    def set_rotor_voltages(self, v_front: float, v_back: float) -> None:
+        """Start lagged rotors at these effective voltages (e.g. hover: no spin-up sag); no-op without lag."""
+        if self.n_states >= 8:
+            vm = self.params.v_max
+            for name, v in (("front", v_front), ("back", v_back)):
+                if not math.isfinite(v):
+                    raise PlantError(f"{self.name}: {name} rotor voltage is not finite ({v!r})")
+            self._x[6] = max(-vm, min(vm, float(v_front)))
+            self._x[7] = max(-vm, min(vm, float(v_back)))
+
+    # -- dynamics ---------------------------------------------------------------------------------
+    def step(self, v_front: float, v_back: float, dt: float, d_eps: float = 0.0, d_rho: float = 0.0) -> None:
+        """Advance by ``dt`` seconds holding the voltages (zero-order hold)."""
+        r = self._hp_step(self._pl, v_front, v_back, dt, d_eps, d_rho)
+        if r:
+            raise PlantError(self._why(r, v_front, v_back, dt, d_eps, d_rho))
+
+    def run(self, v_front, v_back, dt):
+        """Step after step from the state as it is, voltage ``v_front[i]``/``v_back[i]`` held for
+        ``dt[i]``: the angles before the first and after each step, an (n + 1, 3) array (replay's and
+        identification's path: one call, no Python between the steps)."""
+        ffi = self._ffi
+        vf = np.ascontiguousarray(v_front, dtype=np.float64)
+        vb = np.ascontiguousarray(v_back, dtype=np.float64)
+        h = np.ascontiguousarray(dt, dtype=np.float64)
+        n = len(h)
+        if not len(vf) == len(vb) == n:
+            raise PlantError(f"{self.name}: run: {len(vf)} front and {len(vb)} back voltages for {n} steps")
+        out = np.empty((n + 1, 3))
+        out[0] = self.angles
+        code = ffi.new("int *")
+        if n:
+            done = self._lib.hp_run(self._pl, n, ffi.from_buffer("double[]", vf), ffi.from_buffer("double[]", vb),
+                                    ffi.from_buffer("double[]", h), ffi.from_buffer("double[]", out[1:]), code)
+            if done < n:
+                raise PlantError(self._why(code[0], float(vf[done]), float(vb[done]), float(h[done]), 0.0, 0.0))
+        return out
+
+    def derivatives(self, x, v_front: float, v_back: float, d_eps: float, d_rho: float) -> list[float]:
+        """The model's derivatives at state ``x`` (the friction of the last step's sub-step length)."""
+        ffi = self._ffi
+        dx = ffi.new("double[]", self.n_states)
+        self._lib.hp_derivatives(self._pl, ffi.new("double[]", [float(v) for v in x]), v_front, v_back,
+                                 d_eps, d_rho, dx)
+        return ffi.unpack(dx, self.n_states)
+
+    def _why(self, r: int, v_front, v_back, dt, d_eps, d_rho) -> str:
+        name = self.name
+        if r == 1:
+            return f"{name}: motor voltage is not finite (front {v_front!r}, back {v_back!r})"
+        if r == 2:
+            return f"{name}: disturbance is not finite ({d_eps!r}, {d_rho!r})"
+        if r == 3:
+            return f"{name}: time step must be > 0, got {dt!r}"
+        if r == 4:
+            return f"{name}: state is not finite ({', '.join(f'{v:.6g}' for v in self.state)})"
+        bad = self._ffi.unpack(self._pl.x_bad, self.n_states)
+        return f"{name}: state diverged ({', '.join(f'{v:.6g}' for v in bad)})"
+
+
+class PlantBatch:
+    """Many compiled plants stepped in one call (``hp_step_batch``): a batch of drawn rigs, or one rig
+    from many states.  All of one state size (the same model, with or without rotor lag)."""
+
+    def __init__(self, rigs) -> None:
+        rigs = [validate(p) for p in rigs]
+        if not rigs:
+            raise PlantError("a plant batch needs at least one rig")
+        self._ffi, self._lib = ffi, lib = load()
+        self.n = n = len(rigs)
+        self._pls = pls = ffi.new("hp_plant[]", n)
+        for i, p in enumerate(rigs):
+            if p.model not in MODEL_IDS or lib.hp_init(pls + i, _fill(ffi, p)) != 0:
+                raise PlantError(f"plant {i} of {n}: rig model {p.model!r} cannot be compiled")
+            pls[i].thrust_front = p.kf_front_scale
+            pls[i].thrust_back = p.kf_back_scale
+        sizes = {pls[i].n_states for i in range(n)}
+        if len(sizes) != 1:
+            raise PlantError(f"a plant batch is of one state size; these rigs have {sorted(sizes)}")
+        self.n_states = sizes.pop()
+        self.rigs = rigs
+        self._codes = ffi.new("int[]", n)
+        self.states = np.array([CompiledPlant(p).state for p in rigs])   # each at rest, as a plant starts
+
+    @property
+    def states(self) -> np.ndarray:
+        """An (n, n_states) copy of the plants' states."""
+        ffi, pls, m = self._ffi, self._pls, self.n_states
+        return np.array([ffi.unpack(pls[i].x, m) for i in range(self.n)])
+
+    @states.setter
+    def states(self, x) -> None:
+        x = np.asarray(x, dtype=np.float64)
+        if x.shape != (self.n, self.n_states):
+            raise PlantError(f"plant batch: states of shape {x.shape}, the batch is ({self.n}, {self.n_states})")
+        for i in range(self.n):
+            self._pls[i].x[0:self.n_states] = x[i].tolist()
+
+    @property
+    def times(self) -> np.ndarray:
+        return np.array([self._pls[i].t for i in range(self.n)])
+
+    def step(self, v_front, v_back, dt: float, d_eps=None, d_rho=None) -> None:
+        """Each plant ``i`` one step of ``dt`` with ``v_front[i]``, ``v_back[i]`` (and disturbances, if
+        given); a PlantError names the first plant that could not step (the others have stepped)."""
+        ffi = self._ffi
+        n = self.n
+        arrays = [np.ascontiguousarray(a, dtype=np.float64) for a in (v_front, v_back)]
+        dist = [None if a is None else np.ascontiguousarray(a, dtype=np.float64) for a in (d_eps, d_rho)]
+        for a in arrays + [a for a in dist if a is not None]:
+            if a.shape != (n,):
+                raise PlantError(f"plant batch: an input of shape {a.shape} for {n} plants")
+        bufs = [ffi.from_buffer("double[]", a) for a in arrays]
+        dbufs = [ffi.NULL if a is None else ffi.from_buffer("double[]", a) for a in dist]
+        if self._lib.hp_step_batch(self._pls, n, bufs[0], bufs[1], dt, dbufs[0], dbufs[1], self._codes):
+            i = next(k for k in range(n) if self._codes[k])
+            one = CompiledPlant.__new__(CompiledPlant)
+            one.name, one.n_states, one._ffi = self.rigs[i].model, self.n_states, ffi
+            one._x, one._pl = self._pls[i].x, self._pls + i
+            de = 0.0 if dist[0] is None else float(dist[0][i])
+            dr = 0.0 if dist[1] is None else float(dist[1][i])
+            why = one._why(self._codes[i], float(arrays[0][i]), float(arrays[1][i]), dt, de, dr)
+            raise PlantError(f"plant {i} of {n}: {why}")
+
+
+def compiled_available() -> str | None:
+    """None when the compiled plant loads here, else the one line that says why not."""
+    try:
+        load()
+    except BuildError as exc:
+        return str(exc)
+    return None
+
+
+def make_compiled_or_reference(params: RigParams):
+    """The compiled plant; where it cannot be built, the Python reference, said once on stderr."""
+    global _WARNED
+    why = compiled_available()
+    if why is None:
+        return CompiledPlant(params)
+    if not _WARNED:
+        _WARNED = True
+        print(f"heli-rig: the compiled plant is unavailable ({why}); stepping the Python reference models "
+              "(slower; rig_summary.json plant says which ran)", file=sys.stderr)
+    return MODEL_CLASSES[params.model](params)

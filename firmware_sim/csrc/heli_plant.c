@@ -1,0 +1,459 @@
+/* The plant models of heli_plant.h.  Every expression keeps the grouping and order of the reference
+ * (firmware_sim/models.py), so that both round alike. */
+#include "heli_plant.h"
+
+#include <math.h>
+
+/* the model's constants in pl->k, by model */
+enum { K_KE, K_KP, K_KT, K_GE, K_IJE, K_IJP, K_IJT };          /* quanser-nonlinear, brentari (K_IJ*) */
+enum { K_JR, K_A, K_TG, K_KH, K_KA, K_ITAU };                   /* full */
+
+static double sq(double v) { return pow(v, 2.0); }   /* as Python's v ** 2 (libm's pow: see the build) */
+
+int hp_init(hp_plant *pl, const hp_params *p)
+{
+    int i;
+    double *k = pl->k;
+    if (p->substeps < 1 || p->substeps > 100) {
+        return -1;
+    }
+    pl->p = *p;
+    pl->n_states = 6;
+    pl->has_stops = 0;
+    pl->saturates = 0;
+    pl->lag = 0;
+    for (i = 0; i < 12; i++) {
+        k[i] = 0.0;
+    }
+    for (i = 0; i < 3; i++) {
+        pl->base_mu[i] = 0.0;
+        pl->base_cc[i] = 0.0;
+    }
+    pl->inertia[0] = p->j_e;
+    pl->inertia[1] = p->j_p;
+    pl->inertia[2] = p->j_t;
+    switch (p->model) {
+    case HP_MODEL_PAPER_LINEAR:
+        pl->inertia[0] = p->m_w * sq(p->l_w) + 2.0 * p->m_f * sq(p->l_a);
+        pl->inertia[1] = 2.0 * p->m_f * sq(p->l_h);
+        pl->inertia[2] = p->m_w * sq(p->l_w) + 2.0 * p->m_f * sq(p->l_h) + 2.0 * p->m_f * sq(p->l_a);
+        break;
+    case HP_MODEL_QUANSER_NONLINEAR:
+        pl->has_stops = 1;
+        pl->saturates = 1;
+        k[K_KE] = p->kf * p->l_a / p->j_e;
+        k[K_KP] = p->kf * p->l_h / p->j_p;
+        k[K_KT] = p->kf * p->l_a / p->j_t;
+        k[K_GE] = p->g * (p->l_w * p->m_w - p->l_a * p->m_f - p->l_a * p->m_b) / p->j_e;
+        k[K_IJE] = 1.0 / p->j_e;
+        k[K_IJP] = 1.0 / p->j_p;
+        k[K_IJT] = 1.0 / p->j_t;
+        break;
+    case HP_MODEL_FULL: {
+        double m = p->m_f + p->m_b;
+        pl->has_stops = 1;
+        pl->saturates = 1;
+        k[K_JR] = m * sq(p->l_h);
+        k[K_A] = p->m_w * sq(p->l_w) + m * sq(p->l_a);
+        k[K_TG] = p->g * (p->l_w * p->m_w - p->l_a * m);
+        k[K_KH] = p->kf * p->l_h;
+        k[K_KA] = p->kf * p->l_a;
+        pl->lag = p->rotor_tau > 0.0;
+        k[K_ITAU] = pl->lag ? 1.0 / p->rotor_tau : 0.0;
+        pl->n_states = pl->lag ? 8 : 6;
+        pl->inertia[0] = k[K_A];
+        pl->inertia[1] = k[K_JR];
+        pl->inertia[2] = k[K_A] + k[K_JR];
+        pl->base_mu[0] = p->mu_e;
+        pl->base_mu[1] = p->mu_p;
+        pl->base_mu[2] = p->mu_t;
+        pl->base_cc[0] = p->coulomb_e;
+        pl->base_cc[1] = p->coulomb_p;
+        pl->base_cc[2] = p->coulomb_t;
+        break;
+    }
+    case HP_MODEL_BRENTARI:
+        pl->saturates = 1;
+        k[K_IJE] = 1.0 / p->j_e;
+        k[K_IJP] = 1.0 / p->j_p;
+        k[K_IJT] = 1.0 / p->j_t;
+        break;
+    default:
+        return -1;
+    }
+    pl->thrust_front = 1.0;
+    pl->thrust_back = 1.0;
+    for (i = 0; i < 3; i++) {
+        pl->extra_viscous[i] = 0.0;
+        pl->extra_coulomb[i] = 0.0;
+        pl->fric_xv[i] = 0.0;
+        pl->fric_xc[i] = 0.0;
+        pl->mu[i] = 0.0;
+        pl->cc[i] = 0.0;
+        pl->iw[i] = 0.0;
+    }
+    pl->fric_h = -1.0;
+    pl->fric_on = 0;
+    for (i = 0; i < HP_MAX_STATES; i++) {
+        pl->x[i] = 0.0;
+        pl->x_bad[i] = 0.0;
+    }
+    pl->t = 0.0;
+    return 0;
+}
+
+/* Totals of model and fault friction, and the Coulomb smoothing width for sub-step h: c tanh(v / w)
+ * has the slope c / w at v = 0, a stiff damping term that RK4 keeps stable for h c / (w J) below
+ * about 2.7, so w is at least c h / J (and never below friction_smoothing). */
+static void refresh_friction(hp_plant *pl, double h)
+{
+    int i;
+    int on = 0;
+    double w0 = pl->p.friction_smoothing;
+    for (i = 0; i < 3; i++) {
+        double m = pl->base_mu[i] + pl->extra_viscous[i];
+        double c = pl->base_cc[i] + pl->extra_coulomb[i];
+        double wc = c * h / pl->inertia[i];
+        double w = wc > w0 ? wc : w0;
+        pl->mu[i] = m;
+        pl->cc[i] = c;
+        pl->iw[i] = 1.0 / w;
+        if (m != 0.0 || c != 0.0) {
+            on = 1;
+        }
+        pl->fric_xv[i] = pl->extra_viscous[i];
+        pl->fric_xc[i] = pl->extra_coulomb[i];
+    }
+    pl->fric_on = on;
+    pl->fric_h = h;
+}
+
+static int friction_stale(const hp_plant *pl, double h)
+{
+    int i;
+    if (h != pl->fric_h) {
+        return 1;
+    }
+    for (i = 0; i < 3; i++) {
+        if (pl->fric_xv[i] != pl->extra_viscous[i] || pl->fric_xc[i] != pl->extra_coulomb[i]) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* friction torque on axis i at rate v: -mu v - c tanh(v / w) */
+static double friction(const hp_plant *pl, int i, double v)
+{
+    return -pl->mu[i] * v - pl->cc[i] * tanh(v * pl->iw[i]);
+}
+
+static double brentari_force(double v)
+{
+    if (v >= 0.0) {
+        return v <= 2.0 ? 0.0278 * v * v : 0.111 * v - 0.111;
+    }
+    if (v >= -1.0) {
+        return -0.0121 * v * v;
+    }
+    return -0.0121 + 0.0242 * (v + 1.0);
+}
+
+static void deriv_paper_linear(const hp_plant *pl, const double *x, double v_front, double v_back,
+                               double d_eps, double d_rho, double *dx)
+{
+    const hp_params *p = &pl->p;
+    double vf = pl->thrust_front * v_front;
+    double vb = pl->thrust_back * v_back;
+    double dde = p->b1 * (vf + vb - 2.0 * p->v_op) + d_eps;
+    double ddr = p->b2 * (vf - vb) + d_rho;
+    double ddl = p->b3 * x[1];
+    if (pl->fric_on) {
+        dde += friction(pl, 0, x[3]) / pl->inertia[0];
+        ddr += friction(pl, 1, x[4]) / pl->inertia[1];
+        ddl += friction(pl, 2, x[5]) / pl->inertia[2];
+    }
+    dx[0] = x[3];
+    dx[1] = x[4];
+    dx[2] = x[5];
+    dx[3] = dde;
+    dx[4] = ddr;
+    dx[5] = ddl;
+}
+
+static void deriv_quanser(const hp_plant *pl, const double *x, double v_front, double v_back,
+                          double d_eps, double d_rho, double *dx)
+{
+    const double *k = pl->k;
+    double vf = pl->thrust_front * v_front;
+    double vb = pl->thrust_back * v_back;
+    double vs = vf + vb;
+    double r = x[1];
+    double dde = k[K_KE] * vs * cos(r) - k[K_GE] + d_eps;
+    double ddr = k[K_KP] * (vf - vb) + d_rho;
+    double ddl = -k[K_KT] * vs * sin(r);
+    if (pl->fric_on) {
+        dde += friction(pl, 0, x[3]) * k[K_IJE];
+        ddr += friction(pl, 1, x[4]) * k[K_IJP];
+        ddl += friction(pl, 2, x[5]) * k[K_IJT];
+    }
+    dx[0] = x[3];
+    dx[1] = x[4];
+    dx[2] = x[5];
+    dx[3] = dde;
+    dx[4] = ddr;
+    dx[5] = ddl;
+}
+
+/* The Lagrangian model (the derivation is models.Full's docstring). */
+static void deriv_full(const hp_plant *pl, const double *x, double v_front, double v_back,
+                       double d_eps, double d_rho, double *dx)
+{
+    const double *k = pl->k;
+    double eps = x[0];
+    double rho = x[1];
+    double de = x[3];
+    double dr = x[4];
+    double dl = x[5];
+    double uf, ub, duf = 0.0, dub = 0.0;
+    double vs, se, ce, sr, cr, jr, a, sr2, src, ce2, sce, dl2, je, jl, q_r, q_e, q_l, ddr, dde, ddl;
+    if (pl->lag) {
+        double it = k[K_ITAU];
+        uf = x[6];
+        ub = x[7];
+        duf = (v_front - uf) * it;
+        dub = (v_back - ub) * it;
+    } else {
+        uf = v_front;
+        ub = v_back;
+    }
+    uf *= pl->thrust_front;
+    ub *= pl->thrust_back;
+    vs = uf + ub;
+    se = sin(eps);
+    ce = cos(eps);
+    sr = sin(rho);
+    cr = cos(rho);
+    jr = k[K_JR];
+    a = k[K_A];
+    sr2 = sr * sr;
+    src = sr * cr;
+    ce2 = ce * ce;
+    sce = se * ce;
+    dl2 = dl * dl;
+    je = a + jr * sr2;
+    jl = a * ce2 + jr * (sr2 * se * se + cr * cr);
+    q_r = k[K_KH] * (uf - ub);
+    q_e = k[K_KA] * vs * cr - k[K_TG] * ce;
+    q_l = -k[K_KA] * vs * ce * sr;
+    if (pl->fric_on) {
+        q_e -= pl->mu[0] * de + pl->cc[0] * tanh(de * pl->iw[0]);
+        q_r -= pl->mu[1] * dr + pl->cc[1] * tanh(dr * pl->iw[1]);
+        q_l -= pl->mu[2] * dl + pl->cc[2] * tanh(dl * pl->iw[2]);
+    }
+    ddr = q_r / jr + src * (de * de - ce2 * dl2) + d_rho;
+    dde = (q_e - 2.0 * jr * src * dr * de - sce * (a - jr * sr2) * dl2) / je + d_eps;
+    ddl = (q_l + 2.0 * (sce * (a - jr * sr2) * de + jr * src * ce2 * dr) * dl) / jl;
+    dx[0] = de;
+    dx[1] = dr;
+    dx[2] = dl;
+    dx[3] = dde;
+    dx[4] = ddr;
+    dx[5] = ddl;
+    if (pl->lag) {
+        dx[6] = duf;
+        dx[7] = dub;
+    }
+}
+
+static void deriv_brentari(const hp_plant *pl, const double *x, double v_front, double v_back,
+                           double d_eps, double d_rho, double *dx)
+{
+    const hp_params *b = &pl->p;
+    const double *k = pl->k;
+    double ff = pl->thrust_front * brentari_force(v_front);
+    double fb = pl->thrust_back * brentari_force(v_back);
+    double fs = ff + fb;
+    double fd = ff - fb;
+    double eps = x[0];
+    double th = x[1];
+    double se = sin(eps);
+    double ce = cos(eps);
+    double st = sin(th);
+    double ct = cos(th);
+    double ddl = -b->c_lambda * x[5] - b->b_lambda * ce * st * fs;
+    double dde = -(b->a_eps1 + b->a_eps2 * ct) * se - b->c_eps * x[3] + b->b_eps * ct * fs + d_eps;
+    double ddt = -b->a_theta * ce * st - b->c_theta * x[4] + b->b_theta * fd + d_rho;
+    if (pl->fric_on) {
+        dde += friction(pl, 0, x[3]) * k[K_IJE];
+        ddt += friction(pl, 1, x[4]) * k[K_IJP];
+        ddl += friction(pl, 2, x[5]) * k[K_IJT];
+    }
+    dx[0] = x[3];
+    dx[1] = x[4];
+    dx[2] = x[5];
+    dx[3] = dde;
+    dx[4] = ddt;
+    dx[5] = ddl;
+}
+
+void hp_derivatives(const hp_plant *pl, const double *x, double v_front, double v_back,
+                    double d_eps, double d_rho, double *dx)
+{
+    switch (pl->p.model) {
+    case HP_MODEL_PAPER_LINEAR:
+        deriv_paper_linear(pl, x, v_front, v_back, d_eps, d_rho, dx);
+        break;
+    case HP_MODEL_QUANSER_NONLINEAR:
+        deriv_quanser(pl, x, v_front, v_back, d_eps, d_rho, dx);
+        break;
+    case HP_MODEL_FULL:
+        deriv_full(pl, x, v_front, v_back, d_eps, d_rho, dx);
+        break;
+    default:
+        deriv_brentari(pl, x, v_front, v_back, d_eps, d_rho, dx);
+        break;
+    }
+}
+
+/* Inelastic end stops: clamp the angle, zero the velocity into the stop (it may leave freely). */
+static void apply_stops(const hp_plant *pl, double *x)
+{
+    const hp_params *p = &pl->p;
+    double lim = p->pitch_limit;
+    if (x[0] < p->elevation_min) {
+        x[0] = p->elevation_min;
+        if (x[3] < 0.0) {
+            x[3] = 0.0;
+        }
+    } else if (x[0] > p->elevation_max) {
+        x[0] = p->elevation_max;
+        if (x[3] > 0.0) {
+            x[3] = 0.0;
+        }
+    }
+    if (x[1] < -lim) {
+        x[1] = -lim;
+        if (x[4] < 0.0) {
+            x[4] = 0.0;
+        }
+    } else if (x[1] > lim) {
+        x[1] = lim;
+        if (x[4] > 0.0) {
+            x[4] = 0.0;
+        }
+    }
+}
+
+/* not finite anywhere: the reference's test (the sum of the state minus itself is not zero) */
+static int not_finite(const double *x, int n)
+{
+    int i;
+    double s = 0.0;
+    for (i = 0; i < n; i++) {
+        s += x[i];
+    }
+    return s - s != 0.0;
+}
+
+int hp_step(hp_plant *pl, double v_front, double v_back, double dt, double d_eps, double d_rho)
+{
+    double x[HP_MAX_STATES], k1[HP_MAX_STATES], k2[HP_MAX_STATES], k3[HP_MAX_STATES], k4[HP_MAX_STATES];
+    double tmp[HP_MAX_STATES];
+    double h, hh, h6;
+    int n = pl->n_states;
+    int s, i;
+    if (!(isfinite(v_front) && isfinite(v_back))) {
+        return HP_BAD_VOLTAGE;
+    }
+    if (!(isfinite(d_eps) && isfinite(d_rho))) {
+        return HP_BAD_DISTURBANCE;
+    }
+    if (!(dt > 0.0)) {
+        return HP_BAD_STEP;
+    }
+    if (not_finite(pl->x, n)) {
+        return HP_BAD_STATE;
+    }
+    h = dt / (double)pl->p.substeps;
+    if (friction_stale(pl, h)) {
+        refresh_friction(pl, h);
+    }
+    if (pl->saturates) {
+        double vm = pl->p.v_max;
+        v_front = v_front > vm ? vm : (v_front < -vm ? -vm : v_front);
+        v_back = v_back > vm ? vm : (v_back < -vm ? -vm : v_back);
+    }
+    hh = 0.5 * h;
+    h6 = h / 6.0;
+    for (i = 0; i < n; i++) {
+        x[i] = pl->x[i];
+    }
+    for (s = 0; s < pl->p.substeps; s++) {
+        hp_derivatives(pl, x, v_front, v_back, d_eps, d_rho, k1);
+        for (i = 0; i < n; i++) {
+            tmp[i] = x[i] + hh * k1[i];
+        }
+        hp_derivatives(pl, tmp, v_front, v_back, d_eps, d_rho, k2);
+        for (i = 0; i < n; i++) {
+            tmp[i] = x[i] + hh * k2[i];
+        }
+        hp_derivatives(pl, tmp, v_front, v_back, d_eps, d_rho, k3);
+        for (i = 0; i < n; i++) {
+            tmp[i] = x[i] + h * k3[i];
+        }
+        hp_derivatives(pl, tmp, v_front, v_back, d_eps, d_rho, k4);
+        for (i = 0; i < n; i++) {
+            x[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
+        }
+        if (pl->has_stops) {
+            apply_stops(pl, x);
+        }
+    }
+    if (not_finite(x, n)) {
+        for (i = 0; i < n; i++) {
+            pl->x_bad[i] = x[i];
+        }
+        return HP_DIVERGED;
+    }
+    for (i = 0; i < n; i++) {
+        pl->x[i] = x[i];
+    }
+    pl->t += dt;
+    return HP_OK;
+}
+
+int hp_step_batch(hp_plant *pls, int n, const double *v_front, const double *v_back, double dt,
+                  const double *d_eps, const double *d_rho, int *codes)
+{
+    int i;
+    int failed = 0;
+    for (i = 0; i < n; i++) {
+        int r = hp_step(&pls[i], v_front[i], v_back[i], dt, d_eps ? d_eps[i] : 0.0, d_rho ? d_rho[i] : 0.0);
+        if (codes) {
+            codes[i] = r;
+        }
+        if (r != HP_OK) {
+            failed++;
+        }
+    }
+    return failed;
+}
+
+int hp_run(hp_plant *pl, int n, const double *v_front, const double *v_back, const double *dt,
+           double *angles, int *code)
+{
+    int i;
+    *code = HP_OK;
+    for (i = 0; i < n; i++) {
+        int r = hp_step(pl, v_front[i], v_back[i], dt[i], 0.0, 0.0);
+        if (r != HP_OK) {
+            *code = r;
+            return i;
+        }
+        angles[3 * i] = pl->x[0];
+        angles[3 * i + 1] = pl->x[1];
+        angles[3 * i + 2] = pl->x[2];
+    }
+    return n;
+}

@@ -1,0 +1,88 @@
+/* The 3-DOF helicopter's plant models, compiled: the one implementation of their dynamics.
+ *
+ * Four models (HP_MODEL_*), each integrated by the same fixed-step RK4 with inelastic end stops,
+ * voltage saturation, smoothed Coulomb friction and the fault hooks (per-rotor thrust factors,
+ * extra friction).  Purely reactive: no clock, no heap, no globals; time passed in.  The arithmetic
+ * follows firmware_sim/models.py (the reference the tests hold this to, step for step) operation
+ * for operation, so both give the same doubles: build without -ffast-math and with
+ * -ffp-contract=off.
+ *
+ * One rig one step at a time (hp_step) and many rigs or states at once (hp_step_batch).
+ */
+#ifndef HELI_PLANT_H
+#define HELI_PLANT_H
+
+#define HP_MODEL_PAPER_LINEAR 0
+#define HP_MODEL_QUANSER_NONLINEAR 1
+#define HP_MODEL_FULL 2
+#define HP_MODEL_BRENTARI 3
+
+#define HP_MAX_STATES 8
+
+/* what hp_step returns */
+#define HP_OK 0
+#define HP_BAD_VOLTAGE 1      /* a motor voltage is not finite */
+#define HP_BAD_DISTURBANCE 2  /* a disturbance is not finite */
+#define HP_BAD_STEP 3         /* dt is not > 0 */
+#define HP_BAD_STATE 4        /* the state was not finite before the step */
+#define HP_DIVERGED 5         /* the state is not finite after it (left as it was before) */
+
+/* The rig's numbers, as RigParams has them (SI, angles in radians). */
+typedef struct {
+    int model;
+    int substeps;
+    double kf, m_f, m_b, m_w, l_h, l_a, l_w, g, j_e, j_p, j_t;
+    double mu_e, mu_p, mu_t, coulomb_e, coulomb_p, coulomb_t, friction_smoothing, rotor_tau;
+    double v_max, elevation_min, elevation_max, pitch_limit;
+    /* paper-linear: the linear model's coefficients (firmware_sim.params.linear_coefficients) */
+    double b1, b2, b3, v_op;
+    /* brentari */
+    double c_lambda, b_lambda, a_eps1, a_eps2, c_eps, b_eps, a_theta, c_theta, b_theta;
+} hp_params;
+
+/* One plant: its constants, its fault hooks and its state. */
+typedef struct {
+    hp_params p;
+    int n_states;
+    int has_stops;
+    int saturates;
+    int lag;
+    /* constants of the model */
+    double k[12];
+    double inertia[3];        /* per axis, for the Coulomb smoothing width and friction torques */
+    double base_mu[3], base_cc[3];
+    /* fault hooks (the caller sets them; hp_step notices a change) */
+    double thrust_front, thrust_back;
+    double extra_viscous[3], extra_coulomb[3];
+    /* friction totals for the last sub-step length */
+    double fric_h;
+    double fric_xv[3], fric_xc[3];
+    double mu[3], cc[3], iw[3];
+    int fric_on;
+    double x[HP_MAX_STATES];
+    double x_bad[HP_MAX_STATES];   /* the state a step that diverged reached (for the caller's message) */
+    double t;
+} hp_plant;
+
+/* Set up ``pl`` for ``p`` (thrust factors 1, no extra friction, state zero); 0, or -1 for an
+ * unknown model or substeps outside 1..100. */
+int hp_init(hp_plant *pl, const hp_params *p);
+
+/* The derivatives of the model at state ``x`` with voltages held (after saturation), into ``dx``. */
+void hp_derivatives(const hp_plant *pl, const double *x, double v_front, double v_back,
+                    double d_eps, double d_rho, double *dx);
+
+/* Advance by dt seconds holding the voltages (zero-order hold); HP_OK or why not. */
+int hp_step(hp_plant *pl, double v_front, double v_back, double dt, double d_eps, double d_rho);
+
+/* ``n`` plants, each one step with its own voltages (``d_eps``/``d_rho`` may be NULL: none); the
+ * number of plants that did not step (their codes in ``codes`` when it is not NULL). */
+int hp_step_batch(hp_plant *pls, int n, const double *v_front, const double *v_back, double dt,
+                  const double *d_eps, const double *d_rho, int *codes);
+
+/* ``n`` steps of one plant from its state, the angles after each into ``angles`` (3 n doubles):
+ * the index of the step that failed (its code in ``*code``), or n. */
+int hp_run(hp_plant *pl, int n, const double *v_front, const double *v_back, const double *dt,
+           double *angles, int *code);
+
+#endif
