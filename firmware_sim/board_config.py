@@ -16,8 +16,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from .models import make_plant
-from .params import RigConfigError
+from heli_plant.models import make_plant
+from heli_plant.params import RigConfigError
 from .rig_config import load_rig_config
 from .rules import core_config
 

@@ -15,7 +15,7 @@ import argparse
 import math
 import sys
 
-from .params import MODELS, RigConfigError
+from heli_plant.params import MODELS, RigConfigError
 from .rig_config import load_rig_config
 
 PROG = "heli-rig"
@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{PROG}: {where}: {exc}", file=sys.stderr)
             return 2
     if setup.params.plant == "c":
-        from .compiled_plant import compiled_available
+        from heli_plant.compiled import compiled_available
         why = compiled_available()
         if why is not None:
             print(f'{PROG}: {config}: [rig] plant: "c": {why}', file=sys.stderr)

@@ -48,7 +48,7 @@ from pathlib import Path
 
 from drivers import protocol as P
 
-from .models import Plant, PlantError
+from heli_plant.models import Plant, PlantError
 from .rig_config import FirmwareConfig
 from .rules import (LATCHED_FAULTS, SECOND_SENDER_EVIDENCE, SECOND_SENDER_SPAN_US,  # noqa: F401 (re-exported)
                     V_ARMED, V_FOREIGN, V_REJECTED, VERDICTS, FirmwareRules, RigCounters, core_config,

@@ -25,7 +25,7 @@ The method (docs/identify.md has the reasoning and the figures):
   batched Gauss-Newton, six unknowns a segment) and the Jacobian the projected one.
   Jacobians are forward differences with every column simulated at once: the segments and the
   perturbed parameter sets are integrated side by side as numpy arrays, by the same fixed-step
-  RK4, saturation, rotor lag, smoothed Coulomb friction and end stops as ``firmware_sim.models``
+  RK4, saturation, rotor lag, smoothed Coulomb friction and end stops as ``heli_plant.models``
   (tested equal to them to rounding).
 * Uncertainty.  From the Jacobian at the optimum, the segments' states eliminated (a Schur
   complement): covariance ``s^2 (J^T J)^-1``, ``s^2`` the residual variance times the residuals'
@@ -66,7 +66,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .params import MODELS, BrentariParams, RigConfigError, RigParams, read_toml
+from heli_plant.params import MODELS, BrentariParams, RigConfigError, RigParams, read_toml
 from .rig_config import load_rig_config
 
 REQUIRED = ("t", "elevation", "pitch", "travel", "v_front", "v_back")
@@ -524,7 +524,7 @@ def _col(th: dict, name: str) -> np.ndarray:
 
 
 def _simulate_full(b: Batch, th: dict[str, np.ndarray], dx: np.ndarray | None = None) -> np.ndarray:
-    """Predicted angles (3, nrec, nseg, K) of ``firmware_sim.models.Full`` for K parameter sets at once."""
+    """Predicted angles (3, nrec, nseg, K) of ``heli_plant.models.Full`` for K parameter sets at once."""
     p = b.params
     n = p.substeps
     vm = p.v_max
@@ -665,7 +665,7 @@ def _bforce(v: np.ndarray) -> np.ndarray:
 
 
 def _simulate_brentari(b: Batch, th: dict[str, np.ndarray], dx: np.ndarray | None = None) -> np.ndarray:
-    """Predicted angles (3, nrec, nseg, K) of ``firmware_sim.models.Brentari`` for K parameter sets at once."""
+    """Predicted angles (3, nrec, nseg, K) of ``heli_plant.models.Brentari`` for K parameter sets at once."""
     p = b.params
     n = p.substeps
     vm = p.v_max
@@ -1086,7 +1086,7 @@ def segment_rmse(pred: np.ndarray, batch: Batch) -> list[dict[str, float]]:
 
 def open_loop_rmse(run: Run, p: RigParams, v_limit: float) -> dict[str, float] | str:
     """RMSE per axis of the whole run replayed open loop from its first row (as ``heli-rig replay``)."""
-    from .models import PlantError, make_plant
+    from heli_plant.models import PlantError, make_plant
     from .replay import replay_arrays
 
     off = np.radians([p.elevation_offset_deg, p.pitch_offset_deg, 0.0])

@@ -48,8 +48,8 @@ from drivers.serial_framing import FrameDecoder
 from drivers.transport import TransportError, open_pty_master, open_transport
 
 from .c_build import BuildError
-from .models import PlantError, make_plant
-from .params import RigConfigError
+from heli_plant.models import PlantError, make_plant
+from heli_plant.params import RigConfigError
 from .rig_config import RigSetup
 from .rules import encoder_counts
 

@@ -20,7 +20,7 @@ from typing import TextIO
 
 import numpy as np
 
-from .models import PlantError, make_plant
+from heli_plant.models import PlantError, make_plant
 from .rig_config import RigSetup
 
 REQUIRED = ("t", "ref_elevation", "ref_pitch", "ref_travel", "elevation", "pitch", "travel",

@@ -13,7 +13,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Mapping
 
-from .params import RigConfigError, RigParams, load_rig_file, read_toml, validate
+from heli_plant.params import RigConfigError, RigParams, load_rig_file, read_toml, validate
 
 from .injection import Injection, InjectionError
 

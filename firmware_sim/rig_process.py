@@ -29,8 +29,8 @@ from drivers.busspec import BusSpecError, parse_bus_spec
 from drivers.transport import Transport, TransportError, open_pty_master, open_transport
 
 from .firmware import RigFirmware, RigLog
-from .models import PlantError, make_plant
-from .params import RigConfigError
+from heli_plant.models import PlantError, make_plant
+from heli_plant.params import RigConfigError
 from .rig_config import RigSetup
 
 RIG_PRIORITY = 70

@@ -13,7 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .injection import Injection, InjectionError
-from .params import CONFIG_DIR, RigConfigError, read_toml, resolve_named_file
+from heli_plant.params import CONFIG_DIR, RigConfigError, read_toml, resolve_named_file
 
 SCENARIO_DIR = CONFIG_DIR / "scenarios"
 

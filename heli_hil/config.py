@@ -29,8 +29,8 @@ from pathlib import Path
 from typing import Any
 
 from drivers.busspec import BusSpecError, parse_bus_spec
-from firmware_sim.params import CONFIG_DIR, RigConfigError, authority, read_toml
-from firmware_sim.params import resolve_named_file as _resolve_named
+from heli_plant.params import CONFIG_DIR, RigConfigError, authority, read_toml
+from heli_plant.params import resolve_named_file as _resolve_named
 
 from .scenario import Scenario, load_scenario, scenario_from_table
 from .schema import ConfigError, Table
@@ -268,7 +268,7 @@ def _path(t: Table, key: str, base: Path, required: bool) -> Path | None:
 def _rest_elevation_deg(setup) -> float:
     """Where the beam rests at power-on (deg): its bottom stop, or level for a model without stops
     (the seed paper's linear model starts at its linearisation point)."""
-    from firmware_sim.models import MODEL_CLASSES
+    from heli_plant.models import MODEL_CLASSES
     p = setup.params
     cls = MODEL_CLASSES.get(p.model)
     return p.elevation_min_deg if cls is None or cls.has_stops else 0.0

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from firmware_sim.params import RigParams, authority
+from heli_plant.params import RigParams, authority
 
 SEGMENT_KINDS = ("step", "ramp", "square", "sine")
 
@@ -129,7 +129,7 @@ class AuthorityShaper(_ShapedReference):
     braking a rise takes thrust off and has the rest (27.5 V).  A linear reference model asks for
     both alike; this one never asks for more than ``a_up`` (r'' > 0) or ``a_down`` (r'' < 0), nor
     changes r'' faster than the thrust can follow (``lag``: the rotor lag or the slew over the full
-    swing), nor moves faster than ``rate_limit``.  ``firmware_sim.params.authority`` gives the
+    swing), nor moves faster than ``rate_limit``.  ``heli_plant.params.authority`` gives the
     numbers from the rig file and the supervisor's clamp; the scenario's ``shaper_authority`` is the
     share of them the reference may use (the rest is the feedback's).
 
@@ -201,7 +201,7 @@ def make_shapers(scenario, rig: RigParams, v_clamp: float, slew_v_per_s: float, 
                  travel_pitch: float = math.radians(DEFAULT_TRAVEL_PITCH_DEG)) -> dict:
     """The three axes' shapers for a scenario: ``scenario.shaper`` "model" the linear reference model
     (``shaper_wn``, ``rate_limit``), "authority" an AuthorityShaper per axis with ``shaper_authority``
-    of what ``rig`` has under the supervisor's clamp and slew limit (``firmware_sim.params.authority``)."""
+    of what ``rig`` has under the supervisor's clamp and slew limit (``heli_plant.params.authority``)."""
     axes = ("elevation", "pitch", "travel")
     if scenario.shaper == "model":
         return {ax: Shaper(scenario.shaper_wn, scenario.rate_limit, dt) for ax in axes}

@@ -40,7 +40,7 @@ LOSS_WARN_PCT = 2.0
 def _open_sim(cfg: RunConfig, clock, log_dir: Path):
     from firmware_sim.firmware import RigFirmware, RigLog
     from firmware_sim.injection import Injection
-    from firmware_sim.models import make_plant
+    from heli_plant.models import make_plant
 
     setup = cfg.sim_rig
     sc = cfg.scenario
@@ -174,7 +174,7 @@ def _check_sim_core(cfg: RunConfig) -> None:
         except BuildError as exc:
             raise ConfigError(f'{cfg.sim_rig_path or "default rig"}: [firmware] core: "c": {exc}') from None
     if cfg.bus == "sim" and cfg.sim_rig is not None and cfg.sim_rig.params.plant == "c":
-        from firmware_sim.compiled_plant import compiled_available
+        from heli_plant.compiled import compiled_available
         why = compiled_available()
         if why is not None:
             raise ConfigError(f'{cfg.sim_rig_path or "default rig"}: [rig] plant: "c": {why}')

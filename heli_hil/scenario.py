@@ -39,7 +39,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from firmware_sim.params import read_toml
+from heli_plant.params import read_toml
 
 from .reference import SEGMENT_KINDS, RawReference, Segment
 from .schema import ConfigError, Table

@@ -10,7 +10,7 @@ import time
 from collections import deque
 
 from drivers.transport import Transport, TransportStats
-from firmware_sim.models import PlantError
+from heli_plant.models import PlantError
 
 from .safety import Fault
 

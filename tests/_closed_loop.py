@@ -18,8 +18,8 @@ import numpy as np
 
 from drivers.protocol import (COUNTS_PER_REV_ELEVATION, COUNTS_PER_REV_PITCH, COUNTS_PER_REV_TRAVEL,
                               counts_to_rad, rad_to_counts)
-from firmware_sim.models import MODEL_CLASSES, make_plant
-from firmware_sim.params import RigParams
+from heli_plant.models import MODEL_CLASSES, make_plant
+from heli_plant.params import RigParams
 from heli_hil.controllers import make_controller
 from heli_hil.controllers.base import Reference
 from heli_hil.differentiator import Differentiator

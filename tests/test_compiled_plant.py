@@ -1,4 +1,4 @@
-"""The compiled plant (firmware_sim/csrc/heli_plant.c) against the reference models (firmware_sim/models.py).
+"""The compiled plant (heli_plant/csrc/heli_plant.c) against the reference models (heli_plant/models.py).
 
 The C keeps the reference's arithmetic operation for operation, so the two agree to the last bit; the
 tests ask what the issue asks (1e-12 relative a step; a whole flight's telemetry), and the flights ask
@@ -18,10 +18,10 @@ import sys
 import numpy as np
 import pytest
 
-from firmware_sim.c_build import compiler
-from firmware_sim.compiled_plant import CFLAGS, CSRC, SOURCES, CompiledPlant, PlantBatch, compiled_available
-from firmware_sim.models import MODEL_CLASSES, PlantError, make_plant
-from firmware_sim.params import RigConfigError, RigParams, load_rig_file
+from heli_plant.cbuild import compiler
+from heli_plant.compiled import CFLAGS, CSRC, SOURCES, CompiledPlant, PlantBatch, compiled_available
+from heli_plant.models import MODEL_CLASSES, PlantError, make_plant
+from heli_plant.params import RigConfigError, RigParams, load_rig_file
 from heli_hil.cli import main
 from tests._cores import in_ci
 from tests._procs import REPO
@@ -191,7 +191,7 @@ def test_the_rig_file_chooses_the_implementation(tmp_path):
 def test_without_a_compiler_the_rig_says_so_in_one_line_and_flies_the_reference(tmp_path):
     """A fresh process whose C compiler is missing: the library (cached by a hash that includes the
     compiler) cannot be built, the rig says what is missing once, and steps the reference."""
-    code = ("from firmware_sim.models import make_plant; from firmware_sim.params import RigParams; "
+    code = ("from heli_plant.models import make_plant; from heli_plant.params import RigParams; "
             "p = make_plant(RigParams()); q = make_plant(RigParams()); print(p.core, q.core)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO,
                        env={"PATH": "/nonexistent", "CC": "no-such-cc", "PYTHONDONTWRITEBYTECODE": "1"})

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from _closed_loop import DT, R_EPS, fly
-from firmware_sim.models import make_plant
-from firmware_sim.params import RigParams
+from heli_plant.models import make_plant
+from heli_plant.params import RigParams
 from heli_hil.controllers import make_controller
 from heli_hil.controllers.base import Reference
 

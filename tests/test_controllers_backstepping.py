@@ -2,8 +2,8 @@
 import numpy as np
 
 from _closed_loop import DT
-from firmware_sim.models import make_plant
-from firmware_sim.params import RigParams
+from heli_plant.models import make_plant
+from heli_plant.params import RigParams
 from heli_hil.controllers.backstepping import BacksteppingAxis, BacksteppingController
 from heli_hil.controllers.base import Reference
 

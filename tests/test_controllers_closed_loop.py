@@ -25,7 +25,7 @@ HOLD_S = 3.0
 
 def _needs(model):
     if not model_available(model):
-        pytest.skip(f"plant model {model!r} is not in firmware_sim.models yet")
+        pytest.skip(f"plant model {model!r} is not in heli_plant.models yet")
 
 
 def _check_voltages(run):

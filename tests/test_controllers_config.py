@@ -5,7 +5,7 @@ import tomllib
 
 import pytest
 
-from firmware_sim.params import RigParams
+from heli_plant.params import RigParams
 from heli_hil.controllers import CONTROLLERS, ControllerConfigError, make_controller
 from heli_hil.controllers.base import Reference
 from tests._procs import REPO

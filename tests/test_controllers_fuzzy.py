@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from _closed_loop import MODELS, R_EPS, R_RHO, fly, model_available
-from firmware_sim.params import RigParams
+from heli_plant.params import RigParams
 from heli_hil.controllers import make_controller
 from heli_hil.controllers.base import Reference
 from heli_hil.controllers.fuzzy import CASES, GRID, FuzzyMap, rule_consequent
@@ -159,7 +159,7 @@ def _held_second_stds(table, model):
 @pytest.mark.parametrize("model", MODELS)
 def test_narrow_case_holds_hover_without_chattering(model):
     if not model_available(model):
-        pytest.skip(f"plant model {model!r} is not in firmware_sim.models yet")
+        pytest.skip(f"plant model {model!r} is not in heli_plant.models yet")
     std_vf, std_vs = _held_second_stds({"name": "fuzzy", "case": "narrow"}, model)
     assert std_vf < HOVER_VF_STD_BOUND, f"front voltage std {std_vf:.3g} V over a held second"
     assert std_vs < HOVER_VS_STD_BOUND, f"sum voltage std {std_vs:.3g} V over a held second"
@@ -169,7 +169,7 @@ def test_narrow_case_holds_hover_without_chattering(model):
 def test_the_chatter_bound_catches_the_old_tuning(model):
     # The bound is not vacuous: the narrow case as it was tuned before (the figures) breaks it.
     if not model_available(model):
-        pytest.skip(f"plant model {model!r} is not in firmware_sim.models yet")
+        pytest.skip(f"plant model {model!r} is not in heli_plant.models yet")
     std_vf, _ = _held_second_stds({"name": "fuzzy", "case": "narrow", **CHATTERING}, model)
     assert std_vf > 2.0 * HOVER_VF_STD_BOUND, std_vf
 

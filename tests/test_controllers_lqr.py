@@ -6,7 +6,7 @@ import pytest
 from scipy.linalg import expm
 
 from _closed_loop import DT
-from firmware_sim.params import RigParams
+from heli_plant.params import RigParams
 from heli_hil.controllers import make_controller
 
 

@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from firmware_sim.params import RigParams, linear_coefficients
+from heli_plant.params import RigParams, linear_coefficients
 from heli_hil.controllers.base import Reference
 from heli_hil.controllers.pid import PID, TRAVEL_PARAMS, TravelLoop
 

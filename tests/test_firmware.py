@@ -14,8 +14,8 @@ from hypothesis import given, settings, strategies as st
 from drivers import protocol as P
 from firmware_sim.firmware import RigFirmware, RigLog
 from firmware_sim.injection import Injection
-from firmware_sim.models import make_plant
-from firmware_sim.params import RigConfigError, RigParams
+from heli_plant.models import make_plant
+from heli_plant.params import RigConfigError, RigParams
 from firmware_sim.rig_config import FirmwareConfig, load_rig_config
 
 #: every test here runs on both firmware cores, the Python and the C one (tests/conftest.py)

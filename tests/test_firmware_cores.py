@@ -21,8 +21,8 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from drivers import protocol as P
 from firmware_sim.firmware import RigFirmware
-from firmware_sim.models import make_plant
-from firmware_sim.params import RigParams
+from heli_plant.models import make_plant
+from heli_plant.params import RigParams
 from firmware_sim.rig_config import FirmwareConfig
 from firmware_sim.rules import COUNTER_NAMES, VERDICTS, FirmwareRules, core_config
 from tests._cores import c_core_unavailable, in_ci

@@ -19,8 +19,8 @@ import pytest
 from drivers import protocol as P
 from firmware_sim.firmware import RigFirmware, make_core
 from firmware_sim.injection import Injection
-from firmware_sim.models import make_plant
-from firmware_sim.params import RigConfigError, RigParams
+from heli_plant.models import make_plant
+from heli_plant.params import RigConfigError, RigParams
 from firmware_sim.rig_config import FirmwareConfig, load_rig_config
 from firmware_sim.rules import OUT_QUEUE, CoreConfig, V_APPLIED, V_ARM_REFUSED, VERDICTS
 

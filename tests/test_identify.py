@@ -34,8 +34,8 @@ import pytest
 from _procs import REPO, clean_env
 from firmware_sim import identify as I
 from firmware_sim.cli import main as rig_main
-from firmware_sim.models import make_plant
-from firmware_sim.params import RigParams, linear_coefficients, load_rig_file
+from heli_plant.models import make_plant
+from heli_plant.params import RigParams, linear_coefficients, load_rig_file
 from firmware_sim.rig_config import load_rig_config
 
 NOMINAL = REPO / "configs" / "rigs" / "quanser.toml"
@@ -195,7 +195,7 @@ def _synthetic_run(p: RigParams, seconds: float = 4.0, rate: float = 500.0) -> I
 @pytest.mark.parametrize("model, tau", [("full", 0.1), ("full", 0.0), ("brentari", 0.1)])
 def test_the_vectorised_replay_is_the_plant_models_own(model, tau):
     """Identify integrates all segments and parameter sets side by side in numpy; it must be the same
-    model and integrator as ``firmware_sim.models`` (RK4 at the log's step, saturation, rotor lag,
+    model and integrator as ``heli_plant.models`` (RK4 at the log's step, saturation, rotor lag,
     smoothed Coulomb friction, thrust factors, stops), not an approximation of it: equal to 1e-9 rad
     from the same initial state (the rest is floating-point rounding)."""
     p = RigParams(model=model, coulomb_e=0.02, coulomb_p=0.003, coulomb_t=0.03, kf_back_scale=0.93,

@@ -6,8 +6,8 @@ import math
 import pytest
 
 from firmware_sim.injection import Injection, InjectionError
-from firmware_sim.models import make_plant
-from firmware_sim.params import RigParams, linear_coefficients
+from heli_plant.models import make_plant
+from heli_plant.params import RigParams, linear_coefficients
 
 P0 = RigParams()
 V_OP = linear_coefficients(P0).v_op

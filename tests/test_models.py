@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from firmware_sim.models import Brentari, Full, PlantError, brentari_force, make_plant
-from firmware_sim.params import RigConfigError, RigParams, linear_coefficients, validate
+from heli_plant.models import Brentari, Full, PlantError, brentari_force, make_plant
+from heli_plant.params import RigConfigError, RigParams, linear_coefficients, validate
 
 P0 = RigParams()
 LIN = linear_coefficients(P0)

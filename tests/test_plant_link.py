@@ -19,7 +19,7 @@ import tty
 from drivers import protocol as P
 from drivers.serial_framing import FrameDecoder, encode_frame
 from firmware_sim import board_config
-from firmware_sim.models import make_plant
+from heli_plant.models import make_plant
 from firmware_sim.plant_link import (PLANT_ENCODERS, PLANT_SAMPLE, STATE_ARMED, PlantServer, decode_plant_encoders,
                                      encode_plant_sample, is_plant_frame)
 from firmware_sim.rig_config import load_rig_config

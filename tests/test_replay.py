@@ -16,8 +16,8 @@ import pytest
 
 import _procs
 from firmware_sim.cli import main
-from firmware_sim.models import make_plant
-from firmware_sim.params import RigParams, linear_coefficients
+from heli_plant.models import make_plant
+from heli_plant.params import RigParams, linear_coefficients
 
 RATE = 500.0
 SECONDS = 8.0

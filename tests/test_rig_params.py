@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from firmware_sim.injection import Injection
-from firmware_sim.models import make_plant
-from firmware_sim.params import (RigConfigError, RigParams, linear_coefficients, load_rig_file,
+from heli_plant.models import make_plant
+from heli_plant.params import (RigConfigError, RigParams, linear_coefficients, load_rig_file,
                                  params_from_table)
 
 RIGS = sorted((Path(__file__).resolve().parent.parent / "configs" / "rigs").glob("*.toml"))

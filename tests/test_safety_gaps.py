@@ -17,8 +17,8 @@ from drivers import protocol as P
 from drivers.transport import TransportError, TransportStats
 from firmware_sim.firmware import RigFirmware
 from firmware_sim.injection import Injection
-from firmware_sim.models import make_plant
-from firmware_sim.params import RigParams
+from heli_plant.models import make_plant
+from heli_plant.params import RigParams
 from firmware_sim.rig_config import FirmwareConfig
 from heli_hil import runner
 from heli_hil.cli import main

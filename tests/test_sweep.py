@@ -386,8 +386,8 @@ def test_the_shipped_sweep_files_are_valid():
 def test_a_rig_file_says_a_rotor_is_weaker_and_an_encoder_is_offset():
     from drivers import protocol as P
     from firmware_sim.firmware import RigFirmware
-    from firmware_sim.models import make_plant
-    from firmware_sim.params import RigParams
+    from heli_plant.models import make_plant
+    from heli_plant.params import RigParams
     from firmware_sim.rig_config import FirmwareConfig
 
     twin, weak = make_plant(RigParams()), make_plant(RigParams(kf_front_scale=0.9))

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import sys
 
-from firmware_sim.params import RigParams
+from heli_plant.params import RigParams
 from heli_hil.bench.timing import print_table, time_call
 from heli_hil.controllers import make_controller
 from heli_hil.controllers.base import Reference

@@ -31,8 +31,8 @@ TARGET_US = 1.0
 def _cores():
     from firmware_sim.c_core import CCore
     from firmware_sim.firmware import FirmwareConfig
-    from firmware_sim.models import make_plant
-    from firmware_sim.params import RigParams
+    from heli_plant.models import make_plant
+    from heli_plant.params import RigParams
     from firmware_sim.rules import FirmwareRules, core_config
     p = RigParams()
     cfg = core_config(FirmwareConfig(), p, make_plant(p).angles[0])

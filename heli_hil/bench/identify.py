@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from firmware_sim.params import CONFIG_DIR
+from heli_plant.params import CONFIG_DIR
 
 REPO = Path(__file__).resolve().parents[2]
 TARGET_S = 30.0
@@ -34,7 +34,7 @@ BENCH_RIG = (CONFIG_DIR / "rigs" / "off-nominal.toml").read_text()   # the rig i
 
 
 def _physical(path: Path) -> dict:
-    from firmware_sim.params import load_rig_file
+    from heli_plant.params import load_rig_file
 
     p = load_rig_file(path)
     M = p.m_f + p.m_b

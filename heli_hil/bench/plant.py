@@ -2,7 +2,7 @@
 
 ``python -m heli_hil.bench.plant [--quick]``.  Per-call cost of ``step`` at 1 kHz (RK4 with 1 and 4
 sub-steps) while the beam flies near hover with a small, changing input (so that stops and saturation
-do not short-cut the physics), for the compiled plant (firmware_sim/compiled_plant.py, what the rig
+do not short-cut the physics), for the compiled plant (heli_plant/compiled.py, what the rig
 steps) and the Python reference models; a batch of 1,000 states stepped in one call (``PlantBatch``);
 the wall time of 60 s of simulated flight at 1 kHz with the full model; and the compiled plant's
 first build into an empty cache (the system C compiler and the cffi extension module, in a fresh
@@ -19,8 +19,8 @@ import time
 import numpy as np
 
 from firmware_sim.injection import Injection
-from firmware_sim.models import MODEL_CLASSES, make_plant
-from firmware_sim.params import RigParams, linear_coefficients
+from heli_plant.models import MODEL_CLASSES, make_plant
+from heli_plant.params import RigParams, linear_coefficients
 from heli_hil.bench.timing import print_table, time_call
 
 DT = 0.001
@@ -71,7 +71,7 @@ def _sixty_seconds(quick: bool, core: str) -> dict:
 
 
 def _batch(quick: bool, n_states: int = 1000) -> dict:
-    from firmware_sim.compiled_plant import PlantBatch
+    from heli_plant.compiled import PlantBatch
 
     params = RigParams(model="full")
     v_op = linear_coefficients(params).v_op
@@ -97,7 +97,7 @@ def first_build_s() -> float | None:
     """Seconds for a fresh process to build and load the compiled plant into an empty cache (None
     where it cannot be built)."""
     with tempfile.TemporaryDirectory() as tmp:
-        code = ("import sys, time; t = time.perf_counter(); from firmware_sim import compiled_plant as c; "
+        code = ("import sys, time; t = time.perf_counter(); from heli_plant import compiled as c; "
                 "c.build(sys.argv[1]); print(time.perf_counter() - t)")
         r = subprocess.run([sys.executable, "-c", code, tmp], capture_output=True, text=True)
         return float(r.stdout) if r.returncode == 0 else None

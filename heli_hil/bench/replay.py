@@ -16,8 +16,8 @@ import tempfile
 
 import numpy as np
 
-from firmware_sim.models import MODEL_CLASSES
-from firmware_sim.params import linear_coefficients
+from heli_plant.models import MODEL_CLASSES
+from heli_plant.params import linear_coefficients
 from firmware_sim.replay import REQUIRED, replay_file
 from firmware_sim.rig_config import load_rig_config
 from heli_hil.bench.timing import print_table, time_call

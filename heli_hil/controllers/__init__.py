@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from firmware_sim.params import RigParams
+from heli_plant.params import RigParams
 
 from .adrc import AdrcController
 from .backstepping import BacksteppingController

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping
 
-from firmware_sim.params import LinearCoefficients, RigParams, linear_coefficients
+from heli_plant.params import LinearCoefficients, RigParams, linear_coefficients
 
 
 class ControllerConfigError(ValueError):

@@ -156,7 +156,7 @@ class Preparer:
     def switch(self, args: dict) -> tuple[Change, dict, dict, str]:
         from ..config import CONFIG_DIR, resolve_named_file
         from ..schema import ConfigError
-        from firmware_sim.params import read_toml
+        from heli_plant.params import read_toml
         unknown = sorted(set(args) - {"config"})
         if unknown:
             raise Refused(f"switch: unknown key {unknown[0]!r} (switch takes config)")

@@ -1,7 +1,7 @@
 """Rigs drawn around the nominal one: values, the physical checks, and the rig files that fly them.
 
 A draw is refused and drawn again (its next attempt) when the rig it makes cannot exist: a value
-``firmware_sim.params.validate`` refuses (a negative mass, a negative lag), a counterweight that
+``heli_plant.params.validate`` refuses (a negative mass, a negative lag), a counterweight that
 outweighs the beam (it would rise unpowered), or a hover that needs more than the rig's voltage
 limit on a rotor.  Every refusal is counted by its reason; a draw refused ``MAX_ATTEMPTS`` times in
 a row stops the sweep before anything flies (the spreads are too wide for this rig).
@@ -12,7 +12,7 @@ import re
 from collections import Counter
 from dataclasses import dataclass, field
 
-from firmware_sim.params import RigConfigError, RigParams, validate
+from heli_plant.params import RigConfigError, RigParams, validate
 
 from ..schema import ConfigError
 from .spec import ParamSpec

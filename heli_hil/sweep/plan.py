@@ -15,7 +15,7 @@ import shlex
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from firmware_sim.params import RigConfigError, params_from_table, read_toml
+from heli_plant.params import RigConfigError, params_from_table, read_toml
 
 from ..config import load_config
 from ..schema import ConfigError

@@ -19,7 +19,7 @@
     spread = 0.05                       # relative spread of each parameter without its own;
                                         # --spread replaces every relative spread
     distribution = "normal"             # normal | uniform | lognormal (each parameter's default)
-    [draws.parameters]                  # rig-file keys (firmware_sim.params.RigParams); default:
+    [draws.parameters]                  # rig-file keys (heli_plant.params.RigParams); default:
     kf_front_scale = {}                 # the set, less what the nominal model does not read
     m_w = { spread = 0.02, distribution = "uniform" }
     pitch_offset_deg = { spread_abs = 0.5 }       # absolute, in the parameter's own unit
@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from firmware_sim.params import RigParams, read_toml
+from heli_plant.params import RigParams, read_toml
 
 from ..config import CONFIG_DIR, RIG_DIR, SCENARIO_DIR, resolve_named_file
 from ..schema import ConfigError, Table
@@ -67,7 +67,7 @@ DRAWABLE = ("kf", "kf_front_scale", "kf_back_scale", "m_f", "m_b", "m_w", "l_h",
             "j_e", "j_p", "j_t", "mu_e", "mu_p", "mu_t", "coulomb_e", "coulomb_p", "coulomb_t", "rotor_tau",
             "elevation_offset_deg", "pitch_offset_deg")
 _FRICTION = {"mu_e", "mu_p", "mu_t", "coulomb_e", "coulomb_p", "coulomb_t"}
-#: what each plant model never reads (firmware_sim.models): a draw of one of these would change nothing
+#: what each plant model never reads (heli_plant.models): a draw of one of these would change nothing
 NOT_READ = {
     "full": {"j_e", "j_p", "j_t"},
     "quanser-nonlinear": _FRICTION | {"rotor_tau"},

@@ -1,6 +1,6 @@
 """Plant models of the 3-DOF helicopter, selectable by name (``RigParams.model``): the reference.
 
-What the rig steps is these models compiled (``compiled_plant``, csrc/heli_plant.c, the same
+What the rig steps is these models compiled (``compiled``, csrc/heli_plant.c, the same
 arithmetic in C), which the tests hold to these classes step for step; ``make_plant`` gives the
 compiled one wherever it builds and one of these where it cannot.
 
@@ -46,7 +46,7 @@ class Plant:
     """Base class: the one fixed-step RK4 on ``derivatives``; subclasses give the physics."""
 
     name = "base"
-    core = "python"        # the reference implementation (compiled_plant.CompiledPlant: "c")
+    core = "python"        # the reference implementation (compiled.CompiledPlant: "c")
     n_states = 6
     has_stops = False      # elevation/pitch end stops (inelastic)
     saturates = False      # clamp voltages to +-v_max
@@ -507,7 +507,7 @@ MODEL_CLASSES: dict[str, type[Plant]] = {
 
 def make_plant(params: RigParams, core: str | None = None):
     """The plant model ``params.model`` names, stepped by the implementation ``core`` names (default the
-    rig's ``plant``; params.PLANT_CORES): "auto" the compiled one (``compiled_plant``) where it builds,
+    rig's ``plant``; params.PLANT_CORES): "auto" the compiled one (``compiled``) where it builds,
     else this module's class of it; ``plant.core`` says which ran ("c" or "python")."""
     core = params.plant if core is None else core
     try:
@@ -516,7 +516,7 @@ def make_plant(params: RigParams, core: str | None = None):
         raise PlantError(f"rig model {params.model!r} is not one of {', '.join(sorted(MODEL_CLASSES))}") from None
     if core == "python":
         return cls(params)
-    from .compiled_plant import CompiledPlant, make_compiled_or_reference
+    from .compiled import CompiledPlant, make_compiled_or_reference
     if core == "c":
         return CompiledPlant(params)
     if core != "auto":

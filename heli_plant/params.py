@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 MODELS = ("paper-linear", "quanser-nonlinear", "full", "brentari")
-#: ``[rig] plant``: which implementation steps the model (firmware_sim.models.make_plant)
+#: ``[rig] plant``: which implementation steps the model (heli_plant.models.make_plant)
 PLANT_CORES = ("auto", "c", "python")
 
 
@@ -73,7 +73,7 @@ class RigParams:
     pitch_limit_deg: float = 32.0
     # Simulation.
     substeps: int = 1           # RK4 sub-steps per control period
-    #: which implementation steps the model: "auto" (the compiled one, firmware_sim/compiled_plant.py,
+    #: which implementation steps the model: "auto" (the compiled one, heli_plant/compiled.py,
     #: wherever it builds, else the Python reference, said on stderr), "c" (the compiled one or an
     #: error), "python" (the reference models: slower, the same numbers)
     plant: str = "auto"

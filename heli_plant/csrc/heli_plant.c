@@ -1,5 +1,5 @@
 /* The plant models of heli_plant.h.  Every expression keeps the grouping and order of the reference
- * (firmware_sim/models.py), so that both round alike. */
+ * (heli_plant/models.py), so that both round alike. */
 #include "heli_plant.h"
 
 #include <math.h>

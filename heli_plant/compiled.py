@@ -1,4 +1,4 @@
-"""The plant models compiled (firmware_sim/csrc/heli_plant.c) behind ``models.Plant``'s interface.
+"""The plant models compiled (heli_plant/csrc/heli_plant.c) behind ``models.Plant``'s interface.
 
 ``make_plant`` gives one of these wherever the C library can be built: the virtual rig, the rig
 process, the embedded ``sim`` bus, ``heli-rig plant`` and replay all step the compiled dynamics.  The
@@ -18,14 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .c_build import BuildError, load_library
+from .cbuild import BuildError, load_library
 from .models import MODEL_CLASSES, PlantError
 from .params import RigParams, linear_coefficients, validate
 
 CSRC = Path(__file__).resolve().parent / "csrc"
 SOURCES = (CSRC / "heli_plant.c",)
 HEADERS = (CSRC / "heli_plant.h",)
-BUILD = Path(__file__).resolve().parent.parent / "firmware" / "build" / "plant"
+BUILD = Path(__file__).resolve().parent / "build"
 #: -ffp-contract=off: no a*b+c fused into one rounding (the reference rounds twice);
 #: -fno-builtin-pow: pow(v, 2.0) is libm's, as Python's v ** 2 is, not folded into v * v
 CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-ffp-contract=off", "-fno-builtin-pow")
@@ -41,7 +41,7 @@ _WARNED = False
 
 def build(build_dir: Path = BUILD) -> tuple:
     """``(ffi, lib, mode)``: the library built under ``build_dir`` (or found there), loaded."""
-    return load_library("firmware_sim/csrc (the compiled plant)", Path(build_dir), "libheli_plant.so",
+    return load_library("heli_plant/csrc (the compiled plant)", Path(build_dir), "libheli_plant.so",
                         SOURCES, HEADERS, HEADERS, (CSRC,), CFLAGS, _API)
 
 
@@ -254,17 +254,22 @@ class CompiledPlant:
         return ffi.unpack(dx, self.n_states)
 
     def _why(self, r: int, v_front, v_back, dt, d_eps, d_rho) -> str:
-        name = self.name
-        if r == 1:
-            return f"{name}: motor voltage is not finite (front {v_front!r}, back {v_back!r})"
-        if r == 2:
-            return f"{name}: disturbance is not finite ({d_eps!r}, {d_rho!r})"
-        if r == 3:
-            return f"{name}: time step must be > 0, got {dt!r}"
-        if r == 4:
-            return f"{name}: state is not finite ({', '.join(f'{v:.6g}' for v in self.state)})"
-        bad = self._ffi.unpack(self._pl.x_bad, self.n_states)
-        return f"{name}: state diverged ({', '.join(f'{v:.6g}' for v in bad)})"
+        return _message(self.name, r, self.state, self._ffi.unpack(self._pl.x_bad, self.n_states),
+                        v_front, v_back, dt, d_eps, d_rho)
+
+
+def _message(name: str, r: int, x, x_bad, v_front, v_back, dt, d_eps, d_rho) -> str:
+    """The reference's PlantError message for hp_step's code ``r`` (``x`` the state it kept, ``x_bad``
+    the state a diverged step reached)."""
+    if r == 1:
+        return f"{name}: motor voltage is not finite (front {v_front!r}, back {v_back!r})"
+    if r == 2:
+        return f"{name}: disturbance is not finite ({d_eps!r}, {d_rho!r})"
+    if r == 3:
+        return f"{name}: time step must be > 0, got {dt!r}"
+    if r == 4:
+        return f"{name}: state is not finite ({', '.join(f'{v:.6g}' for v in x)})"
+    return f"{name}: state diverged ({', '.join(f'{v:.6g}' for v in x_bad)})"
 
 
 class PlantBatch:
@@ -323,12 +328,11 @@ class PlantBatch:
         dbufs = [ffi.NULL if a is None else ffi.from_buffer("double[]", a) for a in dist]
         if self._lib.hp_step_batch(self._pls, n, bufs[0], bufs[1], dt, dbufs[0], dbufs[1], self._codes):
             i = next(k for k in range(n) if self._codes[k])
-            one = CompiledPlant.__new__(CompiledPlant)
-            one.name, one.n_states, one._ffi = self.rigs[i].model, self.n_states, ffi
-            one._x, one._pl = self._pls[i].x, self._pls + i
+            pl, m = self._pls[i], self.n_states
             de = 0.0 if dist[0] is None else float(dist[0][i])
             dr = 0.0 if dist[1] is None else float(dist[1][i])
-            why = one._why(self._codes[i], float(arrays[0][i]), float(arrays[1][i]), dt, de, dr)
+            why = _message(self.rigs[i].model, self._codes[i], ffi.unpack(pl.x, m), ffi.unpack(pl.x_bad, m),
+                           float(arrays[0][i]), float(arrays[1][i]), dt, de, dr)
             raise PlantError(f"plant {i} of {n}: {why}")
 
 
@@ -349,6 +353,6 @@ def make_compiled_or_reference(params: RigParams):
         return CompiledPlant(params)
     if not _WARNED:
         _WARNED = True
-        print(f"heli-rig: the compiled plant is unavailable ({why}); stepping the Python reference models "
-              "(slower; rig_summary.json plant says which ran)", file=sys.stderr)
+        print(f"rig plant: the compiled plant is unavailable ({why}); stepping the Python reference models "
+              "(slower, the same numbers; rig_summary.json plant says which ran)", file=sys.stderr)
     return MODEL_CLASSES[params.model](params)

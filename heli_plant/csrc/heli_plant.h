@@ -3,7 +3,7 @@
  * Four models (HP_MODEL_*), each integrated by the same fixed-step RK4 with inelastic end stops,
  * voltage saturation, smoothed Coulomb friction and the fault hooks (per-rotor thrust factors,
  * extra friction).  Purely reactive: no clock, no heap, no globals; time passed in.  The arithmetic
- * follows firmware_sim/models.py (the reference the tests hold this to, step for step) operation
+ * follows heli_plant/models.py (the reference the tests hold this to, step for step) operation
  * for operation, so both give the same doubles: build without -ffast-math and with
  * -ffp-contract=off.
  *
@@ -34,7 +34,7 @@ typedef struct {
     double kf, m_f, m_b, m_w, l_h, l_a, l_w, g, j_e, j_p, j_t;
     double mu_e, mu_p, mu_t, coulomb_e, coulomb_p, coulomb_t, friction_smoothing, rotor_tau;
     double v_max, elevation_min, elevation_max, pitch_limit;
-    /* paper-linear: the linear model's coefficients (firmware_sim.params.linear_coefficients) */
+    /* paper-linear: the linear model's coefficients (heli_plant.params.linear_coefficients) */
     double b1, b2, b3, v_op;
     /* brentari */
     double c_lambda, b_lambda, a_eps1, a_eps2, c_eps, b_eps, a_theta, c_theta, b_theta;
