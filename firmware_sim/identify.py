@@ -517,207 +517,66 @@ def make_batch(runs: list[Run], p: RigParams, v_limit: float, segment_s: float,
                  np.array([s[0] for s in segs]), np.array([s[1] for s in segs]), runs, p, v_limit)
 
 
-# --- the vectorised replays ---------------------------------------------------------------------
+# --- the replays: the compiled plant, many trials and segments a call ---------------------------
 
-def _col(th: dict, name: str) -> np.ndarray:
-    return np.asarray(th[name], dtype=float)[None, :]
+def _trials(p: RigParams, K: int):
+    """K copies of the compiled plant of ``p`` (heli_plant.compiled.Trials); IdentifyError, one line,
+    where it cannot be built (identification replays the plant the rig steps, and nothing else)."""
+    from heli_plant.cbuild import BuildError
+    from heli_plant.compiled import Trials
+    try:
+        return Trials(p, K)
+    except BuildError as exc:
+        raise IdentifyError(f"identification replays the compiled plant, which cannot be built here: {exc}") from None
+
+
+def _states(b: Batch, K: int, dx, off_e: np.ndarray, off_r: np.ndarray) -> np.ndarray:
+    """Initial states (K, nseg, 8) in the model's frame: the measured angles less the encoder offsets,
+    the local fits' rates (plus ``dx``), rotors at 0 (set by the caller where they lag)."""
+    X = np.zeros((K, b.nseg, 8))
+    X[:, :, :6] = b.initial(K, dx).transpose(2, 1, 0)
+    X[:, :, 0] -= off_e[:, None]
+    X[:, :, 1] -= off_r[:, None]
+    return X
 
 
 def _simulate_full(b: Batch, th: dict[str, np.ndarray], dx: np.ndarray | None = None) -> np.ndarray:
-    """Predicted angles (3, nrec, nseg, K) of ``heli_plant.models.Full`` for K parameter sets at once."""
-    p = b.params
-    n = p.substeps
-    vm = p.v_max
-    kff, kfb = _col(th, "kf_front"), _col(th, "kf_back")
-    la, lh = p.l_a, p.l_h
-    tg, a, jr = _col(th, "t_g"), _col(th, "j_e"), _col(th, "j_p")
-    mu = [_col(th, k) for k in ("mu_e", "mu_p", "mu_t")]
-    cc = [_col(th, k) for k in ("coulomb_e", "coulomb_p", "coulomb_t")]
+    """Predicted angles (3, nrec, nseg, K) of the full model for K parameter sets at once: the compiled
+    plant with identification's lumped parameters (hp_set_full_lumped)."""
     tau = np.asarray(th["rotor_tau"], dtype=float)
-    lag = bool(np.all(tau > 0.0))      # rotor_tau = 0: no lag, the voltages act at once (as models.Full)
+    lag = bool(np.all(tau > 0.0))      # rotor_tau = 0: no lag, the voltages act at once
     if not lag and np.any(tau > 0.0):
         raise IdentifyError("rotor_tau: some parameter sets have rotor lag and some none")
-    itau = 1.0 / np.where(tau > 0.0, tau, 1.0)[None, :]
-    off_e = np.radians(_col(th, "elevation_offset_deg"))
-    off_r = np.radians(_col(th, "pitch_offset_deg"))
     K = tau.size
-    nseg, L = b.vf.shape
-    inert = (a, jr, a + jr)
-    w0 = p.friction_smoothing
-    # smoothed Coulomb widths: at least c h / J (models.Plant._refresh_friction); h is the row's step
-    hmax = float(b.dt.max()) / n
-    wide = any(bool(np.any(c * hmax / j > w0)) for c, j in zip(cc, inert))
-    iw_const = 1.0 / w0
-    # initial state: measured angles minus offsets, local-fit rates, rotors from the voltage record
-    X = np.empty((8, nseg, K))
-    X[:6] = b.initial(K, dx)
-    X[0] -= off_e
-    X[1] -= off_r
-    X[6:8] = 0.0
-    for k, tk in enumerate(tau.tolist() if lag else ()):
-        uf, ub = b.rotor_start(tk)
-        X[6, :, k] = uf
-        X[7, :, k] = ub
-    VF = np.clip(b.vf, -vm, vm)
-    VB = np.clip(b.vb, -vm, vm)
-    emin, emax, plim = p.elevation_min, p.elevation_max, p.pitch_limit
-    khf, khb, kaf, kab = kff * lh, kfb * lh, kff * la, kfb * la
-    sin, cos, tanh = np.sin, np.cos, np.tanh
-    out = np.empty((3, len(b.rec), nseg, K))
-    rec = b.rec.tolist()
-    ri = 0
-    nxt = rec[0] if rec else -1
-
-    mu3 = np.stack([np.broadcast_to(m, (1, K)) for m in mu])            # (3, 1, K)
-    c3 = np.stack([np.broadcast_to(c, (1, K)) for c in cc])
-    coulomb = bool(np.any(c3 != 0.0))
-    iw3 = np.full((3, 1, 1), iw_const)
-    ijr = 1.0 / jr
-    shape = (8, nseg, K)
-
-    def f(X, V, k):
-        """The derivatives of Full (models.Full.derivatives, the same terms rearranged) into ``k``."""
-        k[0:3] = X[3:6]
+    col = {k: np.broadcast_to(np.asarray(v, dtype=float), (K,)) for k, v in th.items()}
+    off_e, off_r = np.radians(col["elevation_offset_deg"]), np.radians(col["pitch_offset_deg"])
+    trials = _trials(b.params, K)
+    X = _states(b, K, dx, off_e, off_r)
+    for k in range(K):
+        trials.set_full_lumped(k, col["j_p"][k], col["j_e"][k], col["t_g"][k], col["kf_front"][k], col["kf_back"][k],
+                               [col["mu_e"][k], col["mu_p"][k], col["mu_t"][k]],
+                               [col["coulomb_e"][k], col["coulomb_p"][k], col["coulomb_t"][k]], tau[k])
         if lag:
-            np.subtract(V, X[6:8], out=k[6:8])
-            k[6:8] *= itau
-            uf, ub = X[6], X[7]
-        else:
-            k[6:8] = 0.0
-            uf, ub = V[0], V[1]
-        S = sin(X[0:2])
-        C = cos(X[0:2])
-        se, sr = S[0], S[1]
-        ce, cr = C[0], C[1]
-        de, dr, dl = X[3], X[4], X[5]
-        F = mu3 * X[3:6]
-        if coulomb:
-            F += c3 * tanh(X[3:6] * iw3)
-        sr2 = sr * sr
-        src = sr * cr
-        ce2 = ce * ce
-        jrsr2 = jr * sr2
-        amjr = a - jrsr2                      # A - J_rho sin^2 rho
-        je = a + jrsr2
-        jl = ce2 * amjr + jr                  # = A cos^2 eps + J_rho (sin^2 rho sin^2 eps + cos^2 rho)
-        amj = se * ce * amjr
-        dl2 = dl * dl
-        vs = uf * kaf + ub * kab
-        jrsrc = jr * src
-        q_r = uf * khf - ub * khb - F[1]
-        np.add(q_r * ijr, src * (de * de - ce2 * dl2), out=k[4])
-        q_e = vs * cr - tg * ce - F[0] - 2.0 * jrsrc * dr * de - amj * dl2
-        np.divide(q_e, je, out=k[3])
-        q_l = -(vs * ce * sr) - F[2] + 2.0 * (amj * de + jrsrc * ce2 * dr) * dl
-        np.divide(q_l, jl, out=k[5])
-        return k
-
-    k1, k2, k3, k4 = (np.empty(shape) for _ in range(4))
-    V = np.empty((2, nseg, 1))
-    with np.errstate(all="ignore"):
-        for i in range(L - 1):
-            V[0] = VF[:, i:i + 1]
-            V[1] = VB[:, i:i + 1]
-            h = b.dt[:, i:i + 1] / n
-            if wide:
-                iw3 = np.stack([1.0 / np.maximum(w0, c * h / j) for c, j in zip(cc, inert)])
-            hh3 = (0.5 * h)[None]
-            h3 = h[None]
-            h6 = (h / 6.0)[None]
-            for _ in range(n):
-                f(X, V, k1)
-                f(X + hh3 * k1, V, k2)
-                f(X + hh3 * k2, V, k3)
-                f(X + h3 * k3, V, k4)
-                k2 += k3
-                k2 *= 2.0
-                k2 += k1
-                k2 += k4
-                k2 *= h6
-                X += k2
-                e = X[0]
-                if e.min() < emin or e.max() > emax:
-                    lo = e < emin
-                    hi = e > emax
-                    X[0] = np.where(lo, emin, np.where(hi, emax, e))
-                    d = X[3]
-                    X[3] = np.where((lo & (d < 0.0)) | (hi & (d > 0.0)), 0.0, d)
-                r = X[1]
-                if r.min() < -plim or r.max() > plim:
-                    lo = r < -plim
-                    hi = r > plim
-                    X[1] = np.where(lo, -plim, np.where(hi, plim, r))
-                    d = X[4]
-                    X[4] = np.where((lo & (d < 0.0)) | (hi & (d > 0.0)), 0.0, d)
-            if i + 1 == nxt:
-                out[:, ri] = X[:3]
-                ri += 1
-                nxt = rec[ri] if ri < len(rec) else -1
+            X[k, :, 6], X[k, :, 7] = b.rotor_start(float(tau[k]))
+    out = trials.replay(b.vf, b.vb, b.dt, X, b.rec)
     out[0] += off_e
     out[1] += off_r
     return out
 
 
-def _bforce(v: np.ndarray) -> np.ndarray:
-    """``models.brentari_force`` on arrays."""
-    return np.where(v >= 0.0, np.where(v <= 2.0, 0.0278 * v * v, 0.111 * v - 0.111),
-                    np.where(v >= -1.0, -0.0121 * v * v, -0.0121 + 0.0242 * (v + 1.0)))
-
-
 def _simulate_brentari(b: Batch, th: dict[str, np.ndarray], dx: np.ndarray | None = None) -> np.ndarray:
-    """Predicted angles (3, nrec, nseg, K) of ``heli_plant.models.Brentari`` for K parameter sets at once."""
+    """Predicted angles (3, nrec, nseg, K) of the brentari model for K parameter sets at once (the
+    compiled plant, each trial's coefficients and back rotor's thrust set in it)."""
     p = b.params
-    n = p.substeps
-    vm = p.v_max
-    c = {f.name: _col(th, f.name) for f in fields(BrentariParams)}
+    K = np.asarray(th["elevation_offset_deg"], dtype=float).size
+    col = {k: np.broadcast_to(np.asarray(v, dtype=float), (K,)) for k, v in th.items()}
+    off_e, off_r = np.radians(col["elevation_offset_deg"]), np.radians(col["pitch_offset_deg"])
+    trials = _trials(p, K)
     sf = p.kf_front_scale
-    sb = sf * _col(th, "kf_back_scale")
-    off_e = np.radians(_col(th, "elevation_offset_deg"))
-    off_r = np.radians(_col(th, "pitch_offset_deg"))
-    K = off_e.shape[1]
-    nseg, L = b.vf.shape
-    X = np.empty((6, nseg, K))
-    X[:] = b.initial(K, dx)
-    X[0] -= off_e
-    X[1] -= off_r
-    FF = sf * _bforce(np.clip(b.vf, -vm, vm))
-    FB = _bforce(np.clip(b.vb, -vm, vm))
-    a1, a2, ce_, be, at, ct_, bt, cl, bl = (c["a_eps1"], c["a_eps2"], c["c_eps"], c["b_eps"], c["a_theta"],
-                                            c["c_theta"], c["b_theta"], c["c_lambda"], c["b_lambda"])
-    sin, cos = np.sin, np.cos
-    out = np.empty((3, len(b.rec), nseg, K))
-    rec = b.rec.tolist()
-    ri = 0
-    nxt = rec[0] if rec else -1
-
-    def f(X, ff, fb):
-        fs = ff + fb
-        fd = ff - fb
-        eps, th_ = X[0], X[1]
-        se, ce, st, ctt = sin(eps), cos(eps), sin(th_), cos(th_)
-        ddl = -cl * X[5] - bl * ce * st * fs
-        dde = -(a1 + a2 * ctt) * se - ce_ * X[3] + be * ctt * fs
-        ddt = -at * ce * st - ct_ * X[4] + bt * fd
-        return np.stack((X[3], X[4], X[5], dde, ddt, ddl))
-
-    with np.errstate(all="ignore"):
-        for i in range(L - 1):
-            ff = FF[:, i:i + 1]
-            fb = FB[:, i:i + 1] * sb
-            h = b.dt[:, i:i + 1] / n
-            hh3 = (0.5 * h)[None]
-            h3 = h[None]
-            h6 = (h / 6.0)[None]
-            for _ in range(n):
-                k1 = f(X, ff, fb)
-                k2 = f(X + hh3 * k1, ff, fb)
-                k3 = f(X + hh3 * k2, ff, fb)
-                k4 = f(X + h3 * k3, ff, fb)
-                X = X + h6 * (k1 + 2.0 * (k2 + k3) + k4)
-            if i + 1 == nxt:
-                out[:, ri] = X[:3]
-                ri += 1
-                nxt = rec[ri] if ri < len(rec) else -1
+    for k in range(K):
+        trials.set_brentari(k, {f.name: col[f.name][k] for f in fields(BrentariParams)}, sf,
+                            sf * col["kf_back_scale"][k])
+    out = trials.replay(b.vf, b.vb, b.dt, _states(b, K, dx, off_e, off_r), b.rec)
     out[0] += off_e
     out[1] += off_r
     return out

@@ -336,6 +336,63 @@ class PlantBatch:
             raise PlantError(f"plant {i} of {n}: {why}")
 
 
+class Trials:
+    """``K`` copies of one rig's plant, each set to one trial's parameters, replayed over segments of a
+    record in one call (``hp_simulate``): identification's batch, on the plant the rig steps."""
+
+    def __init__(self, rig: RigParams, K: int) -> None:
+        self.rig = p = validate(rig)
+        self._ffi, self._lib = ffi, lib = load()
+        self.K = K
+        self._pls = pls = ffi.new("hp_plant[]", K)
+        hp = _fill(ffi, p)
+        for k in range(K):
+            lib.hp_init(pls + k, hp)
+            pls[k].thrust_front = p.kf_front_scale
+            pls[k].thrust_back = p.kf_back_scale
+
+    def set_full_lumped(self, k: int, j_p: float, j_e: float, t_g: float, kf_front: float, kf_back: float,
+                        mu, coulomb, rotor_tau: float) -> None:
+        """Trial ``k`` of the full model from identification's lumped parameters (hp_set_full_lumped)."""
+        if self._lib.hp_set_full_lumped(self._pls + k, j_p, j_e, t_g, kf_front, kf_back, [float(v) for v in mu],
+                                        [float(v) for v in coulomb], rotor_tau) != 0:
+            raise PlantError(f"{self.rig.model}: lumped parameters are the full model's")
+
+    def set_brentari(self, k: int, coefficients: dict, thrust_front: float, thrust_back: float) -> None:
+        """Trial ``k`` of the brentari model: its coefficients (BrentariParams' names) and thrust factors."""
+        pl = self._pls[k]
+        for name in _BRENTARI_FIELDS:
+            setattr(pl.p, name, float(coefficients[name]))
+        pl.thrust_front, pl.thrust_back = thrust_front, thrust_back
+
+    def n_states(self, k: int) -> int:
+        return self._pls[k].n_states
+
+    def replay(self, v_front, v_back, dt, x0, rec) -> np.ndarray:
+        """Angles (3, nrec, nseg, K): segment ``s`` under trial ``k`` from state ``x0[k, s]`` (K, nseg, 8),
+        voltages ``v_front[s, i]``, ``v_back[s, i]`` held for ``dt[s, i]``, taken after the rows ``rec``
+        (1..L-1, increasing); NaN from where a trial's segment diverged."""
+        ffi = self._ffi
+        vf = np.ascontiguousarray(v_front, dtype=np.float64)
+        vb = np.ascontiguousarray(v_back, dtype=np.float64)
+        h = np.ascontiguousarray(dt, dtype=np.float64)
+        x = np.ascontiguousarray(x0, dtype=np.float64)
+        r = np.ascontiguousarray(rec, dtype=np.intc)
+        nseg, L = vf.shape
+        if vb.shape != (nseg, L) or h.shape != (nseg, L - 1) or x.shape != (self.K, nseg, 8):
+            raise PlantError(f"trials: voltages {vf.shape} {vb.shape}, steps {h.shape} and states {x.shape} "
+                             f"do not fit {self.K} trials of {nseg} segments of {L} rows")
+        if r.size and not (r[0] >= 1 and r[-1] <= L - 1 and np.all(np.diff(r) > 0)):
+            raise PlantError(f"trials: the recorded rows must increase within 1..{L - 1}")
+        out = np.empty((3, r.size, nseg, self.K))
+        if out.size:
+            self._lib.hp_simulate(self._pls, self.K, nseg, L, ffi.from_buffer("double[]", vf),
+                                  ffi.from_buffer("double[]", vb), ffi.from_buffer("double[]", h),
+                                  ffi.from_buffer("double[]", x), ffi.from_buffer("int[]", r), r.size,
+                                  ffi.from_buffer("double[]", out))
+        return out
+
+
 def compiled_available() -> str | None:
     """None when the compiled plant loads here, else the one line that says why not."""
     try:

@@ -193,11 +193,12 @@ def _synthetic_run(p: RigParams, seconds: float = 4.0, rate: float = 500.0) -> I
 
 
 @pytest.mark.parametrize("model, tau", [("full", 0.1), ("full", 0.0), ("brentari", 0.1)])
-def test_the_vectorised_replay_is_the_plant_models_own(model, tau):
-    """Identify integrates all segments and parameter sets side by side in numpy; it must be the same
-    model and integrator as ``heli_plant.models`` (RK4 at the log's step, saturation, rotor lag,
-    smoothed Coulomb friction, thrust factors, stops), not an approximation of it: equal to 1e-9 rad
-    from the same initial state (the rest is floating-point rounding)."""
+def test_the_batched_replay_is_the_reference_models_own(model, tau):
+    """Identify replays all segments under all parameter sets in one call to the compiled plant, the full
+    model's set from its lumped parameters; it must be the model and integrator of the reference,
+    ``heli_plant.models`` (RK4 at the log's step, saturation, rotor lag, smoothed Coulomb friction,
+    thrust factors, stops), not an approximation of it: equal to 1e-9 rad from the same initial state
+    (the rest is floating-point rounding)."""
     p = RigParams(model=model, coulomb_e=0.02, coulomb_p=0.003, coulomb_t=0.03, kf_back_scale=0.93,
                   elevation_offset_deg=0.7, pitch_offset_deg=-0.4, substeps=2, rotor_tau=tau)
     spec = I.spec_for(model)
@@ -213,7 +214,7 @@ def test_the_vectorised_replay_is_the_plant_models_own(model, tau):
     worst = 0.0
     off = np.radians([p.elevation_offset_deg, p.pitch_offset_deg, 0.0])
     for k in range(b.nseg):
-        plant = make_plant(p)
+        plant = make_plant(p, core="python")
         state = list(plant.state)
         state[:3] = x0[:3, k] - off
         state[3:6] = x0[3:6, k]

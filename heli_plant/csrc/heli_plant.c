@@ -457,3 +457,67 @@ int hp_run(hp_plant *pl, int n, const double *v_front, const double *v_back, con
     }
     return n;
 }
+
+int hp_set_full_lumped(hp_plant *pl, double j_p, double j_e, double t_g, double kf_front, double kf_back,
+                       const double *mu, const double *coulomb, double rotor_tau)
+{
+    int i;
+    double *k = pl->k;
+    if (pl->p.model != HP_MODEL_FULL) {
+        return -1;
+    }
+    k[K_JR] = j_p;
+    k[K_A] = j_e;
+    k[K_TG] = t_g;
+    k[K_KH] = pl->p.l_h;
+    k[K_KA] = pl->p.l_a;
+    pl->thrust_front = kf_front;
+    pl->thrust_back = kf_back;
+    pl->lag = rotor_tau > 0.0;
+    k[K_ITAU] = pl->lag ? 1.0 / rotor_tau : 0.0;
+    pl->n_states = pl->lag ? 8 : 6;
+    pl->inertia[0] = j_e;
+    pl->inertia[1] = j_p;
+    pl->inertia[2] = j_e + j_p;
+    for (i = 0; i < 3; i++) {
+        pl->base_mu[i] = mu[i];
+        pl->base_cc[i] = coulomb[i];
+    }
+    pl->fric_h = -1.0;   /* the friction totals are refreshed at the next step */
+    return 0;
+}
+
+int hp_simulate(const hp_plant *protos, int K, int nseg, int L, const double *v_front, const double *v_back,
+                const double *dt, const double *x0, const int *rec, int nrec, double *out)
+{
+    int k, s, i, r, a;
+    int failed = 0;
+    hp_plant pl;
+    for (k = 0; k < K; k++) {
+        for (s = 0; s < nseg; s++) {
+            const double *vf = v_front + (long)s * L;
+            const double *vb = v_back + (long)s * L;
+            const double *h = dt + (long)s * (L - 1);
+            const double *x = x0 + ((long)k * nseg + s) * HP_MAX_STATES;
+            int ok = 1;
+            pl = protos[k];
+            for (i = 0; i < HP_MAX_STATES; i++) {
+                pl.x[i] = x[i];
+            }
+            r = 0;
+            for (i = 0; i < L - 1 && r < nrec; i++) {
+                if (ok && hp_step(&pl, vf[i], vb[i], h[i], 0.0, 0.0) != HP_OK) {
+                    ok = 0;
+                    failed++;
+                }
+                if (i + 1 == rec[r]) {
+                    for (a = 0; a < 3; a++) {
+                        out[(((long)a * nrec + r) * nseg + s) * K + k] = ok ? pl.x[a] : NAN;
+                    }
+                    r++;
+                }
+            }
+        }
+    }
+    return failed;
+}

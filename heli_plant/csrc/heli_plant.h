@@ -85,4 +85,22 @@ int hp_step_batch(hp_plant *pls, int n, const double *v_front, const double *v_b
 int hp_run(hp_plant *pl, int n, const double *v_front, const double *v_back, const double *dt,
            double *angles, int *code);
 
+/* The full model's constants from the lumped parameters identification fits, in place of those
+ * hp_init derived from masses and lengths: the pitch inertia (m_f + m_b) l_h^2, the elevation inertia
+ * at rho = 0, m_w l_w^2 + (m_f + m_b) l_a^2, the gravity torque at eps = 0, each rotor's thrust per
+ * volt (as the thrust factors, the arms l_h and l_a kept), the model's viscous and Coulomb friction
+ * per axis and the rotor lag (0: none).  0, or -1 when ``pl`` is not a full model. */
+int hp_set_full_lumped(hp_plant *pl, double j_p, double j_e, double t_g, double kf_front, double kf_back,
+                       const double *mu, const double *coulomb, double rotor_tau);
+
+/* Segments of a record replayed under parameter sets, identification's batch: for each of ``K``
+ * plants ``protos[k]`` and each of ``nseg`` segments, a copy of the plant from the state
+ * ``x0[(k * nseg + s) * HP_MAX_STATES ...]`` stepped through the segment's ``L - 1`` rows (voltages
+ * ``v_front[s * L + i]``, ``v_back[s * L + i]``, held for ``dt[s * (L - 1) + i]``); after the rows
+ * ``rec[0..nrec)`` (1..L-1, increasing) the angles go to ``out[((a * nrec + r) * nseg + s) * K + k]``
+ * (a = 0, 1, 2).  A segment whose step fails (a diverging trial) records NaN from there on.  The
+ * number of segment runs that failed. */
+int hp_simulate(const hp_plant *protos, int K, int nseg, int L, const double *v_front, const double *v_back,
+                const double *dt, const double *x0, const int *rec, int nrec, double *out);
+
 #endif
