@@ -1,7 +1,9 @@
 """The plant models compiled (heli_plant/csrc/heli_plant.c) behind ``models.Plant``'s interface.
 
 ``make_plant`` gives one of these wherever the C library can be built: the virtual rig, the rig
-process, the embedded ``sim`` bus, ``heli-rig plant`` and replay all step the compiled dynamics.  The
+process, the embedded ``sim`` bus, ``heli-rig plant`` and replay all step the compiled dynamics;
+``PlantBatch`` steps many plants a call, ``Trials`` replays segments of a record under many
+parameter sets a call (identification).  The
 Python classes of ``models`` are the reference the tests hold it to, step for step (the C keeps their
 arithmetic operation for operation, built without contraction into fused multiply-adds, so both give
 the same doubles), and what runs where no C compiler or cffi is: ``make_plant`` then says so once on
