@@ -149,11 +149,19 @@ class Supervisor:
 
     def _check_applied(self, link, now: float) -> None:
         """Each RigStatus must report applied the commands sent ``apply_s`` (100 ms) before it arrived,
-        and never one this host has not sent."""
+        and never one this host has not sent.
+
+        Except the commands sent before a stall of this host itself longer than ``apply_s`` (held off
+        the CPU, SIGSTOPped): the statuses it reads after one were sent during it, some before the rig
+        had those commands, and arrive in as many reads as the backlog takes.  Those commands are the
+        rig's watchdog's to judge, which ran through the stall (its trip is in the statuses' flags,
+        checked before this); the commands sent from the resumption on are judged here as always."""
         sent = self._sent
         seq = link.seq
         if self._t_prev is not None and link.commands_sent and (not sent or sent[-1][1] != seq):
             sent.append((self._t_prev, seq))   # the last command went out just after the previous check
+        if self._t_prev is not None and now - self._t_prev > self.apply_s:
+            sent.clear()
         if link.status_age != 0 or not sent:
             return
         horizon = now - self.apply_s

@@ -381,6 +381,51 @@ def test_stale_and_status_limits_hold_in_time_when_periods_are_skipped(skip):
     assert STATUS_TIMEOUT_S < t <= STATUS_TIMEOUT_S + step + 1e-9, (skip, t)
 
 
+def _healthy_flight(sup, link, dt: float, ticks: int) -> float:
+    """``ticks`` checks of a flight whose every status reports the command sent the tick before; the
+    time of the last check."""
+    t = 0.0
+    for k in range(1, ticks + 1):
+        link.seq = link.commands_sent = k
+        link.applied_seq = k - 1
+        sup.check_link(link, t)
+        t += dt
+    return t - dt
+
+
+def test_a_status_read_after_the_hosts_own_stall_is_held_to_what_was_sent_before_the_stall():
+    """The host is held off the CPU for 1 s: its first check after reads a status the rig sent during the
+    stall, before the rig had the host's last command.  That is no evidence that commands are not landing
+    (the rig's later statuses say what happened: here its watchdog tripped), and the supervisor must not
+    call it that (seen: a stalled host stopped on commands_not_applied, not rig_watchdog).  A status that
+    lags after the host resumed is still caught, one apply limit after the resumption (the commands sent
+    before the stall are the rig's watchdog's to judge)."""
+    dt = 0.002
+    sup = Supervisor(SafetyConfig(), dt)
+    link = _FakeLink()
+    t = _healthy_flight(sup, link, dt, 200)
+    t += 1.0                                      # the stall; then the status sent during it, reporting 199
+    sup.check_link(link, t)
+    link.status_flags = P.FLAG_WATCHDOG           # the next statuses: the rig's watchdog tripped
+    with pytest.raises(Fault) as exc:
+        sup.check_link(link, t + dt)
+    assert exc.value.kind == "rig_watchdog"
+    # the same stall, and then statuses that stay at 199 while the host sends 200, 201, ...: not landing
+    sup = Supervisor(SafetyConfig(), dt)
+    link = _FakeLink()
+    t = _healthy_flight(sup, link, dt, 200) + 1.0
+    t_resumed = t
+    with pytest.raises(Fault) as exc:
+        while t < t_resumed + 1.0:
+            sup.check_link(link, t)
+            link.seq = link.commands_sent = link.seq + 1
+            t += dt
+    assert exc.value.kind == "commands_not_applied"
+    # the first command sent after the resumption went out just after its first check, and is due apply_s
+    # after that: the first check at or past it raises
+    assert sup.apply_s - 1e-9 <= t - t_resumed <= sup.apply_s + dt + 1e-9, t - t_resumed
+
+
 @pytest.mark.parametrize("drop,kind,limit", [(P.ENCODERS, "stale_encoder", 0.050),
                                               (P.RIG_STATUS, "rig_status_lost", STATUS_TIMEOUT_S)])
 def test_time_limits_hold_in_a_flight_that_skips_periods(tmp_path, monkeypatch, drop, kind, limit):
