@@ -213,7 +213,8 @@ def test_the_source_compiles_clean_as_c99_pedantic_with_no_globals_and_cppcheck_
         data = [s for s in syms if re.search(r" [BbCDdGgSs] ", s)]
         assert data == [], f"global or static data: {data}"
         undef = {s.split()[-1] for s in syms if re.search(r"^\s+U ", s)}
-        assert undef <= {"sin", "cos", "tanh", "pow"}, f"needs {sorted(undef)}"
+        # libm's (sincos: the compiler's merge of a sin and a cos of one angle), and memcpy for a struct copy
+        assert undef <= {"sin", "cos", "sincos", "tanh", "pow", "memcpy"}, f"needs {sorted(undef)}"
     cppcheck = shutil.which("cppcheck")
     if cppcheck is None:
         if in_ci():
