@@ -46,8 +46,10 @@ SECTIONS: tuple[Section, ...] = (
             ("controller config", "ticks", "compute_p50_us", "compute_p99_us", "compute_max_us"),
             lambda m, q, lg: m.tick_compute(q)),
     Section("codec", "codec", "codec cost per frame", ("case", "median_us", "p99_us", "target_us")),
-    Section("plant", "plant", "plant step, one 1 kHz period (target full/1 sub-step <= 30 us)",
-            ("case", "median_us", "p99_us"), lambda m, q, lg: [r for r in m.measure(q) if "median_us" in r]),
+    Section("plant", "plant", "plant step, one 1 kHz period, compiled and reference (target full/1 sub-step <= 1 us "
+            "compiled), a batch of 1,000 states (<= 50 ns a state), the first build (<= 20 s)",
+            ("case", "plant", "median_us", "p99_us", "per_state_ns", "x_realtime", "build_s"),
+            lambda m, q, lg: m.measure(q)),
     Section("replay", "replay", "heli-rig replay of a recorded run (target: 60 s at 1 kHz through full in <= 2 s)",
             ("model", "rows", "recorded_s", "replay_s", "us_per_row", "x_realtime", "replay_60s_est_s")),
     Section("identify", "identify", "heli-rig identify, a flight's telemetry from the nominal file "
@@ -56,8 +58,10 @@ SECTIONS: tuple[Section, ...] = (
             ("what", "runs", "failed", "wall_s", "flights_and_figures_s", "target_s", "jobs", "exit")),
     Section("sweep", "sweep", "heli-hil sweep, 10 s flights on a LocalCluster: 2 workers vs 1 "
             "(target >= 1.8x, overhead <= 5 %)", "COLUMNS"),
-    Section("lockstep", "loop", "lockstep speed, host at 1 kHz (target >= 50x with the full rig)",
-            ("rig", "model", "host_hz", "sim_s", "wall_s", "speed_x", "exit"), lambda m, q, lg: m.lockstep_speed(q)),
+    Section("lockstep", "loop", "lockstep speed per plant and firmware core (targets with the full rig: >= 50x at 1 kHz, "
+            ">= 80x at 500 Hz)",
+            ("rig", "model", "plant", "firmware", "host_hz", "sim_s", "wall_s", "speed_x", "exit"),
+            lambda m, q, lg: m.lockstep_speed(q)),
     Section("realtime", "loop", "real time over a pty against heli-rig in another process, direct and through "
             "one relay process, both triggers (targets: compute p50 <= 40 us, p99 <= 100 us; 1 kHz overruns "
             "<= 0.1 %, late p99 <= 50 us; 2 kHz overruns <= 0.1 %; latency p50 <= 100 us; sample trigger: rig "
