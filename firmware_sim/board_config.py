@@ -57,7 +57,7 @@ def render(config: str | None) -> str:
     if abs(period - round(period)) > 1e-9 * period:
         raise RigConfigError(f"{config or 'default rig'}: [firmware] sample_rate_hz: {fw.sample_rate_hz:g} Hz is "
                              f"not a whole number of us a period ({period:g}); a board's timer needs one")
-    plant = make_plant(setup.params)
+    plant = make_plant(setup.params, core="python")   # (only its power-on angle: no build needed)
     c = core_config(fw, setup.params, plant.angles[0])
     args = f" --config {config}" if config else ""
     return HEADER.format(args=args, source=config or "the default rig (Quanser parameters, FirmwareConfig's defaults)",

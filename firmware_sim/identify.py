@@ -23,10 +23,9 @@ The method (docs/identify.md has the reasoning and the figures):
   lag): robust from a start 25 % off.  Pass 2: the full segments and every free parameter, each
   segment's initial state re-fitted for every parameter vector tried (variable projection:
   batched Gauss-Newton, six unknowns a segment) and the Jacobian the projected one.
-  Jacobians are forward differences with every column simulated at once: the segments and the
-  perturbed parameter sets are integrated side by side as numpy arrays, by the same fixed-step
-  RK4, saturation, rotor lag, smoothed Coulomb friction and end stops as ``heli_plant.models``
-  (tested equal to them to rounding).
+  Jacobians are forward differences with every column simulated at once: the segments under the
+  perturbed parameter sets are replayed in one call to the compiled plant the rig steps
+  (``heli_plant.compiled.Trials``; tested equal to the reference ``heli_plant.models`` to rounding).
 * Uncertainty.  From the Jacobian at the optimum, the segments' states eliminated (a Schur
   complement): covariance ``s^2 (J^T J)^-1``, ``s^2`` the residual variance times the residuals'
   integrated autocorrelation time (rows of one segment are not independent).

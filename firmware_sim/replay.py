@@ -20,6 +20,7 @@ from typing import TextIO
 
 import numpy as np
 
+from heli_plant.cbuild import BuildError
 from heli_plant.models import PlantError, make_plant
 from .rig_config import RigSetup
 
@@ -119,6 +120,8 @@ def replay_file(input_path: str | Path, out_path: str | Path, setup: RigSetup, m
         plant = make_plant(params)
     except PlantError as exc:
         raise ReplayError(f"model: {exc}") from None
+    except BuildError as exc:   # [rig] plant = "c" where the compiled plant cannot be built
+        raise ReplayError(f'[rig] plant: "c": {exc}') from None
     meas = np.column_stack([tel[a] for a in AXES])
     # A real log may start a count or two outside the model's end stops (the table is not exactly at
     # -27.5 deg): start the model on its stop rather than refuse the run.

@@ -151,17 +151,24 @@ class Supervisor:
         """Each RigStatus must report applied the commands sent ``apply_s`` (100 ms) before it arrived,
         and never one this host has not sent.
 
-        Except the commands sent before a stall of this host itself longer than ``apply_s`` (held off
-        the CPU, SIGSTOPped): the statuses it reads after one were sent during it, some before the rig
-        had those commands, and arrive in as many reads as the backlog takes.  Those commands are the
-        rig's watchdog's to judge, which ran through the stall (its trip is in the statuses' flags,
-        checked before this); the commands sent from the resumption on are judged here as always."""
+        The time this host itself did not run does not count (a check later than one period after the
+        previous one: held off the CPU, SIGSTOPped, between a check and its send): the commands still
+        pending are moved on by it.  A host back from a stall reads statuses the rig sent during it,
+        some before the rig had the last commands, in as many reads as the backlog takes; held to the
+        wall clock they would say "not landing" (seen: a 1 s stall stopped on commands_not_applied
+        before the status with the rig's watchdog flag was read).  A rig that really stops applying
+        is still caught once the host has run ``apply_s`` since the command went out."""
         sent = self._sent
         seq = link.seq
-        if self._t_prev is not None and link.commands_sent and (not sent or sent[-1][1] != seq):
-            sent.append((self._t_prev, seq))   # the last command went out just after the previous check
-        if self._t_prev is not None and now - self._t_prev > self.apply_s:
-            sent.clear()
+        if self._t_prev is not None:
+            away = now - self._t_prev - self.dt
+            if away > 0.5 * self.dt and sent:
+                for i in range(len(sent)):
+                    t_sent, s_sent = sent[i]
+                    sent[i] = (t_sent + away, s_sent)
+            if link.commands_sent and (not sent or sent[-1][1] != seq):
+                # the last command went out just after the previous check (after the time away, if any)
+                sent.append((self._t_prev + max(away, 0.0), seq))
         if link.status_age != 0 or not sent:
             return
         horizon = now - self.apply_s

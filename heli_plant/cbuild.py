@@ -137,7 +137,9 @@ def load_library(what: str, build_dir: Path, lib_name: str, sources, cdef_header
         raise BuildError(f"{what}: needs cffi (pip install cffi; it is in pyproject.toml's dependencies)") from None
     cc = compiler()
     extra = ("-fPIC", "-shared")
-    path = compile_once(cc, build_dir / cache_key(cc, sources, extra, headers, flags) / lib_name, sources, extra,
+    # the key covers the API module's flags too: it is built into the same directory
+    key = cache_key(cc, sources, extra + tuple(api[4]), headers, flags)
+    path = compile_once(cc, build_dir / key / lib_name, sources, extra,
                     includes, flags, what)
     cdef = _cached_cdef(path, cdef_headers, what)
     got = _load_api(cffi, cdef, path.parent, api)

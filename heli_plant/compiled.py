@@ -9,7 +9,7 @@ arithmetic operation for operation, built without contraction into fused multipl
 the same doubles), and what runs where no C compiler or cffi is: ``make_plant`` then says so once on
 stderr, and ``plant.core`` (in rig_summary.json, ``plant``) names the one that ran.
 
-The build is the firmware host build's (``c_build.load_library``: the system C compiler, the strict
+The build is ``cbuild.load_library`` (the firmware core's host build uses it too: the system C compiler, the strict
 flags, cached by a hash of the sources, a cffi extension module where this Python can build one).
 """
 from __future__ import annotations
@@ -228,8 +228,8 @@ class CompiledPlant:
 
     def run(self, v_front, v_back, dt):
         """Step after step from the state as it is, voltage ``v_front[i]``/``v_back[i]`` held for
-        ``dt[i]``: the angles before the first and after each step, an (n + 1, 3) array (replay's and
-        identification's path: one call, no Python between the steps)."""
+        ``dt[i]``: the angles before the first and after each step, an (n + 1, 3) array (replay's path:
+        one call, no Python between the steps)."""
         ffi = self._ffi
         vf = np.ascontiguousarray(v_front, dtype=np.float64)
         vb = np.ascontiguousarray(v_back, dtype=np.float64)

@@ -88,7 +88,8 @@ def test_each_compiled_step_equals_the_reference_step_from_random_states(model, 
         a, b = c.state, r.state
         assert all(_close(u, v) for u, v in zip(a, b)), (case, x, vf, vb, dt, a, b)
         worst = max(worst, sum(u != v for u, v in zip(a, b)))
-    print(f"{model} {variant}: 1500 steps, values not bit-equal: at most {worst} of a state")
+    # and, as the C keeps the reference's arithmetic, the same doubles (docs/plant.md)
+    assert worst == 0, f"{model} {variant}: up to {worst} values of a state not bit-equal"
 
 
 @pytest.mark.parametrize("model", sorted(MODEL_CLASSES))
@@ -159,10 +160,23 @@ def test_run_equals_step_by_step():
 def test_bad_inputs_are_the_references_errors_and_change_nothing(bad, match):
     c, r = _pair("full", "lag")
     for pl in (c, r):
-        before = pl.state
+        before = list(pl.state)
         with pytest.raises(PlantError, match=match):
             pl.step(*bad)
         assert pl.state == before and pl.t == 0.0
+
+
+def test_a_state_not_finite_before_the_step_is_the_references_error():
+    c, r = _pair("full", "lag")
+    msgs = []
+    for pl in (c, r):
+        x = pl.state
+        x[4] = math.nan
+        pl.state = x
+        with pytest.raises(PlantError) as exc:
+            pl.step(7.5, 7.5, 0.001)
+        msgs.append(str(exc.value))
+    assert msgs[0] == msgs[1] and "state is not finite" in msgs[0]
 
 
 def test_a_diverged_state_is_said_and_not_kept():
@@ -170,7 +184,7 @@ def test_a_diverged_state_is_said_and_not_kept():
     msgs = []
     for pl in (c, r):
         pl.state = [0.0, 0.0, 0.0, 1e308, -1e308, 0.0]   # finite, and its sum too
-        before = pl.state
+        before = list(pl.state)
         with pytest.raises(PlantError) as exc:
             pl.step(1e308, -1e308, 10.0)
         msgs.append(str(exc.value))

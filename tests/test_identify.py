@@ -209,24 +209,31 @@ def test_the_batched_replay_is_the_reference_models_own(model, tau):
     run.meas[:, 1] += math.radians(p.pitch_offset_deg)
     b = I.make_batch([run], p, 24.0, 1.0, (p.elevation_offset_deg, p.pitch_offset_deg))
     dx = np.random.default_rng(1).normal(size=(6, b.nseg))
-    pred = spec.simulate(b, {k: np.array([x]) for k, x in v.items()}, dx)
+    # two parameter sets side by side, the second another rig (the back rotor's thrust, friction, offsets):
+    # each trial's column of the batch must be its own rig's replay
+    p2 = p.with_(kf_back_scale=0.97, mu_e=0.07, coulomb_p=0.006, elevation_offset_deg=0.2, pitch_offset_deg=0.3)
+    rigs = (p, p2)
+    v2 = spec.values(p2)
+    pred = spec.simulate(b, {k: np.array([x, v2[k]]) for k, x in v.items()}, dx)
+    assert pred.shape == (3, len(b.rec), b.nseg, 2)
     x0 = b.initial(1, dx)[:, :, 0]
     worst = 0.0
-    off = np.radians([p.elevation_offset_deg, p.pitch_offset_deg, 0.0])
-    for k in range(b.nseg):
-        plant = make_plant(p, core="python")
-        state = list(plant.state)
-        state[:3] = x0[:3, k] - off
-        state[3:6] = x0[3:6, k]
-        if len(state) == 8:
-            state[6:8] = [u[k] for u in b.rotor_start(p.rotor_tau)]
-        plant.state = state
-        got = []
-        for i in range(b.seg_rows - 1):
-            plant.step(b.vf[k, i], b.vb[k, i], b.dt[k, i])
-            got.append(plant.angles)
-        got = np.array(got)[b.rec - 1] + off
-        worst = max(worst, float(np.abs(got.T - pred[:, :, k, 0]).max()))
+    for j, pj in enumerate(rigs):
+        off = np.radians([pj.elevation_offset_deg, pj.pitch_offset_deg, 0.0])
+        for k in range(b.nseg):
+            plant = make_plant(pj, core="python")
+            state = list(plant.state)
+            state[:3] = x0[:3, k] - off
+            state[3:6] = x0[3:6, k]
+            if len(state) == 8:
+                state[6:8] = [u[k] for u in b.rotor_start(pj.rotor_tau)]
+            plant.state = state
+            got = []
+            for i in range(b.seg_rows - 1):
+                plant.step(b.vf[k, i], b.vb[k, i], b.dt[k, i])
+                got.append(plant.angles)
+            got = np.array(got)[b.rec - 1] + off
+            worst = max(worst, float(np.abs(got.T - pred[:, :, k, j]).max()))
     assert worst < 1e-9
 
 

@@ -393,13 +393,12 @@ def _healthy_flight(sup, link, dt: float, ticks: int) -> float:
     return t - dt
 
 
-def test_a_status_read_after_the_hosts_own_stall_is_held_to_what_was_sent_before_the_stall():
+def test_a_status_read_after_the_hosts_own_stall_does_not_count_the_stall_against_the_rig():
     """The host is held off the CPU for 1 s: its first check after reads a status the rig sent during the
     stall, before the rig had the host's last command.  That is no evidence that commands are not landing
     (the rig's later statuses say what happened: here its watchdog tripped), and the supervisor must not
-    call it that (seen: a stalled host stopped on commands_not_applied, not rig_watchdog).  A status that
-    lags after the host resumed is still caught, one apply limit after the resumption (the commands sent
-    before the stall are the rig's watchdog's to judge)."""
+    call it that (seen: a stalled host stopped on commands_not_applied, not rig_watchdog).  A rig that
+    does stop applying is still caught once the host has run one apply limit since the command."""
     dt = 0.002
     sup = Supervisor(SafetyConfig(), dt)
     link = _FakeLink()
@@ -410,7 +409,10 @@ def test_a_status_read_after_the_hosts_own_stall_is_held_to_what_was_sent_before
     with pytest.raises(Fault) as exc:
         sup.check_link(link, t + dt)
     assert exc.value.kind == "rig_watchdog"
-    # the same stall, and then statuses that stay at 199 while the host sends 200, 201, ...: not landing
+    # the same stall, and then statuses that stay at 199 while the host sends 201, 202, ...: not landing.
+    # 200 went out just after the last check before the stall, and the host has run an apply limit since
+    # that check once its own checks have covered apply_s beyond the stall (less the periods of the two
+    # checks about it)
     sup = Supervisor(SafetyConfig(), dt)
     link = _FakeLink()
     t = _healthy_flight(sup, link, dt, 200) + 1.0
@@ -420,10 +422,30 @@ def test_a_status_read_after_the_hosts_own_stall_is_held_to_what_was_sent_before
             sup.check_link(link, t)
             link.seq = link.commands_sent = link.seq + 1
             t += dt
+    assert exc.value.kind == "commands_not_applied" and "200 went out" in exc.value.detail, exc.value.detail
+    assert sup.apply_s - 2 * dt - 1e-9 <= t - t_resumed <= sup.apply_s + 1e-9, t - t_resumed
+
+
+def test_stalls_that_recur_cannot_hide_commands_that_do_not_land():
+    """A host stalled 150 ms (longer than the 100 ms apply limit) after every 40 ms of flight, against a rig
+    that stopped applying: the stalls do not count, the flight between them does, so the fault comes
+    once the host has run the apply limit since the first command the rig did not apply."""
+    dt = 0.002
+    sup = Supervisor(SafetyConfig(), dt)
+    link = _FakeLink()
+    t = _healthy_flight(sup, link, dt, 100)
+    link.applied_seq = link.seq                   # from here the rig applies nothing more
+    ran = 0.0
+    with pytest.raises(Fault) as exc:
+        for _ in range(100):
+            for _ in range(20):                   # 40 ms of flight
+                t += dt
+                ran += dt
+                link.seq = link.commands_sent = link.seq + 1
+                sup.check_link(link, t)
+            t += 0.150                            # and a stall
     assert exc.value.kind == "commands_not_applied"
-    # the first command sent after the resumption went out just after its first check, and is due apply_s
-    # after that: the first check at or past it raises
-    assert sup.apply_s - 1e-9 <= t - t_resumed <= sup.apply_s + dt + 1e-9, t - t_resumed
+    assert sup.apply_s <= ran <= sup.apply_s + 2 * 0.040 + 1e-9, ran
 
 
 @pytest.mark.parametrize("drop,kind,limit", [(P.ENCODERS, "stale_encoder", 0.050),
