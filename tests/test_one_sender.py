@@ -172,7 +172,8 @@ def test_one_rogue_frame_30000_ahead_on_the_hub_is_never_applied(tmp_path, can_h
             while (f := rogue.recv(0.1)) is None or f[0] != P.MOTOR_COMMAND:
                 assert time.monotonic() < end and host.proc.poll() is None, host.stderr_text()
             seq = P.decode_motor_command(f[1])[2]
-            rogue.send(P.MOTOR_COMMAND, P.encode_motor_command(15.0, 15.0, (seq + 30000) & 0xFFFF, 0))
+            # voltages no command of the host's takes (15.0 V, used before, its take-off passes through)
+            rogue.send(P.MOTOR_COMMAND, P.encode_motor_command(*ROGUE_V, (seq + 30000) & 0xFFFF, 0))
         assert host.proc.wait(timeout=20) == 1, host.stderr_text()
         _assert_safe_stop(tmp_path / "l", "second_sender")   # the host saw it on the bus
     finally:
@@ -180,7 +181,7 @@ def test_one_rogue_frame_30000_ahead_on_the_hub_is_never_applied(tmp_path, can_h
     rs = json.loads((tmp_path / "rig" / "rig_summary.json").read_text())
     assert rs["counters"]["out_of_window"] == 1 and rs["counters"]["second_senders"] == 0
     rows = rig_log(tmp_path / "rig")
-    assert not any(r["v_front"] == 15.0 for r in rows)     # not for one sample
+    assert _runs(rows, ROGUE_V) == []                    # not for one sample
     assert rows[-1]["v_front"] == 0.0 and rows[-1]["armed"] == 0
 
 
