@@ -6,6 +6,8 @@ starts heli-rig in another process puts ``core_line()`` in the rig file's ``[fir
 from __future__ import annotations
 
 import os
+import shutil
+import subprocess
 
 from firmware_sim.firmware import RigFirmware
 
@@ -29,3 +31,18 @@ def core_line() -> str:
 
 def in_ci() -> bool:
     return os.environ.get("CI", "").lower() == "true"
+
+
+def assert_cppcheck_clean(includes, paths) -> None:
+    """Debian's cppcheck over ``paths`` (warning, style, performance, portability; C99) finds nothing;
+    without cppcheck a skip, in CI a failure (./dev test installs it there)."""
+    import pytest
+    cppcheck = shutil.which("cppcheck")
+    if cppcheck is None:
+        if in_ci():
+            pytest.fail("cppcheck not found in CI (./dev test installs Debian's cppcheck there)")
+        pytest.skip("cppcheck not found (apt-get install cppcheck)")
+    r = subprocess.run([cppcheck, "--enable=warning,style,performance,portability", "--error-exitcode=1",
+                        "--std=c99", "--inline-suppr", "-q", *(f"-I{d}" for d in includes), *map(str, paths)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr or r.stdout

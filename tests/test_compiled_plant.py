@@ -23,7 +23,7 @@ from heli_plant.compiled import CFLAGS, CSRC, SOURCES, CompiledPlant, PlantBatch
 from heli_plant.models import MODEL_CLASSES, PlantError, make_plant
 from heli_plant.params import RigConfigError, RigParams, load_rig_file
 from heli_hil.cli import main
-from tests._cores import in_ci
+from tests._cores import assert_cppcheck_clean, in_ci
 from tests._procs import REPO
 from tests._runs import RIGS, summary
 
@@ -229,14 +229,7 @@ def test_the_source_compiles_clean_as_c99_pedantic_with_no_globals_and_cppcheck_
         undef = {s.split()[-1] for s in syms if re.search(r"^\s+U ", s)}
         # libm's (sincos: the compiler's merge of a sin and a cos of one angle), and memcpy for a struct copy
         assert undef <= {"sin", "cos", "sincos", "tanh", "pow", "memcpy"}, f"needs {sorted(undef)}"
-    cppcheck = shutil.which("cppcheck")
-    if cppcheck is None:
-        if in_ci():
-            pytest.fail("cppcheck not found in CI (./dev test installs Debian's cppcheck there)")
-        pytest.skip("cppcheck not found (apt-get install cppcheck)")
-    r = subprocess.run([cppcheck, "--enable=warning,style,performance,portability", "--error-exitcode=1",
-                        "--std=c99", "--inline-suppr", "-q", f"-I{CSRC}", str(CSRC)], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr or r.stdout
+    assert_cppcheck_clean((CSRC,), (CSRC,))
 
 
 CONFIGS = sorted(p for p in (REPO / "configs").glob("*.toml"))

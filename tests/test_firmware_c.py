@@ -23,7 +23,7 @@ from hypothesis import given, settings, strategies as st
 from drivers import protocol as P
 from drivers.serial_framing import MAX_ENCODED, FrameDecoder, encode_frame
 from firmware_sim import c_build
-from tests._cores import c_core_unavailable, in_ci
+from tests._cores import assert_cppcheck_clean, c_core_unavailable, in_ci
 
 _WHY = c_core_unavailable()
 if _WHY is not None and in_ci():
@@ -170,15 +170,7 @@ def test_the_core_has_no_floating_point_no_globals_and_no_libc_beyond_memcpy_mem
 
 
 def test_cppcheck_is_clean_on_the_c_sources():
-    cppcheck = shutil.which("cppcheck")
-    if cppcheck is None:
-        if in_ci():
-            pytest.fail("cppcheck not found in CI (./dev test installs Debian's cppcheck there)")
-        pytest.skip("cppcheck not found (apt-get install cppcheck)")
-    r = subprocess.run([cppcheck, "--enable=warning,style,performance,portability", "--error-exitcode=1",
-                        "--std=c99", "--inline-suppr", "-q", f"-I{c_build.CORE}", f"-I{c_build.CODEC}",
-                        str(c_build.CORE), str(c_build.CODEC)], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr or r.stdout
+    assert_cppcheck_clean((c_build.CORE, c_build.CODEC), (c_build.CORE, c_build.CODEC))
 
 
 def test_the_headers_protocol_constants_are_drivers_protocols():
