@@ -14,14 +14,13 @@ flags, cached by a hash of the sources, a cffi extension module where this Pytho
 """
 from __future__ import annotations
 
-import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from .cbuild import BuildError, load_library
-from .models import MODEL_CLASSES, PlantError
+from .models import MODEL_CLASSES, PlantCommon, PlantError
 from .params import RigParams, linear_coefficients, validate
 
 CSRC = Path(__file__).resolve().parent / "csrc"
@@ -91,7 +90,7 @@ class _StateList(list):
             self._x[k] = list.__getitem__(self, k)
 
 
-class CompiledPlant:
+class CompiledPlant(PlantCommon):
     """One rig's plant in C memory, with ``models.Plant``'s interface: ``step``, ``reset``, ``state``,
     ``angles``, ``rates``, the fault hooks (``thrust_front``/``thrust_back``, ``extra_viscous``/
     ``extra_coulomb``), ``set_rotor_voltages``; ``derivatives`` for the tests."""
@@ -173,51 +172,15 @@ class CompiledPlant:
         self._pl.t = v
 
     @property
-    def angles(self) -> tuple[float, float, float]:
-        x = self._x
-        return x[0], x[1], x[2]
-
-    @property
-    def rates(self) -> tuple[float, float, float]:
-        x = self._x
-        return x[3], x[4], x[5]
-
-    @property
     def rotor_voltages(self) -> tuple[float, float]:
         """Effective (lagged) motor voltages; without lag, 0, 0 (the inputs act at once)."""
         return (self._x[6], self._x[7]) if self.n_states >= 8 else (0.0, 0.0)
 
-    def rest_elevation(self) -> float:
-        """Where the beam is when nothing drives it: the lower stop for models with stops, else 0."""
-        return self._emin if self.has_stops else 0.0
-
     def reset(self, elevation: float | None = None, pitch: float = 0.0, travel: float = 0.0) -> None:
         """Put the beam at rest at the given angles (rad); extra states (rotor lag) at zero."""
-        eps = self.rest_elevation() if elevation is None else float(elevation)
-        rho, lam = float(pitch), float(travel)
-        for name, v in (("elevation", eps), ("pitch", rho), ("travel", lam)):
-            if not math.isfinite(v):
-                raise PlantError(f"{self.name}: reset {name} is not finite ({v!r})")
-        if self.has_stops:
-            p = self.params
-            if not self._emin - 1e-12 <= eps <= self._emax + 1e-12:
-                raise PlantError(f"{self.name}: reset elevation {math.degrees(eps):.2f} deg is outside the "
-                                 f"stops [{p.elevation_min_deg}, {p.elevation_max_deg}] deg")
-            if abs(rho) > self._plim + 1e-12:
-                raise PlantError(f"{self.name}: reset pitch {math.degrees(rho):.2f} deg is outside the "
-                                 f"stops +-{p.pitch_limit_deg} deg")
+        eps, rho, lam = self._reset_angles(elevation, pitch, travel)
         self.state = [eps, rho, lam] + [0.0] * (self.n_states - 3)
         self._pl.t = 0.0
-
-    def set_rotor_voltages(self, v_front: float, v_back: float) -> None:
-        """Start lagged rotors at these effective voltages (e.g. hover: no spin-up sag); no-op without lag."""
-        if self.n_states >= 8:
-            vm = self.params.v_max
-            for name, v in (("front", v_front), ("back", v_back)):
-                if not math.isfinite(v):
-                    raise PlantError(f"{self.name}: {name} rotor voltage is not finite ({v!r})")
-            self._x[6] = max(-vm, min(vm, float(v_front)))
-            self._x[7] = max(-vm, min(vm, float(v_back)))
 
     # -- dynamics ---------------------------------------------------------------------------------
     def step(self, v_front: float, v_back: float, dt: float, d_eps: float = 0.0, d_rho: float = 0.0) -> None:

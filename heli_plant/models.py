@@ -42,13 +42,67 @@ class PlantError(ValueError):
     """An input or state no physical rig can have (NaN voltage, infinite state)."""
 
 
-class Plant:
-    """Base class: the one fixed-step RK4 on ``derivatives``; subclasses give the physics."""
+class PlantCommon:
+    """What the reference ``Plant`` and the compiled ``compiled.CompiledPlant`` share, written once
+    against the state each keeps in ``_x`` (a list here, the C struct's array there): the angles and
+    rates it reads, where the beam rests, and the checks of a reset and of the rotors' start."""
 
     name = "base"
-    core = "python"        # the reference implementation (compiled.CompiledPlant: "c")
     n_states = 6
     has_stops = False      # elevation/pitch end stops (inelastic)
+    _x: list
+    params: RigParams
+    _emin: float
+    _emax: float
+    _plim: float
+
+    @property
+    def angles(self) -> tuple[float, float, float]:
+        x = self._x
+        return x[0], x[1], x[2]
+
+    @property
+    def rates(self) -> tuple[float, float, float]:
+        x = self._x
+        return x[3], x[4], x[5]
+
+    def rest_elevation(self) -> float:
+        """Where the beam is when nothing drives it: the lower stop for models with stops, else 0."""
+        return self._emin if self.has_stops else 0.0
+
+    def _reset_angles(self, elevation: float | None, pitch: float, travel: float) -> tuple[float, float, float]:
+        """The angles a reset puts the beam at (rad), checked: finite, and inside the stops where it has them."""
+        eps = self.rest_elevation() if elevation is None else float(elevation)
+        rho, lam = float(pitch), float(travel)
+        for name, v in (("elevation", eps), ("pitch", rho), ("travel", lam)):
+            if not math.isfinite(v):
+                raise PlantError(f"{self.name}: reset {name} is not finite ({v!r})")
+        if self.has_stops:
+            p = self.params
+            if not self._emin - 1e-12 <= eps <= self._emax + 1e-12:
+                raise PlantError(f"{self.name}: reset elevation {math.degrees(eps):.2f} deg is outside the "
+                                 f"stops [{p.elevation_min_deg}, {p.elevation_max_deg}] deg")
+            if abs(rho) > self._plim + 1e-12:
+                raise PlantError(f"{self.name}: reset pitch {math.degrees(rho):.2f} deg is outside the "
+                                 f"stops +-{p.pitch_limit_deg} deg")
+        return eps, rho, lam
+
+    def set_rotor_voltages(self, v_front: float, v_back: float) -> None:
+        """Start lagged rotors at these effective voltages (e.g. hover: no spin-up sag); no-op without lag."""
+        if self.n_states >= 8:
+            vm = self.params.v_max
+            for name, v in (("front", v_front), ("back", v_back)):
+                if not math.isfinite(v):
+                    raise PlantError(f"{self.name}: {name} rotor voltage is not finite ({v!r})")
+            x = self._x
+            x[6] = max(-vm, min(vm, float(v_front)))
+            x[7] = max(-vm, min(vm, float(v_back)))
+
+
+class Plant(PlantCommon):
+    """Base class: the one fixed-step RK4 on ``derivatives``; subclasses give the physics."""
+
+    core = "python"        # the reference implementation (compiled.CompiledPlant: "c")
     saturates = False      # clamp voltages to +-v_max
 
     def __init__(self, params: RigParams) -> None:
@@ -78,10 +132,6 @@ class Plant:
                     d_eps: float, d_rho: float) -> list[float]:
         raise NotImplementedError
 
-    def rest_elevation(self) -> float:
-        """Where the beam is when nothing drives it: the lower stop for models with stops, else 0."""
-        return self._emin if self.has_stops else 0.0
-
     def base_friction(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """The model's own (viscous, coulomb) per axis, N m s and N m; faults add to these."""
         return (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
@@ -92,43 +142,15 @@ class Plant:
         return p.j_e, p.j_p, p.j_t
 
     # -- the common part ---------------------------------------------------------------
+    @property
+    def _x(self) -> list[float]:
+        return self.state
+
     def reset(self, elevation: float | None = None, pitch: float = 0.0, travel: float = 0.0) -> None:
         """Put the beam at rest at the given angles (rad); extra states (rotor lag) at zero."""
-        eps = self.rest_elevation() if elevation is None else float(elevation)
-        rho, lam = float(pitch), float(travel)
-        for name, v in (("elevation", eps), ("pitch", rho), ("travel", lam)):
-            if not math.isfinite(v):
-                raise PlantError(f"{self.name}: reset {name} is not finite ({v!r})")
-        if self.has_stops:
-            if not self._emin - 1e-12 <= eps <= self._emax + 1e-12:
-                raise PlantError(f"{self.name}: reset elevation {math.degrees(eps):.2f} deg is outside the "
-                                 f"stops [{self.params.elevation_min_deg}, {self.params.elevation_max_deg}] deg")
-            if abs(rho) > self._plim + 1e-12:
-                raise PlantError(f"{self.name}: reset pitch {math.degrees(rho):.2f} deg is outside the "
-                                 f"stops +-{self.params.pitch_limit_deg} deg")
-        self.state = [0.0] * self.n_states
-        self.state[0], self.state[1], self.state[2] = eps, rho, lam
+        eps, rho, lam = self._reset_angles(elevation, pitch, travel)
+        self.state = [eps, rho, lam] + [0.0] * (self.n_states - 3)
         self.t = 0.0
-
-    def set_rotor_voltages(self, v_front: float, v_back: float) -> None:
-        """Start lagged rotors at these effective voltages (e.g. hover: no spin-up sag); no-op without lag."""
-        if self.n_states >= 8:
-            vm = self._vmax
-            for name, v in (("front", v_front), ("back", v_back)):
-                if not math.isfinite(v):
-                    raise PlantError(f"{self.name}: {name} rotor voltage is not finite ({v!r})")
-            self.state[6] = max(-vm, min(vm, float(v_front)))
-            self.state[7] = max(-vm, min(vm, float(v_back)))
-
-    @property
-    def angles(self) -> tuple[float, float, float]:
-        x = self.state
-        return x[0], x[1], x[2]
-
-    @property
-    def rates(self) -> tuple[float, float, float]:
-        x = self.state
-        return x[3], x[4], x[5]
 
     def _refresh_friction(self, h: float) -> None:
         """Totals of model and fault friction, and the Coulomb smoothing width for sub-step ``h``.
