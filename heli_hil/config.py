@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from drivers.busspec import BusSpecError, parse_bus_spec
-from heli_plant.params import CONFIG_DIR, RigConfigError, authority, read_toml
+from heli_plant.params import CONFIG_DIR, RigConfigError, RigParams, authority, load_rig_file, read_toml, validate
 from heli_plant.params import resolve_named_file as _resolve_named
 
 from .scenario import Scenario, load_scenario, scenario_from_table
@@ -123,8 +123,9 @@ class RunConfig:
     safety: SafetyConfig
     log_dir: Path
     mcap: bool = True        # [log] mcap: telemetry.mcap written after the flight
-    rig: Any = None          # firmware_sim.rig_config.RigSetup of rig_path
-    sim_rig: Any = None      # RigSetup of the embedded plant
+    rig: Any = None          # the rig the controller designs from (its .params): a DesignRig, or on sim
+                             # the embedded rig's setup when both are one file
+    sim_rig: Any = None      # firmware_sim.rig_config.RigSetup of the embedded rig (bus sim only)
     scope: Any = None        # heli_hil.scope.ScopeConfig of [scope] (and --scope)
     operate: Any = None      # heli_hil.operate.config.OperateConfig of [operate] (and --operate)
     extra: dict = field(default_factory=dict)
@@ -177,6 +178,12 @@ class _Stops:
     elevation_max: float
     pitch: float
     source: str
+
+
+@dataclass(frozen=True)
+class DesignRig:
+    """The rig a controller designs from: a rig file's ``[rig]`` (the host needs no more of it)."""
+    params: RigParams
 
 
 def _rig_stops(rig, rig_path, sim_rig=None, sim_rig_path=None) -> _Stops:
@@ -325,15 +332,23 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
         rt.raw("sim_config")
     rt.done()
 
-    from firmware_sim.rig_config import load_rig_config  # the rig's own loader and its checks
+    # The design's rig is its [rig] table (heli_plant's reader): a host flying a real rig needs nothing
+    # of the simulator.  Only on sim is the whole rig file read, firmware and injection too, for the
+    # embedded rig that flies it (the simulator's own loader and its checks).
+    spec_is_sim = (bus if bus is not None else Table(doc.get("bus", {}), f"{f}: [bus]").raw("spec", "sim")) == "sim"
     try:
-        rig = load_rig_config(str(rig_path) if rig_path else None)
-        sim_rig = rig if sim_rig_path == rig_path else load_rig_config(str(sim_rig_path))
+        sim_rig = None
+        if spec_is_sim:
+            from firmware_sim.rig_config import load_rig_config
+            sim_rig = load_rig_config(str(sim_rig_path) if sim_rig_path else None)
+        if sim_rig is not None and sim_rig_path == rig_path:
+            rig = sim_rig
+        else:
+            rig = DesignRig(load_rig_file(rig_path) if rig_path else validate(RigParams()))
     except (RigConfigError, ValueError) as exc:
         raise ConfigError(str(exc)) from None
 
     # the encoders count from where the beam rests at power-on: the bottom stop on a rig that has stops
-    spec_is_sim = (bus if bus is not None else Table(doc.get("bus", {}), f"{f}: [bus]").raw("spec", "sim")) == "sim"
     ct = Table(doc.get("calibration", {}), f"{f}: [calibration]")
     def _sign(key: str, default: int) -> int:
         v = ct.integer(key, default)
@@ -521,8 +536,9 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
                           f"on {spec} nothing would: run the rig as `heli-rig --scenario {scenario.source}` and set "
                           f"[scenario] disturbances_on = \"rig\" (or --disturbances-on rig), or fly without them: "
                           f"disturbances_on = \"none\"")
-    # Injection of the scenario's disturbances must be valid too (it is the embedded rig's business).
-    if scenario.disturbances or scenario.faults:
+    # Injection of the scenario's disturbances must be valid too (the embedded rig's business, or the
+    # heli-rig process's with disturbances_on = "rig"; with "none" nothing injects them).
+    if (scenario.disturbances or scenario.faults) and don != "none":
         from firmware_sim.injection import Injection, InjectionError
         try:
             Injection.from_tables(scenario.disturbances, scenario.faults, f"{scenario.source} [scenario]")
