@@ -536,16 +536,28 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
                           f"on {spec} nothing would: run the rig as `heli-rig --scenario {scenario.source}` and set "
                           f"[scenario] disturbances_on = \"rig\" (or --disturbances-on rig), or fly without them: "
                           f"disturbances_on = \"none\"")
-    # Injection of the scenario's disturbances must be valid too (the embedded rig's business, or the
-    # heli-rig process's with disturbances_on = "rig"; with "none" nothing injects them).
+    # Injection of the scenario's disturbances must be valid too: the embedded rig's business on sim; with
+    # disturbances_on = "rig" the heli-rig process's, which reads the scenario itself (checked here too
+    # where the simulator is installed, so a bad table fails before the flight); "none" injects nothing.
     if (scenario.disturbances or scenario.faults) and don != "none":
-        from firmware_sim.injection import Injection, InjectionError
-        try:
-            Injection.from_tables(scenario.disturbances, scenario.faults, f"{scenario.source} [scenario]")
-        except InjectionError as exc:
-            raise ConfigError(str(exc)) from None
+        _check_injection(scenario, required=spec == "sim")
     build_controller(cfg)  # the design itself is part of the validation
     return cfg
+
+
+def _check_injection(scenario: Scenario, required: bool) -> None:
+    """The scenario's [[disturbances]] and [[faults]] as the virtual rig will read them; off ``sim``
+    (``required`` false) only where the simulator is installed."""
+    try:
+        from firmware_sim.injection import Injection, InjectionError
+    except ImportError:
+        if required:
+            raise
+        return
+    try:
+        Injection.from_tables(scenario.disturbances, scenario.faults, f"{scenario.source} [scenario]")
+    except InjectionError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def shapers_for(cfg: RunConfig) -> dict:

@@ -60,9 +60,13 @@ def _arrows(top: str, forbidden: tuple[str, ...], skip: tuple[str, ...] = ()) ->
 
 
 def test_the_resolver_sees_relative_and_lazy_imports():
-    """The scan itself can fail: runner's lazy relative import of the telemetry is found."""
-    assert "heli_hil.telemetry" in _imports(REPO / "heli_hil" / "runner.py")
-    assert "heli_plant.params" in _imports(REPO / "firmware_sim" / "rig_config.py")
+    """The scan itself can fail: each kind of import the arrows below rely on is found."""
+    assert "heli_hil.telemetry" in _imports(REPO / "heli_hil" / "runner.py")               # from .x, top level
+    assert "heli_plant.params" in _imports(REPO / "firmware_sim" / "rig_config.py")        # absolute
+    assert "firmware_sim.rig_config" in _imports(REPO / "heli_hil" / "config.py")          # inside a function
+    assert "firmware_sim.rig_config" in _imports(REPO / "firmware_sim" / "identify" / "cli.py")   # from ..x
+    assert "firmware_sim.identify.batch" in _imports(REPO / "firmware_sim" / "identify" / "__init__.py")
+    assert "heli_hil.scope.config" in _imports(REPO / "heli_hil" / "scope" / "__init__.py")        # from . in a package
 
 
 def test_drivers_import_nothing_above_them():
@@ -110,6 +114,17 @@ def test_a_host_for_a_real_rig_needs_nothing_of_the_simulator(tmp_path, spec):
                          text=True, cwd=REPO, timeout=120, env={**os.environ, "PYTHONPATH": str(REPO)})
     assert out.returncode == 0, out.stderr
     assert ": ok (controller adrc, rig quanser" in out.stdout
+
+
+def test_a_scenario_the_rig_process_injects_needs_nothing_of_the_simulator_either(tmp_path):
+    """disturbances_on = "rig": heli-rig reads the scenario's disturbances itself; the host, without the
+    simulator, flies on (with it, it checks them too: tests/test_config_errors.py)."""
+    cfg = _real_rig_config(tmp_path, "serial:/dev/ttyUSB7@1000000")
+    text = cfg.read_text().replace("quanser-elevation-square.toml", "paper-attitude.toml")
+    cfg.write_text(text.replace("[bus]", 'disturbances_on = "rig"\n\n[bus]'))
+    out = subprocess.run([sys.executable, "-c", NO_SIMULATOR, "check-config", str(cfg)], capture_output=True,
+                         text=True, cwd=REPO, timeout=120, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert out.returncode == 0, out.stderr
 
 
 def test_the_embedded_rig_does_need_it(tmp_path):

@@ -14,7 +14,6 @@ from .runs import IdentifyError, Run
 STOP_MARGIN_DEG = 2.0          # rows this close to an end stop are left out
 FIT_WINDOW_S = 0.04            # +- s of the local cubic fit that gives each segment's initial state
 RESIDUAL_HZ = 100.0            # residuals at most this often (the dynamics are far slower)
-FIRST_SEGMENT_S = 0.5          # the first pass's segments
 #: units of the segments' initial-state corrections: 1 mrad on the angles, 10 mrad/s on the rates
 STATE_SCALE = np.array([1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2])
 

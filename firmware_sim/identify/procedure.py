@@ -83,7 +83,7 @@ class Outcome:
 def identify(inputs: list[Run], start: RigParams, v_limit: float, free: list[str] | None = None,
              validate: Sequence[Run] = (), segment_s: float = 2.0, open_loop: bool = True,
              log: Callable[[str], None] | None = None) -> Outcome:
-    """Fit ``start.model``'s parameters to ``inputs``; see the module docstring."""
+    """Fit ``start.model``'s parameters to ``inputs``; the method is in the package docstring (firmware_sim.identify)."""
     t_begin = time.perf_counter()
     say = log or (lambda s: None)
     spec = spec_for(start.model)
