@@ -123,10 +123,12 @@ def request_to_applied(quick: bool) -> list[dict]:
         with _socket.socket() as probe:
             probe.bind(("127.0.0.1", 0))
             port = probe.getsockname()[1]
-        proc = subprocess.Popen([sys.executable, "-m", "heli_hil", "run", str(REPO / "configs" / "adrc.toml"),
-                                 "--operate", "--clock", "realtime", "--duration", "600", "--log-dir", str(log),
-                                 f"--scope=127.0.0.1:{port}"],
-                                env=bench_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        said = Path(tmpd) / "stdout"
+        with open(said, "w") as out:
+            proc = subprocess.Popen([sys.executable, "-m", "heli_hil", "run", str(REPO / "configs" / "adrc.toml"),
+                                     "--operate", "--clock", "realtime", "--duration", "600", "--log-dir", str(log),
+                                     f"--scope=127.0.0.1:{port}"],
+                                    env=bench_env(), stdout=out, stderr=subprocess.DEVNULL)
         try:
             sock = log / "control.sock"
             end = time.monotonic() + 30
@@ -149,13 +151,17 @@ def request_to_applied(quick: bool) -> list[dict]:
                     raise RuntimeError(f"refused: {a}")
             import http.client
             import json
+            # with --operate the page needs the scope's token, on 127.0.0.1 too: it is in the URL printed at start
+            token = re.search(r"[?&]token=([^&\s]+)", said.read_text())
+            headers = {"X-Heli-Scope": "operate", "Content-Type": "application/json"}
+            if token:
+                headers["X-Scope-Token"] = token.group(1)
             page = []
             for i in range(n):
                 conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
                 body = json.dumps({"op": "set_reference", "args": {"elevation": 0.2 if i % 2 else 0.19}})
                 t0 = time.perf_counter()
-                conn.request("POST", "/api/operate", body=body, headers={"X-Heli-Scope": "operate",
-                                                                         "Content-Type": "application/json"})
+                conn.request("POST", "/api/operate", body=body, headers=headers)
                 a = json.loads(conn.getresponse().read())
                 page.append((time.perf_counter() - t0) * 1e3)
                 conn.close()
