@@ -60,10 +60,7 @@ def run_cli(args: argparse.Namespace, prog: str = "heli-rig identify") -> int:
     """The ``identify`` subcommand: 0 written, 2 bad input (one line on stderr)."""
     try:
         return _run(args, prog)
-    except IdentifyError as exc:
-        print(f"{prog}: {exc}", file=sys.stderr)
-        return 2
-    except RigConfigError as exc:
+    except (IdentifyError, RigConfigError) as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
 
