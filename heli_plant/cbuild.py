@@ -55,8 +55,11 @@ def compile_once(cc: str, out: Path, sources, extra: tuple[str, ...], includes, 
     building at once never load a half-written one); BuildError with the compiler's first line."""
     if out.exists():
         return out
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name + ".", suffix=".tmp")
+    try:   # a read-only checkout (a guest's 9p root, an install without write access) is a build error too
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=out.name + ".", suffix=".tmp")
+    except OSError as exc:
+        raise BuildError(f"{what}: cannot write the build into {out.parent}: {exc.strerror}") from None
     os.close(fd)
     cmd = [cc, *flags, *extra, *(f"-I{d}" for d in includes), *map(str, sources), "-o", tmp]
     r = subprocess.run(cmd, capture_output=True, text=True)

@@ -18,7 +18,7 @@ import sys
 import numpy as np
 import pytest
 
-from heli_plant.cbuild import compiler
+from heli_plant.cbuild import BuildError, compile_once, compiler
 from heli_plant.compiled import CFLAGS, CSRC, SOURCES, CompiledPlant, PlantBatch, compiled_available
 from heli_plant.models import MODEL_CLASSES, PlantError, make_plant
 from heli_plant.params import RigConfigError, RigParams, load_rig_file
@@ -213,6 +213,19 @@ def test_without_a_compiler_the_rig_says_so_in_one_line_and_flies_the_reference(
     assert r.stdout.split() == ["python", "python"]
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "compiled plant is unavailable" in lines[0] and "no-such-cc" in lines[0], r.stderr
+
+
+def test_a_build_directory_that_cannot_be_written_is_a_build_error_in_one_line(tmp_path):
+    """A checkout the process cannot write (a guest's read-only root, an install without write access)
+    is what a missing compiler is: BuildError naming the directory, which the rig says in one line before
+    it steps the reference; never an OSError out of the rig.  (A path under a regular file: root writes
+    through permission bits.)"""
+    blocker = tmp_path / "not-a-directory"
+    blocker.write_text("")
+    out = blocker / "key" / "libheli_plant.so"
+    with pytest.raises(BuildError, match=r"^the plant: cannot write the build into .*not-a-directory/key: "):
+        compile_once(compiler(), out, SOURCES, ("-fPIC", "-shared"), (CSRC,), CFLAGS, "the plant")
+    assert not out.exists()
 
 
 def test_the_source_compiles_clean_as_c99_pedantic_with_no_globals_and_cppcheck_clean(tmp_path):
