@@ -81,3 +81,46 @@ def test_the_pitch_integral_learns_while_pitch_is_tracked_and_holds_under_the_tr
     ref.track_travel = False
     ctrl.update(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ref)
     assert ctrl.pitch.integral != learned         # and learns again once pitch is tracked directly
+
+
+def test_travel_feedforward_follows_a_moving_reference_without_the_derivatives_lag():
+    """travel_feedforward (the -pi variants): on the shaped reference, moving and accelerating, with the
+    beam on it, the pitch reference is the reference's acceleration through the linear model, r''/b3;
+    without it the derivative on the measured rate asks travel_kd r' / b3 against the motion."""
+    b3 = linear_coefficients(RigParams()).b3
+    p = {k: v.default for k, v in TRAVEL_PARAMS.items()}
+    ref = Reference(travel=0.4, track_travel=True)
+    ref.travel_d, ref.travel_dd = 0.1, 0.1
+    plain = TravelLoop(p, b3, 0.002)
+    ff = TravelLoop(dict(p, travel_feedforward=True), b3, 0.002)
+    plain.pid.d_state = ref.travel_d     # each rate filter settled: on the measured rate, on the rate error
+    ff.pid.d_state = 0.0
+    for loop in (plain, ff):
+        loop.update(ref, ref.travel, ref.travel_d, 0.0)
+    assert ff.r == pytest.approx(ref.travel_dd / b3)
+    assert plain.r == pytest.approx(-p["travel_kd"] / b3 * ref.travel_d)
+    # and its rate: the beam pitched as asked, the pitch reference holds still (r''' = 0)
+    ff.update(ref, ref.travel, ref.travel_d, ref.travel_dd / b3)
+    assert ff.r_d == pytest.approx(0.0, abs=1e-12)
+
+
+def test_pid_feedforward_puts_the_references_acceleration_on_the_motors_and_only_corrects_errors():
+    """feedforward (pid-pi): a beam on its shaped elevation and pitch references gets exactly the
+    references' accelerations through the linear model (r''/b1 on V_s, r''/b2 on V_d) from the PID;
+    the published PID's derivative on the measured rates brakes the motion instead."""
+    from heli_hil.controllers.pid import PidController
+    rig = RigParams()
+    c = linear_coefficients(rig)
+    ref = Reference(elevation=0.1, pitch=0.05)
+    ref.elevation_d, ref.elevation_dd, ref.pitch_d, ref.pitch_dd = 0.2, 0.5, -0.1, 2.0
+    out = {}
+    for ff in (False, True):
+        ctrl = PidController({"name": "pid", "feedforward": ff}, rig, 0.002)
+        ctrl.reset()
+        ctrl.seed(ref.elevation, ref.pitch, 0.0, ref.elevation_d, ref.pitch_d, 0.0, ref, c.v_op, c.v_op)
+        vf, vb = ctrl.update(ref.elevation, ref.pitch, 0.0, ref.elevation_d, ref.pitch_d, 0.0, ref)
+        out[ff] = (vf + vb - 2.0 * c.v_op, vf - vb)
+    assert out[True][0] == pytest.approx(ref.elevation_dd / c.b1, rel=1e-6)
+    assert out[True][1] == pytest.approx(ref.pitch_dd / c.b2, rel=1e-6)
+    assert out[False][0] == pytest.approx(-45.0 * ref.elevation_d, rel=1e-6)
+    assert out[False][1] == pytest.approx(-8.0 * ref.pitch_d, rel=1e-6)

@@ -98,13 +98,17 @@ TRAVEL_PARAMS: dict[str, Param] = {
     "travel_tf": Param(0.2, float, 0.0, 1.0, doc="s, extra first-order filter on the travel rate"),
     "pitch_ref_limit_deg": Param(20.0, float, 0.0, 32.0, lo_open=True,
                                  doc="deg, the pitch reference the travel loop may ask for"),
+    "travel_feedforward": Param(False, bool,
+                                doc="the travel loop's derivative on the error from the shaped travel "
+                                    "reference's rate, and its acceleration fed forward as r''/b3 (false: "
+                                    "derivative on the measured rate, no feedforward)"),
 }
 
 
 class TravelLoop:
     """Travel reference -> pitch reference (with its rate), or the direct pitch reference, bumplessly."""
 
-    __slots__ = ("pid", "b3", "r", "r_d", "r_dd", "limit", "r_off", "off_decay")
+    __slots__ = ("pid", "b3", "r", "r_d", "r_dd", "limit", "r_off", "off_decay", "ff")
 
     def __init__(self, p: Mapping[str, Any], b3: float, dt: float) -> None:
         self.limit = math.radians(p["pitch_ref_limit_deg"])
@@ -114,6 +118,9 @@ class TravelLoop:
         self.r = self.r_d = self.r_dd = 0.0
         self.r_off = 0.0   # after a handover: what this loop's pitch reference lacks of the flying one's
         self.off_decay = math.exp(-dt / HANDOVER_TAU_S)
+        # travel_feedforward: 1.0, the shaped reference's rate and acceleration enter the loop (a 2-DOF
+        # travel loop: on a moving reference it does not lag by travel_kd / travel_kp times its speed)
+        self.ff = 1.0 if p.get("travel_feedforward", False) else 0.0
 
     def reset(self) -> None:
         self.pid.reset()
@@ -138,7 +145,8 @@ class TravelLoop:
         """Set ``r, r_d, r_dd`` (the pitch reference and its derivatives); return ``r``."""
         if ref.track_travel:
             pid = self.pid
-            r = pid.update(ref.travel, lam, lam_d)
+            ff = self.ff
+            r = pid.update(ref.travel, lam, lam_d - ff * ref.travel_d, ff * ref.travel_dd / self.b3)
             if self.r_off != 0.0:   # handing over from another law's pitch reference
                 r += self.r_off
                 self.r_off *= self.off_decay
@@ -148,7 +156,7 @@ class TravelLoop:
             self.r = r
             if -self.limit < r < self.limit:
                 self.r_d = (pid.kp * (ref.travel_d - lam_d) + pid.ki * (ref.travel - lam)
-                            - pid.kd * self.b3 * rho)
+                            - pid.kd * (self.b3 * rho - ff * ref.travel_dd))
             else:
                 self.r_d = 0.0
             self.r_dd = 0.0
@@ -194,6 +202,10 @@ class PidController(Controller):
         "pitch_ki": Param(0.0, float, 0.0, 1000.0, doc="V/(rad s)"),
         "pitch_kd": Param(8.0, float, 0.0, 1000.0, doc="V s/rad"),
         "pitch_tf": Param(0.0, float, 0.0, 1.0, doc="s, extra rate filter"),
+        "feedforward": Param(False, bool,
+                             doc="elevation and pitch loops: derivative on the error from the shaped "
+                                 "reference's rate, its acceleration fed forward as r''/b1, r''/b2 (false: "
+                                 "derivative on the measured rate, no feedforward, the published PID)"),
     })
 
     def __init__(self, config: Mapping[str, Any], rig, dt: float) -> None:
@@ -206,6 +218,12 @@ class PidController(Controller):
         self.pitch = PID(p["pitch_kp"], p["pitch_ki"], p["pitch_kd"], self.dt, -2.0 * lim, 2.0 * lim,
                          tf=p["pitch_tf"])
         self.travel = TravelLoop(p, self.lin.b3, self.dt)
+        # feedforward (pid-pi): a 2-DOF PID.  With the derivative on the measured rate, a reference moving
+        # at v leaves kd v for the integral to build up, and to unwind past the target when the reference
+        # stops (the square wave's overshoot); on the rate error and with r''/b the loops only correct
+        self._ff = 1.0 if p["feedforward"] else 0.0
+        self._ff_s = self._ff / self.lin.b1
+        self._ff_d = self._ff / self.lin.b2
         self._u_s = self._u_d = 0.0
         self._pre_unwind = (0.0, 0.0)
         self._tracking = False   # the last tick tracked travel (the pitch integral then held)
@@ -225,19 +243,23 @@ class PidController(Controller):
 
     def update(self, eps, rho, lam, eps_d, rho_d, lam_d, ref):
         self._tracking = ref.track_travel
-        r_rho = self.travel.update(ref, lam, lam_d, rho)
+        tl = self.travel
+        r_rho = tl.update(ref, lam, lam_d, rho)
         self.pitch_ref = r_rho
-        u_s = self.elev.update(ref.elevation, eps, eps_d)
+        ff = self._ff
+        u_s = self.elev.update(ref.elevation, eps, eps_d - ff * ref.elevation_d, self._ff_s * ref.elevation_dd)
         pitch = self.pitch
+        rho_e_d = rho_d - ff * tl.r_d
+        u_ff = self._ff_d * tl.r_dd
         if ref.track_travel:
             # The pitch integral holds the trim it learned while pitch was tracked directly: under the
             # travel cascade (tuned for a fast inner loop) its lag made the travel loop oscillate, growing
             # until the pitch limit (pitch_ki 30 on `paper`: 30.1 deg at 45 s)
             held = pitch.integral
-            u_d = pitch.update(r_rho, rho, rho_d)
+            u_d = pitch.update(r_rho, rho, rho_e_d, u_ff)
             pitch.integral = held
         else:
-            u_d = pitch.update(r_rho, rho, rho_d)
+            u_d = pitch.update(r_rho, rho, rho_e_d, u_ff)
         self._u_s, self._u_d = u_s, u_d
         self._pre_unwind = (self.elev.integral, self.pitch.integral)
         vf, vb = self._voltages(u_s, u_d)
