@@ -111,3 +111,29 @@ def test_the_rig_makers_travel_step_figures(tmp_path):
     print("travel step", s)
     assert 13.0 <= s["overshoot_pct"] <= 19.0, s
     assert s["settling_s"] is not None and 19.0 <= s["settling_s"] <= 25.0, s
+
+
+@pytest.mark.parametrize("pitch_integral_q", [0.0, 20.0])
+def test_shaped_attitude_takes_the_shaped_rates_on_elevation_and_pitch_and_the_measured_travel_rate(
+        pitch_integral_q):
+    """rate_reference "shaped-attitude" (lqr-pi): the elevation and pitch rate states are errors from the
+    shaped reference's rates, as with "shaped"; the travel rate state is the measured rate, as the rig
+    maker's "zero" (a travel reference shaped by the paper's linear model, 45 deg/s within 0.4 s, pitched
+    the "shaped" design into the stops)."""
+    from heli_hil.controllers.base import Reference
+
+    def out(mode, track_travel, **rates):
+        ctl = make_controller({"name": "lqr", "rate_reference": mode, "pitch_integral_q": pitch_integral_q},
+                              RigParams(), DT)
+        ctl.reset()
+        ref = Reference(elevation=0.1, pitch=0.05, travel=0.3, track_travel=track_travel)
+        for k, v in rates.items():
+            setattr(ref, k, v)
+        return ctl.update(0.1, 0.05, 0.3, 0.0, 0.0, 0.0, ref)
+
+    for track in (False, True):
+        for axis in ("elevation_d", "pitch_d") if not track else ("elevation_d",):
+            assert out("shaped-attitude", track, **{axis: 0.2}) == pytest.approx(out("shaped", track, **{axis: 0.2}))
+            assert out("shaped-attitude", track, **{axis: 0.2}) != pytest.approx(out("zero", track, **{axis: 0.2}))
+    assert out("shaped-attitude", True, travel_d=0.2) == pytest.approx(out("zero", True, travel_d=0.2))
+    assert out("shaped", True, travel_d=0.2) != pytest.approx(out("zero", True, travel_d=0.2))

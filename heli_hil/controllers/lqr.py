@@ -16,7 +16,11 @@ closed loop reproduces the rig maker's published figures on the linear model wit
 rate limiter (elevation 15 deg steps: 18 % overshoot, 8.4 s to 2 %, against 18.5 % and 7.8 s;
 travel 60 deg steps: 16 % against 16 %; ``tests/test_controllers_lqr.py``).  Feeding the shaped
 reference's rates into the rate states (``"shaped"``) is a different, much more aggressive
-controller: on the travel steps it pitched past the 32 deg stops within 0.4 s.
+controller: on the travel steps it pitched past the 32 deg stops within 0.4 s.  ``"shaped-attitude"``
+(``configs/lqr-pi.toml``) takes the shaped rates on elevation and pitch only and keeps the measured
+travel rate: on the authority-shaped square wave it follows the ramps instead of lagging them (5.7 /
+5.6 % against 21 / 10 %), and a travel step shaped by the paper's linear model (``paper-travel``, r'
+at 45 deg/s within 0.4 s) does not pitch the beam into the stops (with "shaped": 30 deg, a fault).
 
 Pitch integrator (``pitch_integral_q`` > 0; ``configs/lqr-pi.toml``, not the rig maker's): in attitude
 experiments (travel free) the rig maker's design has no integral of the pitch error, so a rig whose
@@ -67,9 +71,10 @@ class LqrController(Controller):
         "pitch_integral_q": Param(0.0, float, 0.0, 1e6,
                                   doc="Q on the integral of the pitch error in attitude flights (0: none, the "
                                       "rig maker's design; > 0: a 6-state attitude design with it)"),
-        "rate_reference": Param("zero", ("zero", "shaped"),
-                                doc="rate states: measured rates (zero, the rig maker's) or errors from the "
-                                    "shaped reference's rates (shaped)"),
+        "rate_reference": Param("zero", ("zero", "shaped", "shaped-attitude"),
+                                doc="rate states: measured rates (zero, the rig maker's), errors from the "
+                                    "shaped reference's rates (shaped), or those on elevation and pitch with "
+                                    "the measured travel rate (shaped-attitude)"),
     })
 
     def __init__(self, config: Mapping[str, Any], rig, dt: float) -> None:
@@ -105,7 +110,8 @@ class LqrController(Controller):
         self.kaf = tuple(float(v) for v in self.ka[0]) if self.pitch_int else None
         self.kab = tuple(float(v) for v in self.ka[1]) if self.pitch_int else None
         self.int_limit = self.p["integrator_limit_v"]
-        self.rate_ff = 1.0 if self.p["rate_reference"] == "shaped" else 0.0
+        self.rate_ff = 0.0 if self.p["rate_reference"] == "zero" else 1.0
+        self.rate_ff_travel = 1.0 if self.p["rate_reference"] == "shaped" else 0.0
         self.pitch_limit = math.radians(self.p["pitch_ref_limit_deg"])
         self.ie = 0.0
         self.il = 0.0
@@ -133,7 +139,7 @@ class LqrController(Controller):
         if ref.track_travel:
             r_rho = 0.0
             x2 = lam - ref.travel
-            x5 = lam_d - ff * ref.travel_d
+            x5 = lam_d - self.rate_ff_travel * ref.travel_d
             x4 = rho_d
         else:
             r_rho = ref.pitch
