@@ -124,3 +124,18 @@ def test_pid_feedforward_puts_the_references_acceleration_on_the_motors_and_only
     assert out[True][1] == pytest.approx(ref.pitch_dd / c.b2, rel=1e-6)
     assert out[False][0] == pytest.approx(-45.0 * ref.elevation_d, rel=1e-6)
     assert out[False][1] == pytest.approx(-8.0 * ref.pitch_d, rel=1e-6)
+
+
+@pytest.mark.parametrize("feedforward", [False, True])
+def test_a_travel_loop_seeded_on_a_turning_beam_continues_the_flying_pitch_reference(feedforward):
+    """A switch in under the travel loop (Controller.seed): the first pitch reference is the flying law's,
+    with travel_feedforward too (seeded on the measured rate, the feedforward law jumped by
+    travel_kd r' / b3 at the switch: 28 deg on a beam turning at 0.3 rad/s)."""
+    b3 = linear_coefficients(RigParams()).b3
+    p = dict({k: v.default for k, v in TRAVEL_PARAMS.items()}, travel_feedforward=feedforward)
+    loop = TravelLoop(p, b3, 0.002)
+    ref = Reference(travel=1.0, track_travel=True)
+    ref.travel_d = 0.3
+    flying = math.radians(2.0)
+    loop.seed(ref, 0.98, 0.3, flying)
+    assert loop.update(ref, 0.98, 0.3, flying) == pytest.approx(flying, abs=math.radians(0.05))

@@ -425,9 +425,14 @@ value = 298.5
 """
 TRAVEL_CHAIN = ("adrc", "fuzzy-pi", "backstepping", "lqr-pi", "pid", "fuzzy", "pid-pi")
 #: rad a tick: the pitch reference's steps after a switch under the travel loop.  Turning at 0.3 rad/s
-#: the flying laws move it by at most 0.03 deg a tick; an incoming law whose travel-rate filter started
-#: at rest (or at another filter's lag) ramps it by 0.3 deg a tick (measured: 9 deg in the first 0.1 s)
-REF_PITCH_STEP_RAD = math.radians(0.1)
+#: the flying laws move it by at most 0.03 deg a tick (0.06 the variants' feedforward travel loops); an
+#: incoming law whose travel-rate filter started at rest (or at another filter's lag) ramps it by 0.3 deg
+#: a tick (measured: 9 deg in the first 0.1 s).  Between a feedforward travel loop (the -pi variants,
+#: ~0 pitch on a steady ramp) and a published one (its derivative on the measured rate: kd v / |b3|,
+#: pinned at its 20 deg limit) the laws differ by up to that limit, which the handover hands over
+#: decaying over HANDOVER_TAU_S: 20 deg x 2 ms / 0.5 s = 0.08 deg a tick at first, on top of the law's
+#: own 0.03-0.06 (measured: 0.11 deg, pid-pi -> adrc)
+REF_PITCH_STEP_RAD = math.radians(0.15)
 
 
 def test_switches_while_the_travel_loop_moves_the_beam(tmp_path):

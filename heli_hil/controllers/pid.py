@@ -132,12 +132,18 @@ class TravelLoop:
         rate; under travel tracking, the pitch reference continuing from the flying law's: the PID's
         integrator takes the difference where it has one (PID.track), and what it cannot carry is added
         to the reference, decaying over HANDOVER_TAU_S (a jump of the pitch reference would kick the
-        pitch loop that follows it)."""
+        pitch loop that follows it).  With travel_feedforward the filter and the law are seeded as
+        ``update`` runs them (on the rate error, the acceleration added): seeded on the measured rate
+        instead, a switch in on a turning beam jumped the pitch reference by travel_kd r' / b3 (28 deg)."""
         pid = self.pid
-        pid.d_state = lam_d   # (track's filter step then keeps it there)
+        ff = self.ff
+        y_rate = lam_d - ff * ref.travel_d
+        u_ff = ff * ref.travel_dd / self.b3
+        pid.d_state = y_rate   # (track's filter step then keeps it there)
         if ref.track_travel:
-            pid.track(pitch_ref, ref.travel, lam, lam_d)
-            own = pid.kp * (ref.travel - lam) + pid.integral - pid.kd * pid.d_state
+            pid.track(pitch_ref, ref.travel, lam, y_rate, u_ff)
+            own = pid.kp * (ref.travel - lam) + pid.integral - pid.kd * pid.d_state + u_ff
+            own = pid.u_max if own > pid.u_max else (pid.u_min if own < pid.u_min else own)   # as update clips it
             self.r_off = pitch_ref - own
             self.r = pitch_ref
 
@@ -166,7 +172,7 @@ class TravelLoop:
                 r = self.limit
             elif r < -self.limit:
                 r = -self.limit
-            self.pid.track(r, ref.travel, lam, lam_d)
+            self.pid.track(r, ref.travel, lam, lam_d - self.ff * ref.travel_d)
             self.r = r
             self.r_d = ref.pitch_d
             self.r_dd = ref.pitch_dd
@@ -236,9 +242,11 @@ class PidController(Controller):
         self._pre_unwind = (0.0, 0.0)
 
     def seed(self, eps, rho, lam, eps_d, rho_d, lam_d, ref, v_front, v_back, pitch_ref=0.0):
-        """The rate filters at the measured rates, the travel loop at the flying pitch reference."""
-        self.elev.d_state = eps_d
-        self.pitch.d_state = rho_d
+        """The rate filters at the measured rates (with feedforward: at the rate errors, as ``update``
+        runs them), the travel loop at the flying pitch reference."""
+        ff = self._ff
+        self.elev.d_state = eps_d - ff * ref.elevation_d
+        self.pitch.d_state = rho_d - (0.0 if ref.track_travel else ff * ref.pitch_d)
         self.travel.seed(ref, lam, lam_d, pitch_ref)
 
     def update(self, eps, rho, lam, eps_d, rho_d, lam_d, ref):
