@@ -1,4 +1,4 @@
-"""Issue 19's figures on the full rig, for the configs that meet them (docs/controllers.md, "The variants
+"""The controllers' figures on the full rig, for the configs that meet them (docs/controllers.md, "The variants
 on the rig maker's test signals"): the rig maker's elevation square wave (15 deg steps) within 10 %
 overshoot and 4 s to the 2 % band both ways, ADRC and the best variant within 5 % and 3 s; travel-180
 within 10 s to 2 % with the pitch inside +-30 deg (the supervisor's limit: a fault otherwise).
