@@ -249,6 +249,14 @@ class Injection:
                     d[axis] += amp
         return d[0], d[1]
 
+    def quiet_from(self) -> float:
+        """The time from which no disturbance changes any more: 0 without any, inf while a sine never ends
+        (a step that never ends is a constant from its start)."""
+        last = 0.0
+        for _axis, kind, start, stop, _amp, _omega, _phase in self._dist:
+            last = max(last, stop if kind == 2 or stop != _INF else start)
+        return last
+
     def apply_plant_faults(self, plant: Any, t: float) -> None:
         """Set ``plant.thrust_front/thrust_back`` and ``extra_viscous/extra_coulomb`` active at ``t``.
 

@@ -66,7 +66,7 @@ def _parser() -> argparse.ArgumentParser:
                         "backstepping lqr pid)")
     m.add_argument("--out", default="runs/compare", help="output directory (default: runs/compare)")
     m.add_argument("--jobs", type=int, help="runs in parallel (default: one per core)")
-    m.add_argument("--duration", type=float, help=argparse.SUPPRESS)  # shorter flights, for tests
+    m.add_argument("--duration", type=float, metavar="S", help="flight time in s (default: each experiment's)")
     pl = sub.add_parser("plot", help="draw a finished run (references, outputs, voltages, lateness, faults)")
     pl.add_argument("log_dir")
     pl.add_argument("--out", help="FILE.png or FILE.html (default: <log-dir>/plot.png)")

@@ -137,3 +137,30 @@ def test_a_controller_that_does_not_hold_its_reference_is_failed_and_compare_exi
     assert weak_run["summary"]["faults"] == [] and weak_run["held"]["elevation"]["held"] is False
     assert any("elevation not held" in f for f in weak_run["failed"])
     assert re.search(r"\| pid-weak \|[^\n]*\*\*FAILED\*\*: elevation not held", (out / "comparison.md").read_text())
+
+
+def test_a_hold_is_reported_only_when_nothing_changes_in_the_last_10_s_and_is_the_telemetry_std(tmp_path):
+    """40 s of paper-attitude: its inputs step at 10 s and its last disturbance ends at 23 s, so 30-40 s is a
+    hold, whose voltage standard deviations are the telemetry's own; cut to 30 s, the last 10 s hold the
+    pitch pulse's end (23 s) and there is no hold to report."""
+    import numpy as np
+
+    from tests._runs import telemetry
+    for duration, held in (("40", True), ("30", False)):
+        out = tmp_path / duration
+        p = _compare("--experiment", "paper-attitude", "--rig", "quanser", "--controller", "adrc",
+                     "--duration", duration, "--out", str(out))
+        assert p.returncode == 0, p.stderr
+        run = json.loads((out / "comparison.json").read_text())["runs"][0]
+        hold = run["voltages"]["hold"]
+        md = (out / "comparison.md").read_text()
+        if not held:
+            assert hold is None and "Hold:" not in md
+            continue
+        period = 1.0 / run["summary"]["rate_hz"]        # the last tick is within a period of the end
+        assert 40.0 - period - 1e-9 <= hold["to_s"] <= 40.0 and hold["from_s"] == pytest.approx(hold["to_s"] - 10.0)
+        rows = [r for r in telemetry(Path(run["job"]["log_dir"])) if r["t"] >= hold["from_s"]]
+        vf, vb = np.array([r["v_front"] for r in rows]), np.array([r["v_back"] for r in rows])
+        assert hold["sum_std_v"] == pytest.approx(float(np.std(vf + vb)), rel=1e-9)
+        assert hold["diff_std_v"] == pytest.approx(float(np.std(vf - vb)), rel=1e-9)
+        assert f"| adrc | {hold['sum_std_v']:.3g} | {hold['diff_std_v']:.3g} | ok |" in md

@@ -172,3 +172,16 @@ def test_from_document_reads_both_lists():
     i = Injection.from_document(doc, "rig.toml")
     assert i.disturbance(0.0) == (0.0, 0.5)
     assert i.measure(0.0, 0.0, 0.0, 0.0)[0] == pytest.approx(math.radians(1.0))
+
+
+@pytest.mark.parametrize("tables, quiet", [
+    ([], 0.0),
+    ([{"axis": "pitch", "kind": "pulse", "start": 20.0, "duration": 3.0, "amplitude": 0.6}], 23.0),
+    ([{"axis": "elevation", "kind": "step", "start": 5.0, "amplitude": 0.1}], 5.0),   # a constant from 5 s
+    ([{"axis": "elevation", "kind": "step", "start": 5.0, "end": 9.0, "amplitude": 0.1}], 9.0),
+    ([{"axis": "pitch", "kind": "sine", "start": 1.0, "end": 12.0, "frequency_hz": 1.0, "amplitude": 0.1},
+      {"axis": "elevation", "kind": "pulse", "start": 2.0, "duration": 1.0, "amplitude": 0.1}], 12.0),
+    ([{"axis": "pitch", "kind": "sine", "start": 1.0, "frequency_hz": 1.0, "amplitude": 0.1}], math.inf),
+])
+def test_quiet_from_is_when_the_last_disturbance_stops_changing(tables, quiet):
+    assert Injection.from_tables(tables, [], "t").quiet_from() == quiet

@@ -257,6 +257,16 @@ def markdown(results, rigs, experiments, fig_paths: dict) -> str:
                              f"{settle('settling_up_s', 'up')} / {settle('settling_down_s', 'down')} | "
                              f"{volts} | {_status(r)} |")
             L.append("")
+            holds = [(r, r["voltages"].get("hold")) for r in rs if r["voltages"].get("hold")]
+            if holds:
+                h0 = holds[0][1]
+                L += [f"Hold: the voltages over the last {h0['to_s'] - h0['from_s']:.3g} s ({h0['from_s']:.3g}-"
+                      f"{h0['to_s']:.3g} s), no input or disturbance changing in them (a quiet hold moves them only "
+                      "by the encoders' counts through the gains):", "",
+                      "| controller | std(V_f + V_b) V | std(V_f - V_b) V | status |", "|---|---|---|---|"]
+                L += [f"| {r['job']['controller']} | {_f(h['sum_std_v'], 3)} | {_f(h['diff_std_v'], 3)} | "
+                      f"{_status(r)} |" for r, h in holds]
+                L.append("")
             figs = fig_paths.get((rig, exp), [])
             if figs:
                 L.append("Figures: " + ", ".join(f"[{p}]({p})" for p in figs))

@@ -31,6 +31,9 @@ TRACE_HZ = 50.0
 HELD_SHARE, HELD_FLOOR_RAD = 0.10, 0.01
 #: the held check needs this long after the input's last change (a square wave may end mid-move)
 HELD_AFTER_S = 5.0
+#: a hold's voltages are judged over the run's last this many seconds, when neither a reference input
+#: nor a disturbance changes in them (the encoders' quantisation through the gains is then all that moves them)
+HOLD_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -160,6 +163,7 @@ def run_job(job: Job) -> dict:
                  "sum_std_v": float(np.std(vf_w + vb_w)) if len(vf_w) else None,
                  "slewed_ticks": summary["timing"].get("supervisor", {}).get("slewed_ticks"),
                  "clamped_ticks": summary["timing"].get("supervisor", {}).get("clamped_ticks")}
+        volts["hold"] = _hold(t, tel, axes, sc, vf, vb)
     every = max(1, int(round(cfg.rate_hz / TRACE_HZ)))
     trace = {k: _listed(v[::every]) for k, v in tel.items()
              if k in ("t", "v_front", "v_back") or k in AXES or k.startswith(("ref_", "input_"))}
@@ -167,6 +171,21 @@ def run_job(job: Job) -> dict:
             "stderr": err.getvalue().strip().splitlines()[-3:], "index_axes": axes,
             "summary": summary, "steps": steps, "held": verdicts, "voltages": volts, "shaper_lag": lag,
             "scenario": sc.to_dict(), "trace": trace}
+
+
+def _hold(t, tel, axes, sc, vf, vb) -> dict | None:
+    """std of V_f + V_b (elevation's share) and of V_f - V_b (pitch's) over the last HOLD_S of the run, or
+    None when an input or a disturbance changes in that window (then it is no hold)."""
+    from firmware_sim.injection import Injection
+
+    start = float(t[-1]) - HOLD_S
+    quiet = max([Injection.from_tables(sc.disturbances, [], sc.source or sc.name).quiet_from()]
+                + [_last_change(t, tel[f"input_{ax}"], 0.0) for ax in axes if f"input_{ax}" in tel])
+    if start < max(quiet, float(t[0])):
+        return None
+    m = t >= start
+    return {"from_s": start, "to_s": float(t[-1]), "sum_std_v": float(np.std(vf[m] + vb[m])),
+            "diff_std_v": float(np.std(vf[m] - vb[m]))}
 
 
 def _last_change(t, r, t0: float) -> float:
