@@ -20,6 +20,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 from pathlib import Path
 
 STATE_FIELDS = ("t", "elevation", "pitch", "travel", "elevation_rate", "pitch_rate", "travel_rate",
@@ -39,6 +40,25 @@ def _value(field: str, text: str):
     if field in INTEGER_FIELDS:
         return int(v)
     return v if math.isfinite(v) else None
+
+
+#: a CSV field that is already a JSON number (what the logs' %d / %.Ng give for finite values)
+_JSON_NUMBER = re.compile(r"-?(?:0|[1-9][0-9]*)(?:\.[0-9]+)?(?:[eE][+-]?[0-9]+)?\Z").match
+_JSON_INTEGER = re.compile(r"-?(?:0|[1-9][0-9]*)\Z").match
+
+
+def _encoder(fields, positions):
+    """A function of a CSV row giving the JSON object of ``fields`` (read at ``positions``) as bytes: a value's
+    own digits where they are a JSON number already (the logs' usual case: no float parsed and printed
+    again), else the value ``_value`` reads (``nan`` is null, an integer column an integer)."""
+    plan = [(f, json.dumps(f) + ":", i, _JSON_INTEGER if f in INTEGER_FIELDS else _JSON_NUMBER)
+            for f, i in zip(fields, positions)]
+    dumps = json.dumps
+
+    def encode(row) -> bytes:
+        return ("{" + ",".join([key + (row[i] if number(row[i]) else dumps(_value(f, row[i])))
+                                for f, key, i, number in plan]) + "}").encode()
+    return encode
 
 
 def write_mcap(log_dir: str | Path, faults: list[dict] | None = None) -> Path:
@@ -67,19 +87,20 @@ def write_mcap(log_dir: str | Path, faults: list[dict] | None = None) -> Path:
         idx = {f: header.index(f) for f in header}
         seq = 0
         dumps = json.dumps
+        state_json = _encoder(state_fields, [idx[f] for f in state_fields])
+        cmd_fields = [f for f in COMMAND_FIELDS if f in idx]
+        cmd_json = _encoder(cmd_fields, [idx[f] for f in cmd_fields])
+        timing_json = _encoder(theader, range(len(theader)))
+        add = w.add_message
+        state_ch, cmd_ch, timing_ch = ch["/heli/state"], ch["/heli/command"], ch["/heli/timing"]
         for row in tel:
-            t = float(row[0])
-            ns = int(round(t * 1e9))
-            state = {f: _value(f, row[idx[f]]) for f in state_fields}
-            w.add_message(ch["/heli/state"], log_time=ns, publish_time=ns, sequence=seq, data=dumps(state).encode())
-            cmd = {f: _value(f, row[idx[f]]) for f in COMMAND_FIELDS if f in idx}
-            w.add_message(ch["/heli/command"], log_time=ns, publish_time=ns, sequence=seq, data=dumps(cmd).encode())
+            ns = int(round(float(row[0]) * 1e9))
+            add(state_ch, log_time=ns, publish_time=ns, sequence=seq, data=state_json(row))
+            add(cmd_ch, log_time=ns, publish_time=ns, sequence=seq, data=cmd_json(row))
             if timing is not None:
                 trow = next(timing, None)
-                if trow is not None:
-                    tm = {f: _value(f, v) for f, v in zip(theader, trow)}
-                    w.add_message(ch["/heli/timing"], log_time=ns, publish_time=ns, sequence=seq,
-                                  data=dumps(tm).encode())
+                if trow is not None and len(trow) == len(theader):
+                    add(timing_ch, log_time=ns, publish_time=ns, sequence=seq, data=timing_json(trow))
             seq += 1
         for i, f in enumerate(faults or []):
             ns = int(round(max(0.0, float(f.get("t") or 0.0)) * 1e9))

@@ -110,3 +110,18 @@ def test_a_due_flush_waits_for_the_loop_but_never_for_ever(tmp_path):
     assert lines() == 9           # row 9, the next flush point, does it
     log.close()
     assert lines() == 9
+
+
+@pytest.mark.parametrize("text, field, value", [
+    ("0.123", "pitch", 0.123), ("-1.5e-05", "pitch", -1.5e-05), ("0", "pitch", 0), ("-0", "pitch", 0.0),
+    ("nan", "pitch", None), ("inf", "pitch", None), ("-inf", "pitch", None), ("1.", "pitch", 1.0),
+    (".5", "pitch", 0.5), ("+2", "pitch", 2.0), ("7", "sample", 7), ("7.0", "sample", 7), ("1e3", "sample", 1000),
+])
+def test_an_mcap_message_holds_the_value_its_csv_text_reads_as_json_can(text, field, value):
+    """The CSV's digits go into the JSON as they are only where they are a JSON number (an integer
+    column's an integer); anything else (nan, inf, a float's other spellings) goes through its value."""
+    from heli_hil.mcap_log import _encoder
+    got = json.loads(_encoder(["t", field], [0, 1])(["0.5", text]))
+    assert got == {"t": 0.5, field: value}
+    assert type(got[field]) is int if field == "sample" else got[field] is None or math.copysign(1, got[field]) == \
+        math.copysign(1, value)
