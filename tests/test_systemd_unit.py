@@ -119,12 +119,28 @@ def _install(tmp_path: Path) -> None:
     drop = Path("/etc/systemd/system") / f"{UNIT}.d"
     drop.mkdir(exist_ok=True)
     lines = ["[Service]", f"TimeoutStartSec={START_TIMEOUT_S}", f"WatchdogSec={WATCHDOG_S}"]
-    if str(REPO.resolve()).startswith("/tmp/"):
-        # the venv's interpreter and the editable install name the project by its own path, which the
-        # service's PrivateTmp would hide
-        lines.append(f"BindReadOnlyPaths={REPO.resolve()}")
+    lines += _paths_the_service_must_see()
     (drop / "guest.conf").write_text("\n".join(lines) + "\n")
     _run("systemctl", "daemon-reload")
+
+
+def _paths_the_service_must_see() -> list[str]:
+    """The drop-in's lines that let the service see the project and its interpreter where this machine
+    has them.  The venv's scripts and its editable install name the project by its own path, which
+    PrivateTmp hides when that is under /tmp (a clone in CI); and an interpreter under a home directory
+    (pyenv's, under /root here) is hidden by ProtectHome=yes: ProtectHome=tmpfs with it bound in
+    read-only keeps every other home hidden (docs/daemon.md says the same for an installation)."""
+    lines = []
+    repo = REPO.resolve()
+    prefix = Path(os.path.realpath(REPO / ".venv" / "bin" / "python3")).parents[1]
+    homes = ("/root/", "/home/", "/run/user/")
+    if str(repo).startswith("/tmp/"):
+        lines.append(f"BindReadOnlyPaths={repo}")
+    in_home = [p for p in (prefix, repo) if str(p).startswith(homes)]
+    if in_home:
+        lines.append("ProtectHome=tmpfs")
+        lines += [f"BindReadOnlyPaths={p}" for p in in_home]
+    return lines
 
 
 def _runs() -> list[Path]:
