@@ -92,8 +92,16 @@ def _until(what: str, cond, timeout: float = START_TIMEOUT_S) -> dict[str, str]:
         st = _show("ActiveState", "SubState", "MainPID", "NRestarts", "Result", "StatusText")
         if cond(st):
             return st
-        assert time.monotonic() < end, f"{what}: not within {timeout} s: {st}"
+        assert time.monotonic() < end, f"{what}: not within {timeout} s: {st}\n{_diagnosis()}"
         time.sleep(0.5)
+
+
+def _diagnosis() -> str:
+    """What systemd says of the unit and its pending jobs, and the journal's tail: a failed wait's message."""
+    parts = [_run("systemctl", "status", "--no-pager", "--full", UNIT, check=False).stdout[-3000:],
+             _run("systemctl", "list-jobs", "--no-pager", check=False).stdout[-1500:],
+             _run("journalctl", "--no-pager", "-n", "80", check=False).stdout[-6000:]]
+    return "\n".join(parts)
 
 
 def _journal() -> str:
@@ -157,10 +165,12 @@ def test_the_daemon_runs_under_systemd_from_the_shipped_unit(tmp_path):
     try:
         rig.wait_for_line("heli-rig: ready", timeout=START_TIMEOUT_S)
         # Type=notify: systemctl start returns once the daemon said READY=1, which it says once armed
-        _run("systemctl", "start", UNIT)
+        # (--no-block and a watch on the state, so that a start that never comes says where it stands)
+        _run("systemctl", "start", "--no-block", UNIT)
+        _until("the start (READY=1 once armed)", lambda s: s["ActiveState"] in ("active", "failed"))
         st = _show("ActiveState", "SubState", "MainPID", "NRestarts", "StatusText", "WatchdogUSec", "Type")
         print(f"started: {st}")
-        assert st["ActiveState"] == "active" and st["SubState"] == "running", st
+        assert st["ActiveState"] == "active" and st["SubState"] == "running", f"{st}\n{_diagnosis()}"
         assert st["Type"] == "notify" and st["WatchdogUSec"] == f"{WATCHDOG_S}s", st
         assert st["StatusText"].startswith("armed") or "flying" in st["StatusText"] or "t=" in st["StatusText"], st
         first_pid = int(st["MainPID"])
