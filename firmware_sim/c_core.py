@@ -21,15 +21,17 @@ _M32 = 0xFFFFFFFF
 _NOT_AN_ID = 0xFFFF   # what an id the core's uint16_t cannot hold is given as: no protocol frame, rejected
 
 
-def _i32(n: int) -> int:
-    return ((n + 0x80000000) & _M32) - 0x80000000
-
-
 _FRAME = struct.Struct("<HB8sx")
 
 
+_unpack_one = _FRAME.unpack_from
+
+
 def _unpack(buf, n: int) -> list[tuple[int, bytes]]:
-    """The first ``n`` heli_fw_frame of ``buf`` as (id, payload) tuples."""
+    """The first ``n`` heli_fw_frame of ``buf`` as (id, payload) tuples (one, a sample's Encoders, the usual)."""
+    if n == 1:
+        fid, length, data = _unpack_one(buf)
+        return [(fid, data[:length])]
     return [(fid, data[:length]) for fid, length, data in _FRAME.iter_unpack(buf[:n * _FRAME.size])]
 
 
@@ -81,6 +83,7 @@ class CCore:
             raise BuildError(f"firmware/core: heli_fw_frame is {ffi.sizeof('heli_fw_frame')} bytes here, "
                              f"the binding reads {_FRAME.size}")
         self._long = None   # the length of a payload too long for the core's uint8_t (rx_info's a)
+        self._sample_take, self._take = lib.heli_fw_sample_take, lib.heli_fw_take   # the per-sample calls, looked up once
 
     def copy_from(self, other: "CCore") -> None:
         """This core's whole state := ``other``'s (a test's snapshot)."""
@@ -158,12 +161,14 @@ class CCore:
     def on_sample(self, t_us: int, counts, fresh: bool, current_ma, publish_us: int) -> None:
         # one call with plain arguments (no field set through cffi); cap 0: the frames stay queued in the
         # core for take(), so its 16-frame bound holds as in the Python core
-        self._lib.heli_fw_sample_take(self._fw, t_us & _M32, _i32(counts[0]), _i32(counts[1]), _i32(counts[2]),
-                                      1 if fresh else 0, current_ma[0], current_ma[1], publish_us & _M32,
-                                      self._frames, 0)
+        # the counts wrapped to int32 as the core's int32_t holds them (inline: this is every sample's call)
+        c0, c1, c2 = counts
+        self._sample_take(self._fw, t_us & _M32, ((c0 + 0x80000000) & _M32) - 0x80000000,
+                          ((c1 + 0x80000000) & _M32) - 0x80000000, ((c2 + 0x80000000) & _M32) - 0x80000000,
+                          1 if fresh else 0, current_ma[0], current_ma[1], publish_us & _M32, self._frames, 0)
 
     def take(self) -> list[tuple[int, bytes]]:
-        n = self._lib.heli_fw_take(self._fw, self._frames, OUT_QUEUE)
+        n = self._take(self._fw, self._frames, OUT_QUEUE)
         return _unpack(self._frames_buf, n) if n else []
 
     def stop_motors(self, count_disarm: bool = True) -> None:
