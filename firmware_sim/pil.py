@@ -422,7 +422,7 @@ def main(argv: list[str] | None = None) -> int:
     missing = missing_tools()
     if missing:
         print(f"pil: unavailable: missing {' '.join(missing)}: install them (sudo apt-get install "
-              f"--no-install-recommends {' '.join(APT_PACKAGES)}) or run scripts/pil with PIL_INSTALL=1",
+              f"--no-install-recommends {' '.join(APT_PACKAGES)}) or let ./dev pil do it (PIL_INSTALL=1 ./dev pil)",
               file=sys.stderr)
         return 3
     out = Path(args.out)
