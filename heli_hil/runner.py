@@ -227,7 +227,7 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
         scope = start_scope(cfg, stdout)
     operate = None
     if getattr(cfg, "operate", None) is not None and cfg.operate.enabled:
-        from .operate import start_operate   # before the flight: a channel that cannot listen is exit 2
+        from .operate.channel import start_operate   # before the flight: a channel that cannot listen is exit 2
         try:
             operate = start_operate(cfg, stop)
         except ConfigError:

@@ -94,6 +94,19 @@ def test_nothing_below_the_benchmarks_imports_them():
         assert _arrows(top, ("heli_hil",)) == []
 
 
+def test_a_control_channel_client_loads_neither_the_channel_nor_the_controllers():
+    """``heli-hil ctl`` and the scope's server process (which passes the page's requests on) reach a
+    flight through heli_hil.operate.ctl: loading the controllers behind the channel (scipy) made the
+    page's first change wait 0.2 s.  Imported in a fresh interpreter, it brings in neither."""
+    code = ("import sys, heli_hil.operate.ctl, heli_hil.scope.server; "
+            "print(sorted(m for m in sys.modules if m.startswith(('heli_hil.controllers', 'heli_hil.operate.channel',"
+            " 'scipy'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120,
+                         env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
 def _real_rig_config(tmp_path: Path, spec: str) -> Path:
     cfg = tmp_path / "real-rig.toml"
     cfg.write_text(f'[controller]\nname = "adrc"\n\n[rig]\nconfig = "{REPO / "configs" / "rigs" / "quanser.toml"}"\n\n'

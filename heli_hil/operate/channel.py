@@ -31,6 +31,7 @@ from ..handover import AXES, ChangeSlot
 from ..schema import ConfigError
 from .config import SOCKET_NAME
 from .requests import MAX_LINE, Preparer, Refused, describe, parse
+from .unix_socket import short_unix_path
 
 #: s: how long ``finish`` waits for the channel's thread to end
 JOIN_TIMEOUT_S = 3.0
@@ -40,16 +41,6 @@ PREPARE_SWITCH_S = 1e-4
 #: s: how often the channel looks whether the loop has taken a change
 POLL_S = 2e-4
 EVENT_FIELDS = ("t", "tick", "request", "outcome", "detail")
-
-
-def short_unix_path(path: Path) -> tuple[str, int | None]:
-    """A name for ``path`` that fits AF_UNIX's 108 bytes: the path itself, or, when it is longer, the
-    file through ``/proc/self/fd/N`` of its directory opened O_PATH (Linux).  Returns (name, fd to close)."""
-    s = str(path)
-    if len(s.encode()) < 100:
-        return s, None
-    fd = os.open(path.parent, os.O_PATH | os.O_DIRECTORY)
-    return f"/proc/self/fd/{fd}/{path.name}", fd
 
 
 def _claim(path: Path) -> None:

@@ -22,8 +22,8 @@ import socket
 import sys
 from pathlib import Path
 
-from .channel import short_unix_path
 from .config import SOCKET_NAME
+from .unix_socket import short_unix_path
 
 EXIT_APPLIED, EXIT_REFUSED, EXIT_USAGE = 0, 1, 2
 TIMEOUT_S = 10.0
