@@ -250,11 +250,13 @@ class Injection:
         return d[0], d[1]
 
     def quiet_from(self) -> float:
-        """The time from which no disturbance changes any more: 0 without any, inf while a sine never ends
-        (a step that never ends is a constant from its start)."""
+        """The time from which nothing injected changes any more: 0 without anything, inf while a sine never
+        ends (a step or a fault that never ends is a constant from its start)."""
         last = 0.0
         for _axis, kind, start, stop, _amp, _omega, _phase in self._dist:
             last = max(last, stop if kind == 2 or stop != _INF else start)
+        for f in self._described["faults"]:
+            last = max(last, f.get("end", f["start"]))
         return last
 
     def apply_plant_faults(self, plant: Any, t: float) -> None:
@@ -346,9 +348,12 @@ class Injection:
 
     # -- description ------------------------------------------------------------------------
     def to_dict(self) -> dict:
-        """What is configured (normalised: SI units as given, defaults filled in)."""
+        """What is configured (normalised: SI units as given, defaults filled in), and ``quiet_from_s``:
+        from when nothing of it changes (``quiet_from``; None when a sine never ends)."""
+        quiet = self.quiet_from()
         return {"disturbances": [dict(d) for d in self._described["disturbances"]],
-                "faults": [dict(f) for f in self._described["faults"]]}
+                "faults": [dict(f) for f in self._described["faults"]],
+                "quiet_from_s": None if quiet == _INF else quiet}
 
     def __bool__(self) -> bool:
         return bool(self._dist or self._plant_faults or self._encoder_faults or self._silent)

@@ -42,8 +42,10 @@ def _value(field: str, text: str):
     return v if math.isfinite(v) else None
 
 
-#: a CSV field that is already a JSON number (what the logs' %d / %.Ng give for finite values)
-_JSON_NUMBER = re.compile(r"-?(?:0|[1-9][0-9]*)(?:\.[0-9]+)?(?:[eE][+-]?[0-9]+)?\Z").match
+#: a CSV field that is already a JSON number (what the logs' %d / %.Ng give for finite values); a negative
+#: zero ("-0", "-0.000000") is not taken as it is: JSON readers differ on its sign, -0.0 keeps it
+_JSON_NUMBER = re.compile(r"(?!-0(?:\.0*)?(?:[eE][+-]?[0-9]+)?\Z)"          # not a negative zero
+                          r"-?(?:0|[1-9][0-9]*)(?:\.[0-9]+)?(?:[eE][+-]?[0-9]+)?\Z").match
 _JSON_INTEGER = re.compile(r"-?(?:0|[1-9][0-9]*)\Z").match
 
 

@@ -26,7 +26,7 @@ def test_none_injects_nothing():
     i.apply_plant_faults(pl, 3.0)
     assert (pl.thrust_front, pl.thrust_back) == (1.0, 1.0)
     assert pl.extra_viscous == (0.0, 0.0, 0.0) and pl.extra_coulomb == (0.0, 0.0, 0.0)
-    assert i.to_dict() == {"disturbances": [], "faults": []}
+    assert i.to_dict() == {"disturbances": [], "faults": [], "quiet_from_s": 0.0}
 
 
 def test_step_starts_at_start_and_stops_at_end():
@@ -184,4 +184,14 @@ def test_from_document_reads_both_lists():
     ([{"axis": "pitch", "kind": "sine", "start": 1.0, "frequency_hz": 1.0, "amplitude": 0.1}], math.inf),
 ])
 def test_quiet_from_is_when_the_last_disturbance_stops_changing(tables, quiet):
-    assert Injection.from_tables(tables, [], "t").quiet_from() == quiet
+    inj = Injection.from_tables(tables, [], "t")
+    assert inj.quiet_from() == quiet and inj.to_dict()["quiet_from_s"] == (None if quiet == math.inf else quiet)
+
+
+@pytest.mark.parametrize("faults, quiet", [
+    ([{"kind": "thrust_loss", "rotor": "front", "factor": 0.5, "start": 30.0}], 30.0),   # a constant from 30 s
+    ([{"kind": "encoder_bias", "axis": "pitch", "bias_deg": 1.0, "start": 3.0, "end": 33.0}], 33.0),
+])
+def test_a_fault_counts_as_a_change_at_its_start_and_its_end(faults, quiet):
+    pulse = [{"axis": "pitch", "kind": "pulse", "start": 20.0, "duration": 3.0, "amplitude": 0.6}]
+    assert Injection.from_tables(pulse, faults, "t").quiet_from() == quiet

@@ -113,7 +113,7 @@ def test_a_due_flush_waits_for_the_loop_but_never_for_ever(tmp_path):
 
 
 @pytest.mark.parametrize("text, field, value", [
-    ("0.123", "pitch", 0.123), ("-1.5e-05", "pitch", -1.5e-05), ("0", "pitch", 0), ("-0", "pitch", 0.0),
+    ("0.123", "pitch", 0.123), ("-1.5e-05", "pitch", -1.5e-05), ("0", "pitch", 0), ("-0", "pitch", -0.0), ("-0.000000", "pitch", -0.0), ("-0.5", "pitch", -0.5),
     ("nan", "pitch", None), ("inf", "pitch", None), ("-inf", "pitch", None), ("1.", "pitch", 1.0),
     (".5", "pitch", 0.5), ("+2", "pitch", 2.0), ("7", "sample", 7), ("7.0", "sample", 7), ("1e3", "sample", 1000),
 ])

@@ -163,7 +163,7 @@ def run_job(job: Job) -> dict:
                  "sum_std_v": float(np.std(vf_w + vb_w)) if len(vf_w) else None,
                  "slewed_ticks": summary["timing"].get("supervisor", {}).get("slewed_ticks"),
                  "clamped_ticks": summary["timing"].get("supervisor", {}).get("clamped_ticks")}
-        volts["hold"] = _hold(t, tel, axes, sc, vf, vb)
+        volts["hold"] = None if failed else _hold(t, tel, axes, _quiet_from(log_dir), vf, vb)
     every = max(1, int(round(cfg.rate_hz / TRACE_HZ)))
     trace = {k: _listed(v[::every]) for k, v in tel.items()
              if k in ("t", "v_front", "v_back") or k in AXES or k.startswith(("ref_", "input_"))}
@@ -173,14 +173,24 @@ def run_job(job: Job) -> dict:
             "scenario": sc.to_dict(), "trace": trace}
 
 
-def _hold(t, tel, axes, sc, vf, vb) -> dict | None:
-    """std of V_f + V_b (elevation's share) and of V_f - V_b (pitch's) over the last HOLD_S of the run, or
-    None when an input or a disturbance changes in that window (then it is no hold)."""
-    from firmware_sim.injection import Injection
+def _quiet_from(log_dir: Path) -> float:
+    """From when nothing the rig injected changes (its rig_summary.json: what it flew, the scenario's or
+    the rig file's disturbances and faults, or none); inf when that is unknown or never."""
+    try:
+        inj = json.loads((log_dir / "rig_summary.json").read_text()).get("injection")
+    except (OSError, ValueError):
+        return math.inf
+    if not inj:
+        return 0.0
+    q = inj.get("quiet_from_s")
+    return math.inf if q is None else float(q)
 
+
+def _hold(t, tel, axes, quiet_from: float, vf, vb) -> dict | None:
+    """std of V_f + V_b (elevation's share) and of V_f - V_b (pitch's) over the last HOLD_S of the run, or
+    None when an input or anything injected changes in that window (then it is no hold)."""
     start = float(t[-1]) - HOLD_S
-    quiet = max([Injection.from_tables(sc.disturbances, [], sc.source or sc.name).quiet_from()]
-                + [_last_change(t, tel[f"input_{ax}"], 0.0) for ax in axes if f"input_{ax}" in tel])
+    quiet = max([quiet_from] + [_last_change(t, tel[f"input_{ax}"], 0.0) for ax in axes if f"input_{ax}" in tel])
     if start < max(quiet, float(t[0])):
         return None
     m = t >= start
