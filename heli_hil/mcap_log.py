@@ -14,6 +14,12 @@ messages with a JSON Schema per channel (the tools' well-known ``jsonschema`` en
 
 Log and publish time are the sample's own time (the flight clock, in ns), so a lockstep run
 reads in simulated time.  A value the CSV holds as ``nan`` (no reference input yet) is ``null``.
+
+Encoding a row field by field (``_encoder``) cost as much as the mcap writer itself (60,000 messages for a
+20 s flight at 1 kHz), so a row whose every field is already what the JSON holds (a JSON number, an integer
+column's a JSON integer, or ``nan``/``inf``/``-inf``: null) is checked in one regex match and its messages
+filled in from templates (``_row_encoder``).  Any other row goes through ``_encoder``, which stays the
+reference: the fast path gives byte for byte its message data (tests/test_logs.py compares them).
 """
 from __future__ import annotations
 
@@ -21,6 +27,7 @@ import csv
 import json
 import math
 import re
+from operator import itemgetter
 from pathlib import Path
 
 STATE_FIELDS = ("t", "elevation", "pitch", "travel", "elevation_rate", "pitch_rate", "travel_rate",
@@ -63,6 +70,39 @@ def _encoder(fields, positions):
     return encode
 
 
+#: the fast path's field patterns, for one match of a whole row joined by ",": _JSON_NUMBER's numbers (its
+#: negative-zero test ending at the field's "," or the end), captured, or nan/inf/-inf (no capture: null);
+#: _JSON_INTEGER's integers; anything but a "," in a column no message takes.  Possessive (++, ?+) as nothing
+#: a number's part gives back could be taken by what follows it ("," or the end): the same rows, less work.
+_ROW_NUMBER = (r"(?!-0(?:\.0*)?(?:[eE][+-]?[0-9]+)?(?:,|\Z))"
+               r"(?:(-?+(?:0|[1-9][0-9]*+)(?:\.[0-9]++)?+(?:[eE][+-]?+[0-9]++)?+)|nan|inf|-inf)")
+_ROW_INTEGER = r"(-?+(?:0|[1-9][0-9]*+))"
+_ROW_OTHER = r"([^,]*)"
+
+
+def _row_encoder(columns, *messages):
+    """A function of a CSV row of ``columns`` giving the JSON (bytes) of each of ``messages`` (``fields``
+    read at ``positions``, as ``_encoder`` takes them, each named as its column), as ``_encoder`` does: one
+    match of a row whose every field is taken as it is or is null (a group a column: its text, "null" for
+    nan/inf/-inf), else ``_encoder`` itself."""
+    messages = [(list(fields), list(positions)) for fields, positions in messages]
+    slow = [_encoder(fields, positions) for fields, positions in messages]
+    taken = {i for _, positions in messages for i in positions}
+    match = re.compile(",".join(_ROW_OTHER if i not in taken else _ROW_INTEGER if c in INTEGER_FIELDS
+                                else _ROW_NUMBER for i, c in enumerate(columns))).fullmatch
+    fast = [("{" + ",".join(json.dumps(f).replace("%", "%%") + ":%s" for f in fields) + "}",
+             itemgetter(*positions) if positions else lambda g: ())
+            for fields, positions in messages]
+
+    def encode(row) -> list[bytes]:
+        m = match(",".join(row))
+        if m is None:
+            return [e(row) for e in slow]
+        g = m.groups("null")
+        return [(template % pick(g)).encode() for template, pick in fast]
+    return encode
+
+
 def write_mcap(log_dir: str | Path, faults: list[dict] | None = None) -> Path:
     """Write ``log_dir/telemetry.mcap`` from the run's CSV logs; returns its path."""
     from mcap.writer import Writer
@@ -89,20 +129,21 @@ def write_mcap(log_dir: str | Path, faults: list[dict] | None = None) -> Path:
         idx = {f: header.index(f) for f in header}
         seq = 0
         dumps = json.dumps
-        state_json = _encoder(state_fields, [idx[f] for f in state_fields])
         cmd_fields = [f for f in COMMAND_FIELDS if f in idx]
-        cmd_json = _encoder(cmd_fields, [idx[f] for f in cmd_fields])
-        timing_json = _encoder(theader, range(len(theader)))
+        tel_json = _row_encoder(header, (state_fields, [idx[f] for f in state_fields]),
+                                (cmd_fields, [idx[f] for f in cmd_fields]))
+        timing_json = _row_encoder(theader, (theader, range(len(theader))))
         add = w.add_message
         state_ch, cmd_ch, timing_ch = ch["/heli/state"], ch["/heli/command"], ch["/heli/timing"]
         for row in tel:
             ns = int(round(float(row[0]) * 1e9))
-            add(state_ch, log_time=ns, publish_time=ns, sequence=seq, data=state_json(row))
-            add(cmd_ch, log_time=ns, publish_time=ns, sequence=seq, data=cmd_json(row))
+            state, cmd = tel_json(row)
+            add(state_ch, log_time=ns, publish_time=ns, sequence=seq, data=state)
+            add(cmd_ch, log_time=ns, publish_time=ns, sequence=seq, data=cmd)
             if timing is not None:
                 trow = next(timing, None)
                 if trow is not None and len(trow) == len(theader):
-                    add(timing_ch, log_time=ns, publish_time=ns, sequence=seq, data=timing_json(trow))
+                    add(timing_ch, log_time=ns, publish_time=ns, sequence=seq, data=timing_json(trow)[0])
             seq += 1
         for i, f in enumerate(faults or []):
             ns = int(round(max(0.0, float(f.get("t") or 0.0)) * 1e9))

@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import pytest
+from hypothesis import given, settings, strategies as st
 from mcap.reader import make_reader
 
 from heli_hil.cli import main
@@ -125,3 +126,110 @@ def test_an_mcap_message_holds_the_value_its_csv_text_reads_as_json_can(text, fi
     assert got == {"t": 0.5, field: value}
     assert type(got[field]) is int if field == "sample" else got[field] is None or math.copysign(1, got[field]) == \
         math.copysign(1, value)
+
+
+#: spellings a log can hold (or a hand-edited one), each checked against the per-field reference: those of
+#: _FAST_* go as they are (JSON numbers) or are null (nan/inf/-inf) in the row match, the others (negative
+#: zeros, float's other spellings, an integer column's non-integers) through the reference
+_FAST_FLOATS = ("nan", "inf", "-inf", "0", "0.0", "0e-05", "-0.000001", "1e-05", "-2.5e+10", "1E5", "1e400",
+                "2.000", "123456789012345678901234567890.12345678901234567890123", "-98765432109876543210987654321")
+_SLOW_FLOATS = ("-0", "-0.0", "-0.000000", "-0e-05", "-0.0E+00", "-0e5", "1.", ".5", "-.5", "+2", "01", "-01.5",
+                "1.e5", "NaN", "-nan", "+inf", "Infinity", " 1", "1_000")
+_FAST_INTEGERS = ("7", "-0", "0", "-3", "123456789012345678901234567890")
+_SLOW_INTEGERS = ("7.0", "7e0", "+7", "007", "1e3", "-0.0")
+_FAST_TIMES, _SLOW_TIMES = ("2.5E+1", "0.5e-3"), ("-0", "-0.000000", "1.", ".5", "+2", "01")   # t: never nan
+
+
+def _plain_telemetry(i):
+    from heli_hil.telemetry import TELEMETRY_COLUMNS
+    v = {"t": "%.6f" % (i / 1000), "sample": "%d" % (i + 5), "rig_flags": "9", "input_travel": "nan"}
+    return [v.get(c, "%.7g" % (0.1 * (j + 1) * (-1) ** j * (i + 1))) for j, c in enumerate(TELEMETRY_COLUMNS)]
+
+
+def _plain_timing(i):
+    return ["%d" % i, "0.0", "%.1f" % (50 + i), "58.2", "0", "%d" % (i // 7)]
+
+
+def _with_awkward_fields(columns, plain, rows, slow):
+    """To ``rows``: for each column and each spelling of it, a plain row and one with that field so spelt;
+    to ``slow``: the rows the reference must take."""
+    from heli_hil.mcap_log import INTEGER_FIELDS
+    for c, col in enumerate(columns):
+        fast, awkward = (_FAST_TIMES, _SLOW_TIMES) if col == "t" else \
+            (_FAST_INTEGERS, _SLOW_INTEGERS) if col in INTEGER_FIELDS else (_FAST_FLOATS, _SLOW_FLOATS)
+        for text in fast + awkward:
+            rows.append(plain(len(rows)))
+            rows.append(plain(len(rows)))
+            rows[-1][c] = text
+            if text in awkward:
+                slow.append(tuple(rows[-1]))
+
+
+def test_the_fast_path_writes_the_per_field_encoders_bytes(tmp_path, monkeypatch):
+    """Every message of an MCAP written from logs mixing plain rows and rows with one awkward field each
+    (in each column): its data byte for byte what the per-field reference gives the same row, sequence and
+    log/publish time as ever; the plain rows through the row match, the awkward ones through the reference."""
+    import heli_hil.mcap_log as m
+    from heli_hil.telemetry import TELEMETRY_COLUMNS, TIMING_COLUMNS
+    tel, tim, slow_tel, slow_tim = [], [], [], []
+    _with_awkward_fields(TELEMETRY_COLUMNS, _plain_telemetry, tel, slow_tel)
+    _with_awkward_fields(TIMING_COLUMNS, _plain_timing, tim, slow_tim)
+    assert len(tim) < len(tel)
+    tim += [_plain_timing(i) for i in range(len(tim), len(tel))]
+    lines = [",".join(r) for r in [TELEMETRY_COLUMNS] + tel]
+    lines[4] = ",".join(f'"{x}"' for x in tel[3])        # quoted fields: csv reads the same row
+    (tmp_path / "telemetry.csv").write_text("".join(line + "\n" for line in lines))
+    (tmp_path / "timing.csv").write_text("".join(",".join(r) + "\n" for r in [TIMING_COLUMNS] + tim))
+
+    reference = m._encoder
+    slow_rows: dict[tuple, list] = {}
+
+    def counted(fields, positions):            # the reference, noting the rows the row encoder gives it
+        encode = reference(fields, positions)
+        return lambda row: (slow_rows.setdefault(tuple(fields), []).append(tuple(row)), encode(row))[1]
+    monkeypatch.setattr(m, "_encoder", counted)
+    path = m.write_mcap(tmp_path, faults=[{"t": 0.5, "phase": "run", "kind": "limit", "detail": "x"}])
+    monkeypatch.undo()
+
+    idx = {f: TELEMETRY_COLUMNS.index(f) for f in TELEMETRY_COLUMNS}
+    state_fields = [f for f in m.STATE_FIELDS if f in idx]
+    state = reference(state_fields, [idx[f] for f in state_fields])
+    cmd = reference(m.COMMAND_FIELDS, [idx[f] for f in m.COMMAND_FIELDS])
+    timing = reference(TIMING_COLUMNS, range(len(TIMING_COLUMNS)))
+    want = []
+    for seq, (row, trow) in enumerate(zip(tel, tim)):
+        ns = int(round(float(row[0]) * 1e9))
+        want += [("/heli/state", seq, ns, ns, state(row)), ("/heli/command", seq, ns, ns, cmd(row)),
+                 ("/heli/timing", seq, ns, ns, timing(trow))]
+    with open(path, "rb") as fh:
+        got = [(c.topic, msg.sequence, msg.log_time, msg.publish_time, msg.data)
+               for _, c, msg in make_reader(fh).iter_messages(log_time_order=False)]
+    assert got.pop() == ("/heli/faults", 0, 500_000_000, 500_000_000,
+                         b'{"t": 0.5, "phase": "run", "kind": "limit", "detail": "x"}')
+    assert len(got) == len(want) == 3 * len(tel)
+    for g, w in zip(got, want):
+        assert g == w, (g, w)
+    # both paths ran in the one write: the awkward rows (each of both messages) and only them by the reference
+    assert slow_rows == {tuple(state_fields): slow_tel, m.COMMAND_FIELDS: slow_tel, TIMING_COLUMNS: slow_tim}
+
+
+@given(st.lists(st.tuples(st.sampled_from(_FAST_FLOATS + _SLOW_FLOATS + ("0.5", "-1.25e-07", "3", "7")),
+                          st.sampled_from(_FAST_INTEGERS + _SLOW_INTEGERS + ("1,0", "-")), st.text(max_size=5)),
+                min_size=1, max_size=4))
+@settings(max_examples=300, deadline=None)
+def test_the_row_encoder_gives_the_per_field_encoders_bytes(fields):
+    """Any row of numbers and integers, with a column no message takes (commas and all) between them: the
+    row encoder's messages are the per-field reference's, whichever path it takes."""
+    from heli_hil.mcap_log import _encoder, _row_encoder
+    integer = ("sample", "rig_flags", "tick", "missed_total")
+    columns = ["t"] + [c for i in range(len(fields)) for c in (f"x{i}", integer[i], f"note{i}")]
+    row = ["0.5"] + [text for x, n, note in fields for text in (x, n, note)]
+    mine = [f for f in columns if not f.startswith("note")]
+    messages = [(mine, [columns.index(f) for f in mine]), (["t", "x0"], [0, 1]), (["t"], [0]), ([], [])]
+    try:
+        want = [_encoder(f, p)(row) for f, p in messages]
+    except ValueError:                          # an integer column's "1,0" or "-": the reference fails, so must it
+        with pytest.raises(ValueError):
+            _row_encoder(columns, *messages)(row)
+        return
+    assert _row_encoder(columns, *messages)(row) == want
