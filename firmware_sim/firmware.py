@@ -93,18 +93,27 @@ class RigLog:
     def __init__(self, log_dir: str | os.PathLike, flush_rows: int = 1000) -> None:
         self.dir = Path(log_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
-        self._samples = open(self.dir / "rig_log.csv", "w", buffering=1 << 17)
+        self._samples = open(self.dir / "rig_log.csv", "wb", buffering=1 << 17)   # rows from C too (c_rig)
         self._rx = open(self.dir / "rig_rx.csv", "w", buffering=1 << 16)
-        self._samples.write(self.SAMPLE_HEADER)
+        self._samples.write(self.SAMPLE_HEADER.encode())
         self._rx.write(self.RX_HEADER)
         self._flush_rows = flush_rows
         self._n = 0
         self.closed = False
 
     def sample(self, t, k, cf, cb, vf, vb, armed, flags, fault, eps, rho, lam) -> None:
-        self._samples.write("%.6f,%d,%.3f,%.3f,%.3f,%.3f,%d,%d,%d,%.7f,%.7f,%.7f\n"
+        self._samples.write(b"%.6f,%d,%.3f,%.3f,%.3f,%.3f,%d,%d,%d,%.7f,%.7f,%.7f\n"
                             % (t, k, cf, cb, vf, vb, armed, flags, fault, eps, rho, lam))
         self._n += 1
+        if self._n >= self._flush_rows:
+            self._n = 0
+            self.flush()
+
+    def sample_block(self, rows: bytes, since_flush: int) -> None:
+        """Rows the C sample path formatted (c_rig), ``since_flush`` rows since the last flush counting
+        them, flushed as ``sample`` would have (c_rig hands them over then, or when its buffer is full)."""
+        self._samples.write(rows)
+        self._n = since_flush
         if self._n >= self._flush_rows:
             self._n = 0
             self.flush()
@@ -177,6 +186,18 @@ class RigFirmware:
         self._out_taken = False
         self.now = 0.0
         self.closed = False
+        #: the samples in one C call (c_rig) on the C core with the compiled plant, or None: the Python path
+        self._c_path = None
+        self.sample_path = "python"
+        self.sample_path_note = None   # why the C path does not run where it could have
+        if config.core == "c":
+            from . import c_rig
+            why = c_rig.unsupported(self) or c_rig.available()
+            if why is None:
+                self._c_path = c_rig.CSamplePath(self)
+                self.sample_path = "c"
+            else:
+                self.sample_path_note = why
 
     # -- the core's state ------------------------------------------------------------
     @property
@@ -277,6 +298,10 @@ class RigFirmware:
             self.now = now
         now_us = round(now * 1e6)
         us = self._us_per_sample
+        if self._c_path is not None and self.plant_failed is None:
+            if round(self._k * us) <= now_us:
+                self._run_c(now_us)
+            return
         while round(self._k * us) <= now_us:
             self._sample(self._k, now_us)
             self._k += 1
@@ -330,6 +355,41 @@ class RigFirmware:
             self.log.sample(t, k, cf * P.VOLT_LSB, cb * P.VOLT_LSB, self._vf, self._vb, core.armed,
                             core.flags, core.fault, eps, rho, lam)
 
+    def _run_c(self, now_us: int) -> None:
+        """Every sample due at ``now_us`` on the C path (c_rig): what ``_sample`` does, in one call or a few."""
+        path = self._c_path
+        inj_t0 = self._inj_t0 if self._inj is not None else None
+        k, vf, vb = self._k, self._vf, self._vb
+        log = self.log
+        while True:
+            status = path.run(k, vf, vb, now_us, inj_t0)
+            r = path.rig
+            k, vf, vb = r.k, r.v_front, r.v_back
+            frames = path.take_frames()
+            if frames:
+                if self._out_taken:
+                    self._out.clear()
+                    self._out_taken = False
+                self._out.extend(frames)
+            if status == path.DONE:
+                break
+            if log is not None and r.log_len:   # a flush due (or the buffer full); then on
+                log.sample_block(*path.take_log())
+            if status != path.MORE:   # the plant refused the step: as _sample does on a PlantError
+                self._k, self._vf, self._vb = k, vf, vb
+                self.voltages = (vf, vb)
+                exc = PlantError(self.plant._why(*path.failure()))
+                self.plant_failed = str(exc)
+                self.core.stop_motors(False)
+                self._collect()
+                raise exc
+        self._k, self._vf, self._vb = k, vf, vb
+        self.voltages = (vf, vb)
+
+    def _take_c_log(self) -> None:
+        if self._c_path is not None and self.log is not None and self._c_path.rig.log_len:
+            self.log.sample_block(*self._c_path.take_log())
+
     # -- shutdown ------------------------------------------------------------------------
     def stop_motors(self) -> None:
         """Motors to 0 V and disarmed (the process is going away); queues a RigStatus saying so."""
@@ -355,6 +415,9 @@ class RigFirmware:
             "sample_rate_hz": self.config.sample_rate_hz,
             "model": self.plant.name,
             "plant": getattr(self.plant, "core", "python"),   # which implementation stepped it: "c" or "python"
+            # the samples' glue: "c" (c_rig, one call for the samples due) or "python" (the note: why not "c")
+            "sample_path": self.sample_path,
+            "sample_path_note": self.sample_path_note,
             "firmware": {f: getattr(self.config, f) for f in FIRMWARE_FIELDS},
         }
 
@@ -364,6 +427,7 @@ class RigFirmware:
             return
         self.closed = True
         self.stop_motors()
+        self._take_c_log()
         if self.log is not None:
             s = self.summary()
             if extra:

@@ -249,6 +249,13 @@ class Injection:
                     d[axis] += amp
         return d[0], d[1]
 
+    def disturbance_table(self) -> tuple | None:
+        """What ``disturbance`` sums, (axis, kind, start, stop, amplitude, omega, phase) in order, when
+        nothing but disturbances is injected; None otherwise (a compiled sample path takes only these)."""
+        if self._plant_faults or self._encoder_faults or self._silent:
+            return None
+        return self._dist
+
     def quiet_from(self) -> float:
         """The time from which nothing injected changes any more: 0 without anything, inf while a sine never
         ends (a step or a fault that never ends is a constant from its start)."""

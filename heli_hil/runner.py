@@ -411,6 +411,15 @@ def _rig_plant(cfg, transport) -> str | None:
     return fw.plant.core if fw is not None else None
 
 
+def _rig_sample_path(cfg, transport) -> str | None:
+    """The embedded rig's samples: "c" (plant, encoders and C core in one call, firmware_sim.c_rig) or
+    "python" (and why not "c", where it could have been); None off the sim bus."""
+    fw = getattr(transport, "firmware", None) if cfg.bus == "sim" else None
+    if fw is None:
+        return None
+    return fw.sample_path + (f" ({fw.sample_path_note})" if fw.sample_path_note else "")
+
+
 def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, duration) -> dict:
     timing = {"ticks": 0, "missed": 0, "expected": 0, "overruns": 0,
               "lateness_us": {}, "compute_us": {}, "latency_us": {}}
@@ -469,6 +478,7 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
         "rig": cfg.sim_rig.params.name if cfg.bus == "sim" else cfg.rig.params.name,
         "rig_model": cfg.sim_rig.params.model if cfg.bus == "sim" else None,
         "rig_plant": _rig_plant(cfg, transport),
+        "rig_sample_path": _rig_sample_path(cfg, transport),
         "bus": cfg.bus,
         "scenario": cfg.scenario.name,
         # where the scenario's [[disturbances]] / [[faults]] were injected: the embedded rig, the rig

@@ -61,10 +61,13 @@ def _shipped_data(pkg: str, patterns: list[str]) -> set[str]:
 
 
 def test_every_data_file_a_package_reads_is_package_data():
-    """The DBC, the compiled plant's C sources and the scope's page: each one a package-data pattern takes."""
+    """The DBC, the compiled plant's and the embedded rig's C sources and the scope's page: each one a
+    package-data pattern takes."""
     data = _config()["package-data"]
     needed = {"drivers": ["heli_rig.dbc"],
               "heli_plant": [f"csrc/{p.name}" for p in (REPO / "heli_plant" / "csrc").iterdir() if p.suffix in (".c", ".h")],
+              "firmware_sim": [f"csrc/{p.name}" for p in (REPO / "firmware_sim" / "csrc").iterdir()
+                               if p.suffix in (".c", ".h")],
               "heli_hil.scope": [str(p.relative_to(REPO / "heli_hil" / "scope"))
                                  for p in (REPO / "heli_hil" / "scope" / "static").rglob("*") if p.is_file()]}
     for pkg, files in needed.items():

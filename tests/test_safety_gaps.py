@@ -183,14 +183,16 @@ def test_a_latched_rig_fault_is_named_while_arming_not_a_timeout(tmp_path, monke
 def test_the_embedded_plant_diverging_is_a_named_safe_stop(tmp_path, monkeypatch):
     """The plant model's state going non-finite at t = 2 s (a simulator fault): rig_plant, not 'internal'."""
     def wrap(sim, _clock):
-        plant = sim.firmware.plant
-        real_step = plant.step
+        # the state set before the rig runs the samples due: on either sample path (firmware_sim.c_rig
+        # steps the plant in C, past any Python wrapper of plant.step)
+        fw = sim.firmware
+        real_advance = fw.advance
 
-        def step(vf, vb, dt, *d):
-            if plant.t >= 2.0:
-                plant.state[4] = math.inf
-            return real_step(vf, vb, dt, *d)
-        plant.step = step
+        def advance(now):
+            if fw.plant.t >= 2.0:
+                fw.plant.state[4] = math.inf
+            return real_advance(now)
+        fw.advance = advance
     _patch_sim(monkeypatch, wrap)
     assert _run(tmp_path) == 1
     s = _assert_safe_stop(tmp_path / "l", "rig_plant")

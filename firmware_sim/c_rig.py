@@ -1,0 +1,143 @@
+"""The embedded rig's sample path in C (firmware_sim/csrc/embedded_rig.c), for a RigFirmware on the C core
+and the compiled plant.
+
+``RigFirmware._sample`` runs one sample in Python around the plant and the core: with both compiled,
+its glue (the calls across cffi, the encoders' quantisation, the frames taken, the log row formatted)
+cost more than the plant and the rules.  ``CSamplePath.run`` runs every sample due up to a time in
+one call, operation for operation as ``_sample`` does (the same doubles, counts, frames and log text:
+tests/test_c_rig.py holds the two paths to byte-identical logs), on the same plant and core memory.
+
+It takes a RigFirmware whose injection is at most disturbances (``Injection.disturbance_table``);
+plant faults, encoder faults, stalls and silences stay on the Python path, as does everything after a
+plant failure.  ``sample_path`` in rig_summary.json names the path that ran; where the library
+cannot be built ``CSamplePath.available`` says why in one line and the Python path runs.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from drivers import protocol as P
+from heli_plant import compiled
+from heli_plant.cbuild import BuildError, load_library
+
+from . import c_build
+from .c_core import CCore, _unpack
+
+CSRC = Path(__file__).resolve().parent / "csrc"
+SOURCES = (CSRC / "embedded_rig.c",) + compiled.SOURCES + c_build.SOURCES
+HEADERS = (CSRC / "embedded_rig.h",) + compiled.HEADERS + c_build.HEADERS
+INCLUDES = (CSRC, compiled.CSRC, c_build.CORE, c_build.CODEC)
+BUILD = Path(__file__).resolve().parent / "build"
+#: the plant's flags (its arithmetic must be the compiled plant's to the bit)
+CFLAGS = compiled.CFLAGS
+_API = ("_embedded_rig_cffi", '#include "embedded_rig.h"\n', SOURCES, INCLUDES, compiled._API[4])
+
+ER_DONE, ER_MORE, ER_PLANT = 0, 1, 2
+MAX_DISTURBANCES = 16
+
+_LOADED = None
+
+
+def load():
+    """``(ffi, lib)`` of the embedded rig's library, built if needed (once per process); BuildError why not."""
+    global _LOADED
+    if _LOADED is None:
+        ffi, lib, _mode = load_library("firmware_sim/csrc (the embedded rig's sample path)", BUILD,
+                                       "libembedded_rig.so", SOURCES, (CSRC / "embedded_rig.h",), HEADERS,
+                                       INCLUDES, CFLAGS, _API)
+        _LOADED = (ffi, lib)
+    return _LOADED
+
+
+def unsupported(fw) -> str | None:
+    """Why ``fw`` (a RigFirmware) cannot run on this path, or None when it can."""
+    if not isinstance(fw.core, CCore):
+        return "the Python firmware core"
+    if getattr(fw.plant, "core", None) != "c":
+        return "the Python plant"
+    inj = fw._inj
+    if inj is not None:
+        table = inj.disturbance_table()
+        if table is None:
+            return "injected faults"
+        if len(table) > MAX_DISTURBANCES:
+            return f"more than {MAX_DISTURBANCES} disturbances"
+    return None
+
+
+def _address(ffi_from, ptr, ffi_to):
+    # the same C memory seen through another cffi binding (the struct's layout is the same header's)
+    return ffi_to.cast("void *", int(ffi_from.cast("uintptr_t", ptr)))
+
+
+class CSamplePath:
+    """The C sample path of one RigFirmware (check ``unsupported`` first)."""
+
+    DONE, MORE, PLANT = ER_DONE, ER_MORE, ER_PLANT
+
+    def __init__(self, fw) -> None:
+        self._ffi, lib = ffi, lib = load()
+        self.rig = r = ffi.new("er_rig *")
+        r.sample_period = fw._T
+        r.us_per_sample = fw._us_per_sample
+        r.elevation_sign = fw._sign
+        r.eps0 = fw._eps0
+        r.offset_e, r.offset_p = fw._enc_off
+        r.cpr = [P.COUNTS_PER_REV_ELEVATION, P.COUNTS_PER_REV_PITCH, P.COUNTS_PER_REV_TRAVEL]
+        r.v_limit_mv = fw._lim_mv
+        r.v_limit = fw.config.v_limit
+        r.volt_lsb = P.VOLT_LSB
+        r.log_flush_rows = fw.log._flush_rows if fw.log is not None else 0
+        table = fw._inj.disturbance_table() if fw._inj is not None else ()
+        r.n_disturbances = len(table)
+        for i, (axis, kind, start, stop, amp, omega, phase) in enumerate(table):
+            d = r.dist[i]
+            d.axis, d.kind, d.start, d.stop, d.amp, d.omega, d.phase = axis, kind, start, stop, amp, omega, phase
+        self._fw = _address(fw.core._ffi, fw.core._fw, ffi)
+        self._pl = _address(fw.plant._ffi, fw.plant._pl, ffi)
+        self._frames = ffi.buffer(r.frames)
+        self._log = ffi.buffer(r.log)
+        self._run = lib.er_run
+
+    def run(self, k: int, vf: float, vb: float, now_us: int, inj_t0: float | None) -> int:
+        """From sample ``k`` with ``vf``/``vb`` on the motors, every sample due at ``now_us``; ER_DONE,
+        ER_MORE (take the frames and the log, call again) or ER_PLANT.  The state after: ``rig.k``,
+        ``rig.v_front``/``v_back``; ``rig.log_rows`` counts the log's rows since its last flush (this path
+        keeps that count while it runs: the log's own is set from it at each take)."""
+        r = self.rig
+        r.k, r.v_front, r.v_back = k, vf, vb
+        if inj_t0 is None:
+            return self._run(r, self._fw, self._pl, now_us, 0, 0.0)
+        return self._run(r, self._fw, self._pl, now_us, 1, inj_t0)
+
+    def take_frames(self) -> list[tuple[int, bytes]]:
+        r = self.rig
+        n = r.n_frames
+        if not n:
+            return []
+        r.n_frames = 0
+        return _unpack(self._frames, n)
+
+    def take_log(self) -> tuple[bytes, int]:
+        """The log rows formatted since the last take, and the rows since the log's last flush (counted
+        from 0 again once they reach its flush_rows: the log flushes them)."""
+        r = self.rig
+        n, rows = r.log_len, r.log_rows
+        r.log_len = 0
+        if rows >= r.log_flush_rows:
+            r.log_rows = 0
+        return self._log[:n], rows
+
+    def failure(self) -> tuple:
+        """The step the plant refused: (code, v_front, v_back, dt, d_eps, d_rho)."""
+        r = self.rig
+        return r.fail_code, r.fail_v_front, r.fail_v_back, r.fail_dt, r.fail_d_eps, r.fail_d_rho
+
+
+def available() -> str | None:
+    """None where the library builds and loads here, else one line saying why not."""
+    try:
+        load()
+    except BuildError as exc:
+        return str(exc)
+    return None
