@@ -22,6 +22,7 @@ from heli_plant.cbuild import BuildError, load_library
 
 from . import c_build
 from .c_core import CCore, _unpack
+from .rules import V_FOREIGN, V_REJECTED, VERDICTS
 
 CSRC = Path(__file__).resolve().parent / "csrc"
 SOURCES = (CSRC / "embedded_rig.c",) + compiled.SOURCES + c_build.SOURCES
@@ -33,6 +34,8 @@ CFLAGS = compiled.CFLAGS
 _API = ("_embedded_rig_cffi", '#include "embedded_rig.h"\n', SOURCES, INCLUDES, compiled._API[4])
 
 ER_DONE, ER_MORE, ER_PLANT = 0, 1, 2
+ER_RX_FULL = 0x100
+NAMES, NAME_LEN = 32, 24
 MAX_DISTURBANCES = 16
 
 _LOADED = None
@@ -73,7 +76,7 @@ def _address(ffi_from, ptr, ffi_to):
 class CSamplePath:
     """The C sample path of one RigFirmware (check ``unsupported`` first)."""
 
-    DONE, MORE, PLANT = ER_DONE, ER_MORE, ER_PLANT
+    DONE, MORE, PLANT, RX_FULL = ER_DONE, ER_MORE, ER_PLANT, ER_RX_FULL
 
     def __init__(self, fw) -> None:
         self._ffi, lib = ffi, lib = load()
@@ -93,6 +96,24 @@ class CSamplePath:
         for i, (axis, kind, start, stop, amp, omega, phase) in enumerate(table):
             d = r.dist[i]
             d.axis, d.kind, d.start, d.stop, d.amp, d.omega, d.phase = axis, kind, start, stop, amp, omega, phase
+        # the received frames' log: RigLog.received's names, and what it logs how
+        r.rx_log_on = 1 if fw.log is not None else 0
+        names = sorted(P.FRAME_NAMES.items())
+        if len(names) > NAMES or len(VERDICTS) > NAMES or \
+                max(len(n) for n in [*P.FRAME_NAMES.values(), *VERDICTS, "unknown"]) >= NAME_LEN:
+            raise BuildError("firmware_sim/csrc: the frame or verdict names outgrew embedded_rig.h's tables")
+        r.n_frame_names = len(names)
+        for i, (fid, name) in enumerate(names):
+            r.frame_name_id[i] = fid
+            r.frame_name[i] = name.encode()
+        r.unknown_name = b"unknown"
+        r.n_verdicts = len(VERDICTS)
+        for i, name in enumerate(VERDICTS):
+            r.verdict_name[i] = name.encode()
+        r.motor_command_id = P.MOTOR_COMMAND
+        r.verdict_rejected, r.verdict_foreign = V_REJECTED, V_FOREIGN
+        self._rx = ffi.buffer(r.rx_log)
+        self._frame = lib.er_frame
         self._fw = _address(fw.core._ffi, fw.core._fw, ffi)
         self._pl = _address(fw.plant._ffi, fw.plant._pl, ffi)
         self._frames = ffi.buffer(r.frames)
@@ -109,6 +130,18 @@ class CSamplePath:
         if inj_t0 is None:
             return self._run(r, self._fw, self._pl, now_us, 0, 0.0)
         return self._run(r, self._fw, self._pl, now_us, 1, inj_t0)
+
+    def frame(self, frame_id: int, payload: bytes, now_us: int, now: float, k: int) -> int:
+        """One frame from the host at ``now_us`` (``now`` in s), the next sample ``k``: the core's verdict,
+        or-ed with RX_FULL when the received frames' log must be taken before the next one."""
+        return self._frame(self.rig, self._fw, frame_id, payload, len(payload), now_us, now, k)
+
+    def take_rx(self) -> bytes:
+        """The received frames' log rows formatted since the last take."""
+        r = self.rig
+        n = r.rx_len
+        r.rx_len = 0
+        return self._rx[:n]
 
     def take_frames(self) -> list[tuple[int, bytes]]:
         r = self.rig

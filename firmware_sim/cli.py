@@ -16,7 +16,7 @@ import math
 import sys
 
 from heli_plant.params import MODELS, RigConfigError
-from .rig_config import load_rig_config
+from .rig_config import FIRMWARE_CORES, load_rig_config
 
 PROG = "heli-rig"
 
@@ -63,9 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cpu-latency-us", type=_latency, default=0, metavar="N|off",
                    help="hold the kernel's CPU wake-up latency bound at N us while running (PM QoS, "
                         "/dev/cpu_dma_latency; default 0: no idle CPU halts), or off")
-    p.add_argument("--firmware", choices=("python", "c"), help="which firmware core runs the rig's rules: the "
-                   "Python one or the C one (firmware/core, built with the system C compiler); default: the rig "
-                   "file's [firmware] core, else python")
+    p.add_argument("--firmware", choices=FIRMWARE_CORES, help="which firmware core runs the rig's rules: the "
+                   "Python one, the C one (firmware/core, built with the system C compiler) or auto (the C one "
+                   "where it builds, else the Python one); default: the rig file's [firmware] core, else python")
     p.add_argument("--slcan", action="store_true", help="with --bus serial:pty: be an SLCAN (LAWICEL) "
                    "USB-CAN adapter on the pty, for a host on can:slcan:<pty>")
     p.add_argument("--scenario", metavar="FILE", help="inject this scenario's [[scenario.disturbances]] and "

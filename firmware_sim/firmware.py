@@ -43,6 +43,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 from dataclasses import fields, replace
 from pathlib import Path
 
@@ -61,18 +62,32 @@ FIRMWARE_FIELDS = tuple(f.name for f in fields(FirmwareConfig))
 SECOND_SENDER_SPAN_S = SECOND_SENDER_SPAN_US / 1e6
 
 
+_AUTO_SAID = False
+
+
 def make_core(name: str, cfg):
-    """The firmware core ``name`` ("python" or "c") set up with the integer settings ``cfg``.
+    """The firmware core ``name`` ("python", "c" or "auto") set up with the integer settings ``cfg``.
 
     "c" builds and loads firmware/core through cffi (c_core); where that cannot be done it raises
-    c_core.CoreUnavailable with one line saying what is missing.
+    c_core.CoreUnavailable with one line saying what is missing.  "auto" is "c" where it can be built,
+    else "python", said once on stderr.
     """
+    global _AUTO_SAID
     if name == "python":
         return FirmwareRules(cfg)
-    if name == "c":
-        from .c_core import CCore
-        return CCore(cfg)
-    raise ValueError(f"firmware core {name!r} is not 'python' or 'c'")
+    if name in ("c", "auto"):
+        from .c_core import CCore, CoreUnavailable
+        try:
+            return CCore(cfg)
+        except CoreUnavailable as exc:
+            if name == "c":
+                raise
+            if not _AUTO_SAID:
+                _AUTO_SAID = True
+                print(f"rig firmware: the C core is unavailable ({exc}); running the Python core (slower, the "
+                      "same rules; rig_summary.json firmware.core says which ran)", file=sys.stderr)
+            return FirmwareRules(cfg)
+    raise ValueError(f"firmware core {name!r} is not 'python', 'c' or 'auto'")
 
 
 class RigLog:
@@ -94,9 +109,9 @@ class RigLog:
         self.dir = Path(log_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
         self._samples = open(self.dir / "rig_log.csv", "wb", buffering=1 << 17)   # rows from C too (c_rig)
-        self._rx = open(self.dir / "rig_rx.csv", "w", buffering=1 << 16)
+        self._rx = open(self.dir / "rig_rx.csv", "wb", buffering=1 << 16)
         self._samples.write(self.SAMPLE_HEADER.encode())
-        self._rx.write(self.RX_HEADER)
+        self._rx.write(self.RX_HEADER.encode())
         self._flush_rows = flush_rows
         self._n = 0
         self.closed = False
@@ -120,7 +135,11 @@ class RigLog:
 
     def received(self, t, frame_id, verdict, a=0, b=0, c=0, d=0, sample=0) -> None:
         name = P.FRAME_NAMES.get(frame_id, "unknown")
-        self._rx.write(f"{t:.6f},{frame_id},{name},{verdict},{a},{b},{c},{d},{sample}\n")
+        self._rx.write(f"{t:.6f},{frame_id},{name},{verdict},{a},{b},{c},{d},{sample}\n".encode())
+
+    def received_block(self, rows: bytes) -> None:
+        """Rows of frames received that the C sample path formatted (c_rig), in order."""
+        self._rx.write(rows)
 
     def flush(self) -> None:
         self._samples.flush()
@@ -140,7 +159,7 @@ class RigLog:
 class RigFirmware:
     """The rig microcontroller's rules (a firmware core, see rules.py) around ``plant``.
 
-    ``core`` overrides ``config.core`` ("python" or "c"); the one that runs is ``config.core`` after.
+    ``core`` overrides ``config.core`` ("python", "c" or "auto"); the one that runs is ``config.core`` after.
     """
 
     #: when set, the core a RigFirmware built without ``core=`` runs, whatever its config says: the tests'
@@ -175,6 +194,8 @@ class RigFirmware:
         self._enc_off = (math.radians(p.elevation_offset_deg), math.radians(p.pitch_offset_deg))  # rig's offsets
         self.core_config = core_config(config, p, self._eps0)
         self.core = make_core(config.core, self.core_config)
+        if config.core == "auto":   # the one that runs, as config.core says after
+            self.config = config = replace(config, core="python" if isinstance(self.core, FirmwareRules) else "c")
         self._r_motor = config.motor_resistance_ohm
         self._lim_mv = self.core_config.v_limit_mv
         self._vf = 0.0
@@ -272,6 +293,35 @@ class RigFirmware:
 
     def receive(self, frame_id: int, payload: bytes, now: float) -> None:
         """One frame from the host at rig time ``now``.  Never raises on what the host sends."""
+        path = self._c_path
+        if path is not None and self.plant_failed is None:
+            if len(payload) > 8 or not 0 <= frame_id <= 0x7FF:   # not a frame the core's types hold: as below,
+                if self.log is not None:                            # after the rows of those received before it
+                    rx = path.take_rx()
+                    if rx:
+                        self.log.received_block(rx)
+                path = None
+        if path is not None:
+            if type(payload) is not bytes:
+                payload = bytes(payload)
+            self._run_until(now)
+            verdict = path.frame(frame_id, payload, round(now * 1e6), now, self._k)
+            frames = path.take_frames()
+            if frames:
+                if self._out_taken:
+                    self._out.clear()
+                    self._out_taken = False
+                self._out.extend(frames)
+            r = path.rig
+            self._vf = vf = r.v_front
+            self._vb = vb = r.v_back
+            self.voltages = (vf, vb)
+            if verdict & path.RX_FULL:
+                verdict &= 0xFF
+                self._take_c_log()
+            if verdict == V_ARMED and self.injection_clock == "arm":
+                self._inj_t0 = now
+            return
         self._run_until(now)
         core = self.core
         verdict = core.on_frame(frame_id, bytes(payload), round(now * 1e6))
@@ -374,7 +424,7 @@ class RigFirmware:
             if status == path.DONE:
                 break
             if log is not None and r.log_len:   # a flush due (or the buffer full); then on
-                log.sample_block(*path.take_log())
+                self._take_c_log()
             if status != path.MORE:   # the plant refused the step: as _sample does on a PlantError
                 self._k, self._vf, self._vb = k, vf, vb
                 self.voltages = (vf, vb)
@@ -387,8 +437,15 @@ class RigFirmware:
         self.voltages = (vf, vb)
 
     def _take_c_log(self) -> None:
-        if self._c_path is not None and self.log is not None and self._c_path.rig.log_len:
-            self.log.sample_block(*self._c_path.take_log())
+        """The rows the C path formatted into its buffers, to the log's files: the frames received first,
+        so that a flush (due with the samples' rows) leaves both files as the Python path's would."""
+        path, log = self._c_path, self.log
+        if path is None or log is None:
+            return
+        rx = path.take_rx()
+        if rx:
+            log.received_block(rx)
+        log.sample_block(*path.take_log())
 
     # -- shutdown ------------------------------------------------------------------------
     def stop_motors(self) -> None:

@@ -18,6 +18,10 @@ from heli_plant.params import RigConfigError, RigParams, load_rig_file, read_tom
 from .injection import Injection, InjectionError
 
 
+#: the values of ``[firmware] core``
+FIRMWARE_CORES = ("python", "c", "auto")
+
+
 @dataclass(frozen=True)
 class FirmwareConfig:
     """What the rig's microcontroller is set to (``[firmware]`` of a rig file)."""
@@ -36,7 +40,9 @@ class FirmwareConfig:
     #: samples in a row without a fresh encoder reading (a silent encoder interface or plant link):
     #: FAULT_ENCODER_SILENT; 20 is 20 ms at 1 kHz, inside the host's 50 ms watchdog; 0 never
     encoder_silent_samples: int = 20
-    core: str = "python"               # which firmware core runs the rules: "python" or "c" (firmware/core)
+    #: which firmware core runs the rules: "python", "c" (firmware/core) or "auto" (the C one where it builds,
+    #: else the Python one, said once on stderr; rig_summary.json firmware.core names the one that ran)
+    core: str = "python"
 
     @property
     def sample_period(self) -> float:
@@ -104,8 +110,8 @@ class FirmwareConfig:
             raise bad("motor_resistance_ohm", "must be > 0 ohm")
         if not 0 <= self.encoder_silent_samples <= 100_000:
             raise bad("encoder_silent_samples", "must be from 0 (never) to 100000")
-        if self.core not in ("python", "c"):
-            raise bad("core", 'must be "python" or "c"')
+        if self.core not in FIRMWARE_CORES:
+            raise bad("core", 'must be "python", "c" or "auto"')
         return self
 
 

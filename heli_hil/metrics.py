@@ -21,6 +21,7 @@ updated once per tick, so a day-long run costs what a ten-second one does.
 from __future__ import annotations
 
 import math
+from array import array
 
 import numpy as np
 
@@ -92,18 +93,34 @@ class AxisAccumulator:
             self._t0 = t
         self._t_abs = t
         t -= self._t0
-        started = self._started
-        h = t - self._t
-        self.paper.add(h, self._t, t, e, started)
-        self.shaped.add(h, self._t, t, e_shaped, started)
-        if started:
+        t_prev = self._t
+        h = t - t_prev
+        ae = abs(e)
+        a_s = abs(e_shaped)
+        pa, sh = self.paper, self.shaped
+        # _Integrals.add for both errors, written out (every tick, every axis): the same operations
+        if self._started:
+            e0 = pa._e
+            pa.ise += 0.5 * h * (e0 * e0 + e * e)
+            pa.iae += 0.5 * h * (pa._ae + ae)
+            pa.itae += 0.5 * h * (t_prev * pa._ae + t * ae)
+            e0 = sh._e
+            sh.ise += 0.5 * h * (e0 * e0 + e_shaped * e_shaped)
+            sh.iae += 0.5 * h * (sh._ae + a_s)
+            sh.itae += 0.5 * h * (t_prev * sh._ae + t * a_s)
             u0 = self._u
             self.effort_u2 += 0.5 * h * (u0 * u0 + u * u)
             self.total_variation += abs(u - u0)
-        self._started = True
+        else:
+            self._started = True
+        pa._e, pa._ae = e, ae
+        pa.sum_e2 += e * e
+        sh._e, sh._ae = e_shaped, a_s
+        sh.sum_e2 += e_shaped * e_shaped
         self._t, self._u = t, u
-        self._recent[self.n % self._window] = abs(e)
-        self.n += 1
+        n = self.n
+        self._recent[n % self._window] = ae
+        self.n = n + 1
 
     def result(self) -> dict:
         if self.n < 2:   # no window to integrate over: no figure, not a perfect 0
@@ -141,10 +158,11 @@ class TimingRecorder:
 
     def __init__(self, capacity: int) -> None:
         cap = max(16, min(int(capacity), 4_000_000))
-        self.lateness = np.zeros(cap)
-        self.compute = np.zeros(cap)
-        self.latency = np.zeros(cap)
-        self.rig_latency = np.zeros(cap)   # seconds, as the rig measured it (RigStatus.latency)
+        # array.array: an item set costs half a numpy array's, four a tick; numpy reads them in place
+        self.lateness = array("d", bytes(8 * cap))
+        self.compute = array("d", bytes(8 * cap))
+        self.latency = array("d", bytes(8 * cap))
+        self.rig_latency = array("d", bytes(8 * cap))   # seconds, as the rig measured it (RigStatus.latency)
         self.cap = cap
         self.n = 0
 

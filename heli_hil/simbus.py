@@ -53,5 +53,19 @@ class SimTransport(Transport):
             return self._rx.popleft()
         return None
 
+    def recv_some(self, max_frames: int) -> list:
+        """What the rig has published, up to ``max_frames``, in one take (the loop's read, every tick)."""
+        rx = self._rx
+        n = len(rx)
+        if not n:
+            return []
+        if n <= max_frames:
+            out = list(rx)
+            rx.clear()
+        else:
+            out = [rx.popleft() for _ in range(max_frames)]
+        self.stats.rx += len(out)
+        return out
+
     def close(self) -> None:
         self.firmware.close()

@@ -67,6 +67,8 @@ def _script(rate_hz: float = 500.0, seconds: float = 1.6):
             seq += 1
         if i % 10 == 0:
             frames.append((P.HOST_HEARTBEAT, P.encode_host_heartbeat(i & 0xFF, P.HOST_FLYING)))
+        if i % 97 == 50:   # what the core's types cannot hold (a payload past 8 bytes, an id past 11 bits)
+            frames += [(P.MOTOR_COMMAND, b"\x01" * 9), (0x900, b"\x02"), (0x7FF, b"")]
         out.append((t, frames))
     return out
 
@@ -201,3 +203,35 @@ def test_the_source_compiles_clean_as_c99_pedantic_with_no_globals_and_cppcheck_
         syms = subprocess.run([nm, str(obj)], capture_output=True, text=True, check=True).stdout.split("\n")
         assert [s for s in syms if re.search(r" [BbCDdGgSs] ", s)] == [], "global or static data"
     assert_cppcheck_clean(c_rig.INCLUDES, (c_rig.SOURCES[0],))
+
+
+def test_core_auto_runs_the_c_core_where_it_builds_and_says_so(tmp_path):
+    fw = RigFirmware(make_plant(RigParams(), core="c"), FirmwareConfig(core="auto"), None, RigLog(tmp_path / "l"))
+    assert fw.config.core == "c" and fw.sample_path == "c"
+    fw.close()
+    s = json.loads((tmp_path / "l" / "rig_summary.json").read_text())
+    assert s["firmware"]["core"] == "c" and s["sample_path"] == "c"
+
+
+def test_core_auto_without_the_c_core_runs_the_python_one_said_once(monkeypatch, capsys):
+    from firmware_sim import c_core, firmware
+    def unavailable(cfg):
+        raise c_core.CoreUnavailable("firmware/core: no C compiler (a test's stand-in)")
+    monkeypatch.setattr(c_core, "CCore", unavailable)
+    monkeypatch.setattr(firmware, "_AUTO_SAID", False)
+    for _ in range(2):
+        fw = RigFirmware(make_plant(RigParams(), core="c"), FirmwareConfig(core="auto"))
+        assert fw.config.core == "python" and fw.sample_path == "python"
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the C core is unavailable" in err[0] and "a test's stand-in" in err[0]
+    with pytest.raises(c_core.CoreUnavailable):   # "c" asked for by name still refuses
+        RigFirmware(make_plant(RigParams(), core="c"), FirmwareConfig(core="c"))
+
+
+def test_compare_flies_the_c_core_unless_the_rig_file_names_one(tmp_path):
+    from heli_hil.compare.runs import load_job_config, plan
+    named = tmp_path / "named.toml"
+    named.write_text((RIGS / "quanser.toml").read_text() + '\n[firmware]\ncore = "python"\n')
+    for rig, want in ((str(RIGS / "quanser.toml"), "auto"), (str(named), "python")):
+        job = plan(["paper-attitude"], [rig], ["adrc"], tmp_path / "out")[0]
+        assert load_job_config(job).sim_rig.firmware.core == want, rig

@@ -118,3 +118,47 @@ int er_run(er_rig *rig, void *fw_v, void *plant_v, int64_t now_us, int32_t inj_a
     }
     return ER_DONE;
 }
+
+static const char *er_frame_name(const er_rig *rig, uint16_t id)
+{
+    uint32_t i;
+    for (i = 0; i < rig->n_frame_names && i < ER_NAMES; i++) {
+        if (rig->frame_name_id[i] == id) {
+            return rig->frame_name[i];
+        }
+    }
+    return rig->unknown_name;
+}
+
+int er_frame(er_rig *rig, void *fw_v, uint16_t id, const uint8_t *data, uint8_t len, int64_t now_us, double t_s,
+             int64_t k)
+{
+    heli_fw *fw = (heli_fw *)fw_v;
+    const int v = (int)heli_fw_on_frame(fw, id, data, len, (uint32_t)now_us);
+    unsigned n;
+    n = heli_fw_take(fw, (heli_fw_frame *)(void *)(rig->frames + rig->n_frames * ER_FRAME_BYTES),
+                     ER_MAX_FRAMES - rig->n_frames);
+    rig->n_frames += n;
+    rig->v_front = er_volts(rig, fw->motor_mv[0]);
+    rig->v_back = er_volts(rig, fw->motor_mv[1]);
+    if (rig->rx_log_on && v != rig->verdict_foreign && v >= 0 && (uint32_t)v < rig->n_verdicts
+        && v < ER_NAMES && ER_RX_BYTES - rig->rx_len >= ER_RX_LINE_MAX) {
+        const size_t room = (size_t)(ER_RX_BYTES - rig->rx_len);
+        const heli_fw_rx_info *r = &fw->rx_info;
+        char *out = rig->rx_log + rig->rx_len;
+        int w;
+        if (id == rig->motor_command_id && v != rig->verdict_rejected) {
+            w = snprintf(out, room, "%.6f,%d,%.*s,%.*s,%.3f,%.3f,%ld,%ld,%lld\n", t_s, (int)id,
+                         ER_NAME_LEN, er_frame_name(rig, id), ER_NAME_LEN, rig->verdict_name[v],
+                         er_volts(rig, r->a), er_volts(rig, r->b), (long)r->c, (long)r->d, (long long)k);
+        } else {
+            w = snprintf(out, room, "%.6f,%d,%.*s,%.*s,%ld,%ld,%ld,%ld,%lld\n", t_s, (int)id,
+                         ER_NAME_LEN, er_frame_name(rig, id), ER_NAME_LEN, rig->verdict_name[v],
+                         (long)r->a, (long)r->b, (long)r->c, (long)r->d, (long long)k);
+        }
+        if (w > 0 && (size_t)w < room) {
+            rig->rx_len += (uint32_t)w;
+        }
+    }
+    return (ER_RX_BYTES - rig->rx_len < ER_RX_LINE_MAX) ? (v | ER_RX_FULL) : v;
+}

@@ -25,6 +25,12 @@
 #define ER_LOG_BYTES 131072
 #define ER_LOG_LINE_MAX 2048           /* longer than any line the log's format can make */
 
+#define ER_RX_BYTES 65536
+#define ER_RX_LINE_MAX 512             /* longer than any rx log row (names are < ER_NAME_LEN) */
+#define ER_NAMES 32
+#define ER_NAME_LEN 24
+#define ER_RX_FULL 0x100               /* or-ed into er_frame's verdict: take rx_log before the next frame */
+
 /* what er_run returns */
 #define ER_DONE 0        /* every sample due has run */
 #define ER_MORE 1        /* stopped for room (frames or log) or after the sample that made a log flush due
@@ -61,6 +67,18 @@ typedef struct {
     char log[ER_LOG_BYTES];
     int32_t fail_code;
     double fail_v_front, fail_v_back, fail_dt, fail_d_eps, fail_d_rho;
+    /* the received frames' log (RigLog.received's rows), set up once: its names, by id and by verdict */
+    uint32_t rx_log_on;
+    uint32_t n_frame_names;
+    uint16_t frame_name_id[ER_NAMES];
+    char frame_name[ER_NAMES][ER_NAME_LEN];
+    char unknown_name[ER_NAME_LEN];
+    uint32_t n_verdicts;
+    char verdict_name[ER_NAMES][ER_NAME_LEN];
+    uint16_t motor_command_id;     /* its row gives volts for a and b unless rejected */
+    int32_t verdict_rejected, verdict_foreign;   /* foreign: no row */
+    uint32_t rx_len;
+    char rx_log[ER_RX_BYTES];
 } er_rig;
 
 /* Run every sample k >= rig->k with round(k * us_per_sample) <= now_us on ``plant`` (hp_plant *) and
@@ -68,5 +86,13 @@ typedef struct {
  * ``t - inj_t0``), the encoders read, the core's sample, its frames appended to frames[], a log row
  * appended to log[] when log_flush_rows > 0.  ER_DONE, ER_MORE or ER_PLANT. */
 int er_run(er_rig *rig, void *fw, void *plant, int64_t now_us, int32_t inj_active, double inj_t0);
+
+/* One frame from the host (``len`` <= 8, ``id`` <= 0x7FF) at ``now_us`` (``t_s`` the same time in s, for the
+ * log), the next sample being ``k`` (RigFirmware.receive after its samples): the core's verdict; its frames
+ * appended to frames[] (taken empty), the motor voltages updated, a row appended to rx_log when rx_log_on
+ * and the verdict is not foreign.  The verdict, or-ed with ER_RX_FULL when rx_log has no room left for
+ * another row (take it first). */
+int er_frame(er_rig *rig, void *fw, uint16_t id, const uint8_t *data, uint8_t len, int64_t now_us, double t_s,
+             int64_t k);
 
 #endif
