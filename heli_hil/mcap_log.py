@@ -1,7 +1,10 @@
 """``telemetry.mcap``: a finished run's logs for the robotics tools (Foxglove, Lichtblick, PlotJuggler).
 
-Written after the flight from what the loop already wrote (telemetry.csv, timing.csv and the
-faults), never in the loop: the hot path keeps its one formatted CSV row a tick.  JSON-encoded
+Written from what the loop already wrote (telemetry.csv, timing.csv and the faults), never in the loop:
+the hot path keeps its one formatted CSV row a tick.  After the flight (``write_mcap``), or, for a long
+lockstep flight on two CPUs or more, beside it by a child process that follows the logs as they grow
+(``follow``, ``Follower``): the same file, ready a few ms after the flight's end instead of ~20 us a row
+after it.  JSON-encoded
 messages with a JSON Schema per channel (the tools' well-known ``jsonschema`` encoding):
 
 * ``/heli/state``: angles, rates, the shaped references and the reference inputs (rad, rad/s),
@@ -26,7 +29,12 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import re
+import subprocess
+import sys
+import time
+from itertools import repeat
 from operator import itemgetter
 from pathlib import Path
 
@@ -103,21 +111,17 @@ def _row_encoder(columns, *messages):
     return encode
 
 
-def write_mcap(log_dir: str | Path, faults: list[dict] | None = None) -> Path:
-    """Write ``log_dir/telemetry.mcap`` from the run's CSV logs; returns its path."""
-    from mcap.writer import Writer
+class _Messages:
+    """The messages of one run's telemetry.mcap, added as write_mcap adds them: ``row`` for each telemetry
+    row (with its timing row, paired by index, or None), then ``finish`` (faults, events, the summary)."""
 
-    log_dir = Path(log_dir)
-    out = log_dir / "telemetry.mcap"
-    with open(log_dir / "telemetry.csv", newline="") as tf, open(out, "wb") as fh:
-        tel = csv.reader(tf)
-        header = next(tel)
-        timing_path = log_dir / "timing.csv"
-        timing = csv.reader(open(timing_path, newline="")) if timing_path.is_file() else None
-        theader = next(timing) if timing is not None else []
-        w = Writer(fh)
+    def __init__(self, fh, header: list[str], theader: list[str] | None) -> None:
+        from mcap.writer import Writer
+
+        self._w = w = Writer(fh)
         w.start(profile="", library="heli-hil")
         state_fields = [f for f in STATE_FIELDS if f in header]
+        theader = theader or []
         ch = {}
         for topic, title, fields in (("/heli/state", "heli.State", state_fields),
                                      ("/heli/command", "heli.Command", [f for f in COMMAND_FIELDS if f in header]),
@@ -126,33 +130,60 @@ def write_mcap(log_dir: str | Path, faults: list[dict] | None = None) -> Path:
                                      ("/heli/events", "heli.Event", ("t", "tick", "request", "outcome", "detail"))):
             sid = w.register_schema(name=title, encoding="jsonschema", data=_schema(title, fields))
             ch[topic] = w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        self._ch = ch
         idx = {f: header.index(f) for f in header}
-        seq = 0
-        dumps = json.dumps
         cmd_fields = [f for f in COMMAND_FIELDS if f in idx]
-        tel_json = _row_encoder(header, (state_fields, [idx[f] for f in state_fields]),
-                                (cmd_fields, [idx[f] for f in cmd_fields]))
-        timing_json = _row_encoder(theader, (theader, range(len(theader))))
-        add = w.add_message
+        self._tel_json = _row_encoder(header, (state_fields, [idx[f] for f in state_fields]),
+                                      (cmd_fields, [idx[f] for f in cmd_fields]))
+        self._timing_json = _row_encoder(theader, (theader, range(len(theader))))
+        self._n_timing = len(theader)
+        self._seq = 0
+
+    def rows(self, rows, trows) -> None:
+        """Telemetry rows, each with its timing row (``trows`` as long; None: no timing message for it)."""
+        add = self._w.add_message
+        ch = self._ch
         state_ch, cmd_ch, timing_ch = ch["/heli/state"], ch["/heli/command"], ch["/heli/timing"]
-        for row in tel:
+        tel_json, timing_json, n_timing = self._tel_json, self._timing_json, self._n_timing
+        seq = self._seq
+        for row, trow in zip(rows, trows):
             ns = int(round(float(row[0]) * 1e9))
             state, cmd = tel_json(row)
             add(state_ch, log_time=ns, publish_time=ns, sequence=seq, data=state)
             add(cmd_ch, log_time=ns, publish_time=ns, sequence=seq, data=cmd)
-            if timing is not None:
-                trow = next(timing, None)
-                if trow is not None and len(trow) == len(theader):
-                    add(timing_ch, log_time=ns, publish_time=ns, sequence=seq, data=timing_json(trow)[0])
+            if trow is not None and len(trow) == n_timing:
+                add(timing_ch, log_time=ns, publish_time=ns, sequence=seq, data=timing_json(trow)[0])
             seq += 1
+        self._seq = seq
+
+    def finish(self, faults: list[dict] | None, events: list[dict]) -> None:
+        w, dumps = self._w, json.dumps
         for i, f in enumerate(faults or []):
             ns = int(round(max(0.0, float(f.get("t") or 0.0)) * 1e9))
             msg = {k: f.get(k) for k in ("t", "phase", "kind", "detail")}
-            w.add_message(ch["/heli/faults"], log_time=ns, publish_time=ns, sequence=i, data=dumps(msg).encode())
-        for i, e in enumerate(read_events(log_dir)):
+            w.add_message(self._ch["/heli/faults"], log_time=ns, publish_time=ns, sequence=i, data=dumps(msg).encode())
+        for i, e in enumerate(events):
             ns = int(round(max(0.0, e["t"]) * 1e9))
-            w.add_message(ch["/heli/events"], log_time=ns, publish_time=ns, sequence=i, data=dumps(e).encode())
+            w.add_message(self._ch["/heli/events"], log_time=ns, publish_time=ns, sequence=i, data=dumps(e).encode())
         w.finish()
+
+
+def write_mcap(log_dir: str | Path, faults: list[dict] | None = None) -> Path:
+    """Write ``log_dir/telemetry.mcap`` from the run's CSV logs; returns its path."""
+    log_dir = Path(log_dir)
+    out = log_dir / "telemetry.mcap"
+    with open(log_dir / "telemetry.csv", newline="") as tf, open(out, "wb") as fh:
+        tel = csv.reader(tf)
+        header = next(tel)
+        timing_path = log_dir / "timing.csv"
+        timing = csv.reader(open(timing_path, newline="")) if timing_path.is_file() else None
+        theader = next(timing) if timing is not None else None
+        m = _Messages(fh, header, theader)
+        if timing is None:
+            m.rows(tel, repeat(None))
+        else:
+            m.rows(tel, (next(timing, None) for _ in repeat(None)))
+        m.finish(faults, read_events(log_dir))
     return out
 
 
@@ -171,3 +202,168 @@ def read_events(log_dir: str | Path) -> list[dict]:
             except (KeyError, TypeError, ValueError):
                 continue
     return out
+
+
+# -- written beside a lockstep flight ---------------------------------------------------------------------
+#: s between two reads of the growing logs
+FOLLOW_POLL_S = 0.005
+
+
+class _Lines:
+    """The complete lines a growing file has had appended since the last ``take`` (its header first)."""
+
+    def __init__(self, path: Path) -> None:
+        self._fh = open(path, "rb")
+        self._rest = b""
+
+    def take(self) -> list[str]:
+        data = self._fh.read()
+        if not data:
+            return []
+        data = self._rest + data
+        cut = data.rfind(b"\n") + 1
+        self._rest = data[cut:]
+        return data[:cut].decode().split("\n")[:-1]
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def follow(log_dir: str | Path, control) -> int:
+    """Write ``log_dir/telemetry.mcap`` while the flight writes its logs: the rows as they reach the files,
+    then, once ``control`` (the parent's pipe) gives the run's faults as JSON and its end, the rest and the
+    summary.  The same file as ``write_mcap`` after the flight (the same messages in the same order).  The
+    file is written under another name and renamed when complete; a control pipe closed with nothing in it
+    (the flight's process gone) leaves none.  Exit status 0 when written."""
+    import select
+
+    log_dir = Path(log_dir)
+    out = log_dir / "telemetry.mcap"
+    part = log_dir / ".telemetry.mcap.part"
+    tel = _Lines(log_dir / "telemetry.csv")
+    timing_path = log_dir / "timing.csv"
+    tim = _Lines(timing_path) if timing_path.is_file() else None
+    got: list[bytes] = []
+    rows = list(csv.reader(_wait_lines(tel)))
+    header = rows.pop(0)
+    trows = list(csv.reader(_wait_lines(tim))) if tim is not None else [[]]
+    theader = trows.pop(0) if tim is not None else None
+    with open(part, "wb") as fh:
+        m = _Messages(fh, header, theader)
+        done = False
+        while True:
+            rows += csv.reader(tel.take())
+            if tim is not None:
+                trows += csv.reader(tim.take())
+                n = min(len(rows), len(trows))
+            else:
+                n = len(rows)
+            if done:   # the logs are closed: every row is in; a row without its timing row has none
+                m.rows(rows, trows[:len(rows)] + [None] * max(0, len(rows) - len(trows)) if tim is not None
+                       else repeat(None))
+                break
+            if n:
+                m.rows(rows[:n], trows[:n] if tim is not None else repeat(None))
+                del rows[:n], trows[:n]
+            readable, _, _ = select.select([control], [], [], FOLLOW_POLL_S)
+            if readable:
+                chunk = os.read(control.fileno(), 1 << 16)
+                if chunk:
+                    got.append(chunk)
+                    continue
+                done = True   # end of the control pipe: read the logs to their end, once more
+        tel.close()
+        if tim is not None:
+            tim.close()
+        if not got:
+            fh.close()
+            part.unlink()
+            return 1
+        m.finish(json.loads(b"".join(got)), read_events(log_dir))
+    os.replace(part, out)
+    return 0
+
+
+def _wait_lines(lines: _Lines) -> list[str]:
+    """The file's complete lines so far, at least its first (its header: written when the log was opened)."""
+    first = lines.take()
+    while not first:
+        time.sleep(FOLLOW_POLL_S)
+        first = lines.take()
+    return first
+
+
+class Follower:
+    """A child process writing telemetry.mcap beside a lockstep flight (``follow``), on another CPU: in
+    lockstep nothing waits for the loop but the wall clock, and the MCAP's writing, after the flight, had
+    cost up to half of a run's time.  ``finish(faults)`` once the logs are closed: True when it wrote the
+    file; False (said in one line on ``stderr``) when the caller should write it itself."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self._part = Path(log_dir) / ".telemetry.mcap.part"
+        root = str(Path(__file__).resolve().parents[1])
+        env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        self._proc = subprocess.Popen([sys.executable, "-m", "heli_hil.mcap_log", "--follow", str(log_dir)],
+                                      stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                      env=env, cwd=root)
+
+    def finish(self, faults: list[dict], stderr, timeout_s: float = 120.0) -> bool:
+        p = self._proc
+        try:
+            _, err = p.communicate(json.dumps(faults, default=str).encode(), timeout=timeout_s)
+        except (OSError, ValueError, subprocess.TimeoutExpired) as exc:
+            self.abandon()
+            print(f"heli-hil: telemetry.mcap: the writer beside the flight failed ({type(exc).__name__}); "
+                  "writing it after the flight", file=stderr)
+            return False
+        if p.returncode != 0:
+            self._part.unlink(missing_ok=True)
+            lines = err.decode(errors="replace").strip().splitlines()
+            print(f"heli-hil: telemetry.mcap: the writer beside the flight failed (exit {p.returncode}: "
+                  f"{lines[-1] if lines else 'no message'}); writing it after the flight", file=stderr)
+            return False
+        return True
+
+    def abandon(self) -> None:
+        """The child ended, its file left unwritten."""
+        p = self._proc
+        if p.poll() is None:
+            p.kill()
+        p.wait()
+        self._part.unlink(missing_ok=True)
+
+
+#: rows of telemetry below which the MCAP is written after the flight: a child's start (an interpreter and
+#: the mcap package, ~0.1 s) costs what writing ~5,000 rows does
+FOLLOW_MIN_ROWS = 10_000
+
+
+def follower_for(cfg, log_dir: Path):
+    """A Follower for a lockstep run of FOLLOW_MIN_ROWS ticks or more that writes telemetry.mcap, on a machine
+    (a CPU set) of two CPUs or more; None otherwise (a real-time flight's logs are written after it:
+    nothing competes with its loop)."""
+    if not cfg.mcap or cfg.effective_clock() != "lockstep":
+        return None
+    if cfg.effective_duration() * cfg.rate_hz < FOLLOW_MIN_ROWS:
+        return None
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    if cpus < 2:
+        return None
+    try:
+        return Follower(log_dir)
+    except OSError:
+        return None
+
+
+def _main(argv) -> int:
+    if len(argv) == 2 and argv[0] == "--follow":
+        return follow(argv[1], sys.stdin.buffer)
+    print("usage: python -m heli_hil.mcap_log --follow LOG_DIR (the faults as JSON on stdin)", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(_main(sys.argv[1:]))

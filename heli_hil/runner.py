@@ -219,6 +219,7 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
     bs = parse_bus_spec(cfg.bus)
     transport = None
     telemetry = timing_log = None
+    mcap_follower = None
     loop = None
     confirmed = None
     scope = None
@@ -244,6 +245,9 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
         trigger, trigger_why = _trigger(cfg, clock_kind, transport)
         telemetry = TelemetryLog(log_dir / "telemetry.csv", cfg.rate_hz)
         timing_log = TimingLog(log_dir / "timing.csv", cfg.rate_hz)
+        if cfg.mcap and clock_kind == "lockstep":   # telemetry.mcap written beside the flight, on another CPU
+            from .mcap_log import follower_for
+            mcap_follower = follower_for(cfg, log_dir)
         if scope is not None:   # each row also into the scope's ring (no system call, no allocation, no lock)
             telemetry, timing_log = scope.tee(telemetry, timing_log)
         line = stderr if cfg.status_line == "on" or (cfg.status_line == "auto" and stderr.isatty()) else None
@@ -323,8 +327,13 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
             summary["operate"] = _quietly(operate.finish, stderr, "stopping the control channel")
         _write_summary(summary, log_dir, stderr)
         if cfg.mcap and telemetry is not None:
-            from .mcap_log import write_mcap   # after the flight, from the CSV logs: never in the loop
-            _quietly(lambda: write_mcap(log_dir, faults), stderr, "writing telemetry.mcap")
+            # from the CSV logs, never in the loop: beside a lockstep flight (done once it has their end), or now
+            if mcap_follower is None or not _quietly(lambda: mcap_follower.finish(faults, stderr), stderr,
+                                                     "writing telemetry.mcap beside the flight"):
+                from .mcap_log import write_mcap
+                _quietly(lambda: write_mcap(log_dir, faults), stderr, "writing telemetry.mcap")
+        elif mcap_follower is not None:
+            _quietly(mcap_follower.abandon, stderr, "stopping the telemetry.mcap writer")
     for f in faults:
         print(f"heli-hil: fault at t={f['t']:.3f} s ({f['phase']}): {f['kind']}: {f['detail']}", file=stderr)
     fr = summary["frames"]

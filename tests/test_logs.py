@@ -233,3 +233,87 @@ def test_the_row_encoder_gives_the_per_field_encoders_bytes(fields):
             _row_encoder(columns, *messages)(row)
         return
     assert _row_encoder(columns, *messages)(row) == want
+
+
+# -- telemetry.mcap written beside a lockstep flight (heli_hil.mcap_log.follow) --------------------------------
+
+def _spy_follower(monkeypatch):
+    """Record whether the run's MCAP came from the writer beside the flight."""
+    from heli_hil import mcap_log
+    seen = []
+    real = mcap_log.Follower.finish
+
+    def finish(self, faults, stderr, timeout_s=120.0):
+        ok = real(self, faults, stderr, timeout_s)
+        seen.append(ok)
+        return ok
+    monkeypatch.setattr(mcap_log.Follower, "finish", finish)
+    return seen
+
+
+@pytest.mark.parametrize("extra,code", [("", 0), ("[calibration]\nelevation_sign = 1\n", 1)],
+                         ids=["a whole flight", "a flight stopped on a fault"])
+def test_the_mcap_written_beside_the_flight_is_the_one_written_after_it(tmp_path, monkeypatch, extra, code):
+    from heli_hil.mcap_log import write_mcap
+    seen = _spy_follower(monkeypatch)
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1})   # two CPUs, whatever runs the test
+    monkeypatch.setattr("heli_hil.mcap_log.FOLLOW_MIN_ROWS", 0)       # a short flight's too
+    cfg = write_config(tmp_path, duration=4.0, extra=extra)
+    d = tmp_path / "l"
+    assert main(["run", str(cfg), "--log-dir", str(d)]) == code
+    assert seen == [True]
+    beside = (d / "telemetry.mcap").read_bytes()
+    assert not (d / ".telemetry.mcap.part").exists()
+    write_mcap(d, json.loads((d / "summary.json").read_text())["faults"])
+    assert (d / "telemetry.mcap").read_bytes() == beside
+    assert len(_read_mcap(d / "telemetry.mcap")["/heli/state"]) == len(_rows(d / "telemetry.csv")) > 100
+
+
+def test_a_writer_beside_the_flight_that_fails_is_replaced_by_the_one_after_it(tmp_path, monkeypatch, capsys):
+    from heli_hil import mcap_log
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1})
+    monkeypatch.setattr(mcap_log, "FOLLOW_MIN_ROWS", 0)
+    real_init = mcap_log.Follower.__init__
+
+    def broken(self, log_dir):
+        real_init(self, log_dir)
+        self._proc.kill()   # the child gone mid-flight (killed, or out of memory)
+    monkeypatch.setattr(mcap_log.Follower, "__init__", broken)
+    cfg = write_config(tmp_path, duration=2.0)
+    assert main(["run", str(cfg), "--log-dir", str(tmp_path / "l")]) == 0
+    err = [ln for ln in capsys.readouterr().err.splitlines() if "telemetry.mcap" in ln]
+    assert len(err) == 1 and "writing it after the flight" in err[0], err
+    assert len(_read_mcap(tmp_path / "l" / "telemetry.mcap")["/heli/state"]) == 1000
+
+
+def test_the_writer_beside_the_flight_leaves_nothing_when_the_flight_process_is_gone(tmp_path):
+    """Its control pipe closed with no faults in it (the flight's process killed): no telemetry.mcap, no part."""
+    cfg = write_config(tmp_path, duration=1.0, extra="[log]\nmcap = false\n")
+    d = tmp_path / "l"
+    assert main(["run", str(cfg), "--log-dir", str(d)]) == 0
+    p = subprocess.run([sys.executable, "-m", "heli_hil.mcap_log", "--follow", str(d)], input=b"", cwd=REPO,
+                       env=clean_env(), capture_output=True, timeout=120)
+    assert p.returncode == 1, p.stderr
+    assert not (d / "telemetry.mcap").exists() and not (d / ".telemetry.mcap.part").exists()
+
+
+def test_no_writer_beside_a_real_time_flight_or_on_one_cpu(tmp_path, monkeypatch):
+    from heli_hil.config import load_config
+    from heli_hil.mcap_log import follower_for
+    cfg = load_config(write_config(tmp_path, duration=1.0), log_dir=str(tmp_path / "l"))
+    monkeypatch.setattr("heli_hil.mcap_log.FOLLOW_MIN_ROWS", 500)
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1})
+    cfg.duration_s = 0.4
+    assert follower_for(cfg, tmp_path / "l") is None             # a short flight: after it
+    cfg.duration_s = 1.0
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0})
+    assert follower_for(cfg, tmp_path / "l") is None             # one CPU: nothing beside the loop
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1})
+    cfg.clock = "realtime"
+    assert follower_for(cfg, tmp_path / "l") is None             # real time: after the flight, as ever
+    cfg.clock = "lockstep"
+    f = follower_for(cfg, tmp_path / "l")                          # lockstep, long enough, two CPUs: beside it
+    assert f is not None
+    f.abandon()
+    cfg.mcap = False
+    assert follower_for(cfg, tmp_path / "l") is None
