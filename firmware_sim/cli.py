@@ -65,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "/dev/cpu_dma_latency; default 0: no idle CPU halts), or off")
     p.add_argument("--firmware", choices=FIRMWARE_CORES, help="which firmware core runs the rig's rules: the "
                    "Python one, the C one (firmware/core, built with the system C compiler) or auto (the C one "
-                   "where it builds, else the Python one); default: the rig file's [firmware] core, else python")
+                   "where it builds, else the Python one); default: the rig file's [firmware] core, else auto")
     p.add_argument("--slcan", action="store_true", help="with --bus serial:pty: be an SLCAN (LAWICEL) "
                    "USB-CAN adapter on the pty, for a host on can:slcan:<pty>")
     p.add_argument("--scenario", metavar="FILE", help="inject this scenario's [[scenario.disturbances]] and "

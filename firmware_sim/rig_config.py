@@ -41,8 +41,9 @@ class FirmwareConfig:
     #: FAULT_ENCODER_SILENT; 20 is 20 ms at 1 kHz, inside the host's 50 ms watchdog; 0 never
     encoder_silent_samples: int = 20
     #: which firmware core runs the rules: "python", "c" (firmware/core) or "auto" (the C one where it builds,
-    #: else the Python one, said once on stderr; rig_summary.json firmware.core names the one that ran)
-    core: str = "python"
+    #: else the Python one, said once on stderr; rig_summary.json firmware.core names the one that ran); the
+    #: two take every decision alike (tests/test_firmware_cores.py), the C one with its samples in one call
+    core: str = "auto"
 
     @property
     def sample_period(self) -> float:

@@ -228,10 +228,10 @@ def test_core_auto_without_the_c_core_runs_the_python_one_said_once(monkeypatch,
         RigFirmware(make_plant(RigParams(), core="c"), FirmwareConfig(core="c"))
 
 
-def test_compare_flies_the_c_core_unless_the_rig_file_names_one(tmp_path):
-    from heli_hil.compare.runs import load_job_config, plan
+def test_a_rig_file_without_a_core_runs_auto_and_one_naming_python_runs_python(tmp_path):
+    from firmware_sim.rig_config import load_rig_config
     named = tmp_path / "named.toml"
     named.write_text((RIGS / "quanser.toml").read_text() + '\n[firmware]\ncore = "python"\n')
-    for rig, want in ((str(RIGS / "quanser.toml"), "auto"), (str(named), "python")):
-        job = plan(["paper-attitude"], [rig], ["adrc"], tmp_path / "out")[0]
-        assert load_job_config(job).sim_rig.firmware.core == want, rig
+    assert load_rig_config(RIGS / "quanser.toml").firmware.core == "auto"
+    assert load_rig_config(None).firmware.core == "auto"
+    assert load_rig_config(named).firmware.core == "python"

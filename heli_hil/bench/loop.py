@@ -31,7 +31,10 @@ def _run_inprocess(cfg_path: Path, log_dir: Path, **overrides) -> tuple[dict, fl
     from heli_hil.config import load_config
     from heli_hil.runner import run
 
+    mcap = overrides.pop("mcap", None)
     cfg = load_config(cfg_path, log_dir=str(log_dir), **overrides)
+    if mcap is not None:
+        cfg.mcap = mcap
     t0 = time.perf_counter()
     run(cfg, stderr=open(os.devnull, "w"))
     wall = time.perf_counter() - t0
@@ -50,34 +53,37 @@ def tick_compute(quick: bool = False) -> list[dict]:
     return rows
 
 
-#: (rig file, host rate, plant implementation, firmware core): every model at 1 kHz on the compiled
-#: plant; the full rig also on the Python reference plant (the figure before the plant was compiled)
-#: and with the C firmware core ([firmware] core = "c"), at 1 kHz and 500 Hz
+#: (rig file, host rate, plant implementation, firmware core): every model at 1 kHz as a rig file flies by
+#: default (the compiled plant, the C core with its samples in C: firmware_sim.c_rig); the full rig also with
+#: the Python core and with both in Python (the figures before the plant and the rig's side were compiled)
 LOCKSTEP_PLAN = [("quanser", 1000.0, "python", "python"), ("quanser", 1000.0, "c", "python"),
                  ("quanser", 1000.0, "c", "c"), ("quanser", 500.0, "python", "python"),
                  ("quanser", 500.0, "c", "python"), ("quanser", 500.0, "c", "c"),
-                 ("quanser-linear", 1000.0, "c", "python"), ("quanser-simple", 1000.0, "c", "python"),
-                 ("brentari", 1000.0, "c", "python")]
+                 ("quanser-linear", 1000.0, "c", "c"), ("quanser-simple", 1000.0, "c", "c"),
+                 ("brentari", 1000.0, "c", "c")]
+#: the default's rows again without telemetry.mcap ([log] mcap = false): the flight and its CSV logs alone
+LOCKSTEP_NO_MCAP = [("quanser", 1000.0, "c", "c"), ("quanser", 500.0, "c", "c")]
 
 
 def lockstep_speed(quick: bool = False) -> list[dict]:
     rows = []
     dur = 5.0 if quick else 20.0
     with tempfile.TemporaryDirectory() as tmp:
-        for rig, hz, plant, fw_core in LOCKSTEP_PLAN:
+        for rig, hz, plant, fw_core, mcap in [(*p, True) for p in LOCKSTEP_PLAN] + [(*p, False) for p in LOCKSTEP_NO_MCAP]:
             rig_file = CONFIGS / "rigs" / f"{rig}.toml"
-            if (plant, fw_core) != ("c", "python"):
-                text = rig_file.read_text().replace("[rig]\n", f'[rig]\nplant = "{plant}"\n', 1)
-                text = text.replace("[firmware]\n", f'[firmware]\ncore = "{fw_core}"\n', 1) if "[firmware]\n" in text \
-                    else text + f'\n[firmware]\ncore = "{fw_core}"\n'
-                rig_file = Path(tmp) / f"{rig}-{plant}-{fw_core}.toml"
-                rig_file.write_text(text)
-            log = Path(tmp) / f"{rig}-{hz:g}-{plant}-{fw_core}"
-            s, wall = _run_inprocess(CONFIGS / "adrc.toml", log, duration_s=dur, rate_hz=hz, rig_override=str(rig_file))
+            text = rig_file.read_text().replace("[rig]\n", f'[rig]\nplant = "{plant}"\n', 1)
+            text = text.replace("[firmware]\n", f'[firmware]\ncore = "{fw_core}"\n', 1) if "[firmware]\n" in text \
+                else text + f'\n[firmware]\ncore = "{fw_core}"\n'
+            rig_file = Path(tmp) / f"{rig}-{plant}-{fw_core}.toml"
+            rig_file.write_text(text)
+            log = Path(tmp) / f"{rig}-{hz:g}-{plant}-{fw_core}-{mcap}"
+            s, wall = _run_inprocess(CONFIGS / "adrc.toml", log, duration_s=dur, rate_hz=hz, rig_override=str(rig_file),
+                                     mcap=mcap)
             rs = json.loads((log / "rig_summary.json").read_text())
             rows.append({"rig": rig, "model": s["rig_model"], "plant": rs.get("plant"),
-                         "firmware": rs.get("firmware", {}).get("core"), "host_hz": int(hz), "sim_s": dur,
-                         "wall_s": wall, "speed_x": dur / wall, "exit": s["exit_reason"]})
+                         "firmware": rs.get("firmware", {}).get("core"), "sample_path": rs.get("sample_path"),
+                         "mcap": mcap, "host_hz": int(hz), "sim_s": dur, "wall_s": wall, "speed_x": dur / wall,
+                         "exit": s["exit_reason"]})
     return rows
 
 
@@ -185,7 +191,8 @@ def main(argv: list[str] | None = None) -> int:
     print_table(tick_compute(quick), ["controller config", "ticks", "compute_p50_us", "compute_p99_us",
                                       "compute_max_us"], title="tick compute, lockstep, full rig, 500 Hz")
     print()
-    print_table(lockstep_speed(quick), ["rig", "model", "plant", "firmware", "host_hz", "sim_s", "wall_s", "speed_x",
+    print_table(lockstep_speed(quick), ["rig", "model", "plant", "firmware", "sample_path", "mcap", "host_hz", "sim_s",
+                                        "wall_s", "speed_x",
                                         "exit"],
                 title="lockstep speed (simulated s per wall s)")
     print()

@@ -11,12 +11,10 @@ from __future__ import annotations
 import io
 import json
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from heli_plant.params import read_toml
 
 from ..config import CONFIG_DIR, RIG_DIR, SCENARIO_DIR, load_config, resolve_named_file
 from ..schema import ConfigError
@@ -91,21 +89,7 @@ def load_job_config(job: Job):
                       scenario_override=job.experiment_path, log_dir=job.log_dir, duration_s=job.duration_s,
                       sim_rig_override=job.sim_rig_path)
     cfg.mcap = False   # the comparison reads the CSV logs; an MCAP per run would double its time
-    _c_core_unless_named(cfg)
     return cfg
-
-
-def _c_core_unless_named(cfg) -> None:
-    """The embedded rig on the C firmware core where it builds (``core = "auto"``), unless its rig file
-    names a core: the same rules, frames and numbers as the Python core (tests/test_firmware_cores.py,
-    tests/test_c_rig.py hold them equal), with its samples in one C call (firmware_sim.c_rig)."""
-    rig = cfg.sim_rig
-    if rig is None or rig.firmware.core != "python":
-        return
-    if cfg.sim_rig_path is not None and "core" in (read_toml(cfg.sim_rig_path, ConfigError, "rig file")
-                                                   .get("firmware") or {}):
-        return
-    cfg.sim_rig = replace(rig, firmware=replace(rig.firmware, core="auto"))
 
 
 def index_axes(scenario) -> list[str]:
