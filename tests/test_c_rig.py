@@ -15,6 +15,7 @@ import shutil
 import subprocess
 
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from drivers import protocol as P
 from firmware_sim import c_rig
@@ -235,3 +236,31 @@ def test_a_rig_file_without_a_core_runs_auto_and_one_naming_python_runs_python(t
     assert load_rig_config(RIGS / "quanser.toml").firmware.core == "auto"
     assert load_rig_config(None).firmware.core == "auto"
     assert load_rig_config(named).firmware.core == "python"
+
+
+def _fixed(x: float, digits: int) -> str:
+    ffi, lib = c_rig.load()
+    buf = ffi.new("char[]", 512)
+    n = lib.er_format_fixed(buf, 512, x, digits)
+    return ffi.string(buf, n).decode()
+
+
+_HARD = [0.0, -0.0, 0.5, 1.5, 2.5, -2.5, 0.125, 0.375, -0.625, 1e-9, -1e-9, 4.5e-7, 5e-7, 0.0005, 0.0015,
+         123456.0000005, 2.675, 1.0000005, 0.1, 0.7, 3.141592653589793, 9.9999995, 99999.9999995, 1e8, -3e8,
+         2.0 ** 51 / 1e7, 2.0 ** 51 / 1e7 * 1.0000001, 1e300, -1e300, 5e-324]
+
+
+@pytest.mark.parametrize("digits", [0, 3, 6, 7])
+def test_the_c_rows_fixed_point_formatter_is_pythons_on_ties_and_their_neighbours(digits):
+    for x in _HARD:
+        for v in (x, math.nextafter(x, math.inf), math.nextafter(x, -math.inf)):
+            assert _fixed(v, digits) == "%.*f" % (digits, v), (v, digits)
+    for k in range(-3000, 3000):   # every half step of the last digit: ties where they are exact, else near
+        v = (k + 0.5) / 10 ** digits
+        assert _fixed(v, digits) == "%.*f" % (digits, v), (v, digits)
+
+
+@settings(max_examples=3000, deadline=None)
+@given(st.floats(allow_nan=False, allow_infinity=False, width=64), st.sampled_from([0, 1, 3, 6, 7]))
+def test_the_c_rows_fixed_point_formatter_is_pythons_on_any_double(x, digits):
+    assert _fixed(x, digits) == "%.*f" % (digits, x)

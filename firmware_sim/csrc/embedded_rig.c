@@ -54,6 +54,163 @@ static void er_disturbance_at(const er_rig *rig, double t, double *d_eps, double
     *d_rho = d[1];
 }
 
+/* printf's "%.<digits>f" of x (digits 0..7), correctly rounded (half to even on the exact binary value, as
+ * glibc's printf and Python's % both do), without printf's general machinery: x * 10^digits as an exact
+ * double-double (its product and the product's error, by fma), rounded to the integer it is nearest to.
+ * Exact for |x| * 10^digits < 2^51; anything else (and a non-finite x) goes to snprintf.  The length written
+ * (at most 40 bytes here), or snprintf's. */
+static int er_fixed(char *out, size_t room, double x, int digits)
+{
+    static const double pow10[8] = {1.0, 10.0, 100.0, 1e3, 1e4, 1e5, 1e6, 1e7};
+    static const uint64_t ipow10[8] = {1u, 10u, 100u, 1000u, 10000u, 100000u, 1000000u, 10000000u};
+    const int neg = signbit(x) ? 1 : 0;
+    const double a = fabs(x);
+    double y, r, e, d;
+    uint64_t q, ip, fp;
+    char buf[40];
+    int n = 0;
+    if (digits < 0 || digits > 7 || !(a * pow10[digits] < 2251799813685248.0) || room < 40) {
+        return snprintf(out, room, "%.*f", digits, x);
+    }
+    y = a * pow10[digits];
+    e = fma(a, pow10[digits], -y);   /* a * 10^digits == y + e, exactly */
+    r = nearbyint(y);                /* half to even */
+    d = y - r;                       /* exact: |y| < 2^51 */
+    /* |d| < 0.5: r is the nearest (|e| <= ulp(y) / 2 cannot cross a half).  y on a half (d = +-0.5): r is
+     * its even neighbour; the exact value is past the half when e points away from r, else r stands
+     * (e = 0: a true tie, half to even) */
+    if (d == 0.5 && e > 0.0) {
+        r += 1.0;
+    } else if (d == -0.5 && e < 0.0) {
+        r -= 1.0;
+    }
+    q = (uint64_t)r;
+    ip = q / ipow10[digits];
+    fp = q % ipow10[digits];
+    if (neg) {
+        buf[n++] = '-';
+    }
+    {
+        char tmp[24];
+        int k = 0;
+        do {
+            tmp[k++] = (char)('0' + (int)(ip % 10u));
+            ip /= 10u;
+        } while (ip != 0u);
+        while (k > 0) {
+            buf[n++] = tmp[--k];
+        }
+    }
+    if (digits > 0) {
+        int i;
+        buf[n++] = '.';
+        for (i = digits - 1; i >= 0; i--) {
+            buf[n + i] = (char)('0' + (int)(fp % 10u));
+            fp /= 10u;
+        }
+        n += digits;
+    }
+    memcpy(out, buf, (size_t)n);
+    out[n] = '\0';
+    return n;
+}
+
+int er_format_fixed(char *out, size_t room, double x, int digits)
+{
+    return er_fixed(out, room, x, digits);
+}
+
+/* Appends to *p: ``x`` as "%.<digits>f" then ``sep``; false when the room is short. */
+static int er_put_fixed(char **p, const char *end, double x, int digits, char sep)
+{
+    const int w = er_fixed(*p, (size_t)(end - *p), x, digits);
+    if (w < 0 || w + 1 >= end - *p) {
+        return 0;
+    }
+    *p += w;
+    *(*p)++ = sep;
+    return 1;
+}
+
+/* Appends to *p: ``v`` in decimal then ``sep``; false when the room is short. */
+static int er_put_int(char **p, const char *end, long long v, char sep)
+{
+    char tmp[24];
+    int k = 0;
+    unsigned long long u = (v < 0) ? 0ull - (unsigned long long)v : (unsigned long long)v;
+    if (end - *p < 26) {
+        return 0;
+    }
+    do {
+        tmp[k++] = (char)('0' + (int)(u % 10u));
+        u /= 10u;
+    } while (u != 0u);
+    if (v < 0) {
+        *(*p)++ = '-';
+    }
+    while (k > 0) {
+        *(*p)++ = tmp[--k];
+    }
+    *(*p)++ = sep;
+    return 1;
+}
+
+/* RigLog.sample's row: "%.6f,%d,%.3f,%.3f,%.3f,%.3f,%d,%d,%d,%.7f,%.7f,%.7f\n"; its length, or -1. */
+static int er_sample_row(char *out, size_t room, double t, int64_t k, double cf, double cb, double vf, double vb,
+                         int armed, int flags, int fault, double eps, double rho, double lam)
+{
+    char *p = out;
+    const char *const end = out + room;
+    if (er_put_fixed(&p, end, t, 6, ',') && er_put_int(&p, end, (long long)k, ',')
+        && er_put_fixed(&p, end, cf, 3, ',') && er_put_fixed(&p, end, cb, 3, ',')
+        && er_put_fixed(&p, end, vf, 3, ',') && er_put_fixed(&p, end, vb, 3, ',')
+        && er_put_int(&p, end, armed, ',') && er_put_int(&p, end, flags, ',') && er_put_int(&p, end, fault, ',')
+        && er_put_fixed(&p, end, eps, 7, ',') && er_put_fixed(&p, end, rho, 7, ',')
+        && er_put_fixed(&p, end, lam, 7, '\n') && p < end) {
+        *p = '\0';
+        return (int)(p - out);
+    }
+    return -1;
+}
+
+/* Appends to *p: the name (at most ER_NAME_LEN bytes, NUL-ended before) then ``sep``; false when short. */
+static int er_put_name(char **p, const char *end, const char *name, char sep)
+{
+    size_t n = 0;
+    while (n < ER_NAME_LEN && name[n] != '\0') {
+        n++;
+    }
+    if ((size_t)(end - *p) < n + 2u) {
+        return 0;
+    }
+    memcpy(*p, name, n);
+    *p += n;
+    *(*p)++ = sep;
+    return 1;
+}
+
+/* RigLog.received's row: "%.6f,%d,<frame>,<verdict>,a,b,c,d,%d\n" (a, b "%.3f" volts when ``volts``); its
+ * length, or -1. */
+static int er_rx_row(char *out, size_t room, double t, uint16_t id, const char *frame, const char *verdict,
+                     int volts, const er_rig *rig, const heli_fw_rx_info *r, int64_t k)
+{
+    char *p = out;
+    const char *const end = out + room;
+    int ok = er_put_fixed(&p, end, t, 6, ',') && er_put_int(&p, end, id, ',') && er_put_name(&p, end, frame, ',')
+             && er_put_name(&p, end, verdict, ',');
+    if (ok && volts) {
+        ok = er_put_fixed(&p, end, er_volts(rig, r->a), 3, ',') && er_put_fixed(&p, end, er_volts(rig, r->b), 3, ',');
+    } else if (ok) {
+        ok = er_put_int(&p, end, r->a, ',') && er_put_int(&p, end, r->b, ',');
+    }
+    if (ok && er_put_int(&p, end, r->c, ',') && er_put_int(&p, end, r->d, ',') && er_put_int(&p, end, (long long)k, '\n')
+        && p < end) {
+        *p = '\0';
+        return (int)(p - out);
+    }
+    return -1;
+}
+
 int er_run(er_rig *rig, void *fw_v, void *plant_v, int64_t now_us, int32_t inj_active, double inj_t0)
 {
     heli_fw *fw = (heli_fw *)fw_v;
@@ -101,11 +258,10 @@ int er_run(er_rig *rig, void *fw_v, void *plant_v, int64_t now_us, int32_t inj_a
         rig->v_back = er_volts(rig, fw->motor_mv[1]);
         if (rig->log_flush_rows > 0) {
             const size_t room = (size_t)(ER_LOG_BYTES - rig->log_len);
-            const int w = snprintf(rig->log + rig->log_len, room,
-                                   "%.6f,%lld,%.3f,%.3f,%.3f,%.3f,%d,%d,%d,%.7f,%.7f,%.7f\n", t, (long long)k,
-                                   (double)fw->cmd_mv[0] * rig->volt_lsb, (double)fw->cmd_mv[1] * rig->volt_lsb,
-                                   rig->v_front, rig->v_back, fw->armed ? 1 : 0, (int)heli_fw_flags(fw),
-                                   (int)heli_fw_fault(fw), eps, rho, lam);
+            const int w = er_sample_row(rig->log + rig->log_len, room, t, k, (double)fw->cmd_mv[0] * rig->volt_lsb,
+                                        (double)fw->cmd_mv[1] * rig->volt_lsb, rig->v_front, rig->v_back,
+                                        fw->armed ? 1 : 0, (int)heli_fw_flags(fw), (int)heli_fw_fault(fw),
+                                        eps, rho, lam);
             if (w > 0 && (size_t)w < room) {
                 rig->log_len += (uint32_t)w;
                 rig->log_rows += 1u;
@@ -147,15 +303,8 @@ int er_frame(er_rig *rig, void *fw_v, uint16_t id, const uint8_t *data, uint8_t 
         const heli_fw_rx_info *r = &fw->rx_info;
         char *out = rig->rx_log + rig->rx_len;
         int w;
-        if (id == rig->motor_command_id && v != rig->verdict_rejected) {
-            w = snprintf(out, room, "%.6f,%d,%.*s,%.*s,%.3f,%.3f,%ld,%ld,%lld\n", t_s, (int)id,
-                         ER_NAME_LEN, er_frame_name(rig, id), ER_NAME_LEN, rig->verdict_name[v],
-                         er_volts(rig, r->a), er_volts(rig, r->b), (long)r->c, (long)r->d, (long long)k);
-        } else {
-            w = snprintf(out, room, "%.6f,%d,%.*s,%.*s,%ld,%ld,%ld,%ld,%lld\n", t_s, (int)id,
-                         ER_NAME_LEN, er_frame_name(rig, id), ER_NAME_LEN, rig->verdict_name[v],
-                         (long)r->a, (long)r->b, (long)r->c, (long)r->d, (long long)k);
-        }
+        w = er_rx_row(out, room, t_s, id, er_frame_name(rig, id), rig->verdict_name[v],
+                      id == rig->motor_command_id && v != rig->verdict_rejected, rig, r, k);
         if (w > 0 && (size_t)w < room) {
             rig->rx_len += (uint32_t)w;
         }

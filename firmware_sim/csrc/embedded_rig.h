@@ -16,6 +16,7 @@
 #ifndef EMBEDDED_RIG_H
 #define EMBEDDED_RIG_H
 
+#include <stddef.h>
 #include <stdint.h>
 
 #define ER_MAX_DISTURBANCES 16
@@ -94,5 +95,9 @@ int er_run(er_rig *rig, void *fw, void *plant, int64_t now_us, int32_t inj_activ
  * another row (take it first). */
 int er_frame(er_rig *rig, void *fw, uint16_t id, const uint8_t *data, uint8_t len, int64_t now_us, double t_s,
              int64_t k);
+
+/* printf's "%.<digits>f" (digits 0..7) of x into out (room >= 40 for the fast path): the formatter of the log
+ * rows, for the tests to hold to Python's %; the length written. */
+int er_format_fixed(char *out, size_t room, double x, int digits);
 
 #endif

@@ -94,6 +94,19 @@ def main(args) -> int:
     futs = {pool.submit(_work, j, str(fig_dir / j.rig / j.experiment / f"{j.controller}.png")): j for j in jobs}
     # after the workers exist (they keep the default): SIGTERM ends a comparison as Ctrl-C does
     old_term = signal.signal(signal.SIGTERM, _interrupt)
+    # each (rig, experiment) group's overlays, a task on the same workers as soon as its runs are in (the
+    # workers busy to the end, not idle while the last group's runs finish and the overlays wait)
+    group_jobs: dict[tuple[str, str], list[Job]] = {}
+    for j in jobs:
+        group_jobs.setdefault((j.rig, j.experiment), []).append(j)
+    overlay_futs = []
+    # Fig. 4, the first experiment's with disturbances (a scenario's, the same in each of its runs), drawn on a
+    # worker once one of its runs is in
+    first_of: dict[str, Job] = {}
+    for j in jobs:
+        first_of.setdefault(j.experiment, j)
+    dist_exp = next((e for e, j in first_of.items() if load_job_config(j).scenario.disturbances), None)
+    dist_fut = None
     try:
         for fut in as_completed(futs):
             j = futs[fut]
@@ -103,13 +116,16 @@ def main(args) -> int:
                 res = _error_record(j, exc)
             results[j.key] = res
             tick(f"{j.key}: " + ("; ".join(res["failed"]) if res["failed"] else "ok"))
-        # the overlays, one (rig, experiment) group a task, on the same workers
-        groups: dict[tuple[str, str], list[dict]] = {}
-        for j in jobs:
-            if results[j.key]["trace"]:
-                groups.setdefault((j.rig, j.experiment), []).append(results[j.key])
-        overlay_futs = [pool.submit(plots.overlay_figures, g, fig_dir) for g in groups.values()]
+            if dist_fut is None and j.experiment == dist_exp and res["trace"]:
+                dist_fut = pool.submit(plots.disturbance_figure, res["scenario"], fig_dir / "fig04-disturbance.png")
+            group = group_jobs[(j.rig, j.experiment)]
+            if all(g.key in results for g in group):
+                done = [results[g.key] for g in group if results[g.key]["trace"]]
+                if done:
+                    overlay_futs.append(pool.submit(plots.overlay_figures, done, fig_dir))
         written = [p for f in overlay_futs for p in f.result()]
+        if dist_fut is not None:
+            dist_fut.result()
         pool.shutdown()
     except KeyboardInterrupt:
         close()
@@ -130,7 +146,7 @@ def main(args) -> int:
     written += [fig_dir / j.rig / j.experiment / f"{j.controller}.png" for j, r in zip(jobs, ordered)
                 if r["trace"] and "plot_error" not in r]
     dist = next((r["scenario"] for r in complete if r["scenario"].get("disturbances")), None)
-    if dist is not None:
+    if dist is not None and dist_fut is None:   # (no run of the first such experiment came back whole)
         plots.disturbance_figure(dist, fig_dir / "fig04-disturbance.png")
     fig_paths = {}   # only what this invocation drew: an --out reused by another comparison links no stale figure
     for p in sorted(written):
