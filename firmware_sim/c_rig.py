@@ -33,7 +33,7 @@ BUILD = Path(__file__).resolve().parent / "build"
 CFLAGS = compiled.CFLAGS
 _API = ("_embedded_rig_cffi", '#include "embedded_rig.h"\n', SOURCES, INCLUDES, compiled._API[4])
 
-ER_DONE, ER_MORE, ER_PLANT = 0, 1, 2
+ER_DONE, ER_MORE, ER_PLANT, ER_COUNTS = 0, 1, 2, 3
 ER_RX_FULL = 0x100
 NAMES, NAME_LEN = 32, 24
 MAX_DISTURBANCES = 16
@@ -76,7 +76,7 @@ def _address(ffi_from, ptr, ffi_to):
 class CSamplePath:
     """The C sample path of one RigFirmware (check ``unsupported`` first)."""
 
-    DONE, MORE, PLANT, RX_FULL = ER_DONE, ER_MORE, ER_PLANT, ER_RX_FULL
+    DONE, MORE, PLANT, COUNTS, RX_FULL = ER_DONE, ER_MORE, ER_PLANT, ER_COUNTS, ER_RX_FULL
 
     def __init__(self, fw) -> None:
         self._ffi, lib = ffi, lib = load()
@@ -90,7 +90,9 @@ class CSamplePath:
         r.v_limit_mv = fw._lim_mv
         r.v_limit = fw.config.v_limit
         r.volt_lsb = P.VOLT_LSB
-        r.log_flush_rows = fw.log._flush_rows if fw.log is not None else 0
+        r.log_on = 1 if fw.log is not None else 0
+        # RigLog flushes once its count reaches flush_rows (0 and 1 alike: after every row)
+        r.log_flush_rows = min(max(1, fw.log._flush_rows), 0xFFFFFFFF) if fw.log is not None else 1
         table = fw._inj.disturbance_table() if fw._inj is not None else ()
         r.n_disturbances = len(table)
         for i, (axis, kind, start, stop, amp, omega, phase) in enumerate(table):
@@ -122,7 +124,7 @@ class CSamplePath:
 
     def run(self, k: int, vf: float, vb: float, now_us: int, inj_t0: float | None) -> int:
         """From sample ``k`` with ``vf``/``vb`` on the motors, every sample due at ``now_us``; ER_DONE,
-        ER_MORE (take the frames and the log, call again) or ER_PLANT.  The state after: ``rig.k``,
+        ER_MORE (take the frames and the log, call again), ER_PLANT or ER_COUNTS.  The state after: ``rig.k``,
         ``rig.v_front``/``v_back``; ``rig.log_rows`` counts the log's rows since its last flush (this path
         keeps that count while it runs: the log's own is set from it at each take)."""
         r = self.rig

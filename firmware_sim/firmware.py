@@ -294,7 +294,7 @@ class RigFirmware:
     def receive(self, frame_id: int, payload: bytes, now: float) -> None:
         """One frame from the host at rig time ``now``.  Never raises on what the host sends."""
         path = self._c_path
-        if path is not None and self.plant_failed is None:
+        if path is not None:
             if len(payload) > 8 or not 0 <= frame_id <= 0x7FF:   # not a frame the core's types hold: as below,
                 if self.log is not None:                            # after the rows of those received before it
                     rx = path.take_rx()
@@ -348,7 +348,7 @@ class RigFirmware:
             self.now = now
         now_us = round(now * 1e6)
         us = self._us_per_sample
-        if self._c_path is not None and self.plant_failed is None:
+        if self._c_path is not None:   # (None again once the plant has failed)
             if round(self._k * us) <= now_us:
                 self._run_c(now_us)
             return
@@ -423,16 +423,22 @@ class RigFirmware:
                 self._out.extend(frames)
             if status == path.DONE:
                 break
-            if log is not None and r.log_len:   # a flush due (or the buffer full); then on
-                self._take_c_log()
-            if status != path.MORE:   # the plant refused the step: as _sample does on a PlantError
-                self._k, self._vf, self._vb = k, vf, vb
-                self.voltages = (vf, vb)
-                exc = PlantError(self.plant._why(*path.failure()))
-                self.plant_failed = str(exc)
-                self.core.stop_motors(False)
-                self._collect()
-                raise exc
+            if status == path.MORE:
+                if log is not None and r.log_len:   # a flush due (or the buffer full); then on
+                    self._take_c_log()
+                continue
+            self._take_c_log()   # what came before it, in the files, as the Python path has it there
+            self._k, self._vf, self._vb = k, vf, vb
+            self.voltages = (vf, vb)
+            if status == path.COUNTS:   # an angle past any count: where the Python path's floor raises
+                raise OverflowError("cannot convert float infinity to integer")
+            # the plant refused the step: as _sample does on a PlantError, and the Python path from here on
+            self._c_path = None
+            exc = PlantError(self.plant._why(*path.failure()))
+            self.plant_failed = str(exc)
+            self.core.stop_motors(False)
+            self._collect()
+            raise exc
         self._k, self._vf, self._vb = k, vf, vb
         self.voltages = (vf, vb)
 

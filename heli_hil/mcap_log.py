@@ -234,61 +234,72 @@ def follow(log_dir: str | Path, control) -> int:
     then, once ``control`` (the parent's pipe) gives the run's faults as JSON and its end, the rest and the
     summary.  The same file as ``write_mcap`` after the flight (the same messages in the same order).  The
     file is written under another name and renamed when complete; a control pipe closed with nothing in it
-    (the flight's process gone) leaves none.  Exit status 0 when written."""
+    (the flight's process gone), or a failure, leaves none.  Exit status 0 when written."""
     import select
 
     log_dir = Path(log_dir)
-    out = log_dir / "telemetry.mcap"
     part = log_dir / ".telemetry.mcap.part"
     tel = _Lines(log_dir / "telemetry.csv")
     timing_path = log_dir / "timing.csv"
     tim = _Lines(timing_path) if timing_path.is_file() else None
     got: list[bytes] = []
-    rows = list(csv.reader(_wait_lines(tel)))
-    header = rows.pop(0)
-    trows = list(csv.reader(_wait_lines(tim))) if tim is not None else [[]]
-    theader = trows.pop(0) if tim is not None else None
-    with open(part, "wb") as fh:
-        m = _Messages(fh, header, theader)
-        done = False
-        while True:
-            rows += csv.reader(tel.take())
-            if tim is not None:
-                trows += csv.reader(tim.take())
-                n = min(len(rows), len(trows))
-            else:
-                n = len(rows)
-            if done:   # the logs are closed: every row is in; a row without its timing row has none
-                m.rows(rows, trows[:len(rows)] + [None] * max(0, len(rows) - len(trows)) if tim is not None
-                       else repeat(None))
-                break
-            if n:
-                m.rows(rows[:n], trows[:n] if tim is not None else repeat(None))
-                del rows[:n], trows[:n]
-            readable, _, _ = select.select([control], [], [], FOLLOW_POLL_S)
-            if readable:
-                chunk = os.read(control.fileno(), 1 << 16)
-                if chunk:
-                    got.append(chunk)
-                    continue
-                done = True   # end of the control pipe: read the logs to their end, once more
+    try:
+        first = _wait_lines(tel, control)
+        tfirst = _wait_lines(tim, control) if tim is not None else [""]
+        if first is None or tfirst is None:   # the flight's process gone before the logs had their headers
+            return 1
+        rows = list(csv.reader(first))
+        header = rows.pop(0)
+        trows = list(csv.reader(tfirst))
+        theader = trows.pop(0) if tim is not None else None
+        with open(part, "wb") as fh:
+            m = _Messages(fh, header, theader)
+            done = False
+            while True:
+                rows += csv.reader(tel.take())
+                if tim is not None:
+                    trows += csv.reader(tim.take())
+                if done:   # the logs are closed: every row is in; a row without its timing row has none
+                    m.rows(rows, trows[:len(rows)] + [None] * max(0, len(rows) - len(trows)) if tim is not None
+                           else repeat(None))
+                    break
+                n = min(len(rows), len(trows)) if tim is not None else len(rows)
+                if n:
+                    m.rows(rows[:n], trows[:n] if tim is not None else repeat(None))
+                    del rows[:n], trows[:n]
+                readable, _, _ = select.select([control], [], [], FOLLOW_POLL_S)
+                if readable:
+                    chunk = os.read(control.fileno(), 1 << 16)
+                    if chunk:
+                        got.append(chunk)
+                    else:
+                        done = True   # end of the control pipe: read the logs to their end, once more
+            if got:
+                m.finish(json.loads(b"".join(got)), read_events(log_dir))
+        if not got:
+            part.unlink()
+            return 1
+        os.replace(part, log_dir / "telemetry.mcap")
+        return 0
+    except BaseException:
+        part.unlink(missing_ok=True)
+        raise
+    finally:
         tel.close()
         if tim is not None:
             tim.close()
-        if not got:
-            fh.close()
-            part.unlink()
-            return 1
-        m.finish(json.loads(b"".join(got)), read_events(log_dir))
-    os.replace(part, out)
-    return 0
 
 
-def _wait_lines(lines: _Lines) -> list[str]:
-    """The file's complete lines so far, at least its first (its header: written when the log was opened)."""
+def _wait_lines(lines: _Lines, control) -> list[str] | None:
+    """The file's complete lines so far, at least its first (its header: written when the log was opened);
+    None when the control pipe ends first (the flight's process gone)."""
+    import select
+
     first = lines.take()
     while not first:
-        time.sleep(FOLLOW_POLL_S)
+        readable, _, _ = select.select([control], [], [], FOLLOW_POLL_S)
+        if readable and not os.read(control.fileno(), 1 << 16):
+            return None
         first = lines.take()
     return first
 
@@ -300,12 +311,15 @@ class Follower:
     file; False (said in one line on ``stderr``) when the caller should write it itself."""
 
     def __init__(self, log_dir: Path) -> None:
-        self._part = Path(log_dir) / ".telemetry.mcap.part"
+        log_dir = Path(log_dir).resolve()   # the child's working directory is not the caller's to rely on
+        self._part = log_dir / ".telemetry.mcap.part"
         root = str(Path(__file__).resolve().parents[1])
         env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        # a session of its own: a Ctrl-C or a SIGTERM to the flight's process group is the flight's to
+        # handle (it stops safely, then finishes this child through its pipe), not the child's
         self._proc = subprocess.Popen([sys.executable, "-m", "heli_hil.mcap_log", "--follow", str(log_dir)],
                                       stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                      env=env, cwd=root)
+                                      env=env, start_new_session=True)
 
     def finish(self, faults: list[dict], stderr, timeout_s: float = 120.0) -> bool:
         p = self._proc
@@ -360,6 +374,9 @@ def follower_for(cfg, log_dir: Path):
 
 def _main(argv) -> int:
     if len(argv) == 2 and argv[0] == "--follow":
+        import signal
+        for sig in (signal.SIGINT, signal.SIGTERM):   # it ends when its pipe does (the flight's process gone)
+            signal.signal(sig, signal.SIG_IGN)
         return follow(argv[1], sys.stdin.buffer)
     print("usage: python -m heli_hil.mcap_log --follow LOG_DIR (the faults as JSON on stdin)", file=sys.stderr)
     return 2

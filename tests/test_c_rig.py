@@ -123,37 +123,62 @@ def test_the_c_path_gives_the_python_paths_frames_state_and_logs(tmp_path, case)
         assert json.loads((tmp_path / "c" / "rig_summary.json").read_text())["sample_path"] == "c"
 
 
-def test_the_rig_log_on_disk_is_the_same_at_every_flush(tmp_path):
-    """Rows reach the file every flush_rows samples on both paths (a reader mid-flight sees the same)."""
+def _sizes(tmp, path: str) -> tuple[int, int]:
+    return (tmp / path / "rig_log.csv").stat().st_size, (tmp / path / "rig_rx.csv").stat().st_size
+
+
+@pytest.mark.parametrize("flush_rows", [13, 1, 0])
+def test_the_rig_logs_on_disk_are_the_same_at_every_flush(tmp_path, flush_rows):
+    """Both logs reach their files every flush_rows samples on both paths (a reader mid-flight sees the same)."""
     inj = Injection.from_tables(DISTURBANCES, [], "test")
-    fws = {p: _rig(tmp_path, p, injection=inj, flush_rows=13) for p in ("c", "python")}
+    fws = {p: _rig(tmp_path, p, injection=inj, flush_rows=flush_rows) for p in ("c", "python")}
     sizes = {p: [] for p in fws}
     for t, frames in _script(seconds=0.8):
         for p, fw in fws.items():
             fw.advance(t)
             for fid, payload in frames:
                 fw.receive(fid, payload, t)
-            sizes[p].append((tmp_path / p / "rig_log.csv").stat().st_size)
+            sizes[p].append(_sizes(tmp_path, p))
     assert sizes["c"] == sizes["python"]
-    assert len(set(sizes["c"])) > 20   # it grew flush by flush
+    assert len({a for a, _ in sizes["c"]}) > 20 and len({b for _, b in sizes["c"]}) > 20   # grown flush by flush
 
 
 def test_a_plant_failure_on_the_c_path_is_the_python_paths(tmp_path):
-    """The state made non-finite mid-flight: the same PlantError, motors stopped, the same frames after."""
+    """The state made non-finite mid-flight: the same PlantError, motors stopped, and after it the same frames,
+    files on disk and answers to what the host still sends (a payload or an id no core type holds among them)."""
     script = _script()
     out = {}
     for path in ("c", "python"):
-        fw = _rig(tmp_path, path)
+        fw = _rig(tmp_path, path, flush_rows=5)
         seen = _fly(fw, script[:300])
         fw.plant.state[4] = math.nan
         with pytest.raises(PlantError) as err:
             fw.advance(script[300][0])
         seen.append(("after", list(fw.advance(script[301][0])), fw.voltages, fw.armed, fw.sample))
-        out[path] = (str(err.value), fw.plant_failed, seen)
         assert fw.voltages == (0.0, 0.0) and not fw.armed
+        for t, frames in script[302:340]:
+            fw.advance(t)
+            for fid, payload in frames + [(P.MOTOR_COMMAND, b"\x00" * 300), (0x12345, b"\x01"), (-1, b"")]:
+                fw.receive(fid, payload, t)
+            seen.append(("late", t, fw.voltages, fw.armed, fw.flags, _sizes(tmp_path, path)))
+        out[path] = (str(err.value), fw.plant_failed, seen)
         fw.close()
     assert out["c"] == out["python"]
     assert "not finite" in out["c"][0]
+    _same_files(tmp_path, "rig_log.csv", "rig_rx.csv")
+
+
+def test_an_angle_past_any_encoder_count_raises_as_the_python_path_does(tmp_path):
+    out = {}
+    for path in ("c", "python"):
+        fw = _rig(tmp_path, path)
+        _fly(fw, _script(seconds=0.1))
+        fw.plant.state[2] = 1e306   # travel: finite, past what a count can hold
+        with pytest.raises(OverflowError):
+            fw.advance(0.2)
+        out[path] = (fw.sample, fw.plant.state, fw.voltages)
+        fw.close()
+    assert out["c"] == out["python"]
     _same_files(tmp_path, "rig_log.csv", "rig_rx.csv")
 
 

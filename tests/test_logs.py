@@ -317,3 +317,49 @@ def test_no_writer_beside_a_real_time_flight_or_on_one_cpu(tmp_path, monkeypatch
     f.abandon()
     cfg.mcap = False
     assert follower_for(cfg, tmp_path / "l") is None
+
+
+def test_the_writer_beside_the_flight_follows_a_relative_log_dir_from_any_working_directory(tmp_path, monkeypatch):
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1})
+    monkeypatch.setattr("heli_hil.mcap_log.FOLLOW_MIN_ROWS", 0)
+    seen = _spy_follower(monkeypatch)
+    cfg = write_config(tmp_path, duration=2.0)
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", str(cfg), "--log-dir", "rel/l"]) == 0
+    assert seen == [True]
+    assert len(_read_mcap(tmp_path / "rel" / "l" / "telemetry.mcap")["/heli/state"]) == 1000
+
+
+def test_a_growing_files_lines_are_taken_whole(tmp_path):
+    from heli_hil.mcap_log import _Lines
+    path = tmp_path / "f.csv"
+    with open(path, "wb", buffering=0) as fh:
+        lines = _Lines(path)
+        assert lines.take() == []
+        fh.write(b"a,b\n1,2\n3,")
+        assert lines.take() == ["a,b", "1,2"]
+        assert lines.take() == []
+        fh.write(b"4\n5,6")
+        assert lines.take() == ["3,4"]
+        fh.write(b"\n")
+        assert lines.take() == ["5,6"]
+        lines.close()
+
+
+def test_the_writer_beside_the_flight_outlives_a_ctrl_c_to_the_flights_group(tmp_path):
+    """Its own session and SIGINT ignored: the flight handles the signal and then finishes it through its pipe."""
+    import os
+    import signal
+    import time
+    from heli_hil.mcap_log import Follower, write_mcap
+    cfg = write_config(tmp_path, duration=1.0, extra="[log]\nmcap = false\n")
+    d = tmp_path / "l"
+    assert main(["run", str(cfg), "--log-dir", str(d)]) == 0
+    write_mcap(d, [])
+    expected = (d / "telemetry.mcap").read_bytes()
+    (d / "telemetry.mcap").unlink()
+    f = Follower(d)
+    time.sleep(0.5)   # started, past its imports
+    os.kill(f._proc.pid, signal.SIGINT)
+    assert f.finish([], sys.stderr) is True
+    assert (d / "telemetry.mcap").read_bytes() == expected

@@ -15,12 +15,28 @@ typedef char er_frames_fit[(ER_FRAMES_BYTES == ER_MAX_FRAMES * ER_FRAME_BYTES) ?
 
 /* Python's math.floor(angle * cpr / (2 pi)) wrapped to int32 as the core's counters hold it
  * (drivers.protocol.rad_to_counts, then c_core's wrap): exact for every finite angle. */
-static int32_t er_counts(double angle, int32_t cpr)
+static int er_counts(double angle, int32_t cpr, int32_t *out)
 {
     const double f = floor(angle * (double)cpr / (2.0 * 3.141592653589793));
-    const double r = fmod(f, 4294967296.0);   /* exact: f is an integer */
-    const uint32_t u = (uint32_t)(int64_t)r;  /* modulo 2^32, as Python's & 0xFFFFFFFF */
-    return (u <= 0x7FFFFFFFu) ? (int32_t)u : (int32_t)(u - 0x80000000u) - 0x7FFFFFFF - 1;
+    double r;
+    uint32_t u;
+    if (!isfinite(f)) {
+        return 0;                             /* Python's int(floor(inf)) raises */
+    }
+    r = fmod(f, 4294967296.0);                /* exact: f is an integer */
+    u = (uint32_t)(int64_t)r;                 /* modulo 2^32, as Python's & 0xFFFFFFFF */
+    *out = (u <= 0x7FFFFFFFu) ? (int32_t)u : (int32_t)(u - 0x80000000u) - 0x7FFFFFFF - 1;
+    return 1;
+}
+
+/* heli_fw_take into the caller's byte buffer (through a frame of its own type, then copied: the buffer is
+ * bytes for the binding to read) */
+static unsigned er_take(heli_fw *fw, uint8_t *dst, unsigned room)
+{
+    heli_fw_frame got[HELI_OUT_QUEUE];
+    const unsigned n = heli_fw_take(fw, got, room < HELI_OUT_QUEUE ? room : HELI_OUT_QUEUE);
+    memcpy(dst, got, (size_t)n * sizeof(heli_fw_frame));
+    return n;
 }
 
 /* RigFirmware._volts: the clamp's value exactly as configured, every other as mV times the LSB. */
@@ -69,6 +85,10 @@ static int er_fixed(char *out, size_t room, double x, int digits)
     uint64_t q, ip, fp;
     char buf[40];
     int n = 0;
+    if (isnan(x) && room >= 4) {
+        memcpy(out, "nan", 4);        /* Python's, whatever its sign bit (printf says -nan) */
+        return 3;
+    }
     if (digits < 0 || digits > 7 || !(a * pow10[digits] < 2251799813685248.0) || room < 40) {
         return snprintf(out, room, "%.*f", digits, x);
     }
@@ -222,8 +242,9 @@ int er_run(er_rig *rig, void *fw_v, void *plant_v, int64_t now_us, int32_t inj_a
         const double ti = inj_active ? t - inj_t0 : t;
         double eps, rho, lam;
         unsigned n;
+        int32_t c0, c1, c2;
         if (rig->n_frames + HELI_OUT_QUEUE > ER_MAX_FRAMES
-            || (rig->log_flush_rows > 0 && ER_LOG_BYTES - rig->log_len < ER_LOG_LINE_MAX)) {
+            || (rig->log_on && ER_LOG_BYTES - rig->log_len < ER_LOG_LINE_MAX)) {
             return ER_MORE;   /* no room for a sample's frames or its log row */
         }
         if (k > 0) {
@@ -246,17 +267,17 @@ int er_run(er_rig *rig, void *fw_v, void *plant_v, int64_t now_us, int32_t inj_a
         eps = pl->x[0];
         rho = pl->x[1];
         lam = pl->x[2];
-        (void)heli_fw_sample_take(fw, (uint32_t)llrint((double)k * rig->us_per_sample),
-                                  er_counts((double)rig->elevation_sign * (eps - rig->eps0 + rig->offset_e),
-                                            rig->cpr[0]),
-                                  er_counts(rho + rig->offset_p, rig->cpr[1]), er_counts(lam, rig->cpr[2]),
+        if (!er_counts((double)rig->elevation_sign * (eps - rig->eps0 + rig->offset_e), rig->cpr[0], &c0)
+            || !er_counts(rho + rig->offset_p, rig->cpr[1], &c1) || !er_counts(lam, rig->cpr[2], &c2)) {
+            return ER_COUNTS;
+        }
+        (void)heli_fw_sample_take(fw, (uint32_t)llrint((double)k * rig->us_per_sample), c0, c1, c2,
                                   1u, 0, 0, (uint32_t)now_us, NULL, 0u);
-        n = heli_fw_take(fw, (heli_fw_frame *)(void *)(rig->frames + rig->n_frames * ER_FRAME_BYTES),
-                         ER_MAX_FRAMES - rig->n_frames);
+        n = er_take(fw, rig->frames + rig->n_frames * ER_FRAME_BYTES, ER_MAX_FRAMES - rig->n_frames);
         rig->n_frames += n;
         rig->v_front = er_volts(rig, fw->motor_mv[0]);
         rig->v_back = er_volts(rig, fw->motor_mv[1]);
-        if (rig->log_flush_rows > 0) {
+        if (rig->log_on) {
             const size_t room = (size_t)(ER_LOG_BYTES - rig->log_len);
             const int w = er_sample_row(rig->log + rig->log_len, room, t, k, (double)fw->cmd_mv[0] * rig->volt_lsb,
                                         (double)fw->cmd_mv[1] * rig->volt_lsb, rig->v_front, rig->v_back,
@@ -268,7 +289,7 @@ int er_run(er_rig *rig, void *fw_v, void *plant_v, int64_t now_us, int32_t inj_a
             }
         }
         rig->k = k + 1;
-        if (rig->log_flush_rows > 0 && rig->log_rows >= rig->log_flush_rows) {
+        if (rig->log_on && rig->log_rows >= rig->log_flush_rows) {
             return ER_MORE;   /* a flush due after this sample, as RigLog.sample does it */
         }
     }
@@ -292,8 +313,7 @@ int er_frame(er_rig *rig, void *fw_v, uint16_t id, const uint8_t *data, uint8_t 
     heli_fw *fw = (heli_fw *)fw_v;
     const int v = (int)heli_fw_on_frame(fw, id, data, len, (uint32_t)now_us);
     unsigned n;
-    n = heli_fw_take(fw, (heli_fw_frame *)(void *)(rig->frames + rig->n_frames * ER_FRAME_BYTES),
-                     ER_MAX_FRAMES - rig->n_frames);
+    n = er_take(fw, rig->frames + rig->n_frames * ER_FRAME_BYTES, ER_MAX_FRAMES - rig->n_frames);
     rig->n_frames += n;
     rig->v_front = er_volts(rig, fw->motor_mv[0]);
     rig->v_back = er_volts(rig, fw->motor_mv[1]);

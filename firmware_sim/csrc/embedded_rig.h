@@ -7,7 +7,7 @@
  * the plant and the rules together.  er_run does the same, operation for operation (the same
  * doubles, the same counts, the same log text), for as many samples as are due, so a lockstep
  * flight pays one call a host tick.  What the glue does that this does not (injected plant faults,
- * encoder faults, stalls, silences: see firmware_sim.fused) stays on the Python path.
+ * encoder faults, stalls, silences: see firmware_sim.c_rig) stays on the Python path.
  *
  * Purely reactive: time passed in, no heap, no globals, fixed-size buffers.  The plant and the core
  * are the caller's (heli_plant/csrc, firmware/core), passed as void * so that their cffi bindings
@@ -37,6 +37,7 @@
 #define ER_MORE 1        /* stopped for room (frames or log) or after the sample that made a log flush due
                             (log_rows >= log_flush_rows): take them, call again */
 #define ER_PLANT 2       /* the plant refused sample ``k``'s step: its code and inputs in fail_* */
+#define ER_COUNTS 3      /* sample ``k``'s angles past what an encoder count can hold (Python's floor raises) */
 
 /* One disturbance of the injection (firmware_sim.injection.Injection.disturbance's table). */
 typedef struct {
@@ -55,7 +56,8 @@ typedef struct {
     int32_t v_limit_mv;
     double v_limit;                /* V: what the clamp's mV stand for exactly */
     double volt_lsb;               /* V per mV of the wire */
-    uint32_t log_flush_rows;       /* rows between two takes of the log (0: no log) */
+    uint32_t log_on;               /* rig_log.csv rows formatted (0: no log) */
+    uint32_t log_flush_rows;       /* rows between two takes of the log (>= 1) */
     uint32_t n_disturbances;
     er_disturbance dist[ER_MAX_DISTURBANCES];
     /* state */

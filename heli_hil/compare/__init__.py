@@ -106,7 +106,7 @@ def main(args) -> int:
     for j in jobs:
         first_of.setdefault(j.experiment, j)
     dist_exp = next((e for e, j in first_of.items() if load_job_config(j).scenario.disturbances), None)
-    dist_fut = None
+    dist_fut = dist_drawn = None
     try:
         for fut in as_completed(futs):
             j = futs[fut]
@@ -117,7 +117,8 @@ def main(args) -> int:
             results[j.key] = res
             tick(f"{j.key}: " + ("; ".join(res["failed"]) if res["failed"] else "ok"))
             if dist_fut is None and j.experiment == dist_exp and res["trace"]:
-                dist_fut = pool.submit(plots.disturbance_figure, res["scenario"], fig_dir / "fig04-disturbance.png")
+                dist_drawn = res["scenario"]
+                dist_fut = pool.submit(plots.disturbance_figure, dist_drawn, fig_dir / "fig04-disturbance.png")
             group = group_jobs[(j.rig, j.experiment)]
             if all(g.key in results for g in group):
                 done = [results[g.key] for g in group if results[g.key]["trace"]]
@@ -146,7 +147,7 @@ def main(args) -> int:
     written += [fig_dir / j.rig / j.experiment / f"{j.controller}.png" for j, r in zip(jobs, ordered)
                 if r["trace"] and "plot_error" not in r]
     dist = next((r["scenario"] for r in complete if r["scenario"].get("disturbances")), None)
-    if dist is not None and dist_fut is None:   # (no run of the first such experiment came back whole)
+    if dist is not None and dist != dist_drawn:   # (its runs failed: the next experiment's, drawn here)
         plots.disturbance_figure(dist, fig_dir / "fig04-disturbance.png")
     fig_paths = {}   # only what this invocation drew: an --out reused by another comparison links no stale figure
     for p in sorted(written):
