@@ -4,7 +4,7 @@
 
 - tick compute: the loop's own per-tick measurement (decode, estimate, reference, control, safety,
   encode, log) in lockstep runs of every shipped controller config on the embedded full rig;
-- lockstep speed: simulated seconds per wall second, the host at 1 kHz, per rig model;
+- lockstep speed: simulated seconds per wall second (the best of 3 flights), the host at 1 kHz, per rig model;
 - real time: ``heli-hil run`` against ``heli-rig`` in another process over a pty, at 500 Hz, 1 kHz
   and 2 kHz, and at 1 kHz through one relay process (heli_hil.bench.relay: the extra hop of a
   USB-serial driver or a relay), both triggers (deadline, sample), pinned and not, and once
@@ -61,6 +61,8 @@ LOCKSTEP_PLAN = [("quanser", 1000.0, "python", "python"), ("quanser", 1000.0, "c
                  ("quanser", 500.0, "c", "python"), ("quanser", 500.0, "c", "c"),
                  ("quanser-linear", 1000.0, "c", "c"), ("quanser-simple", 1000.0, "c", "c"),
                  ("brentari", 1000.0, "c", "c")]
+#: flights a row, its figure the fastest
+LOCKSTEP_REPEATS = 3
 #: the default's rows again without telemetry.mcap ([log] mcap = false): the flight and its CSV logs alone
 LOCKSTEP_NO_MCAP = [("quanser", 1000.0, "c", "c"), ("quanser", 500.0, "c", "c")]
 
@@ -77,8 +79,14 @@ def lockstep_speed(quick: bool = False) -> list[dict]:
             rig_file = Path(tmp) / f"{rig}-{plant}-{fw_core}.toml"
             rig_file.write_text(text)
             log = Path(tmp) / f"{rig}-{hz:g}-{plant}-{fw_core}-{mcap}"
-            s, wall = _run_inprocess(CONFIGS / "adrc.toml", log, duration_s=dur, rate_hz=hz, rig_override=str(rig_file),
-                                     mcap=mcap)
+            # the best of LOCKSTEP_REPEATS: this VM has spells of a third slower, seconds long, that a
+            # single flight of one second may fall into
+            walls = []
+            for _ in range(LOCKSTEP_REPEATS):
+                s, wall = _run_inprocess(CONFIGS / "adrc.toml", log, duration_s=dur, rate_hz=hz,
+                                         rig_override=str(rig_file), mcap=mcap)
+                walls.append(wall)
+            wall = min(walls)
             rs = json.loads((log / "rig_summary.json").read_text())
             rows.append({"rig": rig, "model": s["rig_model"], "plant": rs.get("plant"),
                          "firmware": rs.get("firmware", {}).get("core"), "sample_path": rs.get("sample_path"),

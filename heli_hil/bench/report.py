@@ -97,7 +97,7 @@ def _lockstep(rows) -> list[Row]:
                      and r.get("mcap", True) == mcap), None)
     out = []
     for hz, target in ((1000, ">= 50x"), (500, ">= 80x")):
-        out.append((f"lockstep speed, `full` rig, host at {hz} Hz, a whole run as a rig file flies by default "
+        out.append((f"lockstep speed (best of 3), `full` rig, host at {hz} Hz, a whole run as a rig file flies by default "
                     "(compiled plant, C firmware core and its samples in C; telemetry.mcap beside the flight) "
                     "(without telemetry.mcap; before: the Python core; the plant in Python too)",
                     f"{_g(x('quanser', hz, 'c', 'c'), 'x', 3)} ({_g(x('quanser', hz, 'c', 'c', False), 'x', 3)}; "
