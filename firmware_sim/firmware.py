@@ -272,14 +272,18 @@ class RigFirmware:
             return -self.config.v_limit
         return mv * P.VOLT_LSB
 
+    def _queue(self, frames) -> None:
+        """Frames for the next ``advance`` to return (a fresh list once the caller has taken the last)."""
+        if self._out_taken:
+            self._out.clear()
+            self._out_taken = False
+        self._out.extend(frames)
+
     def _collect(self) -> None:
         """Take the core's frames into the output list, and its motor voltages."""
         frames = self.core.take()
         if frames:
-            if self._out_taken:
-                self._out.clear()
-                self._out_taken = False
-            self._out.extend(frames)
+            self._queue(frames)
         mf, mb = self.core.motor_mv
         self._vf = vf = self._volts(mf)
         self._vb = vb = self._volts(mb)
@@ -308,10 +312,7 @@ class RigFirmware:
             verdict = path.frame(frame_id, payload, round(now * 1e6), now, self._k)
             frames = path.take_frames()
             if frames:
-                if self._out_taken:
-                    self._out.clear()
-                    self._out_taken = False
-                self._out.extend(frames)
+                self._queue(frames)
             r = path.rig
             self._vf = vf = r.v_front
             self._vb = vb = r.v_back
@@ -417,10 +418,7 @@ class RigFirmware:
             k, vf, vb = r.k, r.v_front, r.v_back
             frames = path.take_frames()
             if frames:
-                if self._out_taken:
-                    self._out.clear()
-                    self._out_taken = False
-                self._out.extend(frames)
+                self._queue(frames)
             if status == path.DONE:
                 break
             if status == path.MORE:
