@@ -10,7 +10,7 @@ tests/test_c_rig.py holds the two paths to byte-identical logs), on the same pla
 It takes a RigFirmware whose injection is at most disturbances (``Injection.disturbance_table``);
 plant faults, encoder faults, stalls and silences stay on the Python path, as does everything after a
 plant failure.  ``sample_path`` in rig_summary.json names the path that ran; where the library
-cannot be built ``CSamplePath.available`` says why in one line and the Python path runs.
+cannot be built ``heli_plant.cbuild.unavailable(load)`` says why in one line and the Python path runs.
 """
 from __future__ import annotations
 
@@ -168,11 +168,3 @@ class CSamplePath:
         r = self.rig
         return r.fail_code, r.fail_v_front, r.fail_v_back, r.fail_dt, r.fail_d_eps, r.fail_d_rho
 
-
-def available() -> str | None:
-    """None where the library builds and loads here, else one line saying why not."""
-    try:
-        load()
-    except BuildError as exc:
-        return str(exc)
-    return None

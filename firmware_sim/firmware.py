@@ -49,6 +49,7 @@ from pathlib import Path
 
 from drivers import protocol as P
 
+from heli_plant.cbuild import unavailable
 from heli_plant.models import Plant, PlantError
 from .rig_config import FirmwareConfig
 from .rules import (LATCHED_FAULTS, SECOND_SENDER_EVIDENCE, SECOND_SENDER_SPAN_US,  # noqa: F401 (re-exported)
@@ -213,7 +214,7 @@ class RigFirmware:
         self.sample_path_note = None   # why the C path does not run where it could have
         if config.core == "c":
             from . import c_rig
-            why = c_rig.unsupported(self) or c_rig.available()
+            why = c_rig.unsupported(self) or unavailable(c_rig.load)
             if why is None:
                 self._c_path = c_rig.CSamplePath(self)
                 self.sample_path = "c"

@@ -23,6 +23,16 @@ class BuildError(RuntimeError):
     line saying what is missing."""
 
 
+def unavailable(load) -> str | None:
+    """None when ``load()`` (a library's build-and-load) succeeds here, else the BuildError's one line: how
+    every C library of the project says it cannot be used (then its Python counterpart runs, said so)."""
+    try:
+        load()
+    except BuildError as exc:
+        return str(exc)
+    return None
+
+
 def compiler() -> str:
     """The C compiler (``$CC`` or ``cc``); BuildError when there is none."""
     cc = os.environ.get("CC", "cc")

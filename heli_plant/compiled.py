@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cbuild import BuildError, load_library
+from .cbuild import BuildError, load_library, unavailable
 from .models import MODEL_CLASSES, PlantCommon, PlantError
 from .params import RigParams, linear_coefficients, validate
 
@@ -360,11 +360,7 @@ class Trials:
 
 def compiled_available() -> str | None:
     """None when the compiled plant loads here, else the one line that says why not."""
-    try:
-        load()
-    except BuildError as exc:
-        return str(exc)
-    return None
+    return unavailable(load)
 
 
 def make_compiled_or_reference(params: RigParams):

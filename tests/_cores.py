@@ -16,12 +16,9 @@ CORES = ("python", "c")
 
 def c_core_unavailable() -> str | None:
     """Why the C core cannot be built or loaded here (one line), or None when it can."""
-    from firmware_sim.c_build import BuildError, load
-    try:
-        load()
-    except BuildError as exc:
-        return str(exc)
-    return None
+    from firmware_sim.c_build import load
+    from heli_plant.cbuild import unavailable
+    return unavailable(load)
 
 
 def core_line() -> str:

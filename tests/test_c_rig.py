@@ -22,14 +22,14 @@ from firmware_sim import c_rig
 from firmware_sim.firmware import RigFirmware, RigLog
 from firmware_sim.injection import Injection
 from firmware_sim.rig_config import FirmwareConfig
-from heli_plant.cbuild import compiler
+from heli_plant.cbuild import compiler, unavailable
 from heli_plant.models import PlantError, make_plant
 from heli_plant.params import RigParams
 from heli_hil.cli import main
 from tests._cores import assert_cppcheck_clean, c_core_unavailable, in_ci
 from tests._runs import RIGS, summary
 
-_why_not = c_core_unavailable() or c_rig.available()
+_why_not = c_core_unavailable() or unavailable(c_rig.load)
 pytestmark = pytest.mark.skipif(_why_not is not None and not in_ci(),
                                 reason=f"the C sample path cannot be built here: {_why_not}")
 
