@@ -17,6 +17,7 @@ import csv
 import json
 import os
 import re
+import select
 import shutil
 import signal
 import subprocess
@@ -297,30 +298,40 @@ def test_frame_loss_and_garbage_through_a_relay_are_counted_exactly(tmp_path, lo
 
 @pytest.mark.usefixtures("firmware_core")
 def test_a_megabyte_of_random_bytes_into_a_live_rig_pty(tmp_path):
-    """A second writer on the rig's pty (the host is the first) writes 1 MB of random bytes in 4 KB writes
-    over about 2 s while the host flies: the rig keeps flying the host's commands.  Each write lands between
-    two of the host's frames and can take at most the one after it with it.
+    """A second writer on the rig's pty writes 1 MB of random bytes in 4 KB chunks over about 2 s while the
+    host flies: the rig keeps flying the host's commands.  Each write lands between two of the first
+    writer's writes, or inside a frame the first writer wrote in pieces, and takes at most one frame.
 
-    The rig's watchdog is the suite's 1 s, as in the other cases: how long the junk can hold a command
-    back is not bounded by the code.  A 4 KB write into a pty whose buffer is full blocks holding the
-    tty's write lock, so while the rig is held off the CPU the host's non-blocking writes fail
-    (tx_errors), and a command that does get in waits behind up to the pty's 64 KB of junk: a stall of
-    the rig process, amplified, not a rule of the rig's (a CI run on a loaded machine tripped a 250 ms
-    watchdog so).  The longest gap between applied commands is printed."""
-    rig, port = _rig(tmp_path)
+    The first writer is the relay, carrying the host's frames: a pty's ~12 KB buffer is shared by all its
+    writers, so a host writing on it directly could find it full of junk whenever the rig process is held
+    off the CPU for tens of ms (its sends refused: tx_errors, the host's fault past 10 in 1 s), a stall of
+    the machine's, not a rule of the rig's.  Behind the relay the host's sends go to a pty only the relay
+    reads, and what the junk holds back is the relay's to count (``overflow``, after 50 ms without room):
+    every frame the relay forwarded is in the rig's receive log, or was taken by a junk write or by the
+    half-frame an overflow left.  The junk is written non-blocking, so it never holds the tty's write lock
+    while it waits for room.  The longest gap between applied commands is printed."""
+    rig, rig_port = _rig(tmp_path)
     writes, failed = [], []
     try:
+        relay, port = _relay(tmp_path, rig_port)
         host = _host(tmp_path, f"serial:{port}", 4.0)
         _flying(host)
 
         def garbage():
-            fd = os.open(port, os.O_WRONLY | os.O_NOCTTY)
+            fd = os.open(rig_port, os.O_WRONLY | os.O_NOCTTY | os.O_NONBLOCK)
             try:
                 left = 1 << 20
                 while left > 0:
-                    n = os.write(fd, os.urandom(min(4096, left)))
-                    writes.append(n)
-                    left -= n
+                    chunk = memoryview(os.urandom(min(4096, left)))
+                    while chunk:
+                        try:
+                            n = os.write(fd, chunk)
+                        except BlockingIOError:
+                            select.select((), (fd,), (), 0.1)
+                            continue
+                        writes.append(n)
+                        chunk = chunk[n:]
+                        left -= n
                     time.sleep(0.008)
             except OSError as exc:   # the rig went away (EIO): what the assertions below then say
                 failed.append(exc)
@@ -329,9 +340,10 @@ def test_a_megabyte_of_random_bytes_into_a_live_rig_pty(tmp_path):
         th = threading.Thread(target=garbage, daemon=True)
         th.start()
         assert host.wait(timeout=60) == 0, _err(host)[-2000:]
-        th.join(timeout=30)
+        th.join(timeout=60)
+        relay.terminate()                      # what it wrote is in the rig's line now
     finally:
-        rig.terminate()
+        rig.terminate()                        # a clean stop takes what is in its line first
     assert sum(writes) == 1 << 20, failed
     s = summary(tmp_path / "l")
     rs = json.loads((tmp_path / "rig" / "rig_summary.json").read_text())
@@ -339,15 +351,22 @@ def test_a_megabyte_of_random_bytes_into_a_live_rig_pty(tmp_path):
     assert s["faults"] == [] and s["exit_reason"] == "duration"
     assert c["watchdog_trips"] == 0 and c["second_senders"] == 0 and rs["latched_fault"] == "none"
     assert c["rejected"] >= 1000                                   # the junk was read and counted
+    rows, _ = _relay_log(tmp_path)
+    to_rig = [r for r in rows if r["dir"] == "to_rig"]
+    forwarded = [r for r in to_rig if r["verdict"] == "forwarded"]
+    overflow = sum(1 for r in to_rig if r["verdict"] == "overflow")
     rig_rx = _rows(tmp_path / "rig" / "rig_rx.csv")
-    lost = s["frames"]["tx"] - len(rig_rx)                         # host frames the junk took with it
-    assert 0 <= lost <= len(writes), (lost, len(writes))
+    sent = [int(r["key"]) for r in forwarded if r["frame"] == "MotorCommand"]
+    got = [int(r["c"]) for r in rig_rx if r["frame"] == "MotorCommand"]
+    in_order = iter(sent)
+    assert all(seq in in_order for seq in got), (got[:20], sent[:20])   # the host's only, in the host's order
+    lost = len(forwarded) - len(rig_rx)                            # forwarded frames the junk took with it
+    assert 0 <= lost <= len(writes) + overflow, (lost, len(writes), overflow)
     applied = [float(r["t"]) for r in rig_rx if r["frame"] == "MotorCommand" and r["verdict"] == "applied"]
-    # a command is applied, or taken by a write (one at most each), or never went out: the junk can fill the
-    # pty's buffer while the rig is held off the CPU, and the host's non-blocking write then fails (tx_errors)
-    assert len(applied) >= s["frames"]["commands_sent"] - len(writes) - s["frames"]["tx_errors"], s["frames"]
-    print(f"1 MB in {len(writes)} writes: rig rejected {c['rejected']}, host frames lost {lost} of "
-          f"{s['frames']['tx']}, longest gap between applied commands {max(b - a for a, b in zip(applied, applied[1:])) * 1e3:.1f} ms")
+    assert len(applied) >= len(sent) - lost, (len(applied), len(sent), lost)
+    print(f"1 MB in {len(writes)} writes: rig rejected {c['rejected']}, forwarded frames lost {lost} of "
+          f"{len(forwarded)} ({overflow} overflowed at the relay), host send errors {s['frames']['tx_errors']}, "
+          f"longest gap between applied commands {max(b - a for a, b in zip(applied, applied[1:])) * 1e3:.1f} ms")
     _assert_rig_log_ends_safe(tmp_path / "rig")
 
 
