@@ -1,10 +1,9 @@
 """``telemetry.mcap``: a finished run's logs for the robotics tools (Foxglove, Lichtblick, PlotJuggler).
 
-Written from what the loop already wrote (telemetry.csv, timing.csv and the faults), never in the loop:
-the hot path keeps its one formatted CSV row a tick.  After the flight (``write_mcap``), or, for a long
-lockstep flight on two CPUs or more, beside it by a child process that follows the logs as they grow
-(``follow``, ``Follower``): the same file, ready a few ms after the flight's end instead of ~20 us a row
-after it.  JSON-encoded
+Written from the CSV logs' lines (telemetry.csv, timing.csv) and the faults, never in the loop: after the
+flight (``write_mcap``), or, for a long lockstep flight on two CPUs or more, beside it by the child process
+that formats those lines (``heli_hil.log_beside``): the same file, ready a few ms after the flight's end
+instead of ~15 us a row after it.  JSON-encoded
 messages with a JSON Schema per channel (the tools' well-known ``jsonschema`` encoding):
 
 * ``/heli/state``: angles, rates, the shaped references and the reference inputs (rad, rad/s),
@@ -29,11 +28,7 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import re
-import subprocess
-import sys
-import time
 from itertools import repeat
 from operator import itemgetter
 from pathlib import Path
@@ -108,6 +103,16 @@ def _row_encoder(columns, *messages):
             return [e(row) for e in slow]
         g = m.groups("null")
         return [(template % pick(g)).encode() for template, pick in fast]
+
+    def encode_line(line: str) -> list[bytes]:
+        """The same of a row given as its line (no newline) as the logs' own formats write it (no quotes)."""
+        m = match(line)
+        if m is None:
+            row = line.split(",")
+            return [e(row) for e in slow]
+        g = m.groups("null")
+        return [(template % pick(g)).encode() for template, pick in fast]
+    encode.line = encode_line
     return encode
 
 
@@ -153,6 +158,25 @@ class _Messages:
             add(cmd_ch, log_time=ns, publish_time=ns, sequence=seq, data=cmd)
             if trow is not None and len(trow) == n_timing:
                 add(timing_ch, log_time=ns, publish_time=ns, sequence=seq, data=timing_json(trow)[0])
+            seq += 1
+        self._seq = seq
+
+    def lines(self, lines, tlines) -> None:
+        """``rows`` of rows given as their lines (each with its newline) as the logs' own formats write them
+        (heli_hil.log_beside): no field split and joined again."""
+        add = self._w.add_message
+        ch = self._ch
+        state_ch, cmd_ch, timing_ch = ch["/heli/state"], ch["/heli/command"], ch["/heli/timing"]
+        tel_json, timing_json, commas = self._tel_json.line, self._timing_json.line, self._n_timing - 1
+        seq = self._seq
+        for line, tline in zip(lines, tlines):
+            line = line[:-1]
+            ns = int(round(float(line[:line.find(",")]) * 1e9))
+            state, cmd = tel_json(line)
+            add(state_ch, log_time=ns, publish_time=ns, sequence=seq, data=state)
+            add(cmd_ch, log_time=ns, publish_time=ns, sequence=seq, data=cmd)
+            if tline is not None and tline.count(",") == commas:
+                add(timing_ch, log_time=ns, publish_time=ns, sequence=seq, data=timing_json(tline[:-1])[0])
             seq += 1
         self._seq = seq
 
@@ -202,185 +226,3 @@ def read_events(log_dir: str | Path) -> list[dict]:
             except (KeyError, TypeError, ValueError):
                 continue
     return out
-
-
-# -- written beside a lockstep flight ---------------------------------------------------------------------
-#: s between two reads of the growing logs
-FOLLOW_POLL_S = 0.005
-
-
-class _Lines:
-    """The complete lines a growing file has had appended since the last ``take`` (its header first)."""
-
-    def __init__(self, path: Path) -> None:
-        self._fh = open(path, "rb")
-        self._rest = b""
-
-    def take(self) -> list[str]:
-        data = self._fh.read()
-        if not data:
-            return []
-        data = self._rest + data
-        cut = data.rfind(b"\n") + 1
-        self._rest = data[cut:]
-        return data[:cut].decode().split("\n")[:-1]
-
-    def close(self) -> None:
-        self._fh.close()
-
-
-def follow(log_dir: str | Path, control) -> int:
-    """Write ``log_dir/telemetry.mcap`` while the flight writes its logs: the rows as they reach the files,
-    then, once ``control`` (the parent's pipe) gives the run's faults as JSON and its end, the rest and the
-    summary.  The same file as ``write_mcap`` after the flight (the same messages in the same order).  The
-    file is written under another name and renamed when complete; a control pipe closed with nothing in it
-    (the flight's process gone), or a failure, leaves none.  Exit status 0 when written."""
-    import select
-
-    log_dir = Path(log_dir)
-    part = log_dir / ".telemetry.mcap.part"
-    tel = _Lines(log_dir / "telemetry.csv")
-    timing_path = log_dir / "timing.csv"
-    tim = _Lines(timing_path) if timing_path.is_file() else None
-    got: list[bytes] = []
-    try:
-        first = _wait_lines(tel, control)
-        tfirst = _wait_lines(tim, control) if tim is not None else [""]
-        if first is None or tfirst is None:   # the flight's process gone before the logs had their headers
-            return 1
-        rows = list(csv.reader(first))
-        header = rows.pop(0)
-        trows = list(csv.reader(tfirst))
-        theader = trows.pop(0) if tim is not None else None
-        with open(part, "wb") as fh:
-            m = _Messages(fh, header, theader)
-            done = False
-            while True:
-                rows += csv.reader(tel.take())
-                if tim is not None:
-                    trows += csv.reader(tim.take())
-                if done:   # the logs are closed: every row is in; a row without its timing row has none
-                    m.rows(rows, trows[:len(rows)] + [None] * max(0, len(rows) - len(trows)) if tim is not None
-                           else repeat(None))
-                    break
-                n = min(len(rows), len(trows)) if tim is not None else len(rows)
-                if n:
-                    m.rows(rows[:n], trows[:n] if tim is not None else repeat(None))
-                    del rows[:n], trows[:n]
-                readable, _, _ = select.select([control], [], [], FOLLOW_POLL_S)
-                if readable:
-                    chunk = os.read(control.fileno(), 1 << 16)
-                    if chunk:
-                        got.append(chunk)
-                    else:
-                        done = True   # end of the control pipe: read the logs to their end, once more
-            if got:
-                m.finish(json.loads(b"".join(got)), read_events(log_dir))
-        if not got:
-            part.unlink()
-            return 1
-        os.replace(part, log_dir / "telemetry.mcap")
-        return 0
-    except BaseException:
-        part.unlink(missing_ok=True)
-        raise
-    finally:
-        tel.close()
-        if tim is not None:
-            tim.close()
-
-
-def _wait_lines(lines: _Lines, control) -> list[str] | None:
-    """The file's complete lines so far, at least its first (its header: written when the log was opened);
-    None when the control pipe ends first (the flight's process gone)."""
-    import select
-
-    first = lines.take()
-    while not first:
-        readable, _, _ = select.select([control], [], [], FOLLOW_POLL_S)
-        if readable and not os.read(control.fileno(), 1 << 16):
-            return None
-        first = lines.take()
-    return first
-
-
-class Follower:
-    """A child process writing telemetry.mcap beside a lockstep flight (``follow``), on another CPU: in
-    lockstep nothing waits for the loop but the wall clock, and the MCAP's writing, after the flight, had
-    cost up to half of a run's time.  ``finish(faults)`` once the logs are closed: True when it wrote the
-    file; False (said in one line on ``stderr``) when the caller should write it itself."""
-
-    def __init__(self, log_dir: Path) -> None:
-        log_dir = Path(log_dir).resolve()   # the child's working directory is not the caller's to rely on
-        self._part = log_dir / ".telemetry.mcap.part"
-        root = str(Path(__file__).resolve().parents[1])
-        env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
-        # a session of its own: a Ctrl-C or a SIGTERM to the flight's process group is the flight's to
-        # handle (it stops safely, then finishes this child through its pipe), not the child's
-        self._proc = subprocess.Popen([sys.executable, "-m", "heli_hil.mcap_log", "--follow", str(log_dir)],
-                                      stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                      env=env, start_new_session=True)
-
-    def finish(self, faults: list[dict], stderr, timeout_s: float = 120.0) -> bool:
-        p = self._proc
-        try:
-            _, err = p.communicate(json.dumps(faults, default=str).encode(), timeout=timeout_s)
-        except (OSError, ValueError, subprocess.TimeoutExpired) as exc:
-            self.abandon()
-            print(f"heli-hil: telemetry.mcap: the writer beside the flight failed ({type(exc).__name__}); "
-                  "writing it after the flight", file=stderr)
-            return False
-        if p.returncode != 0:
-            self._part.unlink(missing_ok=True)
-            lines = err.decode(errors="replace").strip().splitlines()
-            print(f"heli-hil: telemetry.mcap: the writer beside the flight failed (exit {p.returncode}: "
-                  f"{lines[-1] if lines else 'no message'}); writing it after the flight", file=stderr)
-            return False
-        return True
-
-    def abandon(self) -> None:
-        """The child ended, its file left unwritten."""
-        p = self._proc
-        if p.poll() is None:
-            p.kill()
-        p.wait()
-        self._part.unlink(missing_ok=True)
-
-
-#: rows of telemetry below which the MCAP is written after the flight: a child's start (an interpreter and
-#: the mcap package, ~0.1 s) costs what writing ~5,000 rows does
-FOLLOW_MIN_ROWS = 10_000
-
-
-def follower_for(cfg, log_dir: Path):
-    """A Follower for a lockstep run of FOLLOW_MIN_ROWS ticks or more that writes telemetry.mcap, on a machine
-    (a CPU set) of two CPUs or more; None otherwise (a real-time flight's logs are written after it:
-    nothing competes with its loop)."""
-    if not cfg.mcap or cfg.effective_clock() != "lockstep":
-        return None
-    if cfg.effective_duration() * cfg.rate_hz < FOLLOW_MIN_ROWS:
-        return None
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cpus = os.cpu_count() or 1
-    if cpus < 2:
-        return None
-    try:
-        return Follower(log_dir)
-    except OSError:
-        return None
-
-
-def _main(argv) -> int:
-    if len(argv) == 2 and argv[0] == "--follow":
-        import signal
-        for sig in (signal.SIGINT, signal.SIGTERM):   # it ends when its pipe does (the flight's process gone)
-            signal.signal(sig, signal.SIG_IGN)
-        return follow(argv[1], sys.stdin.buffer)
-    print("usage: python -m heli_hil.mcap_log --follow LOG_DIR (the faults as JSON on stdin)", file=sys.stderr)
-    return 2
-
-
-if __name__ == "__main__":
-    sys.exit(_main(sys.argv[1:]))

@@ -23,6 +23,7 @@ from drivers.transport import TransportError, open_transport
 from .clock import LockstepClock, RealtimeClock
 from .config import RunConfig, build_controller, shapers_for
 from .estimator import Estimator
+from .log_beside import beside_wanted
 from .loop import HilLoop, StopRequested
 from .rig_link import RigLink
 from .safety import Fault, Supervisor
@@ -219,7 +220,8 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
     bs = parse_bus_spec(cfg.bus)
     transport = None
     telemetry = timing_log = None
-    mcap_follower = None
+    follower = None
+    logs = ()
     loop = None
     confirmed = None
     scope = None
@@ -243,11 +245,14 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
                                        **cfg.bus_options) if bs.kind == "can" else open_transport(bs)
         link = RigLink(transport)
         trigger, trigger_why = _trigger(cfg, clock_kind, transport)
-        telemetry = TelemetryLog(log_dir / "telemetry.csv", cfg.rate_hz)
-        timing_log = TimingLog(log_dir / "timing.csv", cfg.rate_hz)
-        if cfg.mcap and clock_kind == "lockstep":   # telemetry.mcap written beside the flight, on another CPU
-            from .mcap_log import follower_for
-            mcap_follower = follower_for(cfg, log_dir)
+        # a long lockstep flight's rows packed, and formatted (telemetry.mcap too) beside it on another CPU
+        beside = clock_kind == "lockstep" and beside_wanted(cfg)
+        telemetry = TelemetryLog(log_dir / "telemetry.csv", cfg.rate_hz, binary=beside)
+        timing_log = TimingLog(log_dir / "timing.csv", cfg.rate_hz, binary=beside)
+        logs = (telemetry, timing_log)
+        if beside:
+            from .log_beside import follower_for
+            follower = follower_for(cfg, log_dir)
         if scope is not None:   # each row also into the scope's ring (no system call, no allocation, no lock)
             telemetry, timing_log = scope.tee(telemetry, timing_log)
         line = stderr if cfg.status_line == "on" or (cfg.status_line == "auto" and stderr.isatty()) else None
@@ -326,14 +331,15 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
         if operate is not None:
             summary["operate"] = _quietly(operate.finish, stderr, "stopping the control channel")
         _write_summary(summary, log_dir, stderr)
-        if cfg.mcap and telemetry is not None:
-            # from the CSV logs, never in the loop: beside a lockstep flight (done once it has their end), or now
-            if mcap_follower is None or not _quietly(lambda: mcap_follower.finish(faults, stderr), stderr,
-                                                     "writing telemetry.mcap beside the flight"):
-                from .mcap_log import write_mcap
-                _quietly(lambda: write_mcap(log_dir, faults), stderr, "writing telemetry.mcap")
-        elif mcap_follower is not None:
-            _quietly(mcap_follower.abandon, stderr, "stopping the telemetry.mcap writer")
+        mcap_done = False
+        if any(log.binary for log in logs):   # the rows formatted beside the flight (done once it has their end)
+            from .log_beside import finish_logs
+            mcap_done = _quietly(lambda: finish_logs(logs, follower, faults, cfg.mcap, stderr), stderr,
+                                 "writing the logs beside the flight")
+        if cfg.mcap and telemetry is not None and not mcap_done:
+            # from the CSV logs, never in the loop
+            from .mcap_log import write_mcap
+            _quietly(lambda: write_mcap(log_dir, faults), stderr, "writing telemetry.mcap")
     for f in faults:
         print(f"heli-hil: fault at t={f['t']:.3f} s ({f['phase']}): {f['kind']}: {f['detail']}", file=stderr)
     fr = summary["frames"]

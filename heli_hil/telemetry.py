@@ -12,9 +12,18 @@ and a killed run keeps all but its last 50 ms.  A writer whose loop never calls
 is done by the row itself.  Wall-clock figures (lateness, compute,
 latency) go to their own file so that two lockstep runs give byte-identical
 telemetry.
+
+Beside a long lockstep flight (``heli_hil.log_beside``) a row is not formatted in
+the loop at all: its values are packed as float64 into a preallocated block
+(``binary=True``), the block goes to a hidden ``.<log>.rows`` file at each flush,
+and a child process on the other CPU formats the CSV rows from it with the same
+format (``format_rows``): the same bytes, ~3 us a tick off the flight's CPU.  A
+value a ``%d`` column takes is an integer below 2**53 (a sample counter, flags, a
+tick), exact as a float64, and ``%d`` of it gives the same digits.
 """
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 TELEMETRY_COLUMNS = ("t", "ref_elevation", "ref_pitch", "ref_travel", "elevation", "pitch", "travel",
@@ -29,53 +38,116 @@ TIMING_COLUMNS = ("tick", "lateness_us", "compute_us", "latency_us", "rig_latenc
 #: s of rows between two writes of a log to the kernel
 FLUSH_S = 0.05
 
+TELEMETRY_FORMAT = "%.6f," + ",".join(["%.7g"] * 8) + ",%.6g,%.6g,%.6g,%d,%d,%.7g,%.7g,%.7g\n"
+TIMING_FORMAT = "%d,%.1f,%.1f,%.1f,%.0f,%d\n"
+
+
+def rows_path(csv_path: Path) -> Path:
+    """Where a log written ``binary`` keeps its packed rows until they are formatted: ``.<name>.rows``."""
+    csv_path = Path(csv_path)
+    return csv_path.with_name(f".{csv_path.name}.rows")
+
+
+def format_rows(fmt: str, n_columns: int, data) -> list[str]:
+    """The CSV lines (each with its newline) of the whole float64 records in ``data``."""
+    return [fmt % r for r in struct.iter_unpack("<%dd" % n_columns, data)]
+
 
 class CsvLog:
-    def __init__(self, path: Path, columns: tuple[str, ...], fmt: str, flush_every: int, phase: int = 0) -> None:
+    def __init__(self, path: Path, columns: tuple[str, ...], fmt: str, flush_every: int, phase: int = 0,
+                 binary: bool = False) -> None:
         """``flush_every`` rows between flushes; ``phase``: rows by which this log's flushes are shifted
-        (two logs of one loop flush on different ticks)."""
+        (two logs of one loop flush on different ticks); ``binary``: rows packed for a formatter beside the
+        flight (``rows_path``), the CSV holding its header only until it has formatted them."""
         self.path = path
+        self.columns = columns
+        self.fmt = fmt
         self._fh = open(path, "w", buffering=1 << 20, newline="")
         self._fh.write(",".join(columns) + "\n")
         self._fh.flush()
-        self._fmt = fmt
         self._flush_every = max(1, flush_every)
         self._n = phase % self._flush_every
         self._due = False
+        self.binary = binary
+        if binary:
+            self._fh.close()
+            self._fh = open(rows_path(path), "wb", buffering=0)
+            self._rec = 8 * len(columns)
+            # two flushes' worth: a due flush the loop has not taken yet, and the rows after it
+            self._buf = bytearray(2 * self._rec * self._flush_every)
+            self._off = 0
+            self._pack = struct.Struct("<%dd" % len(columns)).pack_into
+            self._write = self._write_packed
 
     def _write(self, values: tuple) -> None:
-        self._fh.write(self._fmt % values)
+        self._fh.write(self.fmt % values)
         self._n += 1
         if self._n % self._flush_every == 0:
             if self._due:            # the last one was never taken: nobody calls flush_due()
                 self._fh.flush()
             self._due = True
 
+    def _write_packed(self, values: tuple) -> None:
+        if self._off == len(self._buf):   # both flushes' worth in: nobody calls flush_due()
+            self._flush_packed()
+        self._pack(self._buf, self._off, *values)
+        self._off += self._rec
+        self._n += 1
+        if self._n % self._flush_every == 0:
+            self._due = True
+
+    def _flush_packed(self) -> None:
+        view = memoryview(self._buf)[:self._off]
+        while view:               # a regular file takes it whole; a short write is finished, not lost
+            view = view[self._fh.write(view):]
+        self._off = 0
+
     def flush_due(self) -> None:
         """Hand the buffered rows to the kernel if a flush is due (the loop calls it after each tick)."""
         if self._due:
             self._due = False
-            self._fh.flush()
+            if self.binary:
+                self._flush_packed()
+            else:
+                self._fh.flush()
 
     def close(self) -> None:
         if not self._fh.closed:
+            if self.binary:
+                try:
+                    self._flush_packed()
+                finally:
+                    self._fh.close()
+                return
             self._fh.flush()
             self._fh.close()
 
+    def format_now(self) -> None:
+        """A closed ``binary`` log's CSV written here, from its rows file (no formatter beside the flight
+        wrote it), and the rows file removed."""
+        rows = rows_path(self.path)
+        data = rows.read_bytes()
+        rec = 8 * len(self.columns)
+        data = data[:len(data) - len(data) % rec]   # a record cut short (a write interrupted) is no row
+        with open(self.path, "w", buffering=1 << 20, newline="") as fh:
+            fh.write(",".join(self.columns) + "\n")
+            for i in range(0, len(data), rec * 4096):
+                fh.write("".join(format_rows(self.fmt, len(self.columns), data[i:i + rec * 4096])))
+        rows.unlink()
+
 
 class TelemetryLog(CsvLog):
-    def __init__(self, path: Path, rate_hz: float) -> None:
-        fmt = "%.6f," + ",".join(["%.7g"] * 8) + ",%.6g,%.6g,%.6g,%d,%d,%.7g,%.7g,%.7g\n"
-        super().__init__(path, TELEMETRY_COLUMNS, fmt, int(rate_hz * FLUSH_S))
+    def __init__(self, path: Path, rate_hz: float, binary: bool = False) -> None:
+        super().__init__(path, TELEMETRY_COLUMNS, TELEMETRY_FORMAT, int(rate_hz * FLUSH_S), binary=binary)
 
     def row(self, *values) -> None:
         self._write(values)
 
 
 class TimingLog(CsvLog):
-    def __init__(self, path: Path, rate_hz: float) -> None:
+    def __init__(self, path: Path, rate_hz: float, binary: bool = False) -> None:
         every = int(rate_hz * FLUSH_S)
-        super().__init__(path, TIMING_COLUMNS, "%d,%.1f,%.1f,%.1f,%.0f,%d\n", every, phase=every // 2)
+        super().__init__(path, TIMING_COLUMNS, TIMING_FORMAT, every, phase=every // 2, binary=binary)
 
     def row(self, tick: int, late_s: float, compute_s: float, latency_s: float, rig_latency_s: float,
             missed: int) -> None:

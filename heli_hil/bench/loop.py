@@ -27,7 +27,10 @@ from .rig_procs import CONFIGS, bench_env, placement, start_rig, stop_all
 from .timing import print_table
 
 
-def _run_inprocess(cfg_path: Path, log_dir: Path, **overrides) -> tuple[dict, float]:
+def _run_inprocess(cfg_path: Path, log_dir: Path, beside: bool = True, **overrides) -> tuple[dict, float]:
+    """One run in this process: its summary and wall time.  ``beside=False``: a long lockstep flight's logs
+    written in the flight's own process, as before heli_hil.log_beside (the figure it is measured against)."""
+    from heli_hil import log_beside
     from heli_hil.config import load_config
     from heli_hil.runner import run
 
@@ -35,9 +38,15 @@ def _run_inprocess(cfg_path: Path, log_dir: Path, **overrides) -> tuple[dict, fl
     cfg = load_config(cfg_path, log_dir=str(log_dir), **overrides)
     if mcap is not None:
         cfg.mcap = mcap
-    t0 = time.perf_counter()
-    run(cfg, stderr=open(os.devnull, "w"))
-    wall = time.perf_counter() - t0
+    min_rows = log_beside.FOLLOW_MIN_ROWS
+    if not beside:
+        log_beside.FOLLOW_MIN_ROWS = float("inf")
+    try:
+        t0 = time.perf_counter()
+        run(cfg, stderr=open(os.devnull, "w"))
+        wall = time.perf_counter() - t0
+    finally:
+        log_beside.FOLLOW_MIN_ROWS = min_rows
     return json.loads((log_dir / "summary.json").read_text()), wall
 
 
@@ -65,32 +74,42 @@ LOCKSTEP_PLAN = [("quanser", 1000.0, "python", "python"), ("quanser", 1000.0, "c
 LOCKSTEP_REPEATS = 3
 #: the default's rows again without telemetry.mcap ([log] mcap = false): the flight and its CSV logs alone
 LOCKSTEP_NO_MCAP = [("quanser", 1000.0, "c", "c"), ("quanser", 500.0, "c", "c")]
+#: and with the logs (CSV and MCAP) written in the flight's own process: before heli_hil.log_beside
+LOCKSTEP_OWN_LOGS = [("quanser", 1000.0, "c", "c"), ("quanser", 500.0, "c", "c")]
+
+
+def min_rows() -> float:
+    from heli_hil.log_beside import FOLLOW_MIN_ROWS
+    return FOLLOW_MIN_ROWS
 
 
 def lockstep_speed(quick: bool = False) -> list[dict]:
     rows = []
     dur = 5.0 if quick else 20.0
     with tempfile.TemporaryDirectory() as tmp:
-        for rig, hz, plant, fw_core, mcap in [(*p, True) for p in LOCKSTEP_PLAN] + [(*p, False) for p in LOCKSTEP_NO_MCAP]:
+        plan = ([(*p, True, True) for p in LOCKSTEP_PLAN] + [(*p, False, True) for p in LOCKSTEP_NO_MCAP]
+                + [(*p, True, False) for p in LOCKSTEP_OWN_LOGS])
+        for rig, hz, plant, fw_core, mcap, beside in plan:
             rig_file = CONFIGS / "rigs" / f"{rig}.toml"
             text = rig_file.read_text().replace("[rig]\n", f'[rig]\nplant = "{plant}"\n', 1)
             text = text.replace("[firmware]\n", f'[firmware]\ncore = "{fw_core}"\n', 1) if "[firmware]\n" in text \
                 else text + f'\n[firmware]\ncore = "{fw_core}"\n'
             rig_file = Path(tmp) / f"{rig}-{plant}-{fw_core}.toml"
             rig_file.write_text(text)
-            log = Path(tmp) / f"{rig}-{hz:g}-{plant}-{fw_core}-{mcap}"
+            log = Path(tmp) / f"{rig}-{hz:g}-{plant}-{fw_core}-{mcap}-{beside}"
             # the best of LOCKSTEP_REPEATS: this VM has spells of a third slower, seconds long, that a
             # single flight of one second may fall into
             walls = []
             for _ in range(LOCKSTEP_REPEATS):
-                s, wall = _run_inprocess(CONFIGS / "adrc.toml", log, duration_s=dur, rate_hz=hz,
+                s, wall = _run_inprocess(CONFIGS / "adrc.toml", log, beside, duration_s=dur, rate_hz=hz,
                                          rig_override=str(rig_file), mcap=mcap)
                 walls.append(wall)
             wall = min(walls)
             rs = json.loads((log / "rig_summary.json").read_text())
             rows.append({"rig": rig, "model": s["rig_model"], "plant": rs.get("plant"),
                          "firmware": rs.get("firmware", {}).get("core"), "sample_path": rs.get("sample_path"),
-                         "mcap": mcap, "host_hz": int(hz), "sim_s": dur, "wall_s": wall, "speed_x": dur / wall,
+                         "mcap": mcap, "logs": "beside" if beside and dur * hz >= min_rows() else "own",
+                         "host_hz": int(hz), "sim_s": dur, "wall_s": wall, "speed_x": dur / wall,
                          "exit": s["exit_reason"]})
     return rows
 
@@ -199,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     print_table(tick_compute(quick), ["controller config", "ticks", "compute_p50_us", "compute_p99_us",
                                       "compute_max_us"], title="tick compute, lockstep, full rig, 500 Hz")
     print()
-    print_table(lockstep_speed(quick), ["rig", "model", "plant", "firmware", "sample_path", "mcap", "host_hz", "sim_s",
+    print_table(lockstep_speed(quick), ["rig", "model", "plant", "firmware", "sample_path", "mcap", "logs", "host_hz", "sim_s",
                                         "wall_s", "speed_x",
                                         "exit"],
                 title="lockstep speed (simulated s per wall s)")

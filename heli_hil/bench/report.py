@@ -91,16 +91,18 @@ def _sweep(rows) -> list[Row]:
 
 
 def _lockstep(rows) -> list[Row]:
-    def x(rig, hz, plant, fw, mcap=True):
+    def x(rig, hz, plant, fw, mcap=True, logs="beside"):
         return next((r.get("speed_x") for r in rows if r.get("rig") == rig and r.get("host_hz", 1000) == hz
                      and r.get("plant", "python") == plant and r.get("firmware", "python") == fw
-                     and r.get("mcap", True) == mcap), None)
+                     and r.get("mcap", True) == mcap and r.get("logs", "beside") == logs), None)
     out = []
     for hz, target in ((1000, ">= 50x"), (500, ">= 80x")):
         out.append((f"lockstep speed (best of 3), `full` rig, host at {hz} Hz, a whole run as a rig file flies by default "
-                    "(compiled plant, C firmware core and its samples in C; telemetry.mcap beside the flight) "
-                    "(without telemetry.mcap; before: the Python core; the plant in Python too)",
+                    "(compiled plant, C firmware core and its samples in C; the CSV rows formatted and telemetry.mcap "
+                    "written beside the flight) (without telemetry.mcap; before: the logs in the flight's process; "
+                    "the Python core; the plant in Python too)",
                     f"{_g(x('quanser', hz, 'c', 'c'), 'x', 3)} ({_g(x('quanser', hz, 'c', 'c', False), 'x', 3)}; "
+                    f"{_g(x('quanser', hz, 'c', 'c', True, 'own'), 'x', 3)}; "
                     f"{_g(x('quanser', hz, 'c', 'python'), 'x', 3)}; {_g(x('quanser', hz, 'python', 'python'), 'x', 3)})",
                     target))
     return out

@@ -1,0 +1,286 @@
+"""A long lockstep flight's logs written beside it (heli_hil.log_beside): its rows packed in the loop, and
+telemetry.csv, timing.csv and telemetry.mcap formatted from them by a child process, byte for byte what the
+flight's own writers give."""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from heli_hil.cli import main
+from heli_hil.telemetry import (TELEMETRY_COLUMNS, TIMING_COLUMNS, TelemetryLog, TimingLog, format_rows,
+                                rows_path)
+from tests._procs import REPO, clean_env
+from tests._runs import write_config
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _beside(monkeypatch, min_rows: int = 0) -> list[bool]:
+    """Logs beside every lockstep flight of ``min_rows`` ticks or more, on "two CPUs"; the list records
+    what each run's Follower.finish returned."""
+    from heli_hil import log_beside
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1})
+    monkeypatch.setattr(log_beside, "FOLLOW_MIN_ROWS", min_rows)
+    seen = []
+    real = log_beside.Follower.finish
+
+    def finish(self, faults, stderr, timeout_s=120.0):
+        ok = real(self, faults, stderr, timeout_s)
+        seen.append(ok)
+        return ok
+    monkeypatch.setattr(log_beside.Follower, "finish", finish)
+    return seen
+
+
+def _leftovers(d) -> list[str]:
+    return sorted(p.name for p in d.iterdir() if p.name.startswith("."))
+
+
+def _packed_from_csv(d) -> None:
+    """The rows files a binary log would have left for the CSVs in ``d`` (their values packed: formatting
+    them again gives the same text, the formats' digits being fewer than a float64's), the CSVs cut to their
+    headers, as the child finds them beside a flight."""
+    for name, columns in (("telemetry.csv", TELEMETRY_COLUMNS), ("timing.csv", TIMING_COLUMNS)):
+        path = d / name
+        lines = path.read_text().splitlines()
+        pack = struct.Struct("<%dd" % len(columns)).pack
+        rows_path(path).write_bytes(b"".join(pack(*map(float, ln.split(","))) for ln in lines[1:]))
+        path.write_text(lines[0] + "\n")
+
+
+# -- the packed rows ------------------------------------------------------------------------------------
+
+_VALUE = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64),
+                   st.sampled_from([0.0, -0.0, 0.5, 2.5e-7, -5e-7, 1e16, 123456.5, 9.999995, 0.0000005]))
+_INT = st.integers(min_value=-(2 ** 53), max_value=2 ** 53)
+
+
+@given(st.lists(st.tuples(st.lists(_VALUE, min_size=12, max_size=12), _INT, _INT, st.lists(_VALUE, min_size=3,
+                                                                                          max_size=3)),
+                min_size=1, max_size=30),
+       st.lists(st.tuples(_INT, st.lists(_VALUE, min_size=4, max_size=4), _INT), min_size=1, max_size=30))
+@settings(max_examples=200, deadline=None)
+def test_a_packed_row_formats_to_the_bytes_the_row_itself_does(tmp_path_factory, tel_rows, tim_rows):
+    """Any values a row can hold (nan, inf, -0.0, ties, integers up to 2**53 in the %d columns) written
+    binary and formatted from the rows file give the CSV the text writer gives: telemetry and timing."""
+    d = tmp_path_factory.mktemp("rows")
+    tel = [(*a[:12], s, f, *b) for a, s, f, b in tel_rows]
+    tim = [(k, *v, m) for k, v, m in tim_rows]
+    for binary in (False, True):
+        t = TelemetryLog(d / f"t{binary}.csv", 1000.0, binary=binary)
+        g = TimingLog(d / f"g{binary}.csv", 1000.0, binary=binary)
+        for row in tel:
+            t.row(*row)
+        for k, a, b, c, e, m in tim:
+            g.row(k, a / 1e6, b / 1e6, c / 1e6, e / 1e6, m)
+        for log in (t, g):
+            log.close()
+            if binary:
+                assert rows_path(log.path).exists()
+                log.format_now()
+                assert not rows_path(log.path).exists()
+    assert (d / "tTrue.csv").read_bytes() == (d / "tFalse.csv").read_bytes()
+    assert (d / "gTrue.csv").read_bytes() == (d / "gFalse.csv").read_bytes()
+
+
+def test_a_binary_log_flushes_when_the_loop_says_and_never_holds_more_than_two_flushes(tmp_path):
+    """As the text log: a block reaches the rows file when the loop calls flush_due() after a flush point; a
+    due flush nobody takes is written when the block of two flushes is full, so nothing is lost or grows."""
+    p = tmp_path / "x.csv"
+    log = TimingLog(p, 100.0, binary=True)       # 5 rows a flush, phase 2: due at rows 3, 8, 13, ...
+    rec = 8 * len(TIMING_COLUMNS)
+    size = lambda: rows_path(p).stat().st_size // rec
+    for k in range(3):
+        log.row(k, 0, 0, 0, 0, 0)
+    assert size() == 0 and p.read_text() == ",".join(TIMING_COLUMNS) + "\n"
+    log.flush_due()
+    assert size() == 3
+    log.flush_due()
+    assert size() == 3
+    for k in range(3, 13):
+        log.row(k, 0, 0, 0, 0, 0)                 # due at 8, not taken: the block holds 10 rows
+    assert size() == 3
+    log.row(13, 0, 0, 0, 0, 0)                    # the eleventh row finds it full and writes it first
+    assert size() == 13
+    log.close()
+    assert size() == 14
+    assert [r[0] for r in struct.iter_unpack("<%dd" % len(TIMING_COLUMNS), rows_path(p).read_bytes())] == \
+        [float(k) for k in range(14)]
+
+
+def test_the_child_takes_a_growing_rows_files_whole_records(tmp_path):
+    from heli_hil.log_beside import _Records
+    path = tmp_path / "r"
+    rec = struct.Struct("<2d")
+    with open(path, "wb", buffering=0) as fh:
+        records = _Records(path, "%g;%d\n", 2)
+        assert records.take() == []
+        fh.write(rec.pack(1.5, 2) + rec.pack(-0.0, 3)[:5])
+        assert records.take() == ["1.5;2\n"]
+        assert records.take() == []
+        fh.write(rec.pack(-0.0, 3)[5:])
+        assert records.take() == ["-0;3\n"]
+        records.close()
+    assert format_rows("%g;%d\n", 2, rec.pack(math.inf, 7)) == ["inf;7\n"]
+
+
+# -- flights -------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("mcap", [True, False], ids=["with telemetry.mcap", "without"])
+def test_a_flights_logs_written_beside_it_are_those_it_writes_itself(tmp_path, monkeypatch, mcap):
+    """The same lockstep flight, its logs beside it and in its own process: telemetry.csv byte for byte
+    (timing.csv holds the wall clock: its rows, tick for tick), no rows file left, and with MCAP the file
+    ``write_mcap`` gives from those CSVs afterwards."""
+    from heli_hil.mcap_log import write_mcap
+    extra = "" if mcap else "[log]\nmcap = false\n"
+    cfg = write_config(tmp_path, duration=3.0, extra=extra)
+    assert main(["run", str(cfg), "--log-dir", str(tmp_path / "own")]) == 0
+    seen = _beside(monkeypatch)
+    d = tmp_path / "beside"
+    assert main(["run", str(cfg), "--log-dir", str(d)]) == 0
+    assert seen == [True]
+    assert (d / "telemetry.csv").read_bytes() == (tmp_path / "own" / "telemetry.csv").read_bytes()
+    own_t, beside_t = _rows(tmp_path / "own" / "timing.csv"), _rows(d / "timing.csv")
+    assert [r["tick"] for r in beside_t] == [r["tick"] for r in own_t] and len(own_t) == 1500
+    assert _leftovers(d) == []
+    if mcap:
+        beside = (d / "telemetry.mcap").read_bytes()
+        write_mcap(d, json.loads((d / "summary.json").read_text())["faults"])
+        assert (d / "telemetry.mcap").read_bytes() == beside
+    else:
+        assert not (d / "telemetry.mcap").exists()
+
+
+def test_a_flight_stopped_on_a_fault_gets_its_logs_beside_it_to_the_fault(tmp_path, monkeypatch):
+    from heli_hil.mcap_log import write_mcap
+    cfg = write_config(tmp_path, duration=4.0, extra="[calibration]\nelevation_sign = 1\n")
+    assert main(["run", str(cfg), "--log-dir", str(tmp_path / "own")]) == 1
+    seen = _beside(monkeypatch)
+    d = tmp_path / "beside"
+    assert main(["run", str(cfg), "--log-dir", str(d)]) == 1
+    assert seen == [True]
+    assert (d / "telemetry.csv").read_bytes() == (tmp_path / "own" / "telemetry.csv").read_bytes()
+    beside = (d / "telemetry.mcap").read_bytes()
+    faults = json.loads((d / "summary.json").read_text())["faults"]
+    assert faults
+    write_mcap(d, faults)
+    assert (d / "telemetry.mcap").read_bytes() == beside
+    assert _leftovers(d) == []
+
+
+def test_a_child_that_fails_leaves_the_flight_to_write_its_logs_after_it(tmp_path, monkeypatch, capsys):
+    from heli_hil import log_beside
+    _beside(monkeypatch)
+    real_init = log_beside.Follower.__init__
+
+    def broken(self, log_dir, mcap=True):
+        real_init(self, log_dir, mcap)
+        self._proc.kill()   # the child gone mid-flight (killed, or out of memory)
+    monkeypatch.setattr(log_beside.Follower, "__init__", broken)
+    cfg = write_config(tmp_path, duration=2.0)
+    assert main(["run", str(cfg), "--log-dir", str(tmp_path / "l")]) == 0
+    err = [ln for ln in capsys.readouterr().err.splitlines() if "beside the flight" in ln]
+    assert len(err) == 1 and "writing telemetry.csv, timing.csv and telemetry.mcap after the flight" in err[0], err
+    d = tmp_path / "l"
+    assert len(_rows(d / "telemetry.csv")) == len(_rows(d / "timing.csv")) == 1000
+    assert (d / "telemetry.mcap").exists() and _leftovers(d) == []
+
+
+def test_a_child_that_cannot_start_leaves_the_flight_to_write_its_logs(tmp_path, monkeypatch):
+    from heli_hil import log_beside
+    _beside(monkeypatch)
+
+    def no_child(*a, **kw):
+        raise OSError("no processes left")
+    monkeypatch.setattr(log_beside, "Follower", no_child)
+    cfg = write_config(tmp_path, duration=2.0)
+    assert main(["run", str(cfg), "--log-dir", str(tmp_path / "own")]) == 0
+    d = tmp_path / "own"
+    assert len(_rows(d / "telemetry.csv")) == 1000 and (d / "telemetry.mcap").exists() and _leftovers(d) == []
+
+
+def test_the_child_finishes_the_csvs_and_leaves_no_mcap_when_the_flight_process_is_gone(tmp_path):
+    """Its pipe closed with no faults in it (the flight's process killed): the CSVs get every row that reached
+    the rows files, the rows files go, no telemetry.mcap and no part file."""
+    cfg = write_config(tmp_path, duration=1.0, extra="[log]\nmcap = false\n")
+    d = tmp_path / "l"
+    assert main(["run", str(cfg), "--log-dir", str(d)]) == 0
+    want = {n: (d / n).read_bytes() for n in ("telemetry.csv", "timing.csv")}
+    _packed_from_csv(d)
+    p = subprocess.run([sys.executable, "-m", "heli_hil.log_beside", "--follow", str(d)], input=b"", cwd=REPO,
+                       env=clean_env(), capture_output=True, timeout=120)
+    assert p.returncode == 1, p.stderr
+    assert {n: (d / n).read_bytes() for n in want} == want
+    assert not (d / "telemetry.mcap").exists() and _leftovers(d) == []
+
+
+def test_no_logs_beside_a_real_time_flight_a_short_one_or_on_one_cpu(tmp_path, monkeypatch):
+    from heli_hil.config import load_config
+    from heli_hil.log_beside import follower_for
+    cfg = load_config(write_config(tmp_path, duration=1.0), log_dir=str(tmp_path / "l"))
+    (tmp_path / "l").mkdir()
+    for name in ("telemetry.csv", "timing.csv"):
+        rows_path(tmp_path / "l" / name).write_bytes(b"")
+    monkeypatch.setattr("heli_hil.log_beside.FOLLOW_MIN_ROWS", 500)
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1})
+    cfg.duration_s = 0.4
+    assert follower_for(cfg, tmp_path / "l") is None             # a short flight: its own writers
+    cfg.duration_s = 1.0
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0})
+    assert follower_for(cfg, tmp_path / "l") is None             # one CPU: nothing beside the loop
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1})
+    cfg.clock = "realtime"
+    assert follower_for(cfg, tmp_path / "l") is None             # real time: nothing beside it, as ever
+    cfg.clock = "lockstep"
+    for mcap in (True, False):                                   # lockstep, long enough, two CPUs: beside it
+        cfg.mcap = mcap
+        f = follower_for(cfg, tmp_path / "l")
+        assert f is not None and f.mcap is mcap
+        f.abandon()
+
+
+def test_the_child_follows_a_relative_log_dir_from_any_working_directory(tmp_path, monkeypatch):
+    seen = _beside(monkeypatch)
+    cfg = write_config(tmp_path, duration=2.0)
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", str(cfg), "--log-dir", "rel/l"]) == 0
+    assert seen == [True]
+    assert len(_rows(tmp_path / "rel" / "l" / "telemetry.csv")) == 1000
+    assert (tmp_path / "rel" / "l" / "telemetry.mcap").exists()
+
+
+def test_the_child_outlives_a_ctrl_c_to_the_flights_group(tmp_path):
+    """Its own session and SIGINT ignored: the flight handles the signal and then finishes it through its pipe."""
+    from heli_hil.log_beside import Follower
+    from heli_hil.mcap_log import write_mcap
+    cfg = write_config(tmp_path, duration=1.0, extra="[log]\nmcap = false\n")
+    d = tmp_path / "l"
+    assert main(["run", str(cfg), "--log-dir", str(d)]) == 0
+    write_mcap(d, [])
+    want = {n: (d / n).read_bytes() for n in ("telemetry.csv", "timing.csv", "telemetry.mcap")}
+    (d / "telemetry.mcap").unlink()
+    _packed_from_csv(d)
+    f = Follower(d)
+    time.sleep(0.5)   # started, past its imports
+    os.kill(f._proc.pid, signal.SIGINT)
+    assert f.finish([], sys.stderr) is True
+    assert {n: (d / n).read_bytes() for n in want} == want
+
+
+def test_the_child_refuses_a_usage_it_does_not_know(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "heli_hil.log_beside", "--follow"], input="", cwd=REPO,
+                       env=clean_env(), capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and p.stderr.startswith("usage:") and "Traceback" not in p.stderr
