@@ -18,7 +18,8 @@ Paths inside the file are relative to the file.  Tables::
     [loop]         rate_hz, clock, duration_s, priority, spin_us, lock_memory, cpu, cpu_latency_us,
                    trigger, status_line
     [safety]       soft limits, voltage and slew limits, stale-data ticks, arming timeout
-    [log]          dir, mcap (telemetry.mcap after the flight; default true)
+    [log]          dir, mcap (telemetry.mcap after the flight; default true), beside (a long lockstep
+                   flight's logs written by a child process on another CPU; default true)
 """
 from __future__ import annotations
 
@@ -123,6 +124,7 @@ class RunConfig:
     safety: SafetyConfig
     log_dir: Path
     mcap: bool = True        # [log] mcap: telemetry.mcap written after the flight
+    log_beside: bool = True  # [log] beside: a long lockstep flight's logs written beside it (log_beside)
     rig: Any = None          # the rig the controller designs from (its .params): a DesignRig, or on sim
                              # the embedded rig's setup when both are one file
     sim_rig: Any = None      # firmware_sim.rig_config.RigSetup of the embedded rig (bus sim only)
@@ -506,6 +508,7 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     if log_dir is not None:
         ldir = Path(log_dir)
     mcap = gt.boolean("mcap", True)
+    beside = gt.boolean("beside", True)
     gt.done()
     where_dir = "--log-dir" if log_dir is not None else gt.where + " dir"
     if ldir.exists() and not ldir.is_dir():
@@ -520,7 +523,7 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
                     sim_rig_path=sim_rig_path, calibration=calibration, scenario=scenario, bus=spec,
                     can_log=can_log, bus_options=dict(options), rate_hz=rate, clock=clk, duration_s=dur,
                     priority=prio, spin_us=spin_us, lock_memory=lock, status_line=status, cpu=pin, safety=safety, log_dir=ldir,
-                    mcap=mcap, rig=rig, sim_rig=sim_rig, cpu_latency_us=cpu_latency, trigger=trig)
+                    mcap=mcap, log_beside=beside, rig=rig, sim_rig=sim_rig, cpu_latency_us=cpu_latency, trigger=trig)
     from .scope.config import scope_from_table
     cfg.scope = scope_from_table(doc.get("scope", {}), f"{f}: [scope]")
     from .operate.config import operate_from_table

@@ -176,9 +176,10 @@ class Follower:
 
 
 def beside_wanted(cfg) -> bool:
-    """A lockstep run of FOLLOW_MIN_ROWS ticks or more on a machine (a CPU set) of two CPUs or more: its logs
+    """A lockstep run of FOLLOW_MIN_ROWS ticks or more on a machine (a CPU set) of two CPUs or more, unless
+    ``[log] beside = false`` (runs that fill the CPUs themselves: compare's and sweep's workers): its logs
     are written beside it.  A real-time flight's never are: nothing may compete with its loop."""
-    if cfg.effective_clock() != "lockstep":
+    if not cfg.log_beside or cfg.effective_clock() != "lockstep":
         return False
     if cfg.effective_duration() * cfg.rate_hz < FOLLOW_MIN_ROWS:
         return False

@@ -250,6 +250,16 @@ def test_no_logs_beside_a_real_time_flight_a_short_one_or_on_one_cpu(tmp_path, m
         f = follower_for(cfg, tmp_path / "l")
         assert f is not None and f.mcap is mcap
         f.abandon()
+    off = load_config(write_config(tmp_path, duration=1.0, extra="[log]\nbeside = false\n"),
+                      log_dir=str(tmp_path / "l"))
+    assert off.log_beside is False and follower_for(off, tmp_path / "l") is None   # [log] beside = false
+
+
+def test_compare_and_sweep_runs_keep_their_logs_in_their_own_process(tmp_path):
+    """Their workers fill the CPUs: a child a run formatting its logs would compete with the next run."""
+    from heli_hil.compare.runs import load_job_config, plan
+    jobs = plan(["paper-attitude"], ["quanser"], ["adrc"], tmp_path / "out")
+    assert jobs and all(load_job_config(j).log_beside is False for j in jobs)
 
 
 def test_the_child_follows_a_relative_log_dir_from_any_working_directory(tmp_path, monkeypatch):

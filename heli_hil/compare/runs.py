@@ -89,6 +89,7 @@ def load_job_config(job: Job):
                       scenario_override=job.experiment_path, log_dir=job.log_dir, duration_s=job.duration_s,
                       sim_rig_override=job.sim_rig_path)
     cfg.mcap = False   # the comparison reads the CSV logs; an MCAP per run would double its time
+    cfg.log_beside = False   # its workers fill the CPUs: a child a run to format the logs would compete
     return cfg
 
 
