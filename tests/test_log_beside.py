@@ -294,3 +294,36 @@ def test_the_child_refuses_a_usage_it_does_not_know(tmp_path):
     p = subprocess.run([sys.executable, "-m", "heli_hil.log_beside", "--follow"], input="", cwd=REPO,
                        env=clean_env(), capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and p.stderr.startswith("usage:") and "Traceback" not in p.stderr
+
+
+def test_a_sigkilled_flight_leaves_its_csvs_to_every_flushed_row_and_nothing_else(tmp_path):
+    """A real `heli-hil run` in lockstep, long enough for its logs to go beside it, SIGKILLed mid-flight: its
+    child, left with a pipe that ends with nothing in it, formats every row that reached the rows files
+    and removes them; the CSVs are whole lines of consecutive ticks (all but the last 50 ms, as the flight's
+    own writer leaves them), and there is no telemetry.mcap and no part file."""
+    from tests._procs import Child
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one CPU: a flight's logs are written in its own process (nothing beside it)")
+    cfg = write_config(tmp_path, duration=600.0)   # 300,000 ticks: minutes even in lockstep
+    d = tmp_path / "l"
+    run = Child([sys.executable, "-m", "heli_hil", "run", str(cfg), "--log-dir", str(d)])
+    try:
+        end = time.monotonic() + 60
+        while not (rows_path(d / "telemetry.csv").exists() and rows_path(d / "telemetry.csv").stat().st_size
+                   > 8 * len(TELEMETRY_COLUMNS) * 2000):
+            assert time.monotonic() < end and run.proc.poll() is None, run.stderr_text()[-2000:]
+            time.sleep(0.02)
+    finally:
+        run.proc.kill()
+        run.proc.wait(timeout=10)
+    end = time.monotonic() + 60
+    while rows_path(d / "telemetry.csv").exists() or rows_path(d / "timing.csv").exists():
+        assert time.monotonic() < end, "the child did not finish the CSVs"
+        time.sleep(0.02)
+    for name in ("telemetry.csv", "timing.csv"):
+        assert (d / name).read_text().endswith("\n") and len(_rows(d / name)) >= 2000
+    assert [int(r["tick"]) for r in _rows(d / "timing.csv")] == list(range(len(_rows(d / "timing.csv"))))
+    tel = _rows(d / "telemetry.csv")
+    t = [float(r["t"]) for r in tel]
+    assert all(b > a for a, b in zip(t, t[1:]))
+    assert not (d / "telemetry.mcap").exists() and _leftovers(d) == []
