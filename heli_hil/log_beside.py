@@ -43,6 +43,7 @@ class _Records:
 
     def __init__(self, path: Path, fmt: str, n_columns: int) -> None:
         self._fh = open(path, "rb")
+        self.ino = os.fstat(self._fh.fileno()).st_ino   # the file this child follows, whatever the path is later
         self._fmt = fmt
         self._n = n_columns
         self._rec = 8 * n_columns
@@ -61,43 +62,93 @@ class _Records:
         self._fh.close()
 
 
+class _Lines:
+    """The complete lines (without their newline) a growing file has had appended since the last ``take``,
+    at most about ``limit`` bytes of them a take: the MCAP's queue is the CSV on disk, not this process's
+    memory, however far the MCAP's writing falls behind the flight."""
+
+    def __init__(self, path: Path) -> None:
+        self._fh = open(path, "rb")
+        self._rest = b""
+
+    def take(self, limit: int = -1) -> list[str]:
+        data = self._fh.read(limit)
+        if not data:
+            return []
+        data = self._rest + data
+        cut = data.rfind(b"\n") + 1
+        self._rest = data[cut:]
+        return data[:cut].decode().split("\n")[:-1]
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+#: bytes of each CSV the MCAP takes between two looks at the rows files (~1,500 telemetry rows)
+MCAP_TAKE_BYTES = 1 << 18
+
+
+def _unlink_if(path: Path, ino: int) -> None:
+    """Remove ``path`` if it is still the file of inode ``ino`` (a later flight in the same directory has
+    files of its own under the same names)."""
+    try:
+        if os.stat(path).st_ino == ino:
+            path.unlink()
+    except FileNotFoundError:
+        pass
+
+
+def part_path(log_dir: Path, pid: int) -> Path:
+    """The MCAP of the child ``pid`` until it is complete: one a child, so that two never share one."""
+    return Path(log_dir) / f".telemetry.mcap.{pid}.part"
+
+
 def follow(log_dir: str | Path, control, mcap: bool = True) -> int:
     """Write the flight's CSV logs (and telemetry.mcap) from its rows files until ``control`` ends (the
     module's docstring).  Exit status 0 when the flight ended it with its faults, 1 when it was gone."""
     log_dir = Path(log_dir)
-    part = log_dir / ".telemetry.mcap.part"
+    part = part_path(log_dir, os.getpid())
     tel_csv, tim_csv = log_dir / "telemetry.csv", log_dir / "timing.csv"
     tel = _Records(rows_path(tel_csv), TELEMETRY_FORMAT, len(TELEMETRY_COLUMNS))
     tim = _Records(rows_path(tim_csv), TIMING_FORMAT, len(TIMING_COLUMNS))
     got: list[bytes] = []
     out = [open(tel_csv, "a", buffering=1 << 20, newline=""), open(tim_csv, "a", buffering=1 << 20, newline="")]
+    readers: list = [tel, tim]
     mfh = open(part, "wb") if mcap else None
     try:
-        m = _Messages(mfh, list(TELEMETRY_COLUMNS), list(TIMING_COLUMNS)) if mfh is not None else None
-        rows: list[str] = []
-        trows: list[str] = []
+        m = None
+        if mfh is not None:
+            m = _Messages(mfh, list(TELEMETRY_COLUMNS), list(TIMING_COLUMNS))
+            mtel, mtim = _Lines(tel_csv), _Lines(tim_csv)   # each CSV as it grows, its header first
+            readers += [mtel, mtim]
+        rows: list[str] = mtel.take(1 << 12)[1:] if m is not None else []
+        trows: list[str] = mtim.take(1 << 12)[1:] if m is not None else []
         done = False
         while True:
-            lines, tlines = tel.take(), tim.take()
-            if lines:
-                out[0].write("".join(lines))
-                out[0].flush()
-            if tlines:
-                out[1].write("".join(tlines))
-                out[1].flush()
-            if m is not None:
-                rows += lines
-                trows += tlines
-                if done:   # the logs are closed: every row is in; a row without its timing row has none
-                    m.lines(rows, trows[:len(rows)] + [None] * max(0, len(rows) - len(trows)))
-                else:
-                    n = min(len(rows), len(trows))
-                    if n:
-                        m.lines(rows[:n], trows[:n])
-                        del rows[:n], trows[:n]
+            # the CSVs first, all there is: they stay a poll behind the flight whatever the MCAP's pace
+            for records, fh in ((tel, out[0]), (tim, out[1])):
+                lines = records.take()
+                if lines:
+                    fh.write("".join(lines))
+                    fh.flush()
+            behind = False
+            while m is not None and not (done and not got):   # no MCAP for a flight that is gone
+                new, tnew = mtel.take(MCAP_TAKE_BYTES), mtim.take(MCAP_TAKE_BYTES)
+                rows += new
+                trows += tnew
+                n = min(len(rows), len(trows))
+                if n:
+                    m.lines(rows[:n], trows[:n])
+                    del rows[:n], trows[:n]
+                if not done:
+                    behind = bool(new or tnew)
+                    break
+                if not new and not tnew:   # the logs are closed and all in: a row without its timing row has none
+                    m.lines(rows, [None] * len(rows))
+                    break
             if done:
                 break
-            readable, _, _ = select.select([control], [], [], FOLLOW_POLL_S)
+            readable, _, _ = select.select([control], [], [], 0.0 if behind else FOLLOW_POLL_S)
             if readable:
                 chunk = os.read(control.fileno(), 1 << 16)
                 if chunk:
@@ -106,18 +157,18 @@ def follow(log_dir: str | Path, control, mcap: bool = True) -> int:
                     done = True   # end of the control pipe: read the rows to their end, once more
         for fh in out:
             fh.close()
-        if not got:   # the flight's process gone: the CSVs are what there is, and nobody is left to clean up
-            for path in (tel_csv, tim_csv):
-                rows_path(path).unlink(missing_ok=True)
-            if mfh is not None:
-                mfh.close()
-                part.unlink()
-            return 1
         if m is not None:
-            m.finish(json.loads(b"".join(got)), read_events(log_dir))
+            if got:
+                m.finish(json.loads(b"".join(got)), read_events(log_dir))
             mfh.close()
-            os.replace(part, log_dir / "telemetry.mcap")
-        return 0
+            if got:
+                os.replace(part, log_dir / "telemetry.mcap")
+            else:
+                part.unlink()
+        # the CSVs are whole: the rows files go (a flight that is gone has nobody else to remove them)
+        _unlink_if(rows_path(tel_csv), tel.ino)
+        _unlink_if(rows_path(tim_csv), tim.ino)
+        return 0 if got else 1
     except BaseException:
         if mfh is not None:
             mfh.close()
@@ -126,19 +177,19 @@ def follow(log_dir: str | Path, control, mcap: bool = True) -> int:
     finally:
         for fh in out:
             fh.close()
-        tel.close()
-        tim.close()
+        for r in readers:
+            r.close()
 
 
 class Follower:
     """The child writing a lockstep flight's logs beside it (``follow``).  ``finish(faults)`` once the
-    flight's logs are closed: True when it wrote them; False (said in one line on ``stderr``) when the
-    caller should write them itself (``finish_logs``)."""
+    flight's logs are closed: True when it wrote them; False when the caller should write them itself
+    (``finish_logs``), with ``failure`` saying why."""
 
     def __init__(self, log_dir: Path, mcap: bool = True) -> None:
         log_dir = Path(log_dir).resolve()   # the child's working directory is not the caller's to rely on
-        self._part = log_dir / ".telemetry.mcap.part"
         self.mcap = mcap
+        self.failure: str | None = None
         root = str(Path(__file__).resolve().parents[1])
         env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
         # a session of its own: a Ctrl-C or a SIGTERM to the flight's process group is the flight's to
@@ -147,22 +198,21 @@ class Follower:
                                       + ([] if mcap else ["--no-mcap"]),
                                       stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                       env=env, start_new_session=True)
+        self._part = part_path(log_dir, self._proc.pid)
 
-    def finish(self, faults: list[dict], stderr, timeout_s: float = 120.0) -> bool:
+    def finish(self, faults: list[dict], timeout_s: float = 120.0) -> bool:
         p = self._proc
-        what = "telemetry.csv, timing.csv" + (" and telemetry.mcap" if self.mcap else "")
         try:
             _, err = p.communicate(json.dumps(faults, default=str).encode(), timeout=timeout_s)
         except (OSError, ValueError, subprocess.TimeoutExpired) as exc:
             self.abandon()
-            print(f"heli-hil: the logs' writer beside the flight failed ({type(exc).__name__}); "
-                  f"writing {what} after the flight", file=stderr)
+            self.failure = f"the logs' writer beside the flight failed ({type(exc).__name__})"
             return False
         if p.returncode != 0:
             self._part.unlink(missing_ok=True)
             lines = err.decode(errors="replace").strip().splitlines()
-            print(f"heli-hil: the logs' writer beside the flight failed (exit {p.returncode}: "
-                  f"{lines[-1] if lines else 'no message'}); writing {what} after the flight", file=stderr)
+            self.failure = (f"the logs' writer beside the flight failed (exit {p.returncode}: "
+                            f"{lines[-1] if lines else 'no message'})")
             return False
         return True
 
@@ -190,28 +240,36 @@ def beside_wanted(cfg) -> bool:
     return cpus >= 2
 
 
-def follower_for(cfg, log_dir: Path) -> Follower | None:
-    """A Follower for a run whose logs are written beside it (``beside_wanted``), None otherwise or when it
-    cannot start (the flight then formats its rows files itself once it is over)."""
+def follower_for(cfg, log_dir: Path) -> Follower | str | None:
+    """A Follower for a run whose logs are written beside it (``beside_wanted``), None for a run whose are
+    not, or, when the child cannot start, why (a str: the flight then formats its rows itself afterwards)."""
     if not beside_wanted(cfg):
         return None
     try:
         return Follower(log_dir, mcap=cfg.mcap)
-    except OSError:
-        return None
+    except OSError as exc:
+        return f"the logs' writer beside the flight could not start ({type(exc).__name__}: {exc})"
 
 
-def finish_logs(logs, follower: Follower | None, faults: list[dict], mcap: bool, stderr) -> bool:
-    """After the flight, its logs closed: the Follower's work taken, or done here.  ``logs``: the flight's
-    CsvLogs.  Returns whether telemetry.mcap is written (False: the caller writes it, from the CSVs)."""
+def finish_logs(logs, follower: Follower | str | None, faults: list[dict], stderr) -> tuple[bool, str | None]:
+    """After the flight, its logs closed: the child's work taken, or done here.  ``logs``: the flight's
+    CsvLogs; ``follower``: what ``follower_for`` gave.  Returns whether telemetry.mcap is written (else the
+    caller writes it, from the CSVs) and, when the flight wrote the logs itself, why (said in one line)."""
     binary = [log for log in logs if log.binary]
-    ok = follower is not None and follower.finish(faults, stderr)
-    for log in binary:
-        if ok:
-            rows_path(log.path).unlink(missing_ok=True)
-        else:
+    if isinstance(follower, Follower) and follower.finish(faults):
+        for log in binary:
+            rows_path(log.path).unlink(missing_ok=True)   # the child's already, unless it was killed after
+        return follower.mcap, None
+    why = follower.failure if isinstance(follower, Follower) else follower or "no writer beside the flight"
+    names = ", ".join(log.path.name for log in binary)
+    print(f"heli-hil: {why}; writing {names} after the flight", file=stderr)
+    for log in binary:   # each on its own: one that cannot be written keeps its rows, the next is still tried
+        try:
             log.format_now()
-    return ok and follower.mcap
+        except OSError as exc:
+            print(f"heli-hil: writing {log.path}: {type(exc).__name__}: {exc}; its rows are kept in "
+                  f"{rows_path(log.path)}", file=stderr)
+    return False, why
 
 
 def _main(argv) -> int:

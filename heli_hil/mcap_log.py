@@ -162,7 +162,7 @@ class _Messages:
         self._seq = seq
 
     def lines(self, lines, tlines) -> None:
-        """``rows`` of rows given as their lines (each with its newline) as the logs' own formats write them
+        """``rows`` of rows given as their lines (without their newline) as the logs' own formats write them
         (heli_hil.log_beside): no field split and joined again."""
         add = self._w.add_message
         ch = self._ch
@@ -170,13 +170,12 @@ class _Messages:
         tel_json, timing_json, commas = self._tel_json.line, self._timing_json.line, self._n_timing - 1
         seq = self._seq
         for line, tline in zip(lines, tlines):
-            line = line[:-1]
             ns = int(round(float(line[:line.find(",")]) * 1e9))
             state, cmd = tel_json(line)
             add(state_ch, log_time=ns, publish_time=ns, sequence=seq, data=state)
             add(cmd_ch, log_time=ns, publish_time=ns, sequence=seq, data=cmd)
             if tline is not None and tline.count(",") == commas:
-                add(timing_ch, log_time=ns, publish_time=ns, sequence=seq, data=timing_json(tline[:-1])[0])
+                add(timing_ch, log_time=ns, publish_time=ns, sequence=seq, data=timing_json(tline)[0])
             seq += 1
         self._seq = seq
 

@@ -320,8 +320,18 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
                 _quietly(log.close, stderr, f"closing {log.path}")
         if transport is not None:
             _quietly(transport.close, stderr, f"closing {cfg.bus}")
+        mcap_done, log_writer = False, ("flight", None)
+        if any(log.binary for log in logs):   # the rows formatted beside the flight (done once it has their end)
+            from .log_beside import finish_logs
+            done = _quietly(lambda: finish_logs(logs, follower, faults, stderr), stderr,
+                            "writing the logs beside the flight")
+            mcap_done, why = done if done is not None else (False, "finishing the logs failed")
+            log_writer = ("beside", None) if why is None else ("flight", why)
         summary = build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, duration)
         summary["rig_confirmed_disarmed"] = confirmed
+        # who formatted telemetry.csv and timing.csv: a writer beside a long lockstep flight, or the flight's
+        # process (and why, when one beside it was meant to)
+        summary["log_writer"], summary["log_writer_note"] = log_writer
         if notifier is not None:
             _quietly(lambda: notifier.status(f"stopped: {exit_reason}"), stderr, "systemd notify")
             summary["systemd"] = notifier.to_dict()
@@ -331,11 +341,6 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
         if operate is not None:
             summary["operate"] = _quietly(operate.finish, stderr, "stopping the control channel")
         _write_summary(summary, log_dir, stderr)
-        mcap_done = False
-        if any(log.binary for log in logs):   # the rows formatted beside the flight (done once it has their end)
-            from .log_beside import finish_logs
-            mcap_done = _quietly(lambda: finish_logs(logs, follower, faults, cfg.mcap, stderr), stderr,
-                                 "writing the logs beside the flight")
         if cfg.mcap and telemetry is not None and not mcap_done:
             # from the CSV logs, never in the loop
             from .mcap_log import write_mcap

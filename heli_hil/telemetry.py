@@ -62,6 +62,8 @@ class CsvLog:
         self.path = path
         self.columns = columns
         self.fmt = fmt
+        for old in (Path(path), rows_path(path)):   # new files, not the old ones truncated: a writer of an
+            old.unlink(missing_ok=True)             # earlier flight here may still hold those open
         self._fh = open(path, "w", buffering=1 << 20, newline="")
         self._fh.write(",".join(columns) + "\n")
         self._fh.flush()
@@ -97,10 +99,14 @@ class CsvLog:
             self._due = True
 
     def _flush_packed(self) -> None:
-        view = memoryview(self._buf)[:self._off]
-        while view:               # a regular file takes it whole; a short write is finished, not lost
-            view = view[self._fh.write(view):]
-        self._off = 0
+        done, end = 0, self._off
+        try:
+            while done < end:     # a regular file takes it whole; a short write is finished, not lost
+                done += self._fh.write(memoryview(self._buf)[done:end])
+        finally:                  # what went out stays out (ENOSPC after a short write: no row twice)
+            if done:
+                self._buf[:end - done] = self._buf[done:end]
+                self._off = end - done
 
     def flush_due(self) -> None:
         """Hand the buffered rows to the kernel if a flush is due (the loop calls it after each tick)."""
@@ -123,16 +129,32 @@ class CsvLog:
             self._fh.close()
 
     def format_now(self) -> None:
-        """A closed ``binary`` log's CSV written here, from its rows file (no formatter beside the flight
-        wrote it), and the rows file removed."""
+        """A closed ``binary`` log's CSV finished here from its rows file (no writer beside the flight did
+        it all): after the whole lines already there, read and written a block at a time; the rows file
+        then removed.  A record cut short (a write interrupted) is no row."""
         rows = rows_path(self.path)
-        data = rows.read_bytes()
         rec = 8 * len(self.columns)
-        data = data[:len(data) - len(data) % rec]   # a record cut short (a write interrupted) is no row
-        with open(self.path, "w", buffering=1 << 20, newline="") as fh:
-            fh.write(",".join(self.columns) + "\n")
-            for i in range(0, len(data), rec * 4096):
-                fh.write("".join(format_rows(self.fmt, len(self.columns), data[i:i + rec * 4096])))
+        header = (",".join(self.columns) + "\n").encode()
+        with open(self.path, "a+b") as fh, open(rows, "rb") as src:   # a+: every write at the end
+            fh.seek(0)
+            if fh.read(len(header)) != header:
+                done, end = 0, 0
+            else:
+                fh.seek(0)
+                lines, end, pos = 0, 0, 0
+                while chunk := fh.read(1 << 20):
+                    lines += chunk.count(b"\n")
+                    if (i := chunk.rfind(b"\n")) >= 0:
+                        end = pos + i + 1
+                    pos += len(chunk)
+                done = lines - 1
+            fh.truncate(end)
+            if end == 0:
+                fh.write(header)
+            src.seek(done * rec)
+            while block := src.read(rec * 4096):
+                block = block[:len(block) - len(block) % rec]
+                fh.write("".join(format_rows(self.fmt, len(self.columns), block)).encode())
         rows.unlink()
 
 

@@ -37,12 +37,21 @@ def _beside(monkeypatch, min_rows: int = 0) -> list[bool]:
     seen = []
     real = log_beside.Follower.finish
 
-    def finish(self, faults, stderr, timeout_s=120.0):
-        ok = real(self, faults, stderr, timeout_s)
+    def finish(self, faults, timeout_s=120.0):
+        ok = real(self, faults, timeout_s)
         seen.append(ok)
         return ok
     monkeypatch.setattr(log_beside.Follower, "finish", finish)
     return seen
+
+
+def _read_mcap(path):
+    from mcap.reader import make_reader
+    by_topic: dict[str, list] = {}
+    with open(path, "rb") as fh:
+        for _, channel, message in make_reader(fh).iter_messages():
+            by_topic.setdefault(channel.topic, []).append(message.log_time)
+    return by_topic
 
 
 def _leftovers(d) -> list[str]:
@@ -156,10 +165,14 @@ def test_a_flights_logs_written_beside_it_are_those_it_writes_itself(tmp_path, m
     own_t, beside_t = _rows(tmp_path / "own" / "timing.csv"), _rows(d / "timing.csv")
     assert [r["tick"] for r in beside_t] == [r["tick"] for r in own_t] and len(own_t) == 1500
     assert _leftovers(d) == []
+    s = json.loads((d / "summary.json").read_text())
+    assert (s["log_writer"], s["log_writer_note"]) == ("beside", None)
+    assert json.loads((tmp_path / "own" / "summary.json").read_text())["log_writer"] == "flight"
     if mcap:
         beside = (d / "telemetry.mcap").read_bytes()
-        write_mcap(d, json.loads((d / "summary.json").read_text())["faults"])
+        write_mcap(d, s["faults"])
         assert (d / "telemetry.mcap").read_bytes() == beside
+        assert len(_read_mcap(d / "telemetry.mcap")["/heli/state"]) == len(beside_t) == 1500
     else:
         assert not (d / "telemetry.mcap").exists()
 
@@ -193,22 +206,30 @@ def test_a_child_that_fails_leaves_the_flight_to_write_its_logs_after_it(tmp_pat
     cfg = write_config(tmp_path, duration=2.0)
     assert main(["run", str(cfg), "--log-dir", str(tmp_path / "l")]) == 0
     err = [ln for ln in capsys.readouterr().err.splitlines() if "beside the flight" in ln]
-    assert len(err) == 1 and "writing telemetry.csv, timing.csv and telemetry.mcap after the flight" in err[0], err
+    assert len(err) == 1 and "failed" in err[0] and "writing telemetry.csv, timing.csv after the flight" in err[0], err
     d = tmp_path / "l"
     assert len(_rows(d / "telemetry.csv")) == len(_rows(d / "timing.csv")) == 1000
-    assert (d / "telemetry.mcap").exists() and _leftovers(d) == []
+    assert len(_read_mcap(d / "telemetry.mcap")["/heli/state"]) == 1000 and _leftovers(d) == []
+    s = json.loads((d / "summary.json").read_text())
+    assert s["log_writer"] == "flight" and "failed" in s["log_writer_note"]
 
 
-def test_a_child_that_cannot_start_leaves_the_flight_to_write_its_logs(tmp_path, monkeypatch):
+def test_a_child_that_cannot_start_leaves_the_flight_to_write_its_logs(tmp_path, monkeypatch, capsys):
+    """The rows packed all the same (the decision is the run's, made before the child), formatted by the
+    flight afterwards, said in one line and in summary.json."""
     from heli_hil import log_beside
     _beside(monkeypatch)
 
-    def no_child(*a, **kw):
-        raise OSError("no processes left")
-    monkeypatch.setattr(log_beside, "Follower", no_child)
+    def no_child(self, log_dir, mcap=True):
+        raise OSError(11, "no processes left")   # what Popen raises when fork fails
+    monkeypatch.setattr(log_beside.Follower, "__init__", no_child)
     cfg = write_config(tmp_path, duration=2.0)
-    assert main(["run", str(cfg), "--log-dir", str(tmp_path / "own")]) == 0
     d = tmp_path / "own"
+    assert main(["run", str(cfg), "--log-dir", str(d)]) == 0
+    err = [ln for ln in capsys.readouterr().err.splitlines() if "beside the flight" in ln]
+    assert len(err) == 1 and "could not start" in err[0] and "no processes left" in err[0], err
+    s = json.loads((d / "summary.json").read_text())
+    assert s["log_writer"] == "flight" and "could not start" in s["log_writer_note"]
     assert len(_rows(d / "telemetry.csv")) == 1000 and (d / "telemetry.mcap").exists() and _leftovers(d) == []
 
 
@@ -286,7 +307,7 @@ def test_the_child_outlives_a_ctrl_c_to_the_flights_group(tmp_path):
     f = Follower(d)
     time.sleep(0.5)   # started, past its imports
     os.kill(f._proc.pid, signal.SIGINT)
-    assert f.finish([], sys.stderr) is True
+    assert f.finish([]) is True
     assert {n: (d / n).read_bytes() for n in want} == want
 
 
@@ -313,6 +334,9 @@ def test_a_sigkilled_flight_leaves_its_csvs_to_every_flushed_row_and_nothing_els
                    > 8 * len(TELEMETRY_COLUMNS) * 2000):
             assert time.monotonic() < end and run.proc.poll() is None, run.stderr_text()[-2000:]
             time.sleep(0.02)
+        kept = {n: tmp_path / f"{n}.kept" for n in ("telemetry.csv", "timing.csv")}
+        for n, link in kept.items():   # the rows files by another name: what reached them, after the child
+            os.link(rows_path(d / n), link)
     finally:
         run.proc.kill()
         run.proc.wait(timeout=10)
@@ -320,10 +344,110 @@ def test_a_sigkilled_flight_leaves_its_csvs_to_every_flushed_row_and_nothing_els
     while rows_path(d / "telemetry.csv").exists() or rows_path(d / "timing.csv").exists():
         assert time.monotonic() < end, "the child did not finish the CSVs"
         time.sleep(0.02)
-    for name in ("telemetry.csv", "timing.csv"):
-        assert (d / name).read_text().endswith("\n") and len(_rows(d / name)) >= 2000
+    for name, columns in (("telemetry.csv", TELEMETRY_COLUMNS), ("timing.csv", TIMING_COLUMNS)):
+        flushed = kept[name].stat().st_size // (8 * len(columns))
+        assert (d / name).read_text().endswith("\n") and len(_rows(d / name)) == flushed >= 2000
     assert [int(r["tick"]) for r in _rows(d / "timing.csv")] == list(range(len(_rows(d / "timing.csv"))))
     tel = _rows(d / "telemetry.csv")
     t = [float(r["t"]) for r in tel]
     assert all(b > a for a, b in zip(t, t[1:]))
     assert not (d / "telemetry.mcap").exists() and _leftovers(d) == []
+
+
+def test_a_short_write_then_a_full_disk_loses_no_row_and_repeats_none(tmp_path):
+    """The rows file takes part of a block, then refuses (ENOSPC): the part stays written, the rest is what
+    the next flush writes, so the file holds each row once, in order."""
+    import errno
+
+    class Refusing:
+        def __init__(self, fh):
+            self.fh, self.calls = fh, 0
+            self.closed = False
+
+        def write(self, view):
+            self.calls += 1
+            if self.calls == 1:
+                return self.fh.write(bytes(view[:13]))   # a short write, mid-record
+            if self.calls == 2:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return self.fh.write(view)
+
+        def close(self):
+            self.closed = True
+            self.fh.close()
+    p = tmp_path / "x.csv"
+    log = TimingLog(p, 100.0, binary=True)
+    log._fh.close()
+    log._fh = Refusing(open(rows_path(p), "wb", buffering=0))
+    for k in range(3):
+        log.row(k, 0, 0, 0, 0, 0)
+    with pytest.raises(OSError):
+        log.flush_due()
+    log.close()
+    assert [r[0] for r in struct.iter_unpack("<%dd" % len(TIMING_COLUMNS), rows_path(p).read_bytes())] == [0, 1, 2]
+
+
+def test_the_flight_finishes_a_csv_after_the_whole_lines_the_child_wrote(tmp_path):
+    """format_now keeps the lines there (a partial last one cut), formats the rows after them: the CSV the
+    text writer gives, whether the child wrote none, some or all of it, or left a CSV without its header."""
+    rows = [(k, 0.5 * k, -0.0, 1e-7 * k, 3.0, k % 2) for k in range(20)]
+    TimingLog(tmp_path / "want.csv", 100.0)
+    want_log = TimingLog(tmp_path / "want.csv", 100.0)
+    for r in rows:
+        want_log.row(r[0], r[1] / 1e6, r[2] / 1e6, r[3] / 1e6, r[4] / 1e6, r[5])
+    want_log.close()
+    want = (tmp_path / "want.csv").read_bytes()
+    lines = want.split(b"\n")
+    for kept in (b"", want[:len(lines[0]) + 1], b"\n".join(lines[:5]) + b"\n" + lines[5][:4], want, b"junk"):
+        p = tmp_path / "x.csv"
+        log = TimingLog(p, 100.0, binary=True)
+        for r in rows:
+            log.row(r[0], r[1] / 1e6, r[2] / 1e6, r[3] / 1e6, r[4] / 1e6, r[5])
+        log.close()
+        p.write_bytes(kept)
+        log.format_now()
+        assert p.read_bytes() == want and not rows_path(p).exists(), kept
+
+
+def test_a_full_disk_beside_the_flight_is_a_log_io_fault_and_keeps_what_was_written(tmp_path, monkeypatch):
+    """The rows file refuses its tenth block (ENOSPC): the flight stops on log_io as its own writer does,
+    and the CSVs hold every row the rows files took, nothing left behind."""
+    import errno
+    from heli_hil import telemetry as tel
+    _beside(monkeypatch)
+    real = tel.CsvLog._flush_packed
+    calls = {"n": 0}
+
+    def flush(self):
+        if self._off:
+            calls["n"] += 1
+            if calls["n"] > 10:
+                raise OSError(errno.ENOSPC, "No space left on device")
+        real(self)
+    monkeypatch.setattr(tel.CsvLog, "_flush_packed", flush)
+    cfg = write_config(tmp_path, duration=4.0)
+    d = tmp_path / "l"
+    assert main(["run", str(cfg), "--log-dir", str(d)]) == 1
+    s = json.loads((d / "summary.json").read_text())
+    assert [f["kind"] for f in s["faults"]] == ["log_io"] and "No space left" in s["faults"][0]["detail"]
+    assert s["log_writer"] == "beside"
+    n_tel, n_tim = len(_rows(d / "telemetry.csv")), len(_rows(d / "timing.csv"))
+    assert 0 < n_tel < 2000 and 0 < n_tim < 2000 and _leftovers(d) == []
+    assert [int(r["tick"]) for r in _rows(d / "timing.csv")] == list(range(n_tim))
+
+
+def test_the_child_removes_only_the_rows_file_it_followed(tmp_path):
+    """A later flight in the same directory has rows files of its own under the same names (the child holds
+    the one it follows open, so that file's inode is not a new file's)."""
+    from heli_hil.log_beside import _unlink_if
+    p = tmp_path / ".telemetry.csv.rows"
+    p.write_bytes(b"old")
+    held = open(p, "rb")
+    ino = os.fstat(held.fileno()).st_ino
+    p.unlink()
+    p.write_bytes(b"new")
+    _unlink_if(p, ino)
+    held.close()
+    assert p.read_bytes() == b"new"
+    _unlink_if(p, os.stat(p).st_ino)
+    assert not p.exists()

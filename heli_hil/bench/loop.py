@@ -78,11 +78,6 @@ LOCKSTEP_NO_MCAP = [("quanser", 1000.0, "c", "c"), ("quanser", 500.0, "c", "c")]
 LOCKSTEP_OWN_LOGS = [("quanser", 1000.0, "c", "c"), ("quanser", 500.0, "c", "c")]
 
 
-def min_rows() -> float:
-    from heli_hil.log_beside import FOLLOW_MIN_ROWS
-    return FOLLOW_MIN_ROWS
-
-
 def lockstep_speed(quick: bool = False) -> list[dict]:
     rows = []
     dur = 5.0 if quick else 20.0
@@ -108,7 +103,7 @@ def lockstep_speed(quick: bool = False) -> list[dict]:
             rs = json.loads((log / "rig_summary.json").read_text())
             rows.append({"rig": rig, "model": s["rig_model"], "plant": rs.get("plant"),
                          "firmware": rs.get("firmware", {}).get("core"), "sample_path": rs.get("sample_path"),
-                         "mcap": mcap, "logs": "beside" if beside and dur * hz >= min_rows() else "own",
+                         "mcap": mcap, "logs": s.get("log_writer"),
                          "host_hz": int(hz), "sim_s": dur, "wall_s": wall, "speed_x": dur / wall,
                          "exit": s["exit_reason"]})
     return rows

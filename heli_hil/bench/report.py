@@ -102,7 +102,7 @@ def _lockstep(rows) -> list[Row]:
                     "written beside the flight) (without telemetry.mcap; before: the logs in the flight's process; "
                     "the Python core; the plant in Python too)",
                     f"{_g(x('quanser', hz, 'c', 'c'), 'x', 3)} ({_g(x('quanser', hz, 'c', 'c', False), 'x', 3)}; "
-                    f"{_g(x('quanser', hz, 'c', 'c', True, 'own'), 'x', 3)}; "
+                    f"{_g(x('quanser', hz, 'c', 'c', True, 'flight'), 'x', 3)}; "
                     f"{_g(x('quanser', hz, 'c', 'python'), 'x', 3)}; {_g(x('quanser', hz, 'python', 'python'), 'x', 3)})",
                     target))
     return out

@@ -59,7 +59,7 @@ SECTIONS: tuple[Section, ...] = (
     Section("sweep", "sweep", "heli-hil sweep, 10 s flights on a LocalCluster: 2 workers vs 1 "
             "(target >= 1.8x, overhead <= 5 %)", "COLUMNS"),
     Section("lockstep", "loop", "lockstep speed per plant and firmware core, a whole run (its logs and telemetry.mcap "
-            "written; mcap False: without it; logs own: written in the flight's process, not beside it), the best "
+            "written; mcap False: without it; logs: who formatted them, beside the flight or the flight's process), the best "
             "of 3 (targets with the full rig: >= 50x at 1 kHz, >= 80x at 500 Hz)",
             ("rig", "model", "plant", "firmware", "sample_path", "mcap", "logs", "host_hz", "sim_s", "wall_s", "speed_x",
              "exit"),
