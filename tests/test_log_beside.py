@@ -148,6 +148,18 @@ def test_the_child_takes_a_growing_rows_files_whole_records(tmp_path):
 
 # -- flights -------------------------------------------------------------------------------------------
 
+def _own_and_beside(tmp_path, monkeypatch, cfg, code: int):
+    """``cfg`` flown twice with the same exit code: its logs in its own process (``own``), then beside it;
+    telemetry.csv byte for byte the same.  Returns the second run's log directory."""
+    assert main(["run", str(cfg), "--log-dir", str(tmp_path / "own")]) == code
+    seen = _beside(monkeypatch)
+    d = tmp_path / "beside"
+    assert main(["run", str(cfg), "--log-dir", str(d)]) == code
+    assert seen == [True]
+    assert (d / "telemetry.csv").read_bytes() == (tmp_path / "own" / "telemetry.csv").read_bytes()
+    return d
+
+
 @pytest.mark.parametrize("mcap", [True, False], ids=["with telemetry.mcap", "without"])
 def test_a_flights_logs_written_beside_it_are_those_it_writes_itself(tmp_path, monkeypatch, mcap):
     """The same lockstep flight, its logs beside it and in its own process: telemetry.csv byte for byte
@@ -155,13 +167,7 @@ def test_a_flights_logs_written_beside_it_are_those_it_writes_itself(tmp_path, m
     ``write_mcap`` gives from those CSVs afterwards."""
     from heli_hil.mcap_log import write_mcap
     extra = "" if mcap else "[log]\nmcap = false\n"
-    cfg = write_config(tmp_path, duration=3.0, extra=extra)
-    assert main(["run", str(cfg), "--log-dir", str(tmp_path / "own")]) == 0
-    seen = _beside(monkeypatch)
-    d = tmp_path / "beside"
-    assert main(["run", str(cfg), "--log-dir", str(d)]) == 0
-    assert seen == [True]
-    assert (d / "telemetry.csv").read_bytes() == (tmp_path / "own" / "telemetry.csv").read_bytes()
+    d = _own_and_beside(tmp_path, monkeypatch, write_config(tmp_path, duration=3.0, extra=extra), 0)
     own_t, beside_t = _rows(tmp_path / "own" / "timing.csv"), _rows(d / "timing.csv")
     assert [r["tick"] for r in beside_t] == [r["tick"] for r in own_t] and len(own_t) == 1500
     assert _leftovers(d) == []
@@ -180,12 +186,7 @@ def test_a_flights_logs_written_beside_it_are_those_it_writes_itself(tmp_path, m
 def test_a_flight_stopped_on_a_fault_gets_its_logs_beside_it_to_the_fault(tmp_path, monkeypatch):
     from heli_hil.mcap_log import write_mcap
     cfg = write_config(tmp_path, duration=4.0, extra="[calibration]\nelevation_sign = 1\n")
-    assert main(["run", str(cfg), "--log-dir", str(tmp_path / "own")]) == 1
-    seen = _beside(monkeypatch)
-    d = tmp_path / "beside"
-    assert main(["run", str(cfg), "--log-dir", str(d)]) == 1
-    assert seen == [True]
-    assert (d / "telemetry.csv").read_bytes() == (tmp_path / "own" / "telemetry.csv").read_bytes()
+    d = _own_and_beside(tmp_path, monkeypatch, cfg, 1)
     beside = (d / "telemetry.mcap").read_bytes()
     faults = json.loads((d / "summary.json").read_text())["faults"]
     assert faults
