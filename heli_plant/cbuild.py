@@ -60,9 +60,12 @@ def cache_key(cc: str, sources, extra: tuple[str, ...], headers, flags) -> str:
     return h.hexdigest()[:16]
 
 
-def compile_once(cc: str, out: Path, sources, extra: tuple[str, ...], includes, flags, what: str) -> Path:
+def compile_once(cc: str, out: Path, sources, extra: tuple[str, ...], includes, flags, what: str,
+                 libs: tuple[str, ...] = ()) -> Path:
     """``out`` built from ``sources`` unless it exists (into a temporary file, then renamed: processes
-    building at once never load a half-written one); BuildError with the compiler's first line."""
+    building at once never load a half-written one), linked with ``libs`` (after the sources, where a
+    linker that drops unneeded libraries still sees them needed); BuildError with the compiler's first
+    line."""
     if out.exists():
         return out
     try:   # a read-only checkout (a guest's 9p root, an install without write access) is a build error too
@@ -71,7 +74,7 @@ def compile_once(cc: str, out: Path, sources, extra: tuple[str, ...], includes, 
     except OSError as exc:
         raise BuildError(f"{what}: cannot write the build into {out.parent}: {exc.strerror}") from None
     os.close(fd)
-    cmd = [cc, *flags, *extra, *(f"-I{d}" for d in includes), *map(str, sources), "-o", tmp]
+    cmd = [cc, *flags, *extra, *(f"-I{d}" for d in includes), *map(str, sources), *libs, "-o", tmp]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         os.unlink(tmp)
@@ -106,11 +109,13 @@ def _cached_cdef(path: Path, headers, what: str) -> str:
 def _load_api(cffi, cdef: str, key_dir: Path, api):
     """A library as a cffi extension module (API mode, built next to the strict build, once); None when
     this Python cannot build one (no Python.h, no setuptools): then the dlopen'ed library serves.
-    ``api``: (module name, the C text that includes the headers, sources, include dirs, C flags)."""
+    ``api``: (module name, the C text that includes the headers, sources, include dirs, C flags), and
+    optionally the libraries to link."""
     import importlib.machinery
     import importlib.util
     import sysconfig
-    module, includes_text, sources, include_dirs, cflags = api
+    module, includes_text, sources, include_dirs, cflags = api[:5]
+    libs = api[5] if len(api) > 5 else ()
     suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
     target = key_dir / (module + suffix)
     if not target.exists():
@@ -119,7 +124,8 @@ def _load_api(cffi, cdef: str, key_dir: Path, api):
         ffi = cffi.FFI()
         ffi.cdef(cdef)
         ffi.set_source(module, includes_text, sources=[str(p) for p in sources],
-                       include_dirs=[str(d) for d in include_dirs], extra_compile_args=list(cflags))
+                       include_dirs=[str(d) for d in include_dirs], extra_compile_args=list(cflags),
+                       extra_link_args=list(libs))
         try:
             with tempfile.TemporaryDirectory(dir=key_dir) as tmp:
                 import contextlib
@@ -136,14 +142,14 @@ def _load_api(cffi, cdef: str, key_dir: Path, api):
 
 
 def load_library(what: str, build_dir: Path, lib_name: str, sources, cdef_headers, headers, includes,
-                 flags, api) -> tuple:
+                 flags, api, libs: tuple[str, ...] = ()) -> tuple:
     """``(ffi, lib, mode)``: one of the project's C libraries through cffi, built if needed.
 
     The library is always built first with the strict flags ``flags`` (the gate every source passes),
     cached under ``build_dir/<hash of sources, headers, flags, compiler>/``; the calls then go through
     a cffi extension module compiled from the same sources where this Python can build one (``api``:
     see ``_load_api``; mode "api"), else through that library dlopen'ed (mode "abi").  ``what`` names
-    the library in the one line of a BuildError."""
+    the library in the one line of a BuildError; ``libs`` are linked after the sources."""
     try:
         import cffi
     except ImportError:
@@ -151,9 +157,8 @@ def load_library(what: str, build_dir: Path, lib_name: str, sources, cdef_header
     cc = compiler()
     extra = ("-fPIC", "-shared")
     # the key covers the API module's flags too: it is built into the same directory
-    key = cache_key(cc, sources, extra + tuple(api[4]), headers, flags)
-    path = compile_once(cc, build_dir / key / lib_name, sources, extra,
-                    includes, flags, what)
+    key = cache_key(cc, sources, extra + tuple(api[4]) + tuple(libs), headers, flags)
+    path = compile_once(cc, build_dir / key / lib_name, sources, extra, includes, flags, what, libs)
     cdef = _cached_cdef(path, cdef_headers, what)
     got = _load_api(cffi, cdef, path.parent, api)
     if got is not None:

@@ -14,6 +14,7 @@ flags, cached by a hash of the sources, a cffi extension module where this Pytho
 """
 from __future__ import annotations
 
+import platform
 import sys
 from pathlib import Path
 
@@ -24,14 +25,35 @@ from .models import MODEL_CLASSES, PlantCommon, PlantError
 from .params import RigParams, linear_coefficients, validate
 
 CSRC = Path(__file__).resolve().parent / "csrc"
+#: the single path (the embedded rig builds these too); the lanes of the batch paths
 SOURCES = (CSRC / "heli_plant.c",)
-HEADERS = (CSRC / "heli_plant.h",)
+LANE_SOURCES = (CSRC / "hp_lanes.c",)
+HEADERS = (CSRC / "heli_plant.h", CSRC / "hp_shared.h")
 BUILD = Path(__file__).resolve().parent / "build"
 #: -ffp-contract=off: no a*b+c fused into one rounding (the reference rounds twice);
 #: -fno-builtin-pow: pow(v, 2.0) is libm's, as Python's v ** 2 is, not folded into v * v
 CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-ffp-contract=off", "-fno-builtin-pow")
-_API = ("_heli_plant_cffi", '#include "heli_plant.h"\n', SOURCES, (CSRC,),
-        ("-std=c99", "-O2", "-ffp-contract=off", "-fno-builtin-pow"))
+
+
+def vector_math() -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """``(flags, libs)`` for the batch's lanes: glibc's libmvec (its vector sin, cos and tanh) on x86-64
+    with glibc 2.35 or later, where the lanes' loop becomes vector instructions; elsewhere none (the lanes
+    then call libm one lane at a time: the same results, at the single path's speed)."""
+    libc, version = platform.libc_ver()
+    try:
+        new_enough = libc == "glibc" and tuple(int(v) for v in version.split(".")[:2]) >= (2, 35)
+    except ValueError:
+        new_enough = False
+    if platform.machine() in ("x86_64", "AMD64") and new_enough:
+        return ("-DHP_LIBMVEC",), ("-lmvec",)
+    return (), ()
+
+
+_VECTOR_FLAGS, LIBS = vector_math()
+#: the library's flags: the single path's, and OpenMP's simd pragma (only) for the lanes' loop
+LIB_FLAGS = CFLAGS + ("-fopenmp-simd",) + _VECTOR_FLAGS
+_API = ("_heli_plant_cffi", '#include "heli_plant.h"\n', SOURCES + LANE_SOURCES, (CSRC,),
+        ("-std=c99", "-O2", "-ffp-contract=off", "-fno-builtin-pow", "-fopenmp-simd") + _VECTOR_FLAGS, LIBS)
 MODEL_IDS = {"paper-linear": 0, "quanser-nonlinear": 1, "full": 2, "brentari": 3}
 assert set(MODEL_IDS) == set(MODEL_CLASSES)
 
@@ -43,7 +65,7 @@ _WARNED = False
 def build(build_dir: Path = BUILD) -> tuple:
     """``(ffi, lib, mode)``: the library built under ``build_dir`` (or found there), loaded."""
     return load_library("heli_plant/csrc (the compiled plant)", Path(build_dir), "libheli_plant.so",
-                        SOURCES, HEADERS, HEADERS, (CSRC,), CFLAGS, _API)
+                        SOURCES + LANE_SOURCES, HEADERS[:1], HEADERS, (CSRC,), LIB_FLAGS, _API, LIBS)
 
 
 def load():

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from heli_plant.cbuild import BuildError, compile_once, compiler
-from heli_plant.compiled import CFLAGS, CSRC, SOURCES, CompiledPlant, PlantBatch, compiled_available
+from heli_plant.compiled import CFLAGS, CSRC, SOURCES, CompiledPlant, PlantBatch, Trials, compiled_available
 from heli_plant.models import MODEL_CLASSES, PlantError, make_plant
 from heli_plant.params import RigConfigError, RigParams, load_rig_file
 from heli_hil.cli import main
@@ -109,24 +109,177 @@ def test_a_long_run_of_steps_stays_with_the_reference(model):
     assert c.t == r.t
 
 
+def _batch_rigs(rnd: random.Random, model: str, n: int) -> list[RigParams]:
+    """``n`` rigs of one model and state size, each its own: thrust, viscous and Coulomb friction (some
+    without any, where the lanes step a friction of zero), a few with three RK4 sub-steps."""
+    rigs = []
+    for _ in range(n):
+        coulomb = rnd.choice((0.0, rnd.uniform(0.0, 0.03)))
+        rigs.append(P0.with_(model=model, kf_front_scale=rnd.uniform(0.9, 1.1), kf_back_scale=rnd.uniform(0.9, 1.1),
+                             mu_e=rnd.choice((0.0, rnd.uniform(0.03, 0.08))), coulomb_e=coulomb,
+                             coulomb_p=coulomb / 3, coulomb_t=coulomb, substeps=rnd.choice((1, 1, 1, 3))))
+    return rigs
+
+
+def _step_apart_and_together(batch, singles, rnd, steps, dt_choices):
+    """``steps`` steps of the batch and of each plant alone from the same states (the batch's own before
+    each step; every other step fresh random states across the envelope, past the stops and the
+    saturation), with random voltages and disturbances; the worst relative difference and how many
+    values differed at all."""
+    worst, differ = 0.0, 0
+    for step in range(steps):
+        x = batch.states
+        if step % 2:
+            x = np.array([_random_state(rnd, batch.n_states, P0) for _ in singles])
+            batch.states = x
+        for pl, xi in zip(singles, x):
+            pl.state = list(xi)
+        vf = np.array([rnd.choice((rnd.uniform(-30.0, 30.0), rnd.uniform(5.0, 10.0))) for _ in singles])
+        vb = np.array([rnd.choice((rnd.uniform(-30.0, 30.0), rnd.uniform(5.0, 10.0))) for _ in singles])
+        de = np.array([rnd.uniform(-2.0, 2.0) for _ in singles])
+        dr = np.array([rnd.uniform(-2.0, 2.0) for _ in singles])
+        dt = rnd.choice(dt_choices)
+        batch.step(vf, vb, dt, de, dr)
+        for pl, a, b, e, r in zip(singles, vf, vb, de, dr):
+            pl.step(float(a), float(b), dt, float(e), float(r))
+        got, want = batch.states, np.array([pl.state for pl in singles])
+        for u, v in zip(got.ravel(), want.ravel()):
+            assert _close(u, v), (step, u, v)
+        worst = max(worst, float(np.max(np.abs(got - want) / np.maximum(np.abs(want), 1e-300))))
+        differ += int(np.sum(got != want))
+    return worst, differ
+
+
 @pytest.mark.parametrize("model", sorted(MODEL_CLASSES))
 def test_the_batch_path_equals_the_single_path_step_for_step(model):
+    """Each plant of a batch, one step at a time from the same state, is the single path's to 1e-12
+    relative: the full model's lanes run the single path's arithmetic with libmvec's sin, cos and tanh
+    (within 4 ulp of libm's), so they differ at most in the last bits; the other models take the single
+    path, to the bit."""
     rnd = random.Random(model)
-    rigs = [P0.with_(model=model, kf_front_scale=rnd.uniform(0.9, 1.1), mu_e=rnd.uniform(0.03, 0.08))
-            for _ in range(64)]
+    rigs = _batch_rigs(rnd, model, 61)        # seven blocks of eight and a part block
     batch = PlantBatch(rigs)
     singles = [CompiledPlant(p) for p in rigs]
-    x0 = np.array([_random_state(rnd, batch.n_states, P0) for _ in rigs])
-    batch.states = x0
-    for pl, x in zip(singles, x0):
-        pl.state = list(x)
-    for _ in range(200):
-        vf = np.array([rnd.uniform(-25.0, 25.0) for _ in rigs])
-        vb = np.array([rnd.uniform(-25.0, 25.0) for _ in rigs])
-        batch.step(vf, vb, 0.002)
+    worst, differ = _step_apart_and_together(batch, singles, rnd, 200, (0.001, 0.002, 0.0137))
+    assert [pl.t for pl in singles] == batch.times.tolist()
+    if model != "full":
+        assert differ == 0, f"{model}: {differ} values not bit-equal on the single path"
+    assert worst < 1e-12
+
+
+def test_a_long_batch_run_stays_with_the_single_path():
+    """20 s of 1 kHz flight of 16 full rigs, side by side and one by one: the last bits the lanes' libmvec
+    calls differ by do not grow into the angles (1e-9 rad, the flights' bound)."""
+    rnd = random.Random(7)
+    rigs = _batch_rigs(rnd, "full", 16)
+    batch = PlantBatch(rigs)
+    singles = [CompiledPlant(p) for p in rigs]
+    v_op = 7.5
+    for k in range(20_000):
+        vf = np.array([v_op + 2.0 * math.sin(0.001 * k * (1 + i % 5)) for i in range(16)])
+        vb = np.array([v_op + 2.0 * math.cos(0.0013 * k * (1 + i % 3)) for i in range(16)])
+        batch.step(vf, vb, 0.001)
         for pl, a, b in zip(singles, vf, vb):
-            pl.step(float(a), float(b), 0.002)
-        assert np.array_equal(batch.states, np.array([pl.state for pl in singles]))
+            pl.step(float(a), float(b), 0.001)
+    got, want = batch.states[:, :3], np.array([pl.state[:3] for pl in singles])
+    assert np.abs(got - want).max() < 1e-9
+
+
+def test_the_lanes_run_on_vector_math_where_the_build_has_it():
+    """Where the build links libmvec (x86-64, glibc 2.35 or later: compiled.vector_math), the batch's
+    lanes run at a vector width and call its vector variants; elsewhere they say they do not (0)."""
+    from heli_plant import compiled
+    _ffi, lib = compiled.load()
+    width = lib.hp_lanes_width()
+    if not compiled.LIBS:
+        assert width == 0
+        return
+    assert width in (128, 256, 512)
+    so = next(compiled.BUILD.glob("*/libheli_plant.so"), None)
+    nm = shutil.which("nm")
+    if so is None or nm is None:
+        pytest.skip("no nm or no library to read")
+    syms = subprocess.run([nm, "-D", "--undefined-only", str(so)], capture_output=True, text=True).stdout
+    for f in ("sin", "cos", "tanh"):
+        assert re.search(rf"_ZGV[bcde]N\d+v_{f}\b", syms), f"no vector {f} in {so.name}"
+
+
+def test_a_batch_of_mixed_sub_steps_with_bad_plants_steps_each_as_the_single_path():
+    """Full plants of one and of three sub-steps interleaved (a block ends where the count changes), one
+    with a voltage that is not finite, one whose state is not finite and one that diverges: each plant's
+    code, state and time are the single path's; the first bad plant is named."""
+    rigs = [P0.with_(substeps=1 + 2 * (i % 3 == 0)) for i in range(20)]
+    batch = PlantBatch(rigs)
+    singles = [CompiledPlant(p) for p in rigs]
+    x = batch.states
+    x[:, 0] = np.linspace(-0.3, 0.3, 20)
+    x[5, 4] = math.nan
+    x[9, 3], x[9, 4] = 1e308, -1e308
+    batch.states = x
+    for pl, xi in zip(singles, x):
+        pl.state = list(xi)
+    vf = np.full(20, 7.0)
+    vb = np.full(20, 6.5)
+    vf[2] = math.nan
+    with pytest.raises(PlantError, match=r"plant 2 of 20: full: motor voltage is not finite"):
+        batch.step(vf, vb, 0.001)
+    got = batch.states
+    for i, pl in enumerate(singles):
+        try:
+            pl.step(float(vf[i]), float(vb[i]), 0.001)
+        except PlantError as exc:
+            assert i in (2, 5, 9), (i, exc)
+        assert pl.t == batch.times[i]
+        assert all(_close(u, v) or (math.isnan(u) and math.isnan(v)) for u, v in zip(got[i], pl.state)), i
+    assert [batch.times[i] for i in (2, 5, 9)] == [0.0, 0.0, 0.0]
+
+
+def test_the_trials_replay_equals_each_trial_stepped_on_the_single_path():
+    """identification's batch (Trials.replay, hp_simulate): eleven trials of the full model (a block of
+    eight lanes and a part block), each its own rig (thrust factors, friction, with and without rotor lag),
+    over segments of a varying step; one segment's voltage turns NaN midway and one trial starts from a
+    state that is not finite: each trial's angles are its own plant stepped on the single path to 1e-9
+    rad, NaN from where it failed."""
+    rnd = np.random.default_rng(5)
+    K, nseg, L = 11, 3, 400
+    trials = Trials(P0.with_(coulomb_e=0.01, coulomb_t=0.02), K)
+    for k in range(K):
+        trials.set_full_lumped(k, 0.0375 * rnd.uniform(0.9, 1.1), 0.86 * rnd.uniform(0.9, 1.1), 0.2,
+                               rnd.uniform(0.9, 1.1), rnd.uniform(0.9, 1.1), rnd.uniform(0.0, 0.3, 3),
+                               rnd.choice([0.0, 0.02], 3), (0.0, 0.1)[k % 2])
+    vf = 7.5 + rnd.uniform(-2.0, 2.0, (nseg, L))
+    vb = 7.5 + rnd.uniform(-2.0, 2.0, (nseg, L))
+    vf[1, 250] = math.nan
+    dt = rnd.uniform(0.0018, 0.0022, (nseg, L - 1))
+    x0 = np.zeros((K, nseg, 8))
+    x0[:, :, 0] = rnd.uniform(-0.3, 0.3, (K, nseg))
+    x0[:, :, 3:6] = rnd.uniform(-0.5, 0.5, (K, nseg, 3))
+    x0[:, :, 6:8] = 7.5
+    x0[4, 2, 1] = math.inf
+    rec = np.arange(10, L, 10)
+    got = trials.replay(vf, vb, dt, x0, rec)
+    for k in range(K):
+        for s in range(nseg):
+            pl = CompiledPlant(P0)
+            pl._lib.hp_set_full_lumped(pl._pl, *[trials._pls[k].k[i] for i in (0, 1, 2)],
+                                       trials._pls[k].thrust_front, trials._pls[k].thrust_back,
+                                       list(trials._pls[k].base_mu), list(trials._pls[k].base_cc),
+                                       (0.0, 0.1)[k % 2])
+            pl.state = list(x0[k, s, :pl.n_states])
+            want, failed = [], False
+            for i in range(L - 1):
+                if not failed:
+                    try:
+                        pl.step(float(vf[s, i]), float(vb[s, i]), float(dt[s, i]))
+                    except PlantError:
+                        failed = True
+                want.append([math.nan] * 3 if failed else pl.angles)
+            want = np.array(want)[rec - 1].T
+            bad = (s == 1 and True) or (k, s) == (4, 2)
+            assert np.array_equal(np.isnan(got[:, :, s, k]), np.isnan(want)), (k, s)
+            assert np.isnan(want).any() == bad, (k, s)
+            ok = ~np.isnan(want)
+            assert np.abs(got[:, :, s, k][ok] - want[ok]).max(initial=0.0) < 1e-9, (k, s)
 
 
 def test_the_batch_names_the_plant_that_failed_and_steps_the_others():
@@ -228,10 +381,15 @@ def test_a_build_directory_that_cannot_be_written_is_a_build_error_in_one_line(t
     assert not out.exists()
 
 
-def test_the_source_compiles_clean_as_c99_pedantic_with_no_globals_and_cppcheck_clean(tmp_path):
+@pytest.mark.parametrize("source", ["heli_plant.c", "hp_lanes.c"])
+def test_the_source_compiles_clean_as_c99_pedantic_with_no_globals_and_cppcheck_clean(tmp_path, source):
+    """Both sources with the library's flags and -Wpedantic: no warning, no global or static data, and
+    calls out to libm (the lanes: libmvec's vector variants, and the CPU's features for choosing them)
+    and nothing else."""
+    from heli_plant.compiled import LIB_FLAGS
     cc = compiler()
-    obj = tmp_path / "heli_plant.o"
-    r = subprocess.run([cc, *CFLAGS, "-Wpedantic", f"-I{CSRC}", "-c", str(SOURCES[0]), "-o", str(obj)],
+    obj = tmp_path / "plant.o"
+    r = subprocess.run([cc, *LIB_FLAGS, "-Wpedantic", f"-I{CSRC}", "-c", str(CSRC / source), "-o", str(obj)],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     nm = shutil.which("nm")
@@ -241,7 +399,13 @@ def test_the_source_compiles_clean_as_c99_pedantic_with_no_globals_and_cppcheck_
         assert data == [], f"global or static data: {data}"
         undef = {s.split()[-1] for s in syms if re.search(r"^\s+U ", s)}
         # libm's (sincos: the compiler's merge of a sin and a cos of one angle), and memcpy for a struct copy
-        assert undef <= {"sin", "cos", "sincos", "tanh", "pow", "memcpy"}, f"needs {sorted(undef)}"
+        allowed = {"sin", "cos", "sincos", "tanh", "pow", "memcpy"}
+        if source == "hp_lanes.c":
+            # the single path's functions it calls, libmvec's variants, the CPU's features (libgcc)
+            allowed |= {"hp_step", "hp_refresh_friction", "hp_commit", "__cpu_model", "__cpu_indicator_init",
+                        "_GLOBAL_OFFSET_TABLE_"}
+            undef = {u for u in undef if not re.fullmatch(r"_ZGV[bcde]N\d+v_(sin|cos|tanh)", u)}
+        assert undef <= allowed, f"needs {sorted(undef - allowed)}"
     assert_cppcheck_clean((CSRC,), (CSRC,))
 
 

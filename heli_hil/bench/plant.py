@@ -3,7 +3,9 @@
 ``python -m heli_hil.bench.plant [--quick]``.  Per-call cost of ``step`` at 1 kHz (RK4 with 1 and 4
 sub-steps) while the beam flies near hover with a small, changing input (so that stops and saturation
 do not short-cut the physics), for the compiled plant (heli_plant/compiled.py, what the rig
-steps) and the Python reference models; a batch of 1,000 states stepped in one call (``PlantBatch``);
+steps) and the Python reference models; a batch of 1,000 states stepped in one call (``PlantBatch``,
+on the default rig and on one with Coulomb friction, whose tanh the lanes then call), and
+identification's batch (``Trials.replay``: 1,000 trials over a segment);
 the wall time of 60 s of simulated flight at 1 kHz with the full model; and the compiled plant's
 first build into an empty cache (the system C compiler and the cffi extension module, in a fresh
 process).  Numbers are reported, never asserted.
@@ -70,10 +72,17 @@ def _sixty_seconds(quick: bool, core: str) -> dict:
             "final_eps_deg": math.degrees(pl.angles[0])}
 
 
-def _batch(quick: bool, n_states: int = 1000) -> dict:
+def _lanes() -> str:
+    """The vector width the batch's lanes ran at (hp_lanes_width), as the row says it."""
+    from heli_plant.compiled import load
+    width = load()[1].hp_lanes_width()
+    return {512: "AVX-512", 256: "AVX2", 128: "SSE2"}.get(width, "scalar libm")
+
+
+def _batch(quick: bool, n_states: int = 1000, coulomb: float = 0.0) -> dict:
     from heli_plant.compiled import PlantBatch
 
-    params = RigParams(model="full")
+    params = RigParams(model="full", coulomb_e=coulomb, coulomb_p=coulomb / 3, coulomb_t=coulomb)
     v_op = linear_coefficients(params).v_op
     rng = np.random.default_rng(1)
     batch = PlantBatch([params] * n_states)
@@ -89,8 +98,37 @@ def _batch(quick: bool, n_states: int = 1000) -> dict:
     for _ in range(steps):
         batch.step(vf, vb, DT)
     wall = time.perf_counter() - t0
-    return {"case": f"full, a batch of {n_states} states one 1 kHz period (PlantBatch.step)", "steps": steps,
-            "per_state_ns": wall / (steps * n_states) * 1e9, "per_call_us": wall / steps * 1e6}
+    rig = f"Coulomb friction {coulomb:g} N m" if coulomb else "the default rig (viscous friction only)"
+    return {"case": f"full, a batch of {n_states} states one 1 kHz period (PlantBatch.step), {rig}",
+            "steps": steps, "per_state_ns": wall / (steps * n_states) * 1e9, "per_call_us": wall / steps * 1e6,
+            "lanes": _lanes()}
+
+
+def _trials(quick: bool, n_trials: int = 1000) -> dict:
+    """Identification's batch (Trials.replay, hp_simulate): ``n_trials`` parameter sets of the full rig
+    replayed over a segment of 500 Hz rows, each row one step of every trial's state."""
+    from heli_plant.compiled import Trials
+
+    params = RigParams(model="full")
+    v_op = linear_coefficients(params).v_op
+    rng = np.random.default_rng(2)
+    rows = 100 if quick else 400
+    trials = Trials(params, n_trials)
+    vf = v_op + rng.uniform(-0.5, 0.5, (1, rows))
+    vb = v_op + rng.uniform(-0.5, 0.5, (1, rows))
+    dt = 0.002 + rng.uniform(-1e-5, 1e-5, (1, rows - 1))   # a log's steps, never quite equal
+    x0 = np.zeros((n_trials, 1, 8))
+    x0[:, 0, 0] = rng.uniform(-0.2, 0.2, n_trials)
+    x0[:, 0, 6:8] = v_op
+    rec = np.arange(1, rows)
+    best = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        trials.replay(vf, vb, dt, x0, rec)
+        best = min(best, time.perf_counter() - t0)
+    return {"case": f"full, identification's batch: {n_trials} trials over {rows} rows (Trials.replay)",
+            "steps": rows - 1, "per_state_ns": best / ((rows - 1) * n_trials) * 1e9, "per_call_us": best * 1e6,
+            "lanes": _lanes()}
 
 
 def first_build_s() -> float | None:
@@ -115,6 +153,8 @@ def measure(quick: bool = False) -> list[dict]:
                 rows.append({"case": f"{model} step, {sub} sub-step{'s' if sub > 1 else ''}", "plant": core,
                              "median_us": r["median_us"], "p99_us": r["p99_us"], "calls": r["calls"]})
     rows.append(_batch(quick))
+    rows.append(_batch(quick, coulomb=0.02))
+    rows.append(_trials(quick))
     for core in CORES:
         rows.append(_sixty_seconds(quick, core))
     rows.append({"case": "compiled plant, first build into an empty cache (fresh process)", "build_s": first_build_s()})
@@ -128,8 +168,8 @@ def main(argv: list[str] | None = None) -> int:
     print_table([r for r in rows if "median_us" in r], ["case", "plant", "median_us", "p99_us", "calls"],
                 title="plant step, one 1 kHz control period (RK4); target full/1 sub-step <= 1 us median (compiled)")
     print()
-    print_table([r for r in rows if "per_state_ns" in r], ["case", "steps", "per_state_ns", "per_call_us"],
-                title="a batch of states; target <= 50 ns a state")
+    print_table([r for r in rows if "per_state_ns" in r], ["case", "steps", "per_state_ns", "per_call_us", "lanes"],
+                title="a batch of states, one step each; target <= 50 ns a state")
     print()
     print_table([r for r in rows if "wall_s" in r], ["case", "plant", "wall_s", "x_realtime", "per_step_us",
                                                       "final_eps_deg"], title="Simulation wall time")

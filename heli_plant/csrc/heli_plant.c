@@ -4,9 +4,7 @@
 
 #include <math.h>
 
-/* the model's constants in pl->k, by model */
-enum { K_KE, K_KP, K_KT, K_GE, K_IJE, K_IJP, K_IJT };          /* quanser-nonlinear, brentari (K_IJ*) */
-enum { K_JR, K_A, K_TG, K_KH, K_KA, K_ITAU };                   /* full */
+#include "hp_shared.h"
 
 static double sq(double v) { return pow(v, 2.0); }   /* as Python's v ** 2 (libm's pow: see the build) */
 
@@ -102,10 +100,9 @@ int hp_init(hp_plant *pl, const hp_params *p)
     return 0;
 }
 
-/* Totals of model and fault friction, and the Coulomb smoothing width for sub-step h: c tanh(v / w)
- * has the slope c / w at v = 0, a stiff damping term that RK4 keeps stable for h c / (w J) below
- * about 2.7, so w is at least c h / J (and never below friction_smoothing). */
-static void refresh_friction(hp_plant *pl, double h)
+/* Totals of model and fault friction, and the Coulomb smoothing width for sub-step h
+ * (hp_coulomb_width). */
+void hp_refresh_friction(hp_plant *pl, double h)
 {
     int i;
     int on = 0;
@@ -113,11 +110,9 @@ static void refresh_friction(hp_plant *pl, double h)
     for (i = 0; i < 3; i++) {
         double m = pl->base_mu[i] + pl->extra_viscous[i];
         double c = pl->base_cc[i] + pl->extra_coulomb[i];
-        double wc = c * h / pl->inertia[i];
-        double w = wc > w0 ? wc : w0;
         pl->mu[i] = m;
         pl->cc[i] = c;
-        pl->iw[i] = 1.0 / w;
+        pl->iw[i] = 1.0 / hp_coulomb_width(c, h, pl->inertia[i], w0);
         if (m != 0.0 || c != 0.0) {
             on = 1;
         }
@@ -126,20 +121,6 @@ static void refresh_friction(hp_plant *pl, double h)
     }
     pl->fric_on = on;
     pl->fric_h = h;
-}
-
-static int friction_stale(const hp_plant *pl, double h)
-{
-    int i;
-    if (h != pl->fric_h) {
-        return 1;
-    }
-    for (i = 0; i < 3; i++) {
-        if (pl->fric_xv[i] != pl->extra_viscous[i] || pl->fric_xc[i] != pl->extra_coulomb[i]) {
-            return 1;
-        }
-    }
-    return 0;
 }
 
 /* friction torque on axis i at rate v: -mu v - c tanh(v / w) */
@@ -205,61 +186,16 @@ static void deriv_quanser(const hp_plant *pl, const double *x, double v_front, d
     dx[5] = ddl;
 }
 
-/* The Lagrangian model (the derivation is models.Full's docstring). */
-static void deriv_full(const hp_plant *pl, const double *x, double v_front, double v_back,
-                       double d_eps, double d_rho, double *dx)
+/* The Lagrangian model: its rates are hp_shared.h's hp_full_rates. */
+static void deriv_full(const hp_plant *pl, const hp_full_consts *c, const double *x, double v_front,
+                       double v_back, double d_eps, double d_rho, double *dx)
 {
-    const double *k = pl->k;
-    double eps = x[0];
-    double rho = x[1];
-    double de = x[3];
-    double dr = x[4];
-    double dl = x[5];
-    double uf, ub, duf = 0.0, dub = 0.0;
-    double vs, se, ce, sr, cr, jr, a, sr2, src, ce2, sce, dl2, je, jl, q_r, q_e, q_l, ddr, dde, ddl;
-    if (pl->lag) {
-        double it = k[K_ITAU];
-        uf = x[6];
-        ub = x[7];
-        duf = (v_front - uf) * it;
-        dub = (v_back - ub) * it;
-    } else {
-        uf = v_front;
-        ub = v_back;
-    }
-    uf *= pl->thrust_front;
-    ub *= pl->thrust_back;
-    vs = uf + ub;
-    se = sin(eps);
-    ce = cos(eps);
-    sr = sin(rho);
-    cr = cos(rho);
-    jr = k[K_JR];
-    a = k[K_A];
-    sr2 = sr * sr;
-    src = sr * cr;
-    ce2 = ce * ce;
-    sce = se * ce;
-    dl2 = dl * dl;
-    je = a + jr * sr2;
-    jl = a * ce2 + jr * (sr2 * se * se + cr * cr);
-    q_r = k[K_KH] * (uf - ub);
-    q_e = k[K_KA] * vs * cr - k[K_TG] * ce;
-    q_l = -k[K_KA] * vs * ce * sr;
-    if (pl->fric_on) {
-        q_e -= pl->mu[0] * de + pl->cc[0] * tanh(de * pl->iw[0]);
-        q_r -= pl->mu[1] * dr + pl->cc[1] * tanh(dr * pl->iw[1]);
-        q_l -= pl->mu[2] * dl + pl->cc[2] * tanh(dl * pl->iw[2]);
-    }
-    ddr = q_r / jr + src * (de * de - ce2 * dl2) + d_rho;
-    dde = (q_e - 2.0 * jr * src * dr * de - sce * (a - jr * sr2) * dl2) / je + d_eps;
-    ddl = (q_l + 2.0 * (sce * (a - jr * sr2) * de + jr * src * ce2 * dr) * dl) / jl;
-    dx[0] = de;
-    dx[1] = dr;
-    dx[2] = dl;
-    dx[3] = dde;
-    dx[4] = ddr;
-    dx[5] = ddl;
+    double duf, dub;
+    hp_full_rates(c, x[0], x[1], x[3], x[4], x[5], pl->lag ? x[6] : 0.0, pl->lag ? x[7] : 0.0, v_front, v_back,
+                  d_eps, d_rho, &dx[3], &dx[4], &dx[5], &duf, &dub);
+    dx[0] = x[3];
+    dx[1] = x[4];
+    dx[2] = x[5];
     if (pl->lag) {
         dx[6] = duf;
         dx[7] = dub;
@@ -297,8 +233,9 @@ static void deriv_brentari(const hp_plant *pl, const double *x, double v_front, 
     dx[5] = ddl;
 }
 
-void hp_derivatives(const hp_plant *pl, const double *x, double v_front, double v_back,
-                    double d_eps, double d_rho, double *dx)
+/* ``fc``: the full model's numbers (hp_full_consts_of), read by that model only */
+static void derivatives(const hp_plant *pl, const hp_full_consts *fc, const double *x, double v_front,
+                        double v_back, double d_eps, double d_rho, double *dx)
 {
     switch (pl->p.model) {
     case HP_MODEL_PAPER_LINEAR:
@@ -308,7 +245,7 @@ void hp_derivatives(const hp_plant *pl, const double *x, double v_front, double 
         deriv_quanser(pl, x, v_front, v_back, d_eps, d_rho, dx);
         break;
     case HP_MODEL_FULL:
-        deriv_full(pl, x, v_front, v_back, d_eps, d_rho, dx);
+        deriv_full(pl, fc, x, v_front, v_back, d_eps, d_rho, dx);
         break;
     default:
         deriv_brentari(pl, x, v_front, v_back, d_eps, d_rho, dx);
@@ -316,101 +253,27 @@ void hp_derivatives(const hp_plant *pl, const double *x, double v_front, double 
     }
 }
 
-/* Inelastic end stops: clamp the angle, zero the velocity into the stop (it may leave freely). */
+void hp_derivatives(const hp_plant *pl, const double *x, double v_front, double v_back,
+                    double d_eps, double d_rho, double *dx)
+{
+    hp_full_consts fc;
+    hp_full_consts_of(pl, &fc);
+    derivatives(pl, &fc, x, v_front, v_back, d_eps, d_rho, dx);
+}
+
+/* Inelastic end stops (hp_stop_axis) on elevation and pitch. */
 static void apply_stops(const hp_plant *pl, double *x)
 {
     const hp_params *p = &pl->p;
-    double lim = p->pitch_limit;
-    if (x[0] < p->elevation_min) {
-        x[0] = p->elevation_min;
-        if (x[3] < 0.0) {
-            x[3] = 0.0;
-        }
-    } else if (x[0] > p->elevation_max) {
-        x[0] = p->elevation_max;
-        if (x[3] > 0.0) {
-            x[3] = 0.0;
-        }
-    }
-    if (x[1] < -lim) {
-        x[1] = -lim;
-        if (x[4] < 0.0) {
-            x[4] = 0.0;
-        }
-    } else if (x[1] > lim) {
-        x[1] = lim;
-        if (x[4] > 0.0) {
-            x[4] = 0.0;
-        }
-    }
+    hp_stop_axis(&x[0], &x[3], p->elevation_min, p->elevation_max);
+    hp_stop_axis(&x[1], &x[4], -p->pitch_limit, p->pitch_limit);
 }
 
-/* not finite anywhere: the reference's test (the sum of the state minus itself is not zero) */
-static int not_finite(const double *x, int n)
+int hp_commit(hp_plant *pl, const double *x, double dt, int diverged)
 {
     int i;
-    double s = 0.0;
-    for (i = 0; i < n; i++) {
-        s += x[i];
-    }
-    return s - s != 0.0;
-}
-
-int hp_step(hp_plant *pl, double v_front, double v_back, double dt, double d_eps, double d_rho)
-{
-    double x[HP_MAX_STATES], k1[HP_MAX_STATES], k2[HP_MAX_STATES], k3[HP_MAX_STATES], k4[HP_MAX_STATES];
-    double tmp[HP_MAX_STATES];
-    double h, hh, h6;
     int n = pl->n_states;
-    int s, i;
-    if (!(isfinite(v_front) && isfinite(v_back))) {
-        return HP_BAD_VOLTAGE;
-    }
-    if (!(isfinite(d_eps) && isfinite(d_rho))) {
-        return HP_BAD_DISTURBANCE;
-    }
-    if (!(dt > 0.0)) {
-        return HP_BAD_STEP;
-    }
-    if (not_finite(pl->x, n)) {
-        return HP_BAD_STATE;
-    }
-    h = dt / (double)pl->p.substeps;
-    if (friction_stale(pl, h)) {
-        refresh_friction(pl, h);
-    }
-    if (pl->saturates) {
-        double vm = pl->p.v_max;
-        v_front = v_front > vm ? vm : (v_front < -vm ? -vm : v_front);
-        v_back = v_back > vm ? vm : (v_back < -vm ? -vm : v_back);
-    }
-    hh = 0.5 * h;
-    h6 = h / 6.0;
-    for (i = 0; i < n; i++) {
-        x[i] = pl->x[i];
-    }
-    for (s = 0; s < pl->p.substeps; s++) {
-        hp_derivatives(pl, x, v_front, v_back, d_eps, d_rho, k1);
-        for (i = 0; i < n; i++) {
-            tmp[i] = x[i] + hh * k1[i];
-        }
-        hp_derivatives(pl, tmp, v_front, v_back, d_eps, d_rho, k2);
-        for (i = 0; i < n; i++) {
-            tmp[i] = x[i] + hh * k2[i];
-        }
-        hp_derivatives(pl, tmp, v_front, v_back, d_eps, d_rho, k3);
-        for (i = 0; i < n; i++) {
-            tmp[i] = x[i] + h * k3[i];
-        }
-        hp_derivatives(pl, tmp, v_front, v_back, d_eps, d_rho, k4);
-        for (i = 0; i < n; i++) {
-            x[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
-        }
-        if (pl->has_stops) {
-            apply_stops(pl, x);
-        }
-    }
-    if (not_finite(x, n)) {
+    if (diverged) {
         for (i = 0; i < n; i++) {
             pl->x_bad[i] = x[i];
         }
@@ -423,21 +286,47 @@ int hp_step(hp_plant *pl, double v_front, double v_back, double dt, double d_eps
     return HP_OK;
 }
 
-int hp_step_batch(hp_plant *pls, int n, const double *v_front, const double *v_back, double dt,
-                  const double *d_eps, const double *d_rho, int *codes)
+int hp_step(hp_plant *pl, double v_front, double v_back, double dt, double d_eps, double d_rho)
 {
-    int i;
-    int failed = 0;
+    double x[HP_MAX_STATES], k1[HP_MAX_STATES], k2[HP_MAX_STATES], k3[HP_MAX_STATES], k4[HP_MAX_STATES];
+    double tmp[HP_MAX_STATES];
+    double h, hh, h6;
+    hp_full_consts fc;
+    int n = pl->n_states;
+    int s, i;
+    int r = hp_prepare(pl, v_front, v_back, dt, d_eps, d_rho, 1, &v_front, &v_back);
+    if (r != HP_OK) {
+        return r;
+    }
+    hp_full_consts_of(pl, &fc);
+    h = dt / (double)pl->p.substeps;
+    hh = 0.5 * h;
+    h6 = h / 6.0;
     for (i = 0; i < n; i++) {
-        int r = hp_step(&pls[i], v_front[i], v_back[i], dt, d_eps ? d_eps[i] : 0.0, d_rho ? d_rho[i] : 0.0);
-        if (codes) {
-            codes[i] = r;
+        x[i] = pl->x[i];
+    }
+    for (s = 0; s < pl->p.substeps; s++) {
+        derivatives(pl, &fc, x, v_front, v_back, d_eps, d_rho, k1);
+        for (i = 0; i < n; i++) {
+            tmp[i] = x[i] + hh * k1[i];
         }
-        if (r != HP_OK) {
-            failed++;
+        derivatives(pl, &fc, tmp, v_front, v_back, d_eps, d_rho, k2);
+        for (i = 0; i < n; i++) {
+            tmp[i] = x[i] + hh * k2[i];
+        }
+        derivatives(pl, &fc, tmp, v_front, v_back, d_eps, d_rho, k3);
+        for (i = 0; i < n; i++) {
+            tmp[i] = x[i] + h * k3[i];
+        }
+        derivatives(pl, &fc, tmp, v_front, v_back, d_eps, d_rho, k4);
+        for (i = 0; i < n; i++) {
+            x[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
+        }
+        if (pl->has_stops) {
+            apply_stops(pl, x);
         }
     }
-    return failed;
+    return hp_commit(pl, x, dt, hp_not_finite(x, n));
 }
 
 int hp_run(hp_plant *pl, int n, const double *v_front, const double *v_back, const double *dt,
@@ -487,37 +376,3 @@ int hp_set_full_lumped(hp_plant *pl, double j_p, double j_e, double t_g, double 
     return 0;
 }
 
-int hp_simulate(const hp_plant *protos, int K, int nseg, int L, const double *v_front, const double *v_back,
-                const double *dt, const double *x0, const int *rec, int nrec, double *out)
-{
-    int k, s, i, r, a;
-    int failed = 0;
-    hp_plant pl;
-    for (k = 0; k < K; k++) {
-        for (s = 0; s < nseg; s++) {
-            const double *vf = v_front + (long)s * L;
-            const double *vb = v_back + (long)s * L;
-            const double *h = dt + (long)s * (L - 1);
-            const double *x = x0 + ((long)k * nseg + s) * HP_MAX_STATES;
-            int ok = 1;
-            pl = protos[k];
-            for (i = 0; i < HP_MAX_STATES; i++) {
-                pl.x[i] = x[i];
-            }
-            r = 0;
-            for (i = 0; i < L - 1 && r < nrec; i++) {
-                if (ok && hp_step(&pl, vf[i], vb[i], h[i], 0.0, 0.0) != HP_OK) {
-                    ok = 0;
-                    failed++;
-                }
-                if (i + 1 == rec[r]) {
-                    for (a = 0; a < 3; a++) {
-                        out[(((long)a * nrec + r) * nseg + s) * K + k] = ok ? pl.x[a] : NAN;
-                    }
-                    r++;
-                }
-            }
-        }
-    }
-    return failed;
-}

@@ -7,7 +7,8 @@
  * for operation, so both give the same doubles: build without -ffast-math and with
  * -ffp-contract=off.
  *
- * One rig one step at a time (hp_step) and many rigs or states at once (hp_step_batch).
+ * One rig one step at a time (hp_step) and many rigs or states at once (hp_step_batch, hp_simulate:
+ * hp_lanes.c).
  */
 #ifndef HELI_PLANT_H
 #define HELI_PLANT_H
@@ -76,7 +77,8 @@ void hp_derivatives(const hp_plant *pl, const double *x, double v_front, double 
 int hp_step(hp_plant *pl, double v_front, double v_back, double dt, double d_eps, double d_rho);
 
 /* ``n`` plants, each one step with its own voltages (``d_eps``/``d_rho`` may be NULL: none); the
- * number of plants that did not step (their codes in ``codes`` when it is not NULL). */
+ * number of plants that did not step (their codes in ``codes`` when it is not NULL).  Full plants
+ * step side by side in vector lanes (hp_lanes.c): equal to hp_step to rounding, not to the bit. */
 int hp_step_batch(hp_plant *pls, int n, const double *v_front, const double *v_back, double dt,
                   const double *d_eps, const double *d_rho, int *codes);
 
@@ -102,5 +104,9 @@ int hp_set_full_lumped(hp_plant *pl, double j_p, double j_e, double t_g, double 
  * number of segment runs that failed. */
 int hp_simulate(const hp_plant *protos, int K, int nseg, int L, const double *v_front, const double *v_back,
                 const double *dt, const double *x0, const int *rec, int nrec, double *out);
+
+/* The vector width in bits the lanes of hp_step_batch and hp_simulate run at on this CPU (512, 256 or
+ * 128), or 0 where the build has no vector math (the lanes then call libm, one lane at a time). */
+int hp_lanes_width(void);
 
 #endif
