@@ -49,11 +49,16 @@ def vector_math() -> tuple[tuple[str, ...], tuple[str, ...]]:
     return (), ()
 
 
-_VECTOR_FLAGS, LIBS = vector_math()
-#: the library's flags: the single path's, and OpenMP's simd pragma (only) for the lanes' loop
-LIB_FLAGS = CFLAGS + ("-fopenmp-simd",) + _VECTOR_FLAGS
-_API = ("_heli_plant_cffi", '#include "heli_plant.h"\n', SOURCES + LANE_SOURCES, (CSRC,),
-        ("-std=c99", "-O2", "-ffp-contract=off", "-fno-builtin-pow", "-fopenmp-simd") + _VECTOR_FLAGS, LIBS)
+def library_flags(vector: bool = True) -> tuple[tuple[str, ...], tuple, tuple[str, ...]]:
+    """``(flags, api, libs)`` of the library: the single path's flags, OpenMP's simd pragma (only) for the
+    lanes' loop and, with ``vector`` where ``vector_math`` has them, libmvec's."""
+    vflags, libs = vector_math() if vector else ((), ())
+    api = ("_heli_plant_cffi", '#include "heli_plant.h"\n', SOURCES + LANE_SOURCES, (CSRC,),
+           ("-std=c99", "-O2", "-ffp-contract=off", "-fno-builtin-pow", "-fopenmp-simd") + vflags, libs)
+    return CFLAGS + ("-fopenmp-simd",) + vflags, api, libs
+
+
+LIB_FLAGS, _API, LIBS = library_flags()
 MODEL_IDS = {"paper-linear": 0, "quanser-nonlinear": 1, "full": 2, "brentari": 3}
 assert set(MODEL_IDS) == set(MODEL_CLASSES)
 
@@ -62,10 +67,12 @@ LOAD_MODE = None
 _WARNED = False
 
 
-def build(build_dir: Path = BUILD) -> tuple:
-    """``(ffi, lib, mode)``: the library built under ``build_dir`` (or found there), loaded."""
+def build(build_dir: Path = BUILD, vector: bool = True) -> tuple:
+    """``(ffi, lib, mode)``: the library built under ``build_dir`` (or found there), loaded; without
+    ``vector``, its lanes on libm (what a machine without libmvec builds)."""
+    flags, api, libs = library_flags(vector)
     return load_library("heli_plant/csrc (the compiled plant)", Path(build_dir), "libheli_plant.so",
-                        SOURCES + LANE_SOURCES, HEADERS[:1], HEADERS, (CSRC,), LIB_FLAGS, _API, LIBS)
+                        SOURCES + LANE_SOURCES, HEADERS[:1], HEADERS, (CSRC,), flags, api, libs)
 
 
 def load():

@@ -204,6 +204,38 @@ def test_the_lanes_run_on_vector_math_where_the_build_has_it():
         assert re.search(rf"_ZGV[bcde]N\d+v_{f}\b", syms), f"no vector {f} in {so.name}"
 
 
+def test_on_libm_the_lanes_are_the_single_path_to_the_bit(tmp_path):
+    """The library as a machine without libmvec builds it: the lanes then call libm's sin, cos and tanh,
+    and as they do the single path's arithmetic operation for operation (one source of the equations,
+    hp_shared.h), each lane's step is the single path's to the bit; with and without Coulomb friction
+    (without, the lanes leave its zero terms out), lag and none, one and three sub-steps, from random
+    states across the envelope."""
+    from heli_plant import compiled
+    ffi, lib, _mode = compiled.build(tmp_path, vector=False)
+    assert lib.hp_lanes_width() == 0
+    rnd = random.Random(11)
+    for tau in (0.1, 0.0):
+        rigs = [p.with_(rotor_tau=tau) for p in _batch_rigs(rnd, "full", 29)]
+        pls, one = ffi.new("hp_plant[]", len(rigs)), ffi.new("hp_plant[]", len(rigs))
+        for i, p in enumerate(rigs):
+            for arr in (pls, one):
+                assert lib.hp_init(arr + i, compiled._fill(ffi, p)) == 0
+                arr[i].thrust_front, arr[i].thrust_back = p.kf_front_scale, p.kf_back_scale
+        n = pls[0].n_states
+        codes = ffi.new("int[]", len(rigs))
+        for step in range(300):
+            for i in range(len(rigs)):
+                x = _random_state(rnd, n, P0) if step % 3 == 0 else ffi.unpack(pls[i].x, n)
+                pls[i].x[0:n] = one[i].x[0:n] = x
+            vf = [rnd.uniform(-30.0, 30.0) for _ in rigs]
+            vb = [rnd.uniform(-30.0, 30.0) for _ in rigs]
+            dt = rnd.choice((0.001, 0.002, 0.0137))
+            lib.hp_step_batch(pls, len(rigs), vf, vb, dt, ffi.NULL, ffi.NULL, codes)
+            for i in range(len(rigs)):
+                assert lib.hp_step(one + i, vf[i], vb[i], dt, 0.0, 0.0) == codes[i]
+                assert ffi.unpack(pls[i].x, n) == ffi.unpack(one[i].x, n), (tau, step, i)
+
+
 def test_a_batch_of_mixed_sub_steps_with_bad_plants_steps_each_as_the_single_path():
     """Full plants of one and of three sub-steps interleaved (a block ends where the count changes), one
     with a voltage that is not finite, one whose state is not finite and one that diverges: each plant's
