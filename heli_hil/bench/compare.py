@@ -1,6 +1,6 @@
 """Benchmark of ``heli-hil compare``: the whole default comparison, wall time, as a user runs it.
 
-Target (issue 9): 6 controllers x 2 experiments x 2 rigs in <= 20 s wall on a 2-core machine,
+Target: 6 controllers x 2 experiments x 2 rigs in <= 10 s wall on a 2-core machine (the first goal was 20 s),
 plots and reports included.  Run as its own process (``python -m heli_hil compare``), so the
 figure includes start-up, planning (every config validated, the fuzzy maps tabulated) and the
 worker pool.  ``--quick`` flies a small comparison instead (2 controllers, one experiment, 5 s).
@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-TARGET_S = 20.0
+TARGET_S = 10.0
 
 
 def measure(quick: bool = False) -> list[dict]:

@@ -1,6 +1,6 @@
 """Benchmark of ``heli-rig identify``: 60 s of 500 Hz telemetry, the ``full`` model, from the nominal file.
 
-Target (issue 14): identification of 60 s of 500 Hz data with the ``full`` model in <= 30 s.
+Target: identification of 60 s of 500 Hz data with the ``full`` model in <= 5 s (the first goal was 30 s).
 
 The data are a real lockstep flight (not timed): the embedded rig flies a rig file 10-25 % off
 ``quanser.toml`` (the same kind of rig as tests/test_identify.py) on the shipped ``identification``
@@ -26,7 +26,7 @@ from pathlib import Path
 from heli_plant.params import CONFIG_DIR
 
 REPO = Path(__file__).resolve().parents[2]
-TARGET_S = 30.0
+TARGET_S = 5.0
 COLUMNS = ["what", "rows", "recorded_s", "segments", "evaluations", "identify_s", "wall_s", "target_s",
            "kf_front_err_pct", "t_g_err_pct", "j_e_err_pct", "unidentifiable", "exit"]
 
@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
 
     argv = sys.argv[1:] if argv is None else argv
     rows = measure(quick="--quick" in argv)
-    print_table(rows, COLUMNS, title="heli-rig identify as its own process (target: 60 s at 500 Hz, full, <= 30 s)")
+    print_table(rows, COLUMNS, title="heli-rig identify as its own process (target: 60 s at 500 Hz, full, <= 5 s)")
     return 0 if all(r["exit"] == 0 and not math.isnan(r["wall_s"]) for r in rows) else 1
 
 

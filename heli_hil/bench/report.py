@@ -58,12 +58,15 @@ def _plant(rows) -> list[Row]:
     def step(core):
         return next((r for r in rows if str(r.get("case", "")).startswith("full step, 1 sub-step")
                      and r.get("plant", "python") == core), {}).get("median_us")
-    batch = next((r for r in rows if "per_state_ns" in r), {})
+    batches = [r for r in rows if "per_state_ns" in r]
+    batch = batches[0] if batches else {}
+    others = "; ".join(_g(r.get("per_state_ns"), "ns") for r in batches[1:])
     build = next((r for r in rows if "build_s" in r), {})
     return [("`full` plant, one 1 kHz period, RK4 1 sub-step: compiled (Python reference)",
              f"{_g(step('c'), 'us')} ({_g(step('python'), 'us')})", "<= 1 us"),
-            ("`full` plant, a batch of 1,000 states one period", _g(batch.get("per_state_ns"), "ns a state"),
-             "<= 50 ns"),
+            (f"`full` plant, a batch of 1,000 states one period, {batch.get('lanes', '?')} lanes: the default rig "
+             "(with Coulomb friction; identification's batch, 1,000 trials a row)",
+             _g(batch.get("per_state_ns"), "ns a state") + (f" ({others})" if others else ""), "<= 50 ns"),
             ("compiled plant, first build (empty cache)", _g(build.get("build_s"), "s"), "<= 20 s")]
 
 
@@ -75,13 +78,13 @@ def _replay(rows) -> list[Row]:
 def _identify(rows) -> list[Row]:
     r = rows[0] if rows else {}
     return [("`heli-rig identify`, 60 s of 500 Hz telemetry", _g(r.get("wall_s") or r.get("identify_s"), "s"),
-             "<= 30 s")]
+             "<= 5 s")]
 
 
 def _compare(rows) -> list[Row]:
     r = rows[0] if rows else {}
     return [(f"`heli-hil compare`, the whole default comparison ({r.get('runs', '?')} runs, reports, figures)",
-             _g(r.get("wall_s"), "s wall", 3), "<= 20 s")]
+             _g(r.get("wall_s"), "s wall", 3), "<= 10 s")]
 
 
 def _sweep(rows) -> list[Row]:

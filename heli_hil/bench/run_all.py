@@ -53,8 +53,8 @@ SECTIONS: tuple[Section, ...] = (
     Section("replay", "replay", "heli-rig replay of a recorded run (target: 60 s at 1 kHz through full in <= 2 s)",
             ("model", "rows", "recorded_s", "replay_s", "us_per_row", "x_realtime", "replay_60s_est_s")),
     Section("identify", "identify", "heli-rig identify, a flight's telemetry from the nominal file "
-            "(target: 60 s at 500 Hz, full, <= 30 s)", "COLUMNS"),
-    Section("compare", "compare", "heli-hil compare, the whole comparison as its own process (target <= 20 s wall)",
+            "(target: 60 s at 500 Hz, full, <= 5 s)", "COLUMNS"),
+    Section("compare", "compare", "heli-hil compare, the whole comparison as its own process (target <= 10 s wall)",
             ("what", "runs", "failed", "wall_s", "flights_and_figures_s", "target_s", "jobs", "exit")),
     Section("sweep", "sweep", "heli-hil sweep, 10 s flights on a LocalCluster: 2 workers vs 1 "
             "(target >= 1.8x, overhead <= 5 %)", "COLUMNS"),
