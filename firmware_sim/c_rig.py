@@ -31,7 +31,7 @@ INCLUDES = (CSRC, compiled.CSRC, c_build.CORE, c_build.CODEC)
 BUILD = Path(__file__).resolve().parent / "build"
 #: the plant's flags (its arithmetic must be the compiled plant's to the bit)
 CFLAGS = compiled.CFLAGS
-_API = ("_embedded_rig_cffi", '#include "embedded_rig.h"\n', SOURCES, INCLUDES, compiled._API[4])
+_API = ("_embedded_rig_cffi", '#include "embedded_rig.h"\n', SOURCES, INCLUDES, compiled.API_CFLAGS)
 
 ER_DONE, ER_MORE, ER_PLANT, ER_COUNTS = 0, 1, 2, 3
 ER_RX_FULL = 0x100

@@ -2,8 +2,8 @@
 
 ``params``: one rig's parameters (``RigParams``), the rig file's reader, the linear model's
 coefficients and the rig's authority (what the host designs from); ``models``: the plant models
-(the reference implementation); ``compiled``: the same models compiled (``csrc/heli_plant.c``),
-what the virtual rig steps; ``cbuild``: the project's build of its C through cffi (the plant's and
+(the reference implementation); ``compiled``: the same models compiled (``csrc/heli_plant.c``,
+and the batch's vector lanes, ``csrc/hp_lanes.c``), what the virtual rig steps; ``cbuild``: the project's build of its C through cffi (the plant's and
 the firmware core's).  Imports neither the host (``heli_hil``) nor the virtual rig (``firmware_sim``):
 a host flying a real rig needs this package, not the simulator.
 """

@@ -77,7 +77,7 @@ def compile_once(cc: str, out: Path, sources, extra: tuple[str, ...], includes, 
     cmd = [cc, *flags, *extra, *(f"-I{d}" for d in includes), *map(str, sources), *libs, "-o", tmp]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
-        os.unlink(tmp)
+        Path(tmp).unlink(missing_ok=True)   # a linker that failed has removed its output already
         first = (r.stderr.strip() or r.stdout.strip()).splitlines()
         raise BuildError(f"{what}: the host build failed: {first[0] if first else r.returncode}")
     os.replace(tmp, out)

@@ -3,7 +3,9 @@
 ``make_plant`` gives one of these wherever the C library can be built: the virtual rig, the rig
 process, the embedded ``sim`` bus, ``heli-rig plant`` and replay all step the compiled dynamics;
 ``PlantBatch`` steps many plants a call, ``Trials`` replays segments of a record under many
-parameter sets a call (identification).  The
+parameter sets a call (identification), both with the full model in vector lanes (``hp_lanes.c``:
+the same equations, libmvec's sin, cos and tanh where the build has them, so equal to rounding, not to
+the bit).  The
 Python classes of ``models`` are the reference the tests hold it to, step for step (the C keeps their
 arithmetic operation for operation, built without contraction into fused multiply-adds, so both give
 the same doubles), and what runs where no C compiler or cffi is: ``make_plant`` then says so once on
@@ -14,13 +16,13 @@ flags, cached by a hash of the sources, a cffi extension module where this Pytho
 """
 from __future__ import annotations
 
-import platform
+import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from .cbuild import BuildError, load_library, unavailable
+from .cbuild import BuildError, compiler, load_library, unavailable
 from .models import MODEL_CLASSES, PlantCommon, PlantError
 from .params import RigParams, linear_coefficients, validate
 
@@ -35,16 +37,31 @@ BUILD = Path(__file__).resolve().parent / "build"
 CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-ffp-contract=off", "-fno-builtin-pow")
 
 
+#: the cffi extension module's flags for the single path's source (the embedded rig's module uses these)
+API_CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-builtin-pow")
+
+#: what the compiler must say for the lanes to use libmvec: hp_lanes.c's own test, asked of the compiler
+_VECTOR_PROBE = """#include <math.h>
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__GLIBC_PREREQ)
+#if __GLIBC_PREREQ(2, 35)
+hp_libmvec_yes
+#endif
+#endif
+"""
+
+
 def vector_math() -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """``(flags, libs)`` for the batch's lanes: glibc's libmvec (its vector sin, cos and tanh) on x86-64
-    with glibc 2.35 or later, where the lanes' loop becomes vector instructions; elsewhere none (the lanes
-    then call libm one lane at a time: the same results, at the single path's speed)."""
-    libc, version = platform.libc_ver()
+    """``(flags, libs)`` for the batch's lanes: glibc's libmvec (its vector sin, cos and tanh) where the C
+    compiler is GCC targeting x86-64 with glibc 2.35 or later (asked of the compiler itself, which is
+    what builds: not of this Python, whose platform may be another), where the lanes' loop becomes
+    vector instructions; elsewhere none (the lanes then call libm one lane at a time: the single path's
+    results, at its speed)."""
     try:
-        new_enough = libc == "glibc" and tuple(int(v) for v in version.split(".")[:2]) >= (2, 35)
-    except ValueError:
-        new_enough = False
-    if platform.machine() in ("x86_64", "AMD64") and new_enough:
+        cc = compiler()
+        r = subprocess.run([cc, "-E", "-P", "-x", "c", "-"], input=_VECTOR_PROBE, capture_output=True, text=True)
+    except (BuildError, OSError):
+        return (), ()
+    if r.returncode == 0 and "hp_libmvec_yes" in r.stdout:
         return ("-DHP_LIBMVEC",), ("-lmvec",)
     return (), ()
 
@@ -54,16 +71,17 @@ def library_flags(vector: bool = True) -> tuple[tuple[str, ...], tuple, tuple[st
     lanes' loop and, with ``vector`` where ``vector_math`` has them, libmvec's."""
     vflags, libs = vector_math() if vector else ((), ())
     api = ("_heli_plant_cffi", '#include "heli_plant.h"\n', SOURCES + LANE_SOURCES, (CSRC,),
-           ("-std=c99", "-O2", "-ffp-contract=off", "-fno-builtin-pow", "-fopenmp-simd") + vflags, libs)
+           API_CFLAGS + ("-fopenmp-simd",) + vflags, libs)
     return CFLAGS + ("-fopenmp-simd",) + vflags, api, libs
 
 
-LIB_FLAGS, _API, LIBS = library_flags()
 MODEL_IDS = {"paper-linear": 0, "quanser-nonlinear": 1, "full": 2, "brentari": 3}
 assert set(MODEL_IDS) == set(MODEL_CLASSES)
 
 _LOADED = None
 LOAD_MODE = None
+#: why the lanes call libm instead of libmvec, where the vector build failed (None: it did not)
+VECTOR_NOTE = None
 _WARNED = False
 
 
@@ -76,10 +94,18 @@ def build(build_dir: Path = BUILD, vector: bool = True) -> tuple:
 
 
 def load():
-    """``(ffi, lib)`` of the compiled plant, built if needed (once per process); BuildError says why not."""
-    global _LOADED, LOAD_MODE
+    """``(ffi, lib)`` of the compiled plant, built if needed (once per process); BuildError says why not.
+    Where the build with libmvec fails (its library missing, say), the library without it serves, and
+    VECTOR_NOTE says why."""
+    global _LOADED, LOAD_MODE, VECTOR_NOTE
     if _LOADED is None:
-        ffi, lib, mode = build()
+        try:
+            ffi, lib, mode = build()
+        except BuildError as exc:
+            if not vector_math()[1]:
+                raise
+            ffi, lib, mode = build(vector=False)
+            VECTOR_NOTE = str(exc)
         _LOADED, LOAD_MODE = (ffi, lib), mode
     return _LOADED
 
@@ -268,9 +294,12 @@ def _message(name: str, r: int, x, x_bad, v_front, v_back, dt, d_eps, d_rho) -> 
 
 class PlantBatch:
     """Many compiled plants stepped in one call (``hp_step_batch``): a batch of drawn rigs, or one rig
-    from many states.  All of one state size (the same model, with or without rotor lag)."""
+    from many states.  All of one state size (the same model, with or without rotor lag).  Full plants
+    step in vector lanes, equal to ``CompiledPlant``'s steps to rounding (docs/plant.md); ``width``:
+    the lanes at most that many bits wide (how the tests run the narrower paths a CPU also has)."""
 
-    def __init__(self, rigs) -> None:
+    def __init__(self, rigs, width: int = 512) -> None:
+        self.width = width
         rigs = [validate(p) for p in rigs]
         if not rigs:
             raise PlantError("a plant batch needs at least one rig")
@@ -320,7 +349,8 @@ class PlantBatch:
                 raise PlantError(f"plant batch: an input of shape {a.shape} for {n} plants")
         bufs = [ffi.from_buffer("double[]", a) for a in arrays]
         dbufs = [ffi.NULL if a is None else ffi.from_buffer("double[]", a) for a in dist]
-        if self._lib.hp_step_batch(self._pls, n, bufs[0], bufs[1], dt, dbufs[0], dbufs[1], self._codes):
+        if self._lib.hp_step_batch_at(self.width, self._pls, n, bufs[0], bufs[1], dt, dbufs[0], dbufs[1],
+                                      self._codes):
             i = next(k for k in range(n) if self._codes[k])
             pl, m = self._pls[i], self.n_states
             de = 0.0 if dist[0] is None else float(dist[0][i])
@@ -332,9 +362,11 @@ class PlantBatch:
 
 class Trials:
     """``K`` copies of one rig's plant, each set to one trial's parameters, replayed over segments of a
-    record in one call (``hp_simulate``): identification's batch, on the plant the rig steps."""
+    record in one call (``hp_simulate``): identification's batch, on the rig's equations (full plants in
+    vector lanes, equal to the single path to rounding; ``width`` as PlantBatch's)."""
 
-    def __init__(self, rig: RigParams, K: int) -> None:
+    def __init__(self, rig: RigParams, K: int, width: int = 512) -> None:
+        self.width = width
         self.rig = p = validate(rig)
         self._ffi, self._lib = ffi, lib = load()
         self.K = K
@@ -380,7 +412,7 @@ class Trials:
             raise PlantError(f"trials: the recorded rows must increase within 1..{L - 1}")
         out = np.empty((3, r.size, nseg, self.K))
         if out.size:
-            self._lib.hp_simulate(self._pls, self.K, nseg, L, ffi.from_buffer("double[]", vf),
+            self._lib.hp_simulate_at(self.width, self._pls, self.K, nseg, L, ffi.from_buffer("double[]", vf),
                                   ffi.from_buffer("double[]", vb), ffi.from_buffer("double[]", h),
                                   ffi.from_buffer("double[]", x), ffi.from_buffer("int[]", r), r.size,
                                   ffi.from_buffer("double[]", out))

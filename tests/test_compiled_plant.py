@@ -9,11 +9,13 @@ from __future__ import annotations
 import filecmp
 import json
 import math
+import os
 import random
 import re
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -110,14 +112,18 @@ def test_a_long_run_of_steps_stays_with_the_reference(model):
 
 
 def _batch_rigs(rnd: random.Random, model: str, n: int) -> list[RigParams]:
-    """``n`` rigs of one model and state size, each its own: thrust, viscous and Coulomb friction (some
-    without any, where the lanes step a friction of zero), a few with three RK4 sub-steps."""
+    """``n`` rigs of one model and state size, each its own: thrust, viscous and Coulomb friction (one in
+    four without any friction at all, where the lanes step a friction of zero; one in three without
+    Coulomb friction), a few with three RK4 sub-steps."""
     rigs = []
     for _ in range(n):
-        coulomb = rnd.choice((0.0, rnd.uniform(0.0, 0.03)))
+        coulomb = rnd.choice((0.0, rnd.uniform(0.0, 0.03), rnd.uniform(0.0, 0.3)))
+        mu = [rnd.choice((0.0, rnd.uniform(0.03, 0.08))), rnd.uniform(0.02, 0.06), rnd.uniform(0.1, 0.3)]
+        if rnd.random() < 0.25:
+            mu, coulomb = [0.0, 0.0, 0.0], 0.0
         rigs.append(P0.with_(model=model, kf_front_scale=rnd.uniform(0.9, 1.1), kf_back_scale=rnd.uniform(0.9, 1.1),
-                             mu_e=rnd.choice((0.0, rnd.uniform(0.03, 0.08))), coulomb_e=coulomb,
-                             coulomb_p=coulomb / 3, coulomb_t=coulomb, substeps=rnd.choice((1, 1, 1, 3))))
+                             mu_e=mu[0], mu_p=mu[1], mu_t=mu[2], coulomb_e=coulomb, coulomb_p=coulomb / 3,
+                             coulomb_t=coulomb, substeps=rnd.choice((1, 1, 1, 3))))
     return rigs
 
 
@@ -145,20 +151,32 @@ def _step_apart_and_together(batch, singles, rnd, steps, dt_choices):
         got, want = batch.states, np.array([pl.state for pl in singles])
         for u, v in zip(got.ravel(), want.ravel()):
             assert _close(u, v), (step, u, v)
-        worst = max(worst, float(np.max(np.abs(got - want) / np.maximum(np.abs(want), 1e-300))))
+        # relative to the value, or to 1 below it (as _close: a rate of 1e-8 may differ by 1e-18)
+        worst = max(worst, float(np.max(np.abs(got - want) / np.maximum(np.abs(want), 1.0))))
         differ += int(np.sum(got != want))
     return worst, differ
 
 
+def _widths() -> list[int]:
+    """The lanes' vector widths this CPU runs (hp_lanes_width and every narrower one; 128 alone where
+    the build has no vector math)."""
+    from heli_plant.compiled import load
+    have = load()[1].hp_lanes_width()
+    return [w for w in (128, 256, 512) if w <= max(have, 128)]
+
+
+@pytest.mark.parametrize("width", [128, 256, 512])
 @pytest.mark.parametrize("model", sorted(MODEL_CLASSES))
-def test_the_batch_path_equals_the_single_path_step_for_step(model):
+def test_the_batch_path_equals_the_single_path_step_for_step(model, width):
     """Each plant of a batch, one step at a time from the same state, is the single path's to 1e-12
-    relative: the full model's lanes run the single path's arithmetic with libmvec's sin, cos and tanh
-    (within 4 ulp of libm's), so they differ at most in the last bits; the other models take the single
-    path, to the bit."""
+    relative, at each vector width the CPU has: the full model's lanes run the single path's arithmetic
+    with libmvec's sin, cos and tanh (within 4 ulp of libm's), so they differ at most in the last bits;
+    the other models take the single path, to the bit."""
+    if width not in _widths():
+        pytest.skip(f"this CPU's lanes are narrower than {width} bits")
     rnd = random.Random(model)
     rigs = _batch_rigs(rnd, model, 61)        # seven blocks of eight and a part block
-    batch = PlantBatch(rigs)
+    batch = PlantBatch(rigs, width=width)
     singles = [CompiledPlant(p) for p in rigs]
     worst, differ = _step_apart_and_together(batch, singles, rnd, 200, (0.001, 0.002, 0.0137))
     assert [pl.t for pl in singles] == batch.times.tolist()
@@ -186,22 +204,52 @@ def test_a_long_batch_run_stays_with_the_single_path():
 
 
 def test_the_lanes_run_on_vector_math_where_the_build_has_it():
-    """Where the build links libmvec (x86-64, glibc 2.35 or later: compiled.vector_math), the batch's
-    lanes run at a vector width and call its vector variants; elsewhere they say they do not (0)."""
+    """Where the compiler says libmvec is there (GCC, x86-64, glibc 2.35 or later: compiled.vector_math),
+    the library this process loaded links it, its lanes run at a vector width and it calls libmvec's
+    vector sin, cos and tanh; elsewhere the lanes say they do not (0)."""
     from heli_plant import compiled
     _ffi, lib = compiled.load()
     width = lib.hp_lanes_width()
-    if not compiled.LIBS:
+    if not compiled.vector_math()[1]:
         assert width == 0
         return
-    assert width in (128, 256, 512)
-    so = next(compiled.BUILD.glob("*/libheli_plant.so"), None)
+    assert compiled.VECTOR_NOTE is None and width in (128, 256, 512)
+    maps = Path("/proc/self/maps")
     nm = shutil.which("nm")
-    if so is None or nm is None:
-        pytest.skip("no nm or no library to read")
-    syms = subprocess.run([nm, "-D", "--undefined-only", str(so)], capture_output=True, text=True).stdout
-    for f in ("sin", "cos", "tanh"):
-        assert re.search(rf"_ZGV[bcde]N\d+v_{f}\b", syms), f"no vector {f} in {so.name}"
+    if not maps.exists() or nm is None:
+        pytest.skip("no /proc/self/maps or no nm to read the loaded library with")
+    loaded = {line.split()[-1] for line in maps.read_text().splitlines()
+              if str(compiled.BUILD) in line and re.search(r"(_heli_plant_cffi[^/]*|libheli_plant)\.so$", line)}
+    assert loaded, "the compiled plant's library is not mapped into this process"
+    for so in loaded:
+        syms = subprocess.run([nm, "-D", "--undefined-only", so], capture_output=True, text=True).stdout
+        for f in ("sin", "cos", "tanh"):
+            assert re.search(rf"_ZGV[bcde]N\d+v_{f}\b", syms), f"no vector {f} in {so}"
+
+
+def test_a_build_whose_libmvec_will_not_link_flies_the_lanes_on_libm(tmp_path):
+    """A compiler that says libmvec is there but whose link of it fails (a broken install, another
+    libc's sysroot): the plant still loads, its lanes on libm (width 0), and compiled.VECTOR_NOTE says
+    why; a fresh process through the whole build."""
+    cc = compiler()
+    wrapper = tmp_path / "cc"
+    wrapper.write_text(f"""#!/bin/sh
+# the system compiler, except that -lmvec does not link (and another --version: its own cache key)
+for a in "$@"; do
+  if [ "$a" = "--version" ]; then echo "mvec-less wrapper"; exec "{cc}" --version; fi
+  if [ "$a" = "-lmvec" ]; then echo "ld: cannot find -lmvec" >&2; exit 1; fi
+done
+exec "{cc}" "$@"
+""")
+    wrapper.chmod(0o755)
+    code = ("from heli_plant import compiled; from heli_plant.models import make_plant; "
+            "from heli_plant.params import RigParams; ffi, lib = compiled.load(); p = make_plant(RigParams()); "
+            "print(p.core, lib.hp_lanes_width()); print(compiled.VECTOR_NOTE)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO,
+                       env={**os.environ, "CC": str(wrapper)})
+    assert r.returncode == 0, r.stderr
+    first, note = r.stdout.splitlines()[:2]
+    assert first == "c 0" and "cannot find -lmvec" in note, r.stdout
 
 
 def test_on_libm_the_lanes_are_the_single_path_to_the_bit(tmp_path):
@@ -236,6 +284,52 @@ def test_on_libm_the_lanes_are_the_single_path_to_the_bit(tmp_path):
                 assert ffi.unpack(pls[i].x, n) == ffi.unpack(one[i].x, n), (tau, step, i)
 
 
+def test_on_libm_the_trials_lanes_are_the_single_path_to_the_bit(tmp_path):
+    """identification's batch (hp_simulate) built on libm: each trial's angles are its plant stepped row
+    by row on the single path, to the bit, NaN from where it fails; across blocks of trials with large
+    Coulomb friction (whose smoothing widths follow each row's step length), without any (the lanes
+    leave the terms out), with and without rotor lag, a brentari trial between them (the single path)
+    and trials of two sub-steps (a block of their own); a NaN row in one segment, a trial starting from
+    a state that is not finite."""
+    from heli_plant import compiled
+    ffi, lib, _mode = compiled.build(tmp_path, vector=False)
+    rnd = np.random.default_rng(9)
+    rigs = ([P0.with_(coulomb_e=0.2, coulomb_p=0.3, coulomb_t=0.3, rotor_tau=(0.1, 0.0)[k % 2]) for k in range(9)]
+            + [P0.with_(mu_e=rnd.uniform(0.0, 0.1)) for _ in range(9)] + [P0.with_(model="brentari")]
+            + [P0.with_(substeps=2, coulomb_t=0.05) for _ in range(3)])
+    K, nseg, L = len(rigs), 3, 150
+    protos = ffi.new("hp_plant[]", K)
+    for k, p in enumerate(rigs):
+        assert lib.hp_init(protos + k, compiled._fill(ffi, p)) == 0
+        protos[k].thrust_front, protos[k].thrust_back = p.kf_front_scale * rnd.uniform(0.9, 1.1), p.kf_back_scale
+    vf = 7.5 + rnd.uniform(-3.0, 3.0, (nseg, L))
+    vb = 7.5 + rnd.uniform(-3.0, 3.0, (nseg, L))
+    vf[1, 90] = math.nan
+    dt = rnd.uniform(0.0015, 0.0025, (nseg, L - 1))
+    x0 = np.zeros((K, nseg, 8))
+    x0[:, :, 0] = rnd.uniform(-0.3, 0.3, (K, nseg))
+    x0[:, :, 3:6] = rnd.uniform(-1.0, 1.0, (K, nseg, 3))
+    x0[:, :, 6:8] = 7.5
+    x0[3, 2, 4] = math.nan
+    rec = np.arange(3, L, 7).astype(np.intc)
+    out = np.empty((3, rec.size, nseg, K))
+    lib.hp_simulate(protos, K, nseg, L, ffi.from_buffer("double[]", vf), ffi.from_buffer("double[]", vb),
+                    ffi.from_buffer("double[]", dt), ffi.from_buffer("double[]", x0), ffi.from_buffer("int[]", rec),
+                    rec.size, ffi.from_buffer("double[]", out))
+    one = ffi.new("hp_plant *")
+    for k in range(K):
+        for s in range(nseg):
+            ffi.memmove(one, protos + k, ffi.sizeof("hp_plant"))
+            one.x[0:8] = x0[k, s].tolist()
+            want, failed = [], False
+            for i in range(L - 1):
+                failed = failed or lib.hp_step(one, vf[s, i], vb[s, i], dt[s, i], 0.0, 0.0) != 0
+                want.append([math.nan] * 3 if failed else [one.x[0], one.x[1], one.x[2]])
+            want = np.array(want)[rec - 1].T
+            assert np.isnan(want).any() == (s == 1 or (k, s) == (3, 2)), (k, s)
+            assert np.array_equal(out[:, :, s, k], want, equal_nan=True), (k, s)
+
+
 def test_a_batch_of_mixed_sub_steps_with_bad_plants_steps_each_as_the_single_path():
     """Full plants of one and of three sub-steps interleaved (a block ends where the count changes), one
     with a voltage that is not finite, one whose state is not finite and one that diverges: each plant's
@@ -256,13 +350,16 @@ def test_a_batch_of_mixed_sub_steps_with_bad_plants_steps_each_as_the_single_pat
     with pytest.raises(PlantError, match=r"plant 2 of 20: full: motor voltage is not finite"):
         batch.step(vf, vb, 0.001)
     got = batch.states
+    codes = {}
     for i, pl in enumerate(singles):
-        try:
-            pl.step(float(vf[i]), float(vb[i]), 0.001)
-        except PlantError as exc:
-            assert i in (2, 5, 9), (i, exc)
+        codes[i] = pl._hp_step(pl._pl, float(vf[i]), float(vb[i]), 0.001, 0.0, 0.0)
+        assert batch._codes[i] == codes[i], i
         assert pl.t == batch.times[i]
         assert all(_close(u, v) or (math.isnan(u) and math.isnan(v)) for u, v in zip(got[i], pl.state)), i
+        if codes[i] == 5:   # HP_DIVERGED: the state it reached, kept for the message
+            bad = batch._ffi.unpack(batch._pls[i].x_bad, batch.n_states)
+            assert np.array_equal(bad, pl._ffi.unpack(pl._pl.x_bad, pl.n_states), equal_nan=True), i
+    assert {i: c for i, c in codes.items() if c} == {2: 1, 5: 4, 9: 5}   # voltage, state, diverged
     assert [batch.times[i] for i in (2, 5, 9)] == [0.0, 0.0, 0.0]
 
 
@@ -307,7 +404,7 @@ def test_the_trials_replay_equals_each_trial_stepped_on_the_single_path():
                         failed = True
                 want.append([math.nan] * 3 if failed else pl.angles)
             want = np.array(want)[rec - 1].T
-            bad = (s == 1 and True) or (k, s) == (4, 2)
+            bad = s == 1 or (k, s) == (4, 2)
             assert np.array_equal(np.isnan(got[:, :, s, k]), np.isnan(want)), (k, s)
             assert np.isnan(want).any() == bad, (k, s)
             ok = ~np.isnan(want)
@@ -418,10 +515,10 @@ def test_the_source_compiles_clean_as_c99_pedantic_with_no_globals_and_cppcheck_
     """Both sources with the library's flags and -Wpedantic: no warning, no global or static data, and
     calls out to libm (the lanes: libmvec's vector variants, and the CPU's features for choosing them)
     and nothing else."""
-    from heli_plant.compiled import LIB_FLAGS
+    from heli_plant.compiled import library_flags
     cc = compiler()
     obj = tmp_path / "plant.o"
-    r = subprocess.run([cc, *LIB_FLAGS, "-Wpedantic", f"-I{CSRC}", "-c", str(CSRC / source), "-o", str(obj)],
+    r = subprocess.run([cc, *library_flags()[0], "-Wpedantic", f"-I{CSRC}", "-c", str(CSRC / source), "-o", str(obj)],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     nm = shutil.which("nm")

@@ -1,5 +1,6 @@
-/* The plant models of heli_plant.h.  Every expression keeps the grouping and order of the reference
- * (heli_plant/models.py), so that both round alike. */
+/* The plant models of heli_plant.h, one step at a time (the batch paths are hp_lanes.c).  Every
+ * expression, here and in hp_shared.h (the full model's equations, which the lanes compile too), keeps
+ * the grouping and order of the reference (heli_plant/models.py), so that both round alike. */
 #include "heli_plant.h"
 
 #include <math.h>
@@ -294,7 +295,7 @@ int hp_step(hp_plant *pl, double v_front, double v_back, double dt, double d_eps
     hp_full_consts fc;
     int n = pl->n_states;
     int s, i;
-    int r = hp_prepare(pl, v_front, v_back, dt, d_eps, d_rho, 1, &v_front, &v_back);
+    int r = hp_prepare(pl, v_front, v_back, dt, d_eps, d_rho, &v_front, &v_back);
     if (r != HP_OK) {
         return r;
     }

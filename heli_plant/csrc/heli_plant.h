@@ -82,6 +82,11 @@ int hp_step(hp_plant *pl, double v_front, double v_back, double dt, double d_eps
 int hp_step_batch(hp_plant *pls, int n, const double *v_front, const double *v_back, double dt,
                   const double *d_eps, const double *d_rho, int *codes);
 
+/* hp_step_batch with its lanes at most ``width`` bits wide (512, 256, 128; never wider than the CPU's
+ * hp_lanes_width): how the tests run the narrower vector paths a CPU also has. */
+int hp_step_batch_at(int width, hp_plant *pls, int n, const double *v_front, const double *v_back, double dt,
+                     const double *d_eps, const double *d_rho, int *codes);
+
 /* ``n`` steps of one plant from its state, the angles after each into ``angles`` (3 n doubles):
  * the index of the step that failed (its code in ``*code``), or n. */
 int hp_run(hp_plant *pl, int n, const double *v_front, const double *v_back, const double *dt,
@@ -101,9 +106,14 @@ int hp_set_full_lumped(hp_plant *pl, double j_p, double j_e, double t_g, double 
  * ``v_front[s * L + i]``, ``v_back[s * L + i]``, held for ``dt[s * (L - 1) + i]``); after the rows
  * ``rec[0..nrec)`` (1..L-1, increasing) the angles go to ``out[((a * nrec + r) * nseg + s) * K + k]``
  * (a = 0, 1, 2).  A segment whose step fails (a diverging trial) records NaN from there on.  The
- * number of segment runs that failed. */
+ * number of segment runs that failed.  Full plants' runs go side by side in vector lanes (hp_lanes.c):
+ * equal to hp_step's to rounding, not to the bit. */
 int hp_simulate(const hp_plant *protos, int K, int nseg, int L, const double *v_front, const double *v_back,
                 const double *dt, const double *x0, const int *rec, int nrec, double *out);
+
+/* hp_simulate with its lanes at most ``width`` bits wide (as hp_step_batch_at). */
+int hp_simulate_at(int width, const hp_plant *protos, int K, int nseg, int L, const double *v_front,
+                   const double *v_back, const double *dt, const double *x0, const int *rec, int nrec, double *out);
 
 /* The vector width in bits the lanes of hp_step_batch and hp_simulate run at on this CPU (512, 256 or
  * 128), or 0 where the build has no vector math (the lanes then call libm, one lane at a time). */

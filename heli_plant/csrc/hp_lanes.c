@@ -4,14 +4,17 @@
  * arrays), and one RK4 sub-step of all of them is one loop over the lanes, which the compiler turns
  * into vector instructions.  The equations are hp_shared.h's, the ones the single path runs, so a
  * lane does the single path's arithmetic operation for operation; only its sin, cos and tanh may
- * differ: where the build defines HP_LIBMVEC (x86-64, glibc 2.35 or later, GCC: cbuild says when),
- * they are glibc's libmvec vector variants (within 4 ulp, where libm's are within 1), chosen at run
- * time for the CPU (AVX-512, AVX2, else SSE2; hp_lanes_width says which).  So the batch equals the
- * single path to rounding (tests/test_compiled_plant.py: 1e-12 relative a step), not to the bit;
- * flights step the single path, whose bits are the reference's.
+ * differ: where the build defines HP_LIBMVEC (heli_plant.compiled.vector_math says when: GCC on
+ * x86-64 with glibc 2.35 or later, which this file checks again), they are glibc's libmvec vector
+ * variants (within 4 ulp, where libm's are within 1), on the widest vectors the CPU has, chosen at
+ * run time (AVX-512, AVX2, else SSE2; hp_lanes_width says which; each rounds its own way, so a
+ * batch's last bits depend on the CPU).  So the batch equals the single path to rounding
+ * (tests/test_compiled_plant.py: 1e-12 relative a step), not to the bit; built without HP_LIBMVEC,
+ * to the bit.  Flights step the single path, whose bits are the reference's.
  *
- * Other models, and a plant the single path would refuse (a bad voltage, step or state), take the
- * single path plant by plant, so every code and message is the single path's.
+ * Other models take the single path plant by plant; a full plant the single path would refuse (a
+ * voltage, disturbance, step or state it checks) is refused by the same checks (hp_prepare) and
+ * never enters a lane, so every code and message is the single path's.
  */
 #include "heli_plant.h"
 
@@ -19,8 +22,14 @@
 #include <stddef.h>
 #include <string.h>
 
-#if defined(HP_LIBMVEC) && defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
+#if defined(HP_LIBMVEC) && defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && \
+    defined(__GLIBC_PREREQ)
+#if __GLIBC_PREREQ(2, 35)
 #define HP_VECTOR_MATH 1
+#endif
+#endif
+
+#ifdef HP_VECTOR_MATH
 /* libm's functions under names the compiler does not take for its builtins (so it neither merges a
  * sin and a cos into sincos nor assumes errno), declared with the vector variants glibc's libmvec
  * provides (the x86-64 vector function ABI: _ZGV<isa>N<lanes>v_sin and so on) */
@@ -30,6 +39,11 @@ double hp_lane_tanh(double v) __asm__("tanh") __attribute__((simd("notinbranch")
 #define HP_SIN hp_lane_sin
 #define HP_COS hp_lane_cos
 #define HP_TANH hp_lane_tanh
+/* the lanes' loops, vectorised (-fopenmp-simd: OpenMP's simd pragma, no OpenMP runtime); without the
+ * vector math a loop of calls to libm would not be, and a compiler may warn that it was asked to */
+#define HP_SIMD _Pragma("omp simd")
+#else
+#define HP_SIMD
 #endif
 
 #include "hp_shared.h"
@@ -45,22 +59,23 @@ typedef struct {
     double lag[HP_LANES];       /* 1.0: rotor lag (8 states); 0.0: the rotors see the voltages (6) */
     double vf[HP_LANES], vb[HP_LANES], d_eps[HP_LANES], d_rho[HP_LANES];
     double e_min[HP_LANES], e_max[HP_LANES], p_lim[HP_LANES], v_max[HP_LANES];
-    double finite_before[HP_LANES], finite[HP_LANES];   /* 1.0 where a lane's state was finite
-                                                          * before its step, and is after it */
+    double finite[HP_LANES];    /* block_step's answer: 1.0 where the lane's state is finite */
     hp_plant *pl[HP_LANES];     /* hp_step_batch's plant of each lane */
     int n;                      /* lanes in use */
     int substeps;
     int coulomb;                /* 1 when a lane has Coulomb friction (block_step_body) */
+    int width;                  /* the vector width its steps run at (lanes_width) */
     double h_widths;            /* the sub-step the friction widths iw are for */
 } hp_block;
 
-/* an empty block of plants of ``substeps`` sub-steps (all of it zero, so no lane reads what was not
- * written) */
-static void block_init(hp_block *b, int substeps)
+/* an empty block of plants of ``substeps`` sub-steps stepped at vector width ``width`` (all of it
+ * zero, so no lane reads what was not written) */
+static void block_init(hp_block *b, int substeps, int width)
 {
     memset(b, 0, sizeof *b);
     b->substeps = substeps;
     b->h_widths = -1.0;
+    b->width = width;
 }
 
 /* The next lane: a full plant's state and its numbers (its friction refreshed for the sub-step, as
@@ -117,8 +132,8 @@ static int block_put(hp_block *b, hp_plant *pl)
     return j;
 }
 
-/* the lanes past b->n copies of lane 0 (their results are not taken), so every lane computes finite
- * numbers */
+/* the lanes past b->n copies of lane 0 (their results are not taken), so that they compute what lane
+ * 0 does */
 static void block_pad(hp_block *b)
 {
     int j, i;
@@ -160,7 +175,7 @@ static inline HP_ALWAYS_INLINE void block_substep_body(hp_block *b, double h, in
     int j;
     double hh = 0.5 * h;
     double h6 = h / 6.0;
-#pragma omp simd
+HP_SIMD
     for (j = 0; j < HP_LANES; j++) {
         hp_full_consts c;
         double vf = b->vf[j], vb = b->vb[j], de = b->d_eps[j], dr = b->d_rho[j];
@@ -261,13 +276,9 @@ static inline HP_ALWAYS_INLINE void block_step_body(hp_block *b, double dt, cons
 {
     int s, j;
     double h = dt / (double)b->substeps;
-#pragma omp simd
-    for (j = 0; j < HP_LANES; j++) {
-        b->finite_before[j] = block_lane_finite(b, j);
-    }
     if (row) {
         double vf = row[0], vb = row[1];
-#pragma omp simd
+HP_SIMD
         for (j = 0; j < HP_LANES; j++) {
             b->vf[j] = hp_saturate(vf, b->v_max[j]);
             b->vb[j] = hp_saturate(vb, b->v_max[j]);
@@ -275,7 +286,7 @@ static inline HP_ALWAYS_INLINE void block_step_body(hp_block *b, double dt, cons
         if (coulomb && h != b->h_widths) {   /* (without Coulomb terms the widths are not read) */
             int i;
             for (i = 0; i < 3; i++) {
-#pragma omp simd
+HP_SIMD
                 for (j = 0; j < HP_LANES; j++) {
                     b->iw[i][j] = 1.0 / hp_coulomb_width(b->cc[i][j], h, b->inertia[i][j], b->w0[j]);
                 }
@@ -286,7 +297,7 @@ static inline HP_ALWAYS_INLINE void block_step_body(hp_block *b, double dt, cons
     for (s = 0; s < b->substeps; s++) {
         block_substep_body(b, h, coulomb);
     }
-#pragma omp simd
+HP_SIMD
     for (j = 0; j < HP_LANES; j++) {
         b->finite[j] = block_lane_finite(b, j);
     }
@@ -341,10 +352,21 @@ int hp_lanes_width(void)
 #endif
 }
 
-/* block_step_body on the widest vectors this CPU has (``width``: hp_lanes_width's) */
-static void block_step(hp_block *b, double dt, const double *row, int width)
+/* The width the lanes run at when ``asked`` for at most that: the widest of 512, 256 and 128 within both
+ * what was asked and what this CPU has (hp_lanes_width; 128 where it has no vector math: the lanes'
+ * plain loop). */
+static int lanes_width(int asked)
+{
+    int have = hp_lanes_width();
+    int w = asked < have ? asked : have;
+    return w >= 512 ? 512 : (w >= 256 ? 256 : 128);
+}
+
+/* block_step_body at the block's width */
+static void block_step(hp_block *b, double dt, const double *row)
 {
 #ifdef HP_VECTOR_MATH
+    int width = b->width;
     if (width == 512) {
         (b->coulomb ? block_step_512 : block_step_512_viscous)(b, dt, row);
         return;
@@ -353,15 +375,12 @@ static void block_step(hp_block *b, double dt, const double *row, int width)
         (b->coulomb ? block_step_256 : block_step_256_viscous)(b, dt, row);
         return;
     }
-#else
-    (void)width;
 #endif
     (b->coulomb ? block_step_128 : block_step_128_viscous)(b, dt, row);
 }
 
-/* hp_step_batch's block stepped by dt and each plant's result taken (its code in codes[plant index]:
- * HP_BAD_STATE where its state was not finite, the single path's last check before a step), then
- * emptied; the number of its plants that did not step */
+/* hp_step_batch's block stepped by dt and each plant's result taken (its code in codes[plant index]),
+ * then emptied; the number of its plants that diverged */
 static int block_run(hp_block *b, const hp_plant *base, double dt, int *codes)
 {
     int j, i;
@@ -370,14 +389,14 @@ static int block_run(hp_block *b, const hp_plant *base, double dt, int *codes)
         return 0;
     }
     block_pad(b);
-    block_step(b, dt, NULL, hp_lanes_width());
+    block_step(b, dt, NULL);
     for (j = 0; j < b->n; j++) {
         double x[HP_MAX_STATES];
         int r;
         for (i = 0; i < HP_MAX_STATES; i++) {
             x[i] = b->x[i][j];
         }
-        r = b->finite_before[j] == 0.0 ? HP_BAD_STATE : hp_commit(b->pl[j], x, dt, b->finite[j] == 0.0);
+        r = hp_commit(b->pl[j], x, dt, b->finite[j] == 0.0);
         if (codes) {
             codes[b->pl[j] - base] = r;
         }
@@ -416,11 +435,18 @@ static int pipe_hand_on(hp_pipe *q, const hp_plant *base, double dt, int *codes)
 int hp_step_batch(hp_plant *pls, int n, const double *v_front, const double *v_back, double dt,
                   const double *d_eps, const double *d_rho, int *codes)
 {
+    return hp_step_batch_at(512, pls, n, v_front, v_back, dt, d_eps, d_rho, codes);
+}
+
+int hp_step_batch_at(int width, hp_plant *pls, int n, const double *v_front, const double *v_back, double dt,
+                     const double *d_eps, const double *d_rho, int *codes)
+{
     hp_pipe q;
     int i;
     int failed = 0;
-    block_init(&q.block[0], 1);
-    block_init(&q.block[1], 1);
+    width = lanes_width(width);
+    block_init(&q.block[0], 1, width);
+    block_init(&q.block[1], 1, width);
     q.fill = &q.block[0];
     q.filled = NULL;
     for (i = 0; i < n; i++) {
@@ -432,7 +458,7 @@ int hp_step_batch(hp_plant *pls, int n, const double *v_front, const double *v_b
         if (pl->p.model != HP_MODEL_FULL) {
             r = hp_step(pl, v_front[i], v_back[i], dt, de, dr);
         } else {
-            r = hp_prepare(pl, v_front[i], v_back[i], dt, de, dr, 0, &vf, &vb);
+            r = hp_prepare(pl, v_front[i], v_back[i], dt, de, dr, &vf, &vb);
             if (r == HP_OK) {
                 hp_block *b;
                 int j;
@@ -506,7 +532,7 @@ static int simulate_one(const hp_plant *proto, int k, int s, int K, int nseg, in
  * side: simulate_one's runs, lane by lane (the checks hp_step makes: the row's voltages and step for
  * every lane, each lane's state once before its first step and after every step); the number that
  * failed. */
-static int simulate_block(const hp_plant *protos, int k0, int m, int s, int K, int nseg, int L,
+static int simulate_block(int width, const hp_plant *protos, int k0, int m, int s, int K, int nseg, int L,
                           const double *v_front, const double *v_back, const double *dt, const double *x0,
                           const int *rec, int nrec, double *out)
 {
@@ -516,10 +542,10 @@ static int simulate_block(const hp_plant *protos, int k0, int m, int s, int K, i
     hp_plant pl[HP_LANES];
     hp_block b;
     int ok[HP_LANES], bad_start[HP_LANES];
-    int width = hp_lanes_width();
     int i, j, r, a;
+    int alive = m;
     int failed = 0;
-    block_init(&b, protos[k0].p.substeps);
+    block_init(&b, protos[k0].p.substeps, width);
     for (j = 0; j < m; j++) {
         const double *x = x0 + ((long)(k0 + j) * nseg + s) * HP_MAX_STATES;
         pl[j] = protos[k0 + j];
@@ -539,13 +565,24 @@ static int simulate_block(const hp_plant *protos, int k0, int m, int s, int K, i
             double row[2];
             row[0] = vf[i];
             row[1] = vb[i];
-            block_step(&b, h[i], row, width);
+            block_step(&b, h[i], row);
         }
         for (j = 0; j < m; j++) {
             if (ok[j] && (!row_ok || bad_start[j] || b.finite[j] == 0.0)) {
                 ok[j] = 0;
                 failed++;
+                alive--;
             }
+        }
+        if (alive == 0) {   /* every trial has failed: NaN at the records left, as simulate_one's */
+            for (; r < nrec; r++) {
+                for (j = 0; j < m; j++) {
+                    for (a = 0; a < 3; a++) {
+                        out[out_at(a, r, s, k0 + j, nrec, nseg, K)] = NAN;
+                    }
+                }
+            }
+            break;
         }
         if (i + 1 == rec[r]) {
             for (j = 0; j < m; j++) {
@@ -562,8 +599,15 @@ static int simulate_block(const hp_plant *protos, int k0, int m, int s, int K, i
 int hp_simulate(const hp_plant *protos, int K, int nseg, int L, const double *v_front, const double *v_back,
                 const double *dt, const double *x0, const int *rec, int nrec, double *out)
 {
+    return hp_simulate_at(512, protos, K, nseg, L, v_front, v_back, dt, x0, rec, nrec, out);
+}
+
+int hp_simulate_at(int width, const hp_plant *protos, int K, int nseg, int L, const double *v_front,
+                   const double *v_back, const double *dt, const double *x0, const int *rec, int nrec, double *out)
+{
     int k, s;
     int failed = 0;
+    width = lanes_width(width);
     for (s = 0; s < nseg; s++) {
         for (k = 0; k < K;) {
             int m = 0;
@@ -575,7 +619,8 @@ int hp_simulate(const hp_plant *protos, int K, int nseg, int L, const double *v_
                 failed += simulate_one(&protos[k], k, s, K, nseg, L, v_front, v_back, dt, x0, rec, nrec, out);
                 k++;
             } else {
-                failed += simulate_block(protos, k, m, s, K, nseg, L, v_front, v_back, dt, x0, rec, nrec, out);
+                failed += simulate_block(width, protos, k, m, s, K, nseg, L, v_front, v_back, dt, x0, rec, nrec,
+                                         out);
                 k += m;
             }
         }

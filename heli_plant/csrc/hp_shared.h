@@ -166,11 +166,11 @@ static inline int hp_not_finite(const double *x, int n)
     return s - s != 0.0;
 }
 
-/* The checks hp_step makes before it steps, in its order (HP_OK or the code it returns; the state's
- * only with ``check_state``: the lanes test theirs side by side), then the friction totals for the
- * sub-step length refreshed if stale and the voltages saturated into *vf_sat, *vb_sat. */
+/* The checks hp_step makes before it steps, in its order (HP_OK or the code it returns), then the
+ * friction totals for the sub-step length refreshed if stale and the voltages saturated into *vf_sat,
+ * *vb_sat. */
 static inline int hp_prepare(hp_plant *pl, double v_front, double v_back, double dt, double d_eps, double d_rho,
-                             int check_state, double *vf_sat, double *vb_sat)
+                             double *vf_sat, double *vb_sat)
 {
     double h;
     if (!(isfinite(v_front) && isfinite(v_back))) {
@@ -182,7 +182,7 @@ static inline int hp_prepare(hp_plant *pl, double v_front, double v_back, double
     if (!(dt > 0.0)) {
         return HP_BAD_STEP;
     }
-    if (check_state && hp_not_finite(pl->x, pl->n_states)) {
+    if (hp_not_finite(pl->x, pl->n_states)) {
         return HP_BAD_STATE;
     }
     h = dt / (double)pl->p.substeps;
@@ -201,7 +201,6 @@ static inline int hp_prepare(hp_plant *pl, double v_front, double v_back, double
 /* A full plant's numbers for its next step (after hp_prepare). */
 static inline void hp_full_consts_of(const hp_plant *pl, hp_full_consts *c)
 {
-
     const double *k = pl->k;
     c->jr = k[K_JR];
     c->a = k[K_A];
