@@ -419,6 +419,12 @@ class Trials:
         return out
 
 
+def lanes_summary() -> dict:
+    """What the batch paths ran on, for a report: the lanes' vector width in bits (0: libm, one lane at a
+    time), and why, where the vector build was wanted and failed."""
+    return {"width_bits": load()[1].hp_lanes_width(), "vector_math_note": VECTOR_NOTE}
+
+
 def compiled_available() -> str | None:
     """None when the compiled plant loads here, else the one line that says why not."""
     return unavailable(load)

@@ -381,6 +381,9 @@ def test_the_identified_file_says_where_it_came_from_and_the_report_has_plots(fl
     rep = from_telemetry["report"]
     assert set(rep["parameters"]["kf_front"]) >= {"start", "estimate", "sigma", "unit"}
     assert rep["seconds"] > 0 and rep["segments"] >= 10
+    # what the batch ran on, said: the lanes' width (as this machine's build has it) and no failed vector build
+    from heli_plant.compiled import lanes_summary
+    assert rep["batch_lanes"] == lanes_summary()
 
 
 def test_the_identified_file_closes_the_loop(flights, from_telemetry, tmp_path):

@@ -10,6 +10,7 @@ from typing import Sequence
 
 import numpy as np
 
+from heli_plant.compiled import lanes_summary
 from heli_plant.params import BrentariParams, RigParams
 
 from .procedure import Outcome
@@ -95,7 +96,6 @@ def header_lines(o: Outcome, start_path: str | None, when: str) -> list[str]:
     return h
 
 
-
 def report_dict(o: Outcome, start_path: str | None, out_path: str) -> dict:
     return {
         "model": o.spec.name, "start": start_path, "out": out_path,
@@ -104,6 +104,7 @@ def report_dict(o: Outcome, start_path: str | None, out_path: str) -> dict:
         "validate": [{"path": r.path, "rows": len(r.t), "duration_s": r.duration, "sha256": r.sha256}
                      for r in o.validate],
         "segments": o.segments, "segment_s": o.segment_s, "seconds": round(o.seconds, 3), "passes": o.passes,
+        "batch_lanes": lanes_summary(),
         "parameters": {n: {"start": o.start_values[n], "estimate": o.values[n], "sigma": o.sigma.get(n),
                            "unit": o.spec.param(n).unit, "fitted": n in o.free,
                            "held": o.held.get(n), "relative_sigma_at_resolution": o.sensitivity.get(n),

@@ -73,9 +73,9 @@ def _sixty_seconds(quick: bool, core: str) -> dict:
 
 
 def _lanes() -> str:
-    """The vector width the batch's lanes ran at (hp_lanes_width), as the row says it."""
-    from heli_plant.compiled import load
-    width = load()[1].hp_lanes_width()
+    """The vector width the batch's lanes ran at, as the row says it."""
+    from heli_plant.compiled import lanes_summary
+    width = lanes_summary()["width_bits"]
     return {512: "AVX-512", 256: "AVX2", 128: "SSE2"}.get(width, "scalar libm")
 
 
