@@ -79,12 +79,26 @@ def _lanes() -> str:
     return {512: "AVX-512", 256: "AVX2", 128: "SSE2"}.get(width, "scalar libm")
 
 
-def _batch(quick: bool, n_states: int = 1000, coulomb: float = 0.0) -> dict:
+def _batch(quick: bool, n_states: int = 1000, coulomb: float = 0.0, on_libm: bool = False) -> dict:
+    """``PlantBatch.step`` of ``n_states`` full plants; ``on_libm``: the library as a machine without
+    libmvec builds it (its lanes call libm one lane at a time: the single path's cost, the "before")."""
+    from heli_plant import compiled
     from heli_plant.compiled import PlantBatch
 
     params = RigParams(model="full", coulomb_e=coulomb, coulomb_p=coulomb / 3, coulomb_t=coulomb)
     v_op = linear_coefficients(params).v_op
     rng = np.random.default_rng(1)
+    if on_libm:
+        with tempfile.TemporaryDirectory() as tmp:
+            ffi, lib, _mode = compiled.build(tmp, vector=False)
+        saved, compiled._LOADED = compiled._LOADED, (ffi, lib)
+        try:
+            row = _batch(quick, n_states, coulomb)
+        finally:
+            compiled._LOADED = saved
+        row["case"] += ", the lanes on libm (no libmvec)"
+        row["lanes"] = "scalar libm"
+        return row
     batch = PlantBatch([params] * n_states)
     x = batch.states
     x[:, 0] = rng.uniform(-0.2, 0.2, n_states)
@@ -102,6 +116,28 @@ def _batch(quick: bool, n_states: int = 1000, coulomb: float = 0.0) -> dict:
     return {"case": f"full, a batch of {n_states} states one 1 kHz period (PlantBatch.step), {rig}",
             "steps": steps, "per_state_ns": wall / (steps * n_states) * 1e9, "per_call_us": wall / steps * 1e6,
             "lanes": _lanes()}
+
+
+def _single_path(quick: bool) -> dict:
+    """The single path's cost a state-step in C, with no Python between the steps (``CompiledPlant.run``,
+    replay's path): what a batch cost a state when it stepped each plant on it, before its lanes."""
+    params = RigParams(model="full")
+    v_op = linear_coefficients(params).v_op
+    rng = np.random.default_rng(3)
+    n = 20_000 if quick else 200_000
+    pl = make_plant(params, core="c")
+    vf = v_op + rng.uniform(-0.5, 0.5, n)
+    vb = v_op + rng.uniform(-0.5, 0.5, n)
+    dt = np.full(n, DT)
+    best = math.inf
+    for _ in range(3):
+        pl.reset(elevation=0.0)
+        t0 = time.perf_counter()
+        pl.run(vf, vb, dt)
+        best = min(best, time.perf_counter() - t0)
+    return {"case": "full, the single path one state-step at a time in C (CompiledPlant.run): a batch's cost "
+                    "before its lanes", "steps": n, "per_state_ns": best / n * 1e9, "per_call_us": best * 1e6,
+            "lanes": "none"}
 
 
 def _trials(quick: bool, n_trials: int = 1000) -> dict:
@@ -155,6 +191,8 @@ def measure(quick: bool = False) -> list[dict]:
     rows.append(_batch(quick))
     rows.append(_batch(quick, coulomb=0.02))
     rows.append(_trials(quick))
+    rows.append(_single_path(quick))
+    rows.append(_batch(quick, on_libm=True))
     for core in CORES:
         rows.append(_sixty_seconds(quick, core))
     rows.append({"case": "compiled plant, first build into an empty cache (fresh process)", "build_s": first_build_s()})

@@ -65,7 +65,8 @@ def _plant(rows) -> list[Row]:
     return [("`full` plant, one 1 kHz period, RK4 1 sub-step: compiled (Python reference)",
              f"{_g(step('c'), 'us')} ({_g(step('python'), 'us')})", "<= 1 us"),
             (f"`full` plant, a batch of 1,000 states one period, {batch.get('lanes', '?')} lanes: the default rig "
-             "(with Coulomb friction; identification's batch, 1,000 trials a row)",
+             "(with Coulomb friction; identification's batch, 1,000 trials a row; before: the single path a "
+             "state-step in C; the lanes on libm, without libmvec)",
              _g(batch.get("per_state_ns"), "ns a state") + (f" ({others})" if others else ""), "<= 50 ns"),
             ("compiled plant, first build (empty cache)", _g(build.get("build_s"), "s"), "<= 20 s")]
 
