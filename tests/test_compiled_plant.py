@@ -284,6 +284,20 @@ def test_on_libm_the_lanes_are_the_single_path_to_the_bit(tmp_path):
                 assert ffi.unpack(pls[i].x, n) == ffi.unpack(one[i].x, n), (tau, step, i)
 
 
+def _segments(rnd, K: int, nseg: int, L: int, volts: float, rates: float):
+    """Trials.replay's inputs: ``nseg`` segments of ``L`` rows about hover (voltages within +-``volts``,
+    steps of 2 ms +-25 %), and each of ``K`` trials' start in each (elevation within +-0.3 rad, rates
+    within +-``rates``, the rotors at hover)."""
+    vf = 7.5 + rnd.uniform(-volts, volts, (nseg, L))
+    vb = 7.5 + rnd.uniform(-volts, volts, (nseg, L))
+    dt = rnd.uniform(0.0015, 0.0025, (nseg, L - 1))
+    x0 = np.zeros((K, nseg, 8))
+    x0[:, :, 0] = rnd.uniform(-0.3, 0.3, (K, nseg))
+    x0[:, :, 3:6] = rnd.uniform(-rates, rates, (K, nseg, 3))
+    x0[:, :, 6:8] = 7.5
+    return vf, vb, dt, x0
+
+
 def test_on_libm_the_trials_lanes_are_the_single_path_to_the_bit(tmp_path):
     """identification's batch (hp_simulate) built on libm: each trial's angles are its plant stepped row
     by row on the single path, to the bit, NaN from where it fails; across blocks of trials with large
@@ -302,14 +316,8 @@ def test_on_libm_the_trials_lanes_are_the_single_path_to_the_bit(tmp_path):
     for k, p in enumerate(rigs):
         assert lib.hp_init(protos + k, compiled._fill(ffi, p)) == 0
         protos[k].thrust_front, protos[k].thrust_back = p.kf_front_scale * rnd.uniform(0.9, 1.1), p.kf_back_scale
-    vf = 7.5 + rnd.uniform(-3.0, 3.0, (nseg, L))
-    vb = 7.5 + rnd.uniform(-3.0, 3.0, (nseg, L))
+    vf, vb, dt, x0 = _segments(rnd, K, nseg, L, volts=3.0, rates=1.0)
     vf[1, 90] = math.nan
-    dt = rnd.uniform(0.0015, 0.0025, (nseg, L - 1))
-    x0 = np.zeros((K, nseg, 8))
-    x0[:, :, 0] = rnd.uniform(-0.3, 0.3, (K, nseg))
-    x0[:, :, 3:6] = rnd.uniform(-1.0, 1.0, (K, nseg, 3))
-    x0[:, :, 6:8] = 7.5
     x0[3, 2, 4] = math.nan
     rec = np.arange(3, L, 7).astype(np.intc)
     out = np.empty((3, rec.size, nseg, K))
@@ -376,14 +384,8 @@ def test_the_trials_replay_equals_each_trial_stepped_on_the_single_path():
         trials.set_full_lumped(k, 0.0375 * rnd.uniform(0.9, 1.1), 0.86 * rnd.uniform(0.9, 1.1), 0.2,
                                rnd.uniform(0.9, 1.1), rnd.uniform(0.9, 1.1), rnd.uniform(0.0, 0.3, 3),
                                rnd.choice([0.0, 0.02], 3), (0.0, 0.1)[k % 2])
-    vf = 7.5 + rnd.uniform(-2.0, 2.0, (nseg, L))
-    vb = 7.5 + rnd.uniform(-2.0, 2.0, (nseg, L))
+    vf, vb, dt, x0 = _segments(rnd, K, nseg, L, volts=2.0, rates=0.5)
     vf[1, 250] = math.nan
-    dt = rnd.uniform(0.0018, 0.0022, (nseg, L - 1))
-    x0 = np.zeros((K, nseg, 8))
-    x0[:, :, 0] = rnd.uniform(-0.3, 0.3, (K, nseg))
-    x0[:, :, 3:6] = rnd.uniform(-0.5, 0.5, (K, nseg, 3))
-    x0[:, :, 6:8] = 7.5
     x0[4, 2, 1] = math.inf
     rec = np.arange(10, L, 10)
     got = trials.replay(vf, vb, dt, x0, rec)

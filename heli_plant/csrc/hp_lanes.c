@@ -169,7 +169,9 @@ static void block_pad(hp_block *b)
 }
 
 /* One RK4 sub-step of length h of every lane, with the end stops: hp_step's sub-step, lane by lane
- * (k1..k4 of the angles are the rates of the stage's state, as hp_step's derivatives give them). */
+ * (k1..k4 of the angles are the rates of the stage's state, as hp_step's derivatives give them).  The
+ * four stages are written out in scalars: a stage helper over arrays of a lane's state keeps GCC from
+ * vectorising the loop. */
 static inline HP_ALWAYS_INLINE void block_substep_body(hp_block *b, double h, int coulomb)
 {
     int j;
