@@ -16,7 +16,8 @@ window opens starts it at once.  The grid of deadlines is phase-locked to the
 rig's sampling (``SampleLock``), so that arrivals fall mid-window where the
 jitter of either side cannot move one into the next window.  Ticks + missed = N
 holds in both.  The sample trigger needs the rig to sample at the loop's rate
-(measured and checked while arming, before the rig is armed) and a transport that can wait for a frame
+(measured and checked while arming, before the rig is armed; a measurement off the rate is set
+aside and taken again before the flight is refused) and a transport that can wait for a frame
 (``drivers.transport``: serial, CAN); the runner falls back to ``deadline``
 where there is none (the embedded rig, lockstep) and says so.
 
@@ -88,6 +89,10 @@ class HilLoop:
         self.lock: SampleLock | None = None
         self.rig_period: float | None = None   # the rig's sample period, measured (sample trigger)
         self._rate = RateMeter(self.period)    # the rig's rate, measured while arming
+        #: a rate measured off the loop's and set aside, measured again (None: none was): a host or rig
+        #: held off the CPU through a whole block of arrivals skews one measurement, a rig at another
+        #: rate skews every one
+        self.rig_rate_remeasured: float | None = None
         self._bursts = 0                       # arming reads that brought several samples at once
         self.timing = TimingRecorder(self.n_expected)
         self.acc = {ax: AxisAccumulator(int(round(rate_hz))) for ax in ("elevation", "pitch", "travel")}
@@ -147,7 +152,10 @@ class HilLoop:
                 self._rate.add(link.sample, link.sample_rx_time)
                 rig_period = self._rig_period()
                 if rig_period is not None and abs(rig_period / period - 1.0) > LOCK_RATE_TOLERANCE:
-                    raise Fault("trigger", self._rate_mismatch(rig_period))   # before it is ever armed
+                    if self.rig_rate_remeasured is not None:   # off twice: the rig's rate, refused unarmed
+                        raise Fault("trigger", self._rate_mismatch(rig_period))
+                    self.rig_rate_remeasured = 1.0 / rig_period   # once: measured afresh before refusing
+                    self._rate.reset()
             self.sup.check_senders(link)   # another node commanding the rig: no flight
             if link.new_sample:
                 frames += 1
@@ -175,6 +183,9 @@ class HilLoop:
                 self.arming_ticks = k
                 return
             if t >= deadline:
+                if sample_mode and self.rig_rate_remeasured is not None and self._rig_period() is None:
+                    raise Fault("trigger", self._rate_mismatch(1.0 / self.rig_rate_remeasured)
+                                + f" (measured once; measuring it again took longer than {timeout_s:g} s)")
                 if sample_mode and frames >= startup_frames and self._rig_period() is None:
                     raise Fault("trigger", f"trigger = \"sample\": the rig's rate could not be measured within "
                                            f"{timeout_s:g} s (it takes {LOCK_MIN_SPAN_S:g} s of samples; "

@@ -487,6 +487,7 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
         trig.update(loop.lock.to_dict())
         # the rig's rate as measured while arming, and as the lock followed it through the flight
         trig["rig_rate_hz_arming"] = 1.0 / loop.rig_period
+        trig["rig_rate_hz_set_aside"] = loop.rig_rate_remeasured   # a first measurement off the rate, or None
         n = loop.ticks + loop.missed
         trig["rig_rate_hz"] = 1.0 / (loop.period + loop.lock.drift() / n) if n else None
     timing["trigger"] = trig

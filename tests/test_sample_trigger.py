@@ -437,6 +437,38 @@ def _fly(tmp_path, rig_rate: float, duration: float) -> dict:
             "rig": tmp_path / "rig"}
 
 
+def test_a_rate_skewed_by_a_host_held_off_is_measured_again_and_flown(tmp_path):
+    """The rig's frames held 20 ms on their way to the host for the host's first 0.2 s (a relay between
+    them: a host or link held off the CPU through the first block of arrivals, then prompt again), so
+    that the first measurement of the rig's rate is 4 % fast, beyond the tolerance: it is set aside and
+    measured again, and the flight flies on the second, within the tolerance; summary.json says both."""
+    rig, bus = _rig(tmp_path, 1000.0)
+    try:
+        relay = Child([sys.executable, "-m", "heli_hil.bench.relay", "--rig", bus.split(":", 1)[1],
+                       "--hold-to-host", "0.2,0.02", "--log-dir", str(tmp_path / "relay")])
+        try:
+            port = relay.wait_for_line("serial port", timeout=20).split()[-1]
+            relay.wait_for_line("ready", timeout=20)
+            cfg = write_config(tmp_path, duration=2.0, extra="[safety]\nstale_ticks = 500\narm_timeout_s = 20\n")
+            err = tmp_path / "host.stderr"
+            host = Child([sys.executable, "-m", "heli_hil", "run", str(cfg), "--bus", f"serial:{port}",
+                          "--rate", "1000", "--trigger", "sample", "--log-dir", str(tmp_path / "host")],
+                         stderr_path=str(err))
+            try:
+                assert host.proc.wait(timeout=80) == 0, err.read_text(errors="replace")
+            finally:
+                host.terminate()
+        finally:
+            relay.terminate()
+    finally:
+        rig.terminate()
+    tr = summary(tmp_path / "host")["timing"]["trigger"]
+    assert tr["used"] == "sample", tr
+    # 20 ms over the 0.5 s span the rate is measured over: 4 % fast (the bound: the tolerance, 0.5 %)
+    assert tr["rig_rate_hz_set_aside"] > 1000.0 * (1.0 + LOCK_RATE_TOLERANCE), tr
+    assert abs(tr["rig_rate_hz_arming"] / 1000.0 - 1.0) <= LOCK_RATE_TOLERANCE, tr
+
+
 def _nonblank(text: str) -> list[str]:
     return [ln for ln in text.splitlines() if ln.strip()]
 

@@ -1,7 +1,7 @@
 """A relay between two ptys: host <-> relay <-> heli-rig, one more process in the path, losing what it is told.
 
     python -m heli_hil.bench.relay --rig /dev/pts/N [--loss P | --loss-to-host P --loss-to-rig P]
-                                   [--garbage HZ] [--seed S] [--log-dir DIR]
+                                   [--garbage HZ] [--hold-to-host S,D] [--seed S] [--log-dir DIR]
 
 It opens the rig's end (the slave ``heli-rig --bus serial:pty`` printed), makes a
 pty of its own for the host, prints ``relay: serial port /dev/pts/M`` and
@@ -12,6 +12,9 @@ frame) or re-encoded and written whole.  ``--garbage HZ`` writes that many chunk
 of random bytes a second each way, each a complete 0x00-delimited chunk between
 two frames that the framing is certain to reject (checked before it goes out), so
 that it corrupts no frame and every chunk is one rejected frame at the receiver.
+``--hold-to-host S,D`` holds every frame to the host D seconds before it goes, for the first S
+seconds after the host's first frame (a host or link held off the CPU, then prompt again: what
+skews a rate measured from the arrivals).
 
 Nothing goes to the host before the host's first frame (a backlog is not what is
 measured), and no garbage goes either way once the host has sent its safe stop's
@@ -40,7 +43,7 @@ import sys
 import termios
 import time
 import tty
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 
 from drivers import protocol as P
@@ -106,7 +109,7 @@ def _key(fid: int, payload: bytes) -> str:
 
 
 def run(rig_path: str, loss_to_host: float, loss_to_rig: float, garbage_hz: float, seed: int,
-        log_dir: Path | None, out=sys.stdout) -> int:
+        log_dir: Path | None, out=sys.stdout, hold_to_host: tuple[float, float] = (0.0, 0.0)) -> int:
     rig_fd = os.open(rig_path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
     tty.setraw(rig_fd, termios.TCSANOW)
     termios.tcflush(rig_fd, termios.TCIFLUSH)       # what the rig sent before the relay was there
@@ -127,6 +130,9 @@ def run(rig_path: str, loss_to_host: float, loss_to_rig: float, garbage_hz: floa
     stop = _Stop()
     old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     host_seen = False
+    host_t0 = 0.0
+    hold_s, hold_d = hold_to_host
+    held: deque = deque()       # (when it goes, frame id, payload): frames to the host, held
     garbage_on = garbage_hz > 0
     next_garbage = {"to_host": 0.0, "to_rig": 0.0}
     poll = select.poll()
@@ -152,6 +158,8 @@ def run(rig_path: str, loss_to_host: float, loss_to_rig: float, garbage_hz: floa
             wait_ms = 10.0
             if garbage_on and host_seen:
                 wait_ms = max(0.0, min(wait_ms, (min(next_garbage.values()) - now) * 1e3))
+            if held:
+                wait_ms = max(0.0, min(wait_ms, (held[0][0] - now) * 1e3))
             for fd, ev in poll.poll(wait_ms):
                 d = src[fd]
                 if ev & (select.POLLHUP | select.POLLERR | select.POLLNVAL) and not ev & select.POLLIN:
@@ -173,6 +181,7 @@ def run(rig_path: str, loss_to_host: float, loss_to_rig: float, garbage_hz: floa
                     if d == "to_rig":
                         if not host_seen:
                             host_seen = True
+                            host_t0 = t
                             next_garbage = {k: t + rng_garbage.expovariate(garbage_hz) if garbage_on else 0.0
                                             for k in next_garbage}
                         if fid == P.ENABLE and P.decode_enable(payload)[0] == P.CMD_DISARM:
@@ -183,8 +192,16 @@ def run(rig_path: str, loss_to_host: float, loss_to_rig: float, garbage_hz: floa
                     if rng_loss.random() < loss[d]:
                         row(t, d, fid, "dropped", _key(fid, payload))
                         continue
+                    if d == "to_host" and (held or t - host_t0 < hold_s):
+                        held.append((t + hold_d if t - host_t0 < hold_s else t, fid, payload))
+                        continue
                     ok = _write_all(target[d], encode_frame(fid, payload), WRITE_TIMEOUT_S)
                     row(t, d, fid, "forwarded" if ok else "overflow", _key(fid, payload))
+            now = mono()
+            while held and held[0][0] <= now:   # the held frames whose time has come, in order
+                _, fid, payload = held.popleft()
+                ok = _write_all(host_fd, encode_frame(fid, payload), WRITE_TIMEOUT_S)
+                row(now, "to_host", fid, "forwarded" if ok else "overflow", _key(fid, payload))
             if garbage_on and host_seen:
                 now = mono()
                 for d, t_next in next_garbage.items():
@@ -220,15 +237,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--loss-to-host", type=float, help="rig -> host only (default --loss)")
     ap.add_argument("--loss-to-rig", type=float, help="host -> rig only (default --loss)")
     ap.add_argument("--garbage", type=float, default=0.0, metavar="HZ", help="garbage chunks a second, each way")
+    ap.add_argument("--hold-to-host", metavar="S,D", default="0,0",
+                    help="for the first S seconds after the host's first frame, hold each frame to it D seconds")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--log-dir", type=Path)
     a = ap.parse_args(argv)
+    try:
+        hold_s, hold_d = (float(v) for v in a.hold_to_host.split(","))
+    except ValueError:
+        ap.error(f"--hold-to-host: {a.hold_to_host!r} is not S,D (two numbers of seconds)")
+    if not (hold_s >= 0.0 and hold_d >= 0.0):
+        ap.error(f"--hold-to-host: {a.hold_to_host!r}: both must be >= 0")
     lh = a.loss if a.loss_to_host is None else a.loss_to_host
     lr = a.loss if a.loss_to_rig is None else a.loss_to_rig
     for name, v in (("loss to host", lh), ("loss to rig", lr)):
         if not 0.0 <= v < 1.0:
             ap.error(f"{name}: {v} is not a probability below 1")
-    return run(a.rig, lh, lr, a.garbage, a.seed, a.log_dir)
+    return run(a.rig, lh, lr, a.garbage, a.seed, a.log_dir, hold_to_host=(hold_s, hold_d))
 
 
 if __name__ == "__main__":
