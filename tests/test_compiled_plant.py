@@ -218,8 +218,12 @@ def test_the_lanes_run_on_vector_math_where_the_build_has_it():
     nm = shutil.which("nm")
     if not maps.exists() or nm is None:
         pytest.skip("no /proc/self/maps or no nm to read the loaded library with")
-    loaded = {line.split()[-1] for line in maps.read_text().splitlines()
-              if str(compiled.BUILD) in line and re.search(r"(_heli_plant_cffi[^/]*|libheli_plant)\.so$", line)}
+    # a mapping's path (the sixth field), " (deleted)" after it where a process building the same cache
+    # entry at once replaced the file (with the same build: the path now holds its twin)
+    paths = (line.split(maxsplit=5)[-1].removesuffix(" (deleted)") for line in maps.read_text().splitlines()
+             if len(line.split(maxsplit=5)) == 6)
+    loaded = {p for p in paths
+              if p.startswith(str(compiled.BUILD)) and re.search(r"(_heli_plant_cffi[^/]*|libheli_plant)\.so$", p)}
     assert loaded, "the compiled plant's library is not mapped into this process"
     for so in loaded:
         syms = subprocess.run([nm, "-D", "--undefined-only", so], capture_output=True, text=True).stdout
