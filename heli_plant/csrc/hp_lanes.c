@@ -168,10 +168,29 @@ static void block_pad(hp_block *b)
     }
 }
 
+/* An RK4 stage of one lane: the state x + hk k (k's angle rates k0, k1 and its rates' rates k3..k7;
+ * elevation and pitch are what the rates read, travel's angle none of them), its rates y3..y5 (the
+ * next stage's angle rates) and the model's rates there, r3..r7.  Scalars in and out, so that the
+ * loop over lanes vectorises (over arrays of a lane's state it does not). */
+static inline HP_ALWAYS_INLINE void lane_stage(const hp_full_consts *c, double hk, double x0, double x1, double x3,
+                                               double x4, double x5, double x6, double x7, double k0, double k1,
+                                               double k3, double k4, double k5, double k6, double k7, double vf,
+                                               double vb, double de, double dr, double *y3, double *y4,
+                                               double *y5, double *r3, double *r4, double *r5, double *r6,
+                                               double *r7)
+{
+    double t3 = x3 + hk * k3;
+    double t4 = x4 + hk * k4;
+    double t5 = x5 + hk * k5;
+    hp_full_rates(c, x0 + hk * k0, x1 + hk * k1, t3, t4, t5, x6 + hk * k6, x7 + hk * k7, vf, vb, de, dr,
+                  r3, r4, r5, r6, r7);
+    *y3 = t3;
+    *y4 = t4;
+    *y5 = t5;
+}
+
 /* One RK4 sub-step of length h of every lane, with the end stops: hp_step's sub-step, lane by lane
- * (k1..k4 of the angles are the rates of the stage's state, as hp_step's derivatives give them).  The
- * four stages are written out in scalars: a stage helper over arrays of a lane's state keeps GCC from
- * vectorising the loop. */
+ * (k1..k4 of the angles are the rates of the stage's state, as hp_step's derivatives give them). */
 static inline HP_ALWAYS_INLINE void block_substep_body(hp_block *b, double h, int coulomb)
 {
     int j;
@@ -186,7 +205,7 @@ HP_SIMD
         double x6 = b->lag[j] != 0.0 ? b->x[6][j] : vf;
         double x7 = b->lag[j] != 0.0 ? b->x[7][j] : vb;
         double a3, a4, a5, a6, a7, b3, b4, b5, b6, b7, c3, c4, c5, c6, c7, d3, d4, d5, d6, d7;
-        double t0, t1, t3, t4, t5, t6, t7, u0, u1, u3, u4, u5, u6, u7, w0, w1, w3, w4, w5, w6, w7;
+        double t3, t4, t5, u3, u4, u5, w3, w4, w5;
         c.jr = b->jr[j];
         c.a = b->a[j];
         c.tg = b->tg[j];
@@ -207,35 +226,15 @@ HP_SIMD
         c.lag = 1;        /* every lane: see block_put */
         c.fric_on = 1;
         c.coulomb = coulomb;
-        /* k1 = f(x) */
+        /* k1 = f(x); k2 = f(x + h/2 k1), k3 = f(x + h/2 k2), k4 = f(x + h k3), each stage's angle rates
+         * the rates of its state (t3..t5 of k2, u3..u5 of k3, w3..w5 of k4) */
         hp_full_rates(&c, x0, x1, x3, x4, x5, x6, x7, vf, vb, de, dr, &a3, &a4, &a5, &a6, &a7);
-        /* k2 = f(x + h/2 k1) */
-        t0 = x0 + hh * x3;
-        t1 = x1 + hh * x4;
-        t3 = x3 + hh * a3;
-        t4 = x4 + hh * a4;
-        t5 = x5 + hh * a5;
-        t6 = x6 + hh * a6;
-        t7 = x7 + hh * a7;
-        hp_full_rates(&c, t0, t1, t3, t4, t5, t6, t7, vf, vb, de, dr, &b3, &b4, &b5, &b6, &b7);
-        /* k3 = f(x + h/2 k2); k2's angle rates are t3, t4, t5 */
-        u0 = x0 + hh * t3;
-        u1 = x1 + hh * t4;
-        u3 = x3 + hh * b3;
-        u4 = x4 + hh * b4;
-        u5 = x5 + hh * b5;
-        u6 = x6 + hh * b6;
-        u7 = x7 + hh * b7;
-        hp_full_rates(&c, u0, u1, u3, u4, u5, u6, u7, vf, vb, de, dr, &c3, &c4, &c5, &c6, &c7);
-        /* k4 = f(x + h k3); k3's angle rates are u3, u4, u5 */
-        w0 = x0 + h * u3;
-        w1 = x1 + h * u4;
-        w3 = x3 + h * c3;
-        w4 = x4 + h * c4;
-        w5 = x5 + h * c5;
-        w6 = x6 + h * c6;
-        w7 = x7 + h * c7;
-        hp_full_rates(&c, w0, w1, w3, w4, w5, w6, w7, vf, vb, de, dr, &d3, &d4, &d5, &d6, &d7);
+        lane_stage(&c, hh, x0, x1, x3, x4, x5, x6, x7, x3, x4, a3, a4, a5, a6, a7, vf, vb, de, dr,
+                   &t3, &t4, &t5, &b3, &b4, &b5, &b6, &b7);
+        lane_stage(&c, hh, x0, x1, x3, x4, x5, x6, x7, t3, t4, b3, b4, b5, b6, b7, vf, vb, de, dr,
+                   &u3, &u4, &u5, &c3, &c4, &c5, &c6, &c7);
+        lane_stage(&c, h, x0, x1, x3, x4, x5, x6, x7, u3, u4, c3, c4, c5, c6, c7, vf, vb, de, dr,
+                   &w3, &w4, &w5, &d3, &d4, &d5, &d6, &d7);
         /* k4's angle rates are w3, w4, w5 */
         x0 = x0 + h6 * (x3 + 2.0 * (t3 + u3) + w3);
         x1 = x1 + h6 * (x4 + 2.0 * (t4 + u4) + w4);
