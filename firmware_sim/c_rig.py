@@ -14,6 +14,7 @@ cannot be built ``heli_plant.cbuild.unavailable(load)`` says why in one line and
 """
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 from drivers import protocol as P
@@ -34,7 +35,7 @@ CFLAGS = compiled.CFLAGS
 _API = ("_embedded_rig_cffi", '#include "embedded_rig.h"\n', SOURCES, INCLUDES, compiled.API_CFLAGS)
 
 ER_DONE, ER_MORE, ER_PLANT, ER_COUNTS = 0, 1, 2, 3
-ER_RX_FULL = 0x100
+ER_RX_FULL, ER_FRAMES = 0x100, 0x200
 NAMES, NAME_LEN = 32, 24
 MAX_DISTURBANCES = 16
 
@@ -76,7 +77,7 @@ def _address(ffi_from, ptr, ffi_to):
 class CSamplePath:
     """The C sample path of one RigFirmware (check ``unsupported`` first)."""
 
-    DONE, MORE, PLANT, COUNTS, RX_FULL = ER_DONE, ER_MORE, ER_PLANT, ER_COUNTS, ER_RX_FULL
+    DONE, MORE, PLANT, COUNTS, RX_FULL, FRAMES = ER_DONE, ER_MORE, ER_PLANT, ER_COUNTS, ER_RX_FULL, ER_FRAMES
 
     def __init__(self, fw) -> None:
         self._ffi, lib = ffi, lib = load()
@@ -115,28 +116,20 @@ class CSamplePath:
         r.motor_command_id = P.MOTOR_COMMAND
         r.verdict_rejected, r.verdict_foreign = V_REJECTED, V_FOREIGN
         self._rx = ffi.buffer(r.rx_log)
-        self._frame = lib.er_frame
-        self._fw = _address(fw.core._ffi, fw.core._fw, ffi)
-        self._pl = _address(fw.plant._ffi, fw.plant._pl, ffi)
+        fw_c = _address(fw.core._ffi, fw.core._fw, ffi)
+        #: ``run(now_us, inj_active, inj_t0)``: every sample due at ``now_us`` from ``rig.k`` on, with
+        #: ``rig.v_front``/``v_back`` on the motors (this path's state while it runs: RigFirmware reads and sets
+        #: it there), the injection's disturbances on when ``inj_active`` (their clock ``t - inj_t0``); ER_DONE,
+        #: ER_MORE (take the frames and the log, call again), ER_PLANT or ER_COUNTS.  ``rig.log_rows`` counts
+        #: the log's rows since its last flush (this path keeps that count while it runs: the log's own is set
+        #: from it at each take).  (A partial of the C function: a lockstep tick pays no Python frame for it.)
+        self.run = partial(lib.er_run, r, fw_c, _address(fw.plant._ffi, fw.plant._pl, ffi))
+        #: ``frame(frame_id, payload, len(payload), now_us, now)``: one frame from the host at ``now_us``
+        #: (``now`` in s), after the samples due then: the core's verdict, or-ed with RX_FULL when the received
+        #: frames' log must be taken before the next one and with FRAMES when there are frames to take
+        self.frame = partial(lib.er_frame, r, fw_c)
         self._frames = ffi.buffer(r.frames)
         self._log = ffi.buffer(r.log)
-        self._run = lib.er_run
-
-    def run(self, k: int, vf: float, vb: float, now_us: int, inj_t0: float | None) -> int:
-        """From sample ``k`` with ``vf``/``vb`` on the motors, every sample due at ``now_us``; ER_DONE,
-        ER_MORE (take the frames and the log, call again), ER_PLANT or ER_COUNTS.  The state after: ``rig.k``,
-        ``rig.v_front``/``v_back``; ``rig.log_rows`` counts the log's rows since its last flush (this path
-        keeps that count while it runs: the log's own is set from it at each take)."""
-        r = self.rig
-        r.k, r.v_front, r.v_back = k, vf, vb
-        if inj_t0 is None:
-            return self._run(r, self._fw, self._pl, now_us, 0, 0.0)
-        return self._run(r, self._fw, self._pl, now_us, 1, inj_t0)
-
-    def frame(self, frame_id: int, payload: bytes, now_us: int, now: float, k: int) -> int:
-        """One frame from the host at ``now_us`` (``now`` in s), the next sample ``k``: the core's verdict,
-        or-ed with RX_FULL when the received frames' log must be taken before the next one."""
-        return self._frame(self.rig, self._fw, frame_id, payload, len(payload), now_us, now, k)
 
     def take_rx(self) -> bytes:
         """The received frames' log rows formatted since the last take."""

@@ -199,9 +199,8 @@ class RigFirmware:
             self.config = config = replace(config, core="python" if isinstance(self.core, FirmwareRules) else "c")
         self._r_motor = config.motor_resistance_ohm
         self._lim_mv = self.core_config.v_limit_mv
-        self._vf = 0.0
+        self._vf = 0.0               # V on the motors (the Python path's: the C path keeps its own, see voltages)
         self._vb = 0.0
-        self.voltages = (0.0, 0.0)
         self.plant_failed = None            # the PlantError's message once the model has failed
         self._k = 0                  # index of the next sample to run
         self._out: list[tuple[int, bytes]] = []
@@ -210,6 +209,7 @@ class RigFirmware:
         self.closed = False
         #: the samples in one C call (c_rig) on the C core with the compiled plant, or None: the Python path
         self._c_path = None
+        self._c_upto = -1            # us: the C path has run every sample due up to here
         self.sample_path = "python"
         self.sample_path_note = None   # why the C path does not run where it could have
         if config.core == "c":
@@ -262,7 +262,17 @@ class RigFirmware:
     @property
     def sample(self) -> int:
         """The last sample run (-1 before the first)."""
-        return self._k - 1
+        path = self._c_path
+        return (self._k if path is None else path.rig.k) - 1
+
+    @property
+    def voltages(self) -> tuple[float, float]:
+        """V on the motors now (front, back)."""
+        path = self._c_path
+        if path is None:
+            return self._vf, self._vb
+        r = path.rig
+        return r.v_front, r.v_back
 
     # -- the core's frames and voltages -----------------------------------------------
     def _volts(self, mv: int) -> float:
@@ -288,7 +298,10 @@ class RigFirmware:
         mf, mb = self.core.motor_mv
         self._vf = vf = self._volts(mf)
         self._vb = vb = self._volts(mb)
-        self.voltages = (vf, vb)
+        path = self._c_path
+        if path is not None:   # the C path's own, which its next samples step the plant with
+            r = path.rig
+            r.v_front, r.v_back = vf, vb
 
     # -- host -> rig ----------------------------------------------------------------
     def count_rejected(self, n: int) -> None:
@@ -309,18 +322,17 @@ class RigFirmware:
         if path is not None:
             if type(payload) is not bytes:
                 payload = bytes(payload)
-            self._run_until(now)
-            verdict = path.frame(frame_id, payload, round(now * 1e6), now, self._k)
-            frames = path.take_frames()
-            if frames:
-                self._queue(frames)
-            r = path.rig
-            self._vf = vf = r.v_front
-            self._vb = vb = r.v_back
-            self.voltages = (vf, vb)
+            now_us = round(now * 1e6)
+            if now > self.now:
+                self.now = now
+            if now_us > self._c_upto:   # (a plant that fails raises, the path left)
+                self._run_c(now_us)
+            verdict = path.frame(frame_id, payload, len(payload), now_us, now)
+            if verdict & path.FRAMES:
+                self._queue(path.take_frames())
             if verdict & path.RX_FULL:
-                verdict &= 0xFF
                 self._take_c_log()
+            verdict &= 0xFF
             if verdict == V_ARMED and self.injection_clock == "arm":
                 self._inj_t0 = now
             return
@@ -334,7 +346,7 @@ class RigFirmware:
             a, b, c, d = core.rx_info
             if frame_id == P.MOTOR_COMMAND and verdict != V_REJECTED:
                 a, b = f"{self._volts(a):.3f}", f"{self._volts(b):.3f}"
-            self.log.received(now, frame_id, VERDICTS[verdict], a, b, c, d, self._k)
+            self.log.received(now, frame_id, VERDICTS[verdict], a, b, c, d, self.sample + 1)
 
     # -- samples ----------------------------------------------------------------------
     def advance(self, now: float) -> list[tuple[int, bytes]]:
@@ -351,7 +363,7 @@ class RigFirmware:
         now_us = round(now * 1e6)
         us = self._us_per_sample
         if self._c_path is not None:   # (None again once the plant has failed)
-            if round(self._k * us) <= now_us:
+            if now_us > self._c_upto:
                 self._run_c(now_us)
             return
         while round(self._k * us) <= now_us:
@@ -411,24 +423,22 @@ class RigFirmware:
         """Every sample due at ``now_us`` on the C path (c_rig): what ``_sample`` does, in one call or a few."""
         path = self._c_path
         inj_t0 = self._inj_t0 if self._inj is not None else None
-        k, vf, vb = self._k, self._vf, self._vb
+        inj_on, inj_t0 = (0, 0.0) if inj_t0 is None else (1, inj_t0)
         log = self.log
         while True:
-            status = path.run(k, vf, vb, now_us, inj_t0)
+            status = path.run(now_us, inj_on, inj_t0)
             r = path.rig
-            k, vf, vb = r.k, r.v_front, r.v_back
-            frames = path.take_frames()
-            if frames:
-                self._queue(frames)
+            if r.n_frames:
+                self._queue(path.take_frames())
             if status == path.DONE:
-                break
+                self._c_upto = now_us
+                return
             if status == path.MORE:
                 if log is not None and r.log_len:   # a flush due (or the buffer full); then on
                     self._take_c_log()
                 continue
             self._take_c_log()   # what came before it, in the files, as the Python path has it there
-            self._k, self._vf, self._vb = k, vf, vb
-            self.voltages = (vf, vb)
+            self._k, self._vf, self._vb = r.k, r.v_front, r.v_back   # the Python path's state from here
             if status == path.COUNTS:   # an angle past any count: where the Python path's floor raises
                 raise OverflowError("cannot convert float infinity to integer")
             # the plant refused the step: as _sample does on a PlantError, and the Python path from here on
@@ -438,8 +448,6 @@ class RigFirmware:
             self.core.stop_motors(False)
             self._collect()
             raise exc
-        self._k, self._vf, self._vb = k, vf, vb
-        self.voltages = (vf, vb)
 
     def _take_c_log(self) -> None:
         """The rows the C path formatted into its buffers, to the log's files: the frames received first,

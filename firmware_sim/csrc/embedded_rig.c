@@ -307,8 +307,7 @@ static const char *er_frame_name(const er_rig *rig, uint16_t id)
     return rig->unknown_name;
 }
 
-int er_frame(er_rig *rig, void *fw_v, uint16_t id, const uint8_t *data, uint8_t len, int64_t now_us, double t_s,
-             int64_t k)
+int er_frame(er_rig *rig, void *fw_v, uint16_t id, const uint8_t *data, uint8_t len, int64_t now_us, double t_s)
 {
     heli_fw *fw = (heli_fw *)fw_v;
     const int v = (int)heli_fw_on_frame(fw, id, data, len, (uint32_t)now_us);
@@ -324,10 +323,10 @@ int er_frame(er_rig *rig, void *fw_v, uint16_t id, const uint8_t *data, uint8_t 
         char *out = rig->rx_log + rig->rx_len;
         int w;
         w = er_rx_row(out, room, t_s, id, er_frame_name(rig, id), rig->verdict_name[v],
-                      id == rig->motor_command_id && v != rig->verdict_rejected, rig, r, k);
+                      id == rig->motor_command_id && v != rig->verdict_rejected, rig, r, rig->k);
         if (w > 0 && (size_t)w < room) {
             rig->rx_len += (uint32_t)w;
         }
     }
-    return (ER_RX_BYTES - rig->rx_len < ER_RX_LINE_MAX) ? (v | ER_RX_FULL) : v;
+    return v | ((ER_RX_BYTES - rig->rx_len < ER_RX_LINE_MAX) ? ER_RX_FULL : 0) | (rig->n_frames ? ER_FRAMES : 0);
 }

@@ -31,6 +31,7 @@
 #define ER_NAMES 32
 #define ER_NAME_LEN 24
 #define ER_RX_FULL 0x100               /* or-ed into er_frame's verdict: take rx_log before the next frame */
+#define ER_FRAMES 0x200                /* or-ed into er_frame's verdict: frames[] holds frames to take */
 
 /* what er_run returns */
 #define ER_DONE 0        /* every sample due has run */
@@ -60,7 +61,8 @@ typedef struct {
     uint32_t log_flush_rows;       /* rows between two takes of the log (>= 1) */
     uint32_t n_disturbances;
     er_disturbance dist[ER_MAX_DISTURBANCES];
-    /* state */
+    /* state: the rig's while this path runs (RigFirmware reads them here; it writes the voltages when its
+     * Python code takes a frame or stops the motors) */
     int64_t k;                     /* the next sample */
     double v_front, v_back;        /* V on the motors now (from the core's mV) */
     /* out: taken by the caller after each call */
@@ -91,12 +93,11 @@ typedef struct {
 int er_run(er_rig *rig, void *fw, void *plant, int64_t now_us, int32_t inj_active, double inj_t0);
 
 /* One frame from the host (``len`` <= 8, ``id`` <= 0x7FF) at ``now_us`` (``t_s`` the same time in s, for the
- * log), the next sample being ``k`` (RigFirmware.receive after its samples): the core's verdict; its frames
- * appended to frames[] (taken empty), the motor voltages updated, a row appended to rx_log when rx_log_on
- * and the verdict is not foreign.  The verdict, or-ed with ER_RX_FULL when rx_log has no room left for
- * another row (take it first). */
-int er_frame(er_rig *rig, void *fw, uint16_t id, const uint8_t *data, uint8_t len, int64_t now_us, double t_s,
-             int64_t k);
+ * log), after the samples due then (RigFirmware.receive; the log row's sample is ``k``, the next): the core's
+ * verdict; its frames appended to frames[], the motor voltages updated, a row appended to rx_log when
+ * rx_log_on and the verdict is not foreign.  The verdict, or-ed with ER_RX_FULL when rx_log has no room left
+ * for another row (take it first) and with ER_FRAMES when frames[] is not empty. */
+int er_frame(er_rig *rig, void *fw, uint16_t id, const uint8_t *data, uint8_t len, int64_t now_us, double t_s);
 
 /* printf's "%.<digits>f" (digits 0..7) of x into out (room >= 40 for the fast path): the formatter of the log
  * rows, for the tests to hold to Python's %; the length written. */
