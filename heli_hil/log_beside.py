@@ -17,16 +17,25 @@ flight's own writer leaves them), the rows files go, and no MCAP is left, not ev
 that fails leaves the rows files to the flight, which formats them itself (``CsvLog.format_now``) and
 writes the MCAP after the flight, said in one line.
 
-Used for a lockstep run of FOLLOW_MIN_ROWS ticks or more on two CPUs or more (``follower_for``): a
-child's start (an interpreter and the mcap package, ~0.1 s) costs what ~5,000 rows do.
+Used for a lockstep run of FOLLOW_MIN_ROWS ticks or more on two CPUs or more (``follower_for``).  The
+child is a fork of the flight's process when it has no other thread (the usual lockstep run: no scope, no
+control channel): it starts at once, with every module it needs already imported.  Otherwise it is a new
+interpreter (``python -m heli_hil.log_beside --follow``), whose start (the interpreter and the mcap
+package, ~0.1 s, ~5,000 rows' worth) it spends behind the flight and catches up on.  ``Follower.start``
+says which, and summary.json's ``log_writer_start``.
 """
 from __future__ import annotations
 
+import gc
 import json
 import os
 import select
+import signal
 import subprocess
 import sys
+import threading
+import time
+import traceback
 from pathlib import Path
 
 from .mcap_log import _Messages, read_events
@@ -181,23 +190,129 @@ def follow(log_dir: str | Path, control, mcap: bool = True) -> int:
             r.close()
 
 
+class _ForkedChild:
+    """``follow`` in a fork of this process, with what Follower takes of a subprocess.Popen: ``pid``,
+    ``communicate``, ``returncode``, ``poll``, ``kill``, ``wait``.
+
+    The child is as the exec'd one would be: a session of its own, SIGINT and SIGTERM ignored, the control
+    pipe its stdin, /dev/null its stdout, a pipe to this process its stderr, no other file descriptor, the
+    collector off (no finaliser of an object this process left may close a descriptor the child has opened
+    since), and it leaves through ``os._exit``: nothing this process had buffered or registered runs
+    twice.  Only for a process with no other thread (``Follower``): a lock another thread held at the fork
+    would stay held in the child."""
+
+    def __init__(self, log_dir: Path, mcap: bool) -> None:
+        ctl_r, ctl_w = os.pipe()
+        err_r, err_w = os.pipe()
+        for stream in (sys.stdout, sys.stderr):   # nothing of this process's own output left to the child
+            try:
+                stream.flush()
+            except (OSError, ValueError, AttributeError):
+                pass
+        pid = os.fork()
+        if pid == 0:   # the child: never returns
+            code = 1
+            try:
+                gc.disable()
+                os.setsid()
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    signal.signal(sig, signal.SIG_IGN)
+                devnull = os.open(os.devnull, os.O_RDWR)
+                os.dup2(ctl_r, 0)
+                os.dup2(devnull, 1)
+                os.dup2(err_w, 2)
+                os.closerange(3, os.sysconf("SC_OPEN_MAX"))
+                sys.stderr = open(2, "w", closefd=False)
+                code = follow(log_dir, open(0, "rb", buffering=0, closefd=False), mcap=mcap)
+            except BaseException:   # noqa: BLE001 - said on its stderr, as the exec'd child's traceback is
+                try:
+                    traceback.print_exc()
+                    sys.stderr.flush()
+                except BaseException:   # noqa: BLE001
+                    pass
+            finally:
+                os._exit(code)
+        os.close(ctl_r)
+        os.close(err_w)
+        self.pid = pid
+        self.returncode: int | None = None
+        self._ctl, self._err = ctl_w, err_r
+
+    def communicate(self, data: bytes, timeout: float) -> tuple[None, bytes]:
+        """``data`` down the control pipe and its end, then the child's stderr to its end and its exit status,
+        within ``timeout`` s (subprocess.TimeoutExpired after it)."""
+        deadline = time.monotonic() + timeout
+
+        def left() -> float:
+            t = deadline - time.monotonic()
+            if t <= 0.0:
+                raise subprocess.TimeoutExpired(f"heli_hil.log_beside (pid {self.pid})", timeout)
+            return t
+        try:
+            view = memoryview(data)
+            while view:
+                if select.select([], [self._ctl], [], left())[1]:
+                    view = view[os.write(self._ctl, view):]
+        finally:
+            os.close(self._ctl)
+            self._ctl = -1
+        err: list[bytes] = []
+        try:
+            while True:
+                if select.select([self._err], [], [], left())[0]:
+                    chunk = os.read(self._err, 1 << 16)
+                    if not chunk:
+                        break
+                    err.append(chunk)
+        finally:
+            os.close(self._err)
+            self._err = -1
+        self.wait()
+        return None, b"".join(err)
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def kill(self) -> None:
+        if self.returncode is None:
+            os.kill(self.pid, signal.SIGKILL)
+
+    def wait(self) -> int:
+        if self.returncode is None:
+            self.returncode = os.waitstatus_to_exitcode(os.waitpid(self.pid, 0)[1])
+        for fd in (self._ctl, self._err):
+            if fd >= 0:
+                os.close(fd)
+        self._ctl = self._err = -1
+        return self.returncode
+
+
 class Follower:
     """The child writing a lockstep flight's logs beside it (``follow``).  ``finish(faults)`` once the
     flight's logs are closed: True when it wrote them; False when the caller should write them itself
-    (``finish_logs``), with ``failure`` saying why."""
+    (``finish_logs``), with ``failure`` saying why.  ``start``: "fork" or "exec" (the module's docstring)."""
 
     def __init__(self, log_dir: Path, mcap: bool = True) -> None:
         log_dir = Path(log_dir).resolve()   # the child's working directory is not the caller's to rely on
         self.mcap = mcap
         self.failure: str | None = None
-        root = str(Path(__file__).resolve().parents[1])
-        env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
-        # a session of its own: a Ctrl-C or a SIGTERM to the flight's process group is the flight's to
-        # handle (it stops safely, then finishes this child through its pipe), not the child's
-        self._proc = subprocess.Popen([sys.executable, "-m", "heli_hil.log_beside", "--follow", str(log_dir)]
-                                      + ([] if mcap else ["--no-mcap"]),
-                                      stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                      env=env, start_new_session=True)
+        if threading.active_count() == 1 and hasattr(os, "fork"):
+            self.start = "fork"
+            self._proc = _ForkedChild(log_dir, mcap)
+        else:
+            self.start = "exec"
+            root = str(Path(__file__).resolve().parents[1])
+            env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+            # a session of its own: a Ctrl-C or a SIGTERM to the flight's process group is the flight's to
+            # handle (it stops safely, then finishes this child through its pipe), not the child's
+            self._proc = subprocess.Popen([sys.executable, "-m", "heli_hil.log_beside", "--follow", str(log_dir)]
+                                          + ([] if mcap else ["--no-mcap"]),
+                                          stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                          stderr=subprocess.PIPE, env=env, start_new_session=True)
         self._part = part_path(log_dir, self._proc.pid)
 
     def finish(self, faults: list[dict], timeout_s: float = 120.0) -> bool:

@@ -33,11 +33,15 @@ from itertools import repeat
 from operator import itemgetter
 from pathlib import Path
 
+from .mcap_batch import MessageBatch
+
 STATE_FIELDS = ("t", "elevation", "pitch", "travel", "elevation_rate", "pitch_rate", "travel_rate",
                 "ref_elevation", "ref_pitch", "ref_travel", "input_elevation", "input_pitch", "input_travel",
                 "sample", "rig_flags")
 COMMAND_FIELDS = ("t", "v_front", "v_back")
 INTEGER_FIELDS = {"sample", "rig_flags", "tick", "missed_total"}
+#: messages handed to the writer at once (heli_hil.mcap_batch)
+BATCH_MESSAGES = 6144
 
 
 def _schema(title: str, fields) -> bytes:
@@ -143,40 +147,57 @@ class _Messages:
         self._timing_json = _row_encoder(theader, (theader, range(len(theader))))
         self._n_timing = len(theader)
         self._seq = 0
+        batch = MessageBatch.of(w)
+        #: why the rows' messages are added one by one (None: in batches, heli_hil.mcap_batch)
+        self.batch_note = batch if isinstance(batch, str) else None
+        self._add = batch.add if not isinstance(batch, str) else self._add_each
+
+    def _add_each(self, messages) -> None:
+        add = self._w.add_message
+        for ch, ns, seq, data in messages:
+            add(ch, log_time=ns, publish_time=ns, sequence=seq, data=data)
 
     def rows(self, rows, trows) -> None:
         """Telemetry rows, each with its timing row (``trows`` as long; None: no timing message for it)."""
-        add = self._w.add_message
         ch = self._ch
         state_ch, cmd_ch, timing_ch = ch["/heli/state"], ch["/heli/command"], ch["/heli/timing"]
         tel_json, timing_json, n_timing = self._tel_json, self._timing_json, self._n_timing
         seq = self._seq
+        out: list[tuple] = []
         for row, trow in zip(rows, trows):
             ns = int(round(float(row[0]) * 1e9))
             state, cmd = tel_json(row)
-            add(state_ch, log_time=ns, publish_time=ns, sequence=seq, data=state)
-            add(cmd_ch, log_time=ns, publish_time=ns, sequence=seq, data=cmd)
+            out.append((state_ch, ns, seq, state))
+            out.append((cmd_ch, ns, seq, cmd))
             if trow is not None and len(trow) == n_timing:
-                add(timing_ch, log_time=ns, publish_time=ns, sequence=seq, data=timing_json(trow)[0])
+                out.append((timing_ch, ns, seq, timing_json(trow)[0]))
             seq += 1
+            if len(out) >= BATCH_MESSAGES:   # a block at a time: a whole file's rows are never all in memory
+                self._add(out)
+                out.clear()
+        self._add(out)
         self._seq = seq
 
     def lines(self, lines, tlines) -> None:
         """``rows`` of rows given as their lines (without their newline) as the logs' own formats write them
         (heli_hil.log_beside): no field split and joined again."""
-        add = self._w.add_message
         ch = self._ch
         state_ch, cmd_ch, timing_ch = ch["/heli/state"], ch["/heli/command"], ch["/heli/timing"]
         tel_json, timing_json, commas = self._tel_json.line, self._timing_json.line, self._n_timing - 1
         seq = self._seq
+        out: list[tuple] = []
         for line, tline in zip(lines, tlines):
             ns = int(round(float(line[:line.find(",")]) * 1e9))
             state, cmd = tel_json(line)
-            add(state_ch, log_time=ns, publish_time=ns, sequence=seq, data=state)
-            add(cmd_ch, log_time=ns, publish_time=ns, sequence=seq, data=cmd)
+            out.append((state_ch, ns, seq, state))
+            out.append((cmd_ch, ns, seq, cmd))
             if tline is not None and tline.count(",") == commas:
-                add(timing_ch, log_time=ns, publish_time=ns, sequence=seq, data=timing_json(tline)[0])
+                out.append((timing_ch, ns, seq, timing_json(tline)[0]))
             seq += 1
+            if len(out) >= BATCH_MESSAGES:
+                self._add(out)
+                out.clear()
+        self._add(out)
         self._seq = seq
 
     def finish(self, faults: list[dict] | None, events: list[dict]) -> None:

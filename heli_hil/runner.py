@@ -332,6 +332,11 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
         # who formatted telemetry.csv and timing.csv: a writer beside a long lockstep flight, or the flight's
         # process (and why, when one beside it was meant to)
         summary["log_writer"], summary["log_writer_note"] = log_writer
+        # how the writer beside the flight was started: "fork" (a process with no other thread) or "exec"
+        summary["log_writer_start"] = getattr(follower, "start", None)
+        # why telemetry.mcap's messages went to mcap's writer one by one (None: in batches, heli_hil.mcap_batch)
+        from .mcap_batch import unsupported
+        summary["mcap_batch_note"] = unsupported() if cfg.mcap else None
         if notifier is not None:
             _quietly(lambda: notifier.status(f"stopped: {exit_reason}"), stderr, "systemd notify")
             summary["systemd"] = notifier.to_dict()

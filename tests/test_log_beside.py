@@ -183,6 +183,94 @@ def test_a_flights_logs_written_beside_it_are_those_it_writes_itself(tmp_path, m
         assert not (d / "telemetry.mcap").exists()
 
 
+#: a process with a second thread, really (a scope's or a control channel's, in a flight): the writer beside
+#: it is started afresh, not forked
+_WITH_A_THREAD = ("import sys, threading; ev = threading.Event(); "
+                  "threading.Thread(target=ev.wait, daemon=True).start(); "
+                  "from heli_hil.cli import main; sys.exit(main(sys.argv[1:]))")
+
+
+def _two_cpus() -> None:
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one CPU: a flight's logs are written in its own process (nothing beside it)")
+
+
+@pytest.mark.parametrize("start", ["fork", "exec"])
+def test_the_writer_beside_a_flight_forked_or_started_afresh_gives_the_flights_own_files(tmp_path, start):
+    """A real `heli-hil run` of FOLLOW_MIN_ROWS ticks: alone in its process, its writer is forked; with another
+    thread in the process, started afresh.  Either way telemetry.csv is the bytes the flight writes itself
+    (``[log] beside = false``), timing.csv has its ticks, telemetry.mcap is what ``write_mcap`` makes of the
+    CSVs, and summary.json says how the writer started."""
+    from heli_hil.log_beside import FOLLOW_MIN_ROWS
+    from heli_hil.mcap_log import write_mcap
+    _two_cpus()
+    duration = FOLLOW_MIN_ROWS / 500.0   # the short scenario's 500 Hz
+    own_cfg = write_config(tmp_path, duration=duration, extra="[log]\nbeside = false\n", name="own.toml")
+    cfg = write_config(tmp_path, duration=duration)
+    prefix = ["-m", "heli_hil"] if start == "fork" else ["-c", _WITH_A_THREAD]
+    for c, d in ((own_cfg, tmp_path / "own"), (cfg, tmp_path / "beside")):
+        p = subprocess.run([sys.executable, *(["-m", "heli_hil"] if c is own_cfg else prefix), "run", str(c),
+                            "--log-dir", str(d)], cwd=REPO, env=clean_env(), capture_output=True, text=True,
+                           timeout=300)
+        assert p.returncode == 0, p.stderr[-2000:]
+    own, d = tmp_path / "own", tmp_path / "beside"
+    s = json.loads((d / "summary.json").read_text())
+    assert (s["log_writer"], s["log_writer_note"], s["log_writer_start"]) == ("beside", None, start)
+    assert json.loads((own / "summary.json").read_text())["log_writer_start"] is None
+    assert (d / "telemetry.csv").read_bytes() == (own / "telemetry.csv").read_bytes()
+    assert [r["tick"] for r in _rows(d / "timing.csv")] == [r["tick"] for r in _rows(own / "timing.csv")]
+    assert len(_rows(d / "timing.csv")) == FOLLOW_MIN_ROWS
+    beside = (d / "telemetry.mcap").read_bytes()
+    write_mcap(d, s["faults"])
+    assert (d / "telemetry.mcap").read_bytes() == beside and _leftovers(d) == []
+
+
+def test_a_forked_writer_holds_none_of_the_flights_descriptors(tmp_path):
+    """Forked, the child keeps nothing of the flight's process open but what the exec'd one has: its control
+    pipe as stdin (the flight's end of it the only other), /dev/null, its stderr pipe, and the files it opens
+    itself in the log directory; not the flight's sockets, nor its own end of the control pipe (with it, a
+    flight killed would never end the child)."""
+    cfg = write_config(tmp_path, duration=1.0, extra="[log]\nmcap = false\n")
+    d = tmp_path / "l"
+    assert main(["run", str(cfg), "--log-dir", str(d)]) == 0
+    _packed_from_csv(d)
+    script = f"""
+import json, os, socket, sys, time
+from pathlib import Path
+from heli_hil.log_beside import Follower, rows_path
+d = Path({str(d)!r})
+held = socket.socket(socket.AF_INET, socket.SOCK_STREAM); held.bind(("127.0.0.1", 0)); held.listen()
+r, w = os.pipe()
+f = Follower(d, mcap=False)
+pid = f._proc.pid
+fds = {{}}
+end = time.monotonic() + 60
+while str(rows_path(d / "timing.csv")) not in fds.values():   # the child past its start: its own files open
+    assert time.monotonic() < end
+    fds = {{}}
+    for n in os.listdir(f"/proc/{{pid}}/fd"):
+        try:
+            fds[int(n)] = os.readlink(f"/proc/{{pid}}/fd/{{n}}")
+        except FileNotFoundError:
+            pass
+ctl = os.stat(f"/proc/{{pid}}/fd/0").st_ino
+flags = int(open(f"/proc/{{pid}}/fdinfo/0").read().split("flags:")[1].split()[0], 8)
+print(json.dumps({{"start": f.start, "fds": fds, "ctl_is_ours": ctl == os.fstat(f._proc._ctl).st_ino,
+                  "stdin_read_only": flags & os.O_ACCMODE == os.O_RDONLY,
+                  "ours": [os.readlink(f"/proc/self/fd/{{x}}") for x in (held.fileno(), r, w)],
+                  "finished": f.finish([])}}))
+"""
+    p = subprocess.run([sys.executable, "-c", script], cwd=REPO, env=clean_env(), capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    got = json.loads(p.stdout)
+    fds = {int(k): v for k, v in got["fds"].items()}
+    assert got["start"] == "fork" and got["finished"] is True and got["ctl_is_ours"] and got["stdin_read_only"]
+    assert fds[0].startswith("pipe:") and fds[1] == os.devnull and fds[2].startswith("pipe:")
+    assert all(target.startswith(str(d) + os.sep) for fd, target in fds.items() if fd > 2), fds
+    assert not set(got["ours"]) & set(fds.values())
+
+
 def test_a_flight_stopped_on_a_fault_gets_its_logs_beside_it_to_the_fault(tmp_path, monkeypatch):
     from heli_hil.mcap_log import write_mcap
     cfg = write_config(tmp_path, duration=4.0, extra="[calibration]\nelevation_sign = 1\n")
@@ -294,8 +382,11 @@ def test_the_child_follows_a_relative_log_dir_from_any_working_directory(tmp_pat
     assert (tmp_path / "rel" / "l" / "telemetry.mcap").exists()
 
 
-def test_the_child_outlives_a_ctrl_c_to_the_flights_group(tmp_path):
-    """Its own session and SIGINT ignored: the flight handles the signal and then finishes it through its pipe."""
+@pytest.mark.parametrize("start", ["fork", "exec"])
+def test_the_child_outlives_a_ctrl_c_to_the_flights_group(tmp_path, start):
+    """Its own session and SIGINT ignored, forked or started afresh: the flight handles the signal and then
+    finishes it through its pipe."""
+    import threading
     from heli_hil.log_beside import Follower
     from heli_hil.mcap_log import write_mcap
     cfg = write_config(tmp_path, duration=1.0, extra="[log]\nmcap = false\n")
@@ -305,7 +396,17 @@ def test_the_child_outlives_a_ctrl_c_to_the_flights_group(tmp_path):
     want = {n: (d / n).read_bytes() for n in ("telemetry.csv", "timing.csv", "telemetry.mcap")}
     (d / "telemetry.mcap").unlink()
     _packed_from_csv(d)
-    f = Follower(d)
+    release = threading.Event()
+    other = threading.Thread(target=release.wait, daemon=True)
+    if start == "exec":   # a second thread in this process: the child is started afresh
+        other.start()
+    try:
+        f = Follower(d)
+    finally:
+        release.set()
+    if start == "fork" and f.start == "exec":
+        pytest.skip("a thread another test left in this worker: no fork here (the subprocess tests fork)")
+    assert f.start == start
     time.sleep(0.5)   # started, past its imports
     os.kill(f._proc.pid, signal.SIGINT)
     assert f.finish([]) is True
