@@ -73,6 +73,9 @@ class Transport:
 
     stats: TransportStats
     spec: str
+    #: False for a backend that never hands back a frame this end sent (the embedded rig): its users need no
+    #: memory of what they sent to tell an echo of their own from another node's frame
+    echoes_own_frames = True
 
     def send(self, frame_id: int, payload: bytes) -> None:
         raise NotImplementedError

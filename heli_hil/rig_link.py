@@ -37,7 +37,7 @@ class RigLink:
                  "rig_replayed", "rig_time_us", "missed", "superseded", "encoder_frames", "encoder_span",
                  "encoder_first", "stale_samples", "fresh",
                  "applied_seq", "commands_sent", "foreign_frames", "foreign_last", "_own",
-                 "_seq", "_enable_seq", "_hb_counter", "_last_sample")
+                 "_seq", "_enable_seq", "_hb_counter", "_last_sample", "_remember")
 
     def __init__(self, transport: Transport) -> None:
         self.transport = transport
@@ -66,6 +66,9 @@ class RigLink:
         self.foreign_frames = 0  # host->rig command frames received that this link did not send
         self.foreign_last = None # (frame id, payload) of the last of them
         self._own: dict = {}     # (frame id, payload) of the last OWN_MEMORY frames sent, oldest first
+        # a transport that never hands this host's own frames back to it (drivers.transport) needs no memory
+        # of them: any host command it delivers is another node's
+        self._remember = getattr(transport, "echoes_own_frames", True)
         self._seq = 0
         self._enable_seq = 0
         self._hb_counter = 0
@@ -169,10 +172,11 @@ class RigLink:
 
     # -- send ------------------------------------------------------------------------
     def _send(self, frame_id: int, payload: bytes) -> None:
-        own = self._own
-        own[(frame_id, payload)] = None
-        if len(own) > OWN_MEMORY:
-            del own[next(iter(own))]
+        if self._remember:
+            own = self._own
+            own[(frame_id, payload)] = None
+            if len(own) > OWN_MEMORY:
+                del own[next(iter(own))]
         self.transport.send(frame_id, payload)
 
     def send_motor(self, v_front: float, v_back: float, heartbeat: int | None = None) -> None:
@@ -186,11 +190,12 @@ class RigLink:
             return
         self._hb_counter = (self._hb_counter + 1) & 0xFFFF
         hb = P.encode_host_heartbeat(self._hb_counter, heartbeat)
-        own = self._own
-        own[(P.MOTOR_COMMAND, cmd)] = None
-        own[(P.HOST_HEARTBEAT, hb)] = None
-        while len(own) > OWN_MEMORY:
-            del own[next(iter(own))]
+        if self._remember:
+            own = self._own
+            own[(P.MOTOR_COMMAND, cmd)] = None
+            own[(P.HOST_HEARTBEAT, hb)] = None
+            while len(own) > OWN_MEMORY:
+                del own[next(iter(own))]
         frames = ((P.MOTOR_COMMAND, cmd), (P.HOST_HEARTBEAT, hb))
         send_frames = getattr(self.transport, "send_frames", None)
         if send_frames is not None:

@@ -22,6 +22,8 @@ def _plant_fault(exc: PlantError) -> Fault:
 
 
 class SimTransport(Transport):
+    echoes_own_frames = False   # the rig's frames only: what the host sends goes to the firmware, never back
+
     def __init__(self, firmware) -> None:
         self.firmware = firmware
         self.spec = "sim"

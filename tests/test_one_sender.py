@@ -25,7 +25,7 @@ from drivers import protocol as P
 from drivers.transport import TransportStats, open_transport
 from heli_hil import runner
 from heli_hil.config import SafetyConfig, load_config
-from heli_hil.rig_link import RigLink
+from heli_hil.rig_link import OWN_MEMORY, RigLink
 from heli_hil.safety import APPLY_TIMEOUT_S, STATUS_TIMEOUT_S, TX_ERROR_LIMIT, Fault, Supervisor
 from tests._cores import core_line
 from tests._procs import Child
@@ -331,6 +331,32 @@ def test_an_echo_of_the_hosts_own_frames_is_not_a_second_sender():
     with pytest.raises(Fault) as exc:
         Supervisor(SafetyConfig(), 0.002).check_senders(link)
     assert exc.value.kind == "second_sender" and "MotorCommand" in exc.value.detail
+
+
+def test_a_transport_that_never_echoes_leaves_the_link_no_memory_and_any_host_frame_is_foreign():
+    """The embedded rig's bus hands back nothing the host sends (drivers.transport.echoes_own_frames): the link
+    remembers none of its frames (nothing to tell an echo by), so a host command that does come is another
+    node's, even one equal to the host's own; on a transport that may echo, the memory stays bounded."""
+    from heli_hil.simbus import SimTransport
+    assert SimTransport.echoes_own_frames is False
+
+    class _NoEcho(_Echo):
+        echoes_own_frames = False
+    tr = _NoEcho(echo=False)
+    link = RigLink(tr)
+    for _ in range(300):
+        link.send_motor(5.0, 5.0, P.HOST_FLYING)
+        link.send_heartbeat(P.HOST_FLYING)
+        link.send_enable(P.CMD_ARM)
+    assert link._own == {}
+    tr.inbox.append((P.MOTOR_COMMAND, P.encode_motor_command(5.0, 5.0, link.seq, 0), 0.0))   # the host's own bytes
+    link.poll()
+    assert link.foreign_frames == 1
+    echo = RigLink(_Echo(echo=True))
+    for _ in range(300):
+        echo.send_motor(5.0, 5.0, P.HOST_FLYING)
+        echo.send_enable(P.CMD_ARM)
+    assert 0 < len(echo._own) <= OWN_MEMORY
 
 
 # --- every time limit is a time ------------------------------------------------------------------
