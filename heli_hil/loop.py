@@ -37,7 +37,7 @@ from drivers.realtime import sleep_until
 from .controllers.base import Reference
 from .estimator import Estimator
 from .handover import HANDOVER_TAU_S, Change, ChangeSlot, Held, hand_over_differentiators
-from .metrics import AxisAccumulator, TimingRecorder
+from .metrics import TimingRecorder, make_tracking
 from .rig_link import RigLink
 from .safety import Fault, Supervisor
 from .sample_lock import (LOCK_LOST_TICKS, LOCK_MIN_SAMPLES, LOCK_MIN_SPAN_S, LOCK_RATE_TOLERANCE, RateMeter,
@@ -95,7 +95,8 @@ class HilLoop:
         self.rig_rate_remeasured: float | None = None
         self._bursts = 0                       # arming reads that brought several samples at once
         self.timing = TimingRecorder(self.n_expected)
-        self.acc = {ax: AxisAccumulator(int(round(rate_hz))) for ax in ("elevation", "pitch", "travel")}
+        # the tracking indices, one call a tick (in C where it builds; why not: tracking_note)
+        self.tracker, self.tracking_note = make_tracking(int(round(rate_hz)))
         self.ticks = 0
         self.missed = 0
         self.overruns = 0
@@ -223,7 +224,7 @@ class HilLoop:
         sc = self.scenario
         raw_e, raw_p, raw_t = (sc.references["elevation"], sc.references["pitch"], sc.references["travel"])
         sh_e, sh_p, sh_t = self.shapers["elevation"], self.shapers["pitch"], self.shapers["travel"]
-        acc_e, acc_p, acc_t = self.acc["elevation"], self.acc["pitch"], self.acc["travel"]
+        track = self.tracker.add
         period = self.period
         v_op2 = 2.0 * ctrl.lin.v_op
         hb_every = max(1, int(round(P.HOST_HEARTBEAT_PERIOD * self.rate)))
@@ -373,11 +374,13 @@ class HilLoop:
             # flies, the pitch reference is its output and there is no pitch input
             if ref.track_travel:
                 in_p = pr
-            if t >= index_from:
-                acc_e.add(t, in_e - est.eps, vf + vb - v_op2, ref.elevation - est.eps)
-                acc_p.add(t, in_p - est.rho, vf - vb, pr - est.rho)
+            if t >= index_from:   # each axis: the paper's error, its input, the error to the shaped reference
                 if ref.track_travel:
-                    acc_t.add(t, in_t - est.lam, pr, ref.travel - est.lam)
+                    track(t, in_e - est.eps, vf + vb - v_op2, ref.elevation - est.eps, in_p - est.rho, vf - vb,
+                          pr - est.rho, in_t - est.lam, pr, ref.travel - est.lam, 1)
+                else:
+                    track(t, in_e - est.eps, vf + vb - v_op2, ref.elevation - est.eps, in_p - est.rho, vf - vb,
+                          pr - est.rho, 0.0, 0.0, 0.0, 0)
             if telemetry is not None:
                 telemetry.row(t, ref.elevation, pr, ref.travel, est.eps, est.rho, est.lam, vf, vb,
                               est.eps_d, est.rho_d, est.lam_d, link.sample, link.status_flags,
@@ -490,4 +493,4 @@ class HilLoop:
         return False
 
     def tracking(self) -> dict:
-        return {ax: a.result() for ax, a in self.acc.items()}
+        return self.tracker.result()

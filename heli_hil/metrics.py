@@ -134,6 +134,43 @@ class AxisAccumulator:
                    "max_abs_error_last_s": final, "samples": self.n})
 
 
+#: the axes a flight's tracking indices are kept for, in the order Tracking.add takes them
+AXES = ("elevation", "pitch", "travel")
+
+
+class Tracking:
+    """The three axes' AxisAccumulators behind one call a tick: ``add(t, e0, u0, s0, e1, u1, s1, e2, u2, s2,
+    with_third)`` (the third axis' sample only when ``with_third``: its loop flies), ``result()`` by axis.
+    heli_hil.tracking_c.CTracking does the same in C, one call across cffi a tick; this is where no C
+    compiler is (``make_tracking``), and the reference it is held to."""
+
+    core = "python"
+
+    def __init__(self, window: int) -> None:
+        self.axes = tuple(AxisAccumulator(window) for _ in AXES)
+
+    def add(self, t: float, e0: float, u0: float, s0: float, e1: float, u1: float, s1: float,
+            e2: float, u2: float, s2: float, with_third: int) -> None:
+        a, b, c = self.axes
+        a.add(t, e0, u0, s0)
+        b.add(t, e1, u1, s1)
+        if with_third:
+            c.add(t, e2, u2, s2)
+
+    def result(self) -> dict:
+        return {ax: acc.result() for ax, acc in zip(AXES, self.axes)}
+
+
+def make_tracking(window: int) -> tuple["Tracking", str | None]:
+    """The flight's tracker of ``window`` ticks' |e| and why it is the Python one (None: the C one)."""
+    from heli_plant.cbuild import BuildError
+    from .tracking_c import CTracking
+    try:
+        return CTracking(window), None
+    except BuildError as exc:
+        return Tracking(window), str(exc)
+
+
 def tracking_indices(t, e, u=None) -> dict[str, float]:
     """The same indices from whole arrays (t from the window's start), for offline checks and ``compare``."""
     t = np.asarray(t, float)

@@ -519,6 +519,9 @@ def build_summary(cfg, loop, controller, faults, exit_reason, rt, transport, dur
         "rate_hz": cfg.rate_hz,
         "duration_s": duration,
         "tracking": tracking,
+        # which accumulated them: "c" (heli_hil.tracking_c) or "python" (and why: no C build here)
+        "tracking_core": loop.tracker.core if loop is not None else None,
+        "tracking_core_note": loop.tracking_note if loop is not None else None,
         "timing": timing,
         "frames": frames,
         "faults": faults,

@@ -51,7 +51,8 @@ def _instrument(n_ticks: int, rate_hz: float):
     from heli_hil import runner
     from heli_hil.estimator import Estimator
     from heli_hil.loop import HilLoop
-    from heli_hil.metrics import AxisAccumulator, TimingRecorder
+    from heli_hil import loop as loop_module
+    from heli_hil.metrics import TimingRecorder
     from heli_hil.rig_link import RigLink
     from heli_hil.safety import Supervisor
     from heli_hil.telemetry import TelemetryLog, TimingLog
@@ -89,7 +90,19 @@ def _instrument(n_ticks: int, rate_hz: float):
         if hasattr(T.SerialTransport, m):
             wrap(T.SerialTransport, m, "send_tr")
     wrap(TelemetryLog, "row", "log")
-    wrap(AxisAccumulator, "add", "log")
+    make_tracking = loop_module.make_tracking   # the tracker's add: the C function (or Tracking's), per flight
+
+    def tracking_timed(window):
+        tracker, note = make_tracking(window)
+        add, i = tracker.add, idx["log"]
+
+        def timed(*a):
+            t = perf()
+            add(*a)
+            acc[i] += perf() - t
+        tracker.add = timed
+        return tracker, note
+    loop_module.make_tracking = tracking_timed
     wrap(TimingLog, "row", "timing_log")
     enc = T.encode_frame
     i_enc = idx["enc_frame"]

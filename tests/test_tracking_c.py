@@ -1,0 +1,81 @@
+"""The flight's tracking indices in C (heli_hil.tracking_c) against heli_hil.metrics.Tracking, the Python
+AxisAccumulators it replaces in the loop: the same figures to the bit over any samples, the same summary
+from a flight, and where it cannot be built, the Python one, said."""
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from heli_hil import tracking_c
+from heli_hil.cli import main
+from heli_hil.metrics import Tracking, make_tracking
+from heli_plant.cbuild import BuildError, compiler, unavailable
+from tests._cores import assert_cppcheck_clean, in_ci
+from tests._procs import REPO
+from tests._runs import summary, write_config
+
+_why_not = unavailable(tracking_c.load)
+pytestmark = pytest.mark.skipif(_why_not is not None and not in_ci(),
+                                reason=f"the tracking library cannot be built here: {_why_not}")
+
+_VALUE = st.one_of(st.floats(min_value=-1e6, max_value=1e6), st.floats(allow_nan=True, allow_infinity=True),
+                   st.sampled_from([0.0, -0.0, 1e-300, -2.5]))
+_TICK = st.tuples(st.floats(min_value=1e-9, max_value=10.0), st.lists(_VALUE, min_size=9, max_size=9),
+                  st.booleans())
+
+
+def _same(a: dict, b: dict) -> bool:
+    return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)   # NaN as NaN, every float exact
+
+
+@given(st.floats(min_value=-100.0, max_value=100.0), st.lists(_TICK, max_size=200), st.integers(1, 40))
+@settings(max_examples=300, deadline=None)
+def test_the_c_tracker_gives_the_python_ones_figures_to_the_bit(t0, ticks, window):
+    """Any samples (steps from a ns to seconds, large, tiny, infinite and NaN errors and inputs, the third axis
+    taken up and left off), any window: every figure of every axis equal, not merely close."""
+    c, py = tracking_c.CTracking(window), Tracking(window)
+    t = t0
+    for dt, values, third in ticks:
+        t += dt
+        c.add(t, *values, 1 if third else 0)
+        py.add(t, *values, 1 if third else 0)
+    assert _same(c.result(), py.result())
+
+
+def test_a_flights_indices_are_the_same_from_c_and_python_and_summary_says_which(tmp_path, monkeypatch):
+    """The same lockstep flight (the travel loop taking over mid-flight): tracking in summary.json equal to the
+    bit; tracking_core "c", or "python" with why where the library cannot be built."""
+    cfg = write_config(tmp_path, scenario=str(REPO / "configs" / "scenarios" / "paper-travel.toml"))
+    argv = ["run", str(cfg), "--duration", "12"]   # the travel loop from 10 s
+    assert main([*argv, "--log-dir", str(tmp_path / "c")]) == 0
+    monkeypatch.setattr(tracking_c, "load", lambda: (_ for _ in ()).throw(BuildError("no build, for the test")))
+    assert main([*argv, "--log-dir", str(tmp_path / "python")]) == 0
+    c, py = summary(tmp_path / "c"), summary(tmp_path / "python")
+    assert (c["tracking_core"], c["tracking_core_note"]) == ("c", None)
+    assert (py["tracking_core"], py["tracking_core_note"]) == ("python", "no build, for the test")
+    assert c["tracking"]["travel"]["samples"] > 0 and _same(c["tracking"], py["tracking"])
+
+
+def test_without_a_c_compiler_the_python_tracker_flies_and_says_why(monkeypatch):
+    monkeypatch.setenv("CC", "no-such-cc-for-the-test")
+    monkeypatch.setattr(tracking_c, "_LOADED", None)
+    tracker, why = make_tracking(500)
+    assert isinstance(tracker, Tracking) and tracker.core == "python"
+    assert "no C compiler" in why and "\n" not in why
+
+
+def test_the_source_compiles_clean_as_c99_pedantic_with_no_globals_and_cppcheck_clean(tmp_path):
+    obj = tmp_path / "tracking.o"
+    r = subprocess.run([compiler(), *tracking_c.CFLAGS, "-Wpedantic", f"-I{tracking_c.CSRC}", "-c",
+                        str(tracking_c.SOURCES[0]), "-o", str(obj)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    nm = shutil.which("nm")
+    if nm is not None:
+        syms = subprocess.run([nm, str(obj)], capture_output=True, text=True, check=True).stdout.split("\n")
+        assert [s for s in syms if re.search(r" [BbCDdGgSs] ", s)] == [], "global or static data"
+    assert_cppcheck_clean((tracking_c.CSRC,), tracking_c.SOURCES)
