@@ -75,23 +75,15 @@ class MessageBatch:
         return cls(cb, st, size, finalize)
 
     def add(self, messages) -> None:
-        cb, st, size, pack = self._cb, self._st, self._size, _HEAD.pack
-        counts = st.channel_message_counts
-        s_count, s_start, s_end = st.message_count, st.message_start_time, st.message_end_time
+        cb, size, pack = self._cb, self._size, _HEAD.pack
+        counts = self._st.channel_message_counts
         buf = cb.record_writer._buffer
         pos = buf.tell()
         n, c_start, c_end, indices = cb.num_messages, cb.message_start_time, cb.message_end_time, cb.message_indices
+        n0 = n
         parts: list[bytes] = []
         for ch, ns, seq, data in messages:
-            # Writer.add_message: the file's statistics
-            if s_count == 0:
-                s_start = ns
-            elif ns < s_start:
-                s_start = ns
-            if ns > s_end:
-                s_end = ns
-            counts[ch] += 1
-            s_count += 1
+            counts[ch] += 1   # Writer.add_message's count by channel (its times and total: _close, from the chunk's)
             # ChunkBuilder.add_message: the chunk's times, its index entry (the record's offset), the record
             if n == 0:
                 c_start = ns
@@ -110,13 +102,23 @@ class MessageBatch:
             if pos > size:   # Writer.__maybe_finalize_chunk, after this message
                 buf.write(b"".join(parts))
                 parts.clear()
-                cb.num_messages, cb.message_start_time, cb.message_end_time = n, c_start, c_end
-                st.message_count, st.message_start_time, st.message_end_time = s_count, s_start, s_end
+                self._close(n, n0, c_start, c_end)
                 self._finalize()
                 buf = cb.record_writer._buffer   # a new chunk: the builder's buffer, index and times anew
                 pos = buf.tell()
-                n, c_start, c_end = cb.num_messages, cb.message_start_time, cb.message_end_time
-                indices = cb.message_indices
+                n = n0 = cb.num_messages
+                c_start, c_end, indices = cb.message_start_time, cb.message_end_time, cb.message_indices
         buf.write(b"".join(parts))
+        self._close(n, n0, c_start, c_end)
+
+    def _close(self, n: int, n0: int, c_start: int, c_end: int) -> None:
+        """The chunk's count and times into its builder, and the file's statistics from them: ``n - n0``
+        messages added to a chunk of ``n0``, all of its messages within [c_start, c_end].  add_message keeps
+        the file's first and last time message by message; the chunk's earlier messages are in those already,
+        so the file's times taken with the chunk's are the same."""
+        cb, st = self._cb, self._st
         cb.num_messages, cb.message_start_time, cb.message_end_time = n, c_start, c_end
-        st.message_count, st.message_start_time, st.message_end_time = s_count, s_start, s_end
+        if n > n0:
+            st.message_start_time = c_start if st.message_count == 0 else min(st.message_start_time, c_start)
+            st.message_end_time = max(st.message_end_time, c_end)
+            st.message_count += n - n0

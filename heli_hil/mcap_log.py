@@ -3,7 +3,8 @@
 Written from the CSV logs' lines (telemetry.csv, timing.csv) and the faults, never in the loop: after the
 flight (``write_mcap``), or, for a long lockstep flight on two CPUs or more, beside it by the child process
 that formats those lines (``heli_hil.log_beside``): the same file, ready a few ms after the flight's end
-instead of ~15 us a row after it.  JSON-encoded
+instead of ~9 us a row after it.  The messages go to mcap's writer in batches (``heli_hil.mcap_batch``:
+its bytes, at half its cost).  JSON-encoded
 messages with a JSON Schema per channel (the tools' well-known ``jsonschema`` encoding):
 
 * ``/heli/state``: angles, rates, the shaped references and the reference inputs (rad, rad/s),

@@ -6,6 +6,7 @@ starts heli-rig in another process puts ``core_line()`` in the rig file's ``[fir
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 
@@ -43,3 +44,17 @@ def assert_cppcheck_clean(includes, paths) -> None:
                         "--std=c99", "--inline-suppr", "-q", *(f"-I{d}" for d in includes), *map(str, paths)],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr or r.stdout
+
+
+def assert_pedantic_without_data(tmp_path, flags, includes, source) -> None:
+    """``source`` compiles alone with ``flags`` and -Wpedantic, no warning, and its object holds no global or
+    static data (nm, where binutils are: the C's state is its callers', passed in)."""
+    from heli_plant.cbuild import compiler
+    obj = tmp_path / (source.stem + ".o")
+    r = subprocess.run([compiler(), *flags, "-Wpedantic", *(f"-I{d}" for d in includes), "-c", str(source), "-o",
+                        str(obj)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    nm = shutil.which("nm")
+    if nm is not None:
+        syms = subprocess.run([nm, str(obj)], capture_output=True, text=True, check=True).stdout.split("\n")
+        assert [s for s in syms if re.search(r" [BbCDdGgSs] ", s)] == [], "global or static data"

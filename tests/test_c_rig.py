@@ -10,9 +10,6 @@ from __future__ import annotations
 import filecmp
 import json
 import math
-import re
-import shutil
-import subprocess
 
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -22,11 +19,11 @@ from firmware_sim import c_rig
 from firmware_sim.firmware import RigFirmware, RigLog
 from firmware_sim.injection import Injection
 from firmware_sim.rig_config import FirmwareConfig
-from heli_plant.cbuild import compiler, unavailable
+from heli_plant.cbuild import unavailable
 from heli_plant.models import PlantError, make_plant
 from heli_plant.params import RigParams
 from heli_hil.cli import main
-from tests._cores import assert_cppcheck_clean, c_core_unavailable, in_ci
+from tests._cores import assert_cppcheck_clean, assert_pedantic_without_data, c_core_unavailable, in_ci
 from tests._runs import RIGS, summary
 
 _why_not = c_core_unavailable() or unavailable(c_rig.load)
@@ -219,15 +216,7 @@ def test_a_lockstep_flight_says_its_sample_path_and_gives_the_python_paths_files
 
 
 def test_the_source_compiles_clean_as_c99_pedantic_with_no_globals_and_cppcheck_clean(tmp_path):
-    cc = compiler()
-    obj = tmp_path / "embedded_rig.o"
-    r = subprocess.run([cc, *c_rig.CFLAGS, "-Wpedantic", *(f"-I{d}" for d in c_rig.INCLUDES), "-c",
-                        str(c_rig.SOURCES[0]), "-o", str(obj)], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    nm = shutil.which("nm")
-    if nm is not None:
-        syms = subprocess.run([nm, str(obj)], capture_output=True, text=True, check=True).stdout.split("\n")
-        assert [s for s in syms if re.search(r" [BbCDdGgSs] ", s)] == [], "global or static data"
+    assert_pedantic_without_data(tmp_path, c_rig.CFLAGS, c_rig.INCLUDES, c_rig.SOURCES[0])
     assert_cppcheck_clean(c_rig.INCLUDES, (c_rig.SOURCES[0],))
 
 

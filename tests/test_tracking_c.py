@@ -4,9 +4,6 @@ from a flight, and where it cannot be built, the Python one, said."""
 from __future__ import annotations
 
 import json
-import re
-import shutil
-import subprocess
 
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -14,8 +11,8 @@ from hypothesis import given, settings, strategies as st
 from heli_hil import tracking_c
 from heli_hil.cli import main
 from heli_hil.metrics import Tracking, make_tracking
-from heli_plant.cbuild import BuildError, compiler, unavailable
-from tests._cores import assert_cppcheck_clean, in_ci
+from heli_plant.cbuild import BuildError, unavailable
+from tests._cores import assert_cppcheck_clean, assert_pedantic_without_data, in_ci
 from tests._procs import REPO
 from tests._runs import summary, write_config
 
@@ -70,12 +67,5 @@ def test_without_a_c_compiler_the_python_tracker_flies_and_says_why(monkeypatch)
 
 
 def test_the_source_compiles_clean_as_c99_pedantic_with_no_globals_and_cppcheck_clean(tmp_path):
-    obj = tmp_path / "tracking.o"
-    r = subprocess.run([compiler(), *tracking_c.CFLAGS, "-Wpedantic", f"-I{tracking_c.CSRC}", "-c",
-                        str(tracking_c.SOURCES[0]), "-o", str(obj)], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    nm = shutil.which("nm")
-    if nm is not None:
-        syms = subprocess.run([nm, str(obj)], capture_output=True, text=True, check=True).stdout.split("\n")
-        assert [s for s in syms if re.search(r" [BbCDdGgSs] ", s)] == [], "global or static data"
+    assert_pedantic_without_data(tmp_path, tracking_c.CFLAGS, (tracking_c.CSRC,), tracking_c.SOURCES[0])
     assert_cppcheck_clean((tracking_c.CSRC,), tracking_c.SOURCES)
