@@ -18,8 +18,9 @@ that fails leaves the rows files to the flight, which formats them itself (``Csv
 writes the MCAP after the flight, said in one line.
 
 Used for a lockstep run of FOLLOW_MIN_ROWS ticks or more on two CPUs or more (``follower_for``).  The
-child is a fork of the flight's process when it has no other thread (the usual lockstep run: no scope, no
-control channel): it starts at once, with every module it needs already imported.  Otherwise it is a new
+child is a fork of the flight's process when it has no other thread, C threads included (the usual
+lockstep run: no scope, no control channel; heli_hil keeps OpenBLAS to one thread): it starts at once, with
+nearly every module it needs already imported.  Otherwise it is a new
 interpreter (``python -m heli_hil.log_beside --follow``), whose start (the interpreter and the mcap
 package, ~0.1 s, ~5,000 rows' worth) it spends behind the flight and catches up on.  ``Follower.start``
 says which, and summary.json's ``log_writer_start``.
@@ -33,7 +34,6 @@ import select
 import signal
 import subprocess
 import sys
-import threading
 import time
 import traceback
 from pathlib import Path
@@ -190,30 +190,63 @@ def follow(log_dir: str | Path, control, mcap: bool = True) -> int:
             r.close()
 
 
+def _one_thread() -> bool:
+    """Whether this process has no thread but the calling one, C threads included (/proc/self/task; where
+    there is no /proc, never said: the child is then started afresh)."""
+    try:
+        return len(os.listdir("/proc/self/task")) == 1
+    except OSError:
+        return False
+
+
+def _close_inherited(keep_below: int) -> None:
+    """Close every descriptor from ``keep_below`` up: those /proc/self/fd lists (one close each, whatever the
+    descriptor limit), or, without /proc, os.closerange up to the limit."""
+    try:
+        fds = [int(n) for n in os.listdir("/proc/self/fd")]
+    except OSError:
+        os.closerange(keep_below, os.sysconf("SC_OPEN_MAX"))
+        return
+    for fd in fds:
+        if fd >= keep_below:
+            try:
+                os.close(fd)
+            except OSError:   # the listing's own descriptor, closed already
+                pass
+
+
 class _ForkedChild:
     """``follow`` in a fork of this process, with what Follower takes of a subprocess.Popen: ``pid``,
     ``communicate``, ``returncode``, ``poll``, ``kill``, ``wait``.
 
     The child is as the exec'd one would be: a session of its own, SIGINT and SIGTERM ignored, the control
-    pipe its stdin, /dev/null its stdout, a pipe to this process its stderr, no other file descriptor, the
-    collector off (no finaliser of an object this process left may close a descriptor the child has opened
-    since), and it leaves through ``os._exit``: nothing this process had buffered or registered runs
-    twice.  Only for a process with no other thread (``Follower``): a lock another thread held at the fork
-    would stay held in the child."""
+    pipe its stdin, /dev/null its stdout, a pipe to this process its stderr, no other file descriptor; the
+    objects it inherits frozen out of the collector (no finaliser of one may close a descriptor the child has
+    opened since); and it leaves through ``os._exit``: nothing this process had buffered or registered runs
+    twice.  Only for a process of one thread (``_one_thread``, checked by Follower): a lock another thread
+    held at the fork would stay held in the child.  A failed fork leaves no descriptor open."""
 
     def __init__(self, log_dir: Path, mcap: bool) -> None:
-        ctl_r, ctl_w = os.pipe()
-        err_r, err_w = os.pipe()
-        for stream in (sys.stdout, sys.stderr):   # nothing of this process's own output left to the child
-            try:
-                stream.flush()
-            except (OSError, ValueError, AttributeError):
-                pass
-        pid = os.fork()
+        fds: list[int] = []
+        try:
+            ctl_r, ctl_w = os.pipe()
+            fds += (ctl_r, ctl_w)
+            err_r, err_w = os.pipe()
+            fds += (err_r, err_w)
+            for stream in (sys.stdout, sys.stderr):   # nothing of this process's own output left to the child
+                try:
+                    stream.flush()
+                except (OSError, ValueError, AttributeError):
+                    pass
+            pid = os.fork()
+        except BaseException:
+            for fd in fds:
+                os.close(fd)
+            raise
         if pid == 0:   # the child: never returns
             code = 1
             try:
-                gc.disable()
+                gc.freeze()
                 os.setsid()
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     signal.signal(sig, signal.SIG_IGN)
@@ -221,7 +254,7 @@ class _ForkedChild:
                 os.dup2(ctl_r, 0)
                 os.dup2(devnull, 1)
                 os.dup2(err_w, 2)
-                os.closerange(3, os.sysconf("SC_OPEN_MAX"))
+                _close_inherited(3)
                 sys.stderr = open(2, "w", closefd=False)
                 code = follow(log_dir, open(0, "rb", buffering=0, closefd=False), mcap=mcap)
             except BaseException:   # noqa: BLE001 - said on its stderr, as the exec'd child's traceback is
@@ -234,56 +267,83 @@ class _ForkedChild:
                 os._exit(code)
         os.close(ctl_r)
         os.close(err_w)
+        os.set_blocking(ctl_w, False)
         self.pid = pid
         self.returncode: int | None = None
         self._ctl, self._err = ctl_w, err_r
+        #: where the child is done when its exit status cannot be had (SIGCHLD ignored: reaped for us)
+        self._rows = (rows_path(log_dir / "telemetry.csv"), rows_path(log_dir / "timing.csv"))
 
     def communicate(self, data: bytes, timeout: float) -> tuple[None, bytes]:
-        """``data`` down the control pipe and its end, then the child's stderr to its end and its exit status,
-        within ``timeout`` s (subprocess.TimeoutExpired after it)."""
+        """``data`` down the control pipe and its end (all that a child gone early takes), then the child's
+        stderr to its end and its exit status, within ``timeout`` s (subprocess.TimeoutExpired after it)."""
         deadline = time.monotonic() + timeout
 
-        def left() -> float:
-            t = deadline - time.monotonic()
-            if t <= 0.0:
-                raise subprocess.TimeoutExpired(f"heli_hil.log_beside (pid {self.pid})", timeout)
-            return t
+        def wait_for(fd: int, event: int) -> None:
+            poller = select.poll()
+            poller.register(fd, event)
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    raise subprocess.TimeoutExpired(f"heli_hil.log_beside (pid {self.pid})", timeout)
+                if poller.poll(left * 1000.0):
+                    return
         try:
             view = memoryview(data)
             while view:
-                if select.select([], [self._ctl], [], left())[1]:
+                wait_for(self._ctl, select.POLLOUT)
+                try:
                     view = view[os.write(self._ctl, view):]
+                except BlockingIOError:
+                    continue
+                except BrokenPipeError:   # the child has gone: what it said is on its stderr
+                    break
         finally:
             os.close(self._ctl)
             self._ctl = -1
         err: list[bytes] = []
         try:
             while True:
-                if select.select([self._err], [], [], left())[0]:
-                    chunk = os.read(self._err, 1 << 16)
-                    if not chunk:
-                        break
-                    err.append(chunk)
+                wait_for(self._err, select.POLLIN)
+                chunk = os.read(self._err, 1 << 16)
+                if not chunk:
+                    break
+                err.append(chunk)
         finally:
             os.close(self._err)
             self._err = -1
         self.wait()
         return None, b"".join(err)
 
+    def _reaped(self) -> int:
+        # SIGCHLD ignored (a parent's setting, inherited): the kernel reaped the child and its status is gone;
+        # done is what it leaves when it has finished (its rows files removed), else a failure
+        return 0 if not any(p.exists() for p in self._rows) else 1
+
     def poll(self) -> int | None:
         if self.returncode is None:
-            pid, status = os.waitpid(self.pid, os.WNOHANG)
-            if pid:
-                self.returncode = os.waitstatus_to_exitcode(status)
+            try:
+                pid, status = os.waitpid(self.pid, os.WNOHANG)
+            except ChildProcessError:
+                self.returncode = self._reaped()
+            else:
+                if pid:
+                    self.returncode = os.waitstatus_to_exitcode(status)
         return self.returncode
 
     def kill(self) -> None:
         if self.returncode is None:
-            os.kill(self.pid, signal.SIGKILL)
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
 
     def wait(self) -> int:
         if self.returncode is None:
-            self.returncode = os.waitstatus_to_exitcode(os.waitpid(self.pid, 0)[1])
+            try:
+                self.returncode = os.waitstatus_to_exitcode(os.waitpid(self.pid, 0)[1])
+            except ChildProcessError:
+                self.returncode = self._reaped()
         for fd in (self._ctl, self._err):
             if fd >= 0:
                 os.close(fd)
@@ -300,7 +360,7 @@ class Follower:
         log_dir = Path(log_dir).resolve()   # the child's working directory is not the caller's to rely on
         self.mcap = mcap
         self.failure: str | None = None
-        if threading.active_count() == 1 and hasattr(os, "fork"):
+        if hasattr(os, "fork") and _one_thread():
             self.start = "fork"
             self._proc = _ForkedChild(log_dir, mcap)
         else:
@@ -314,6 +374,7 @@ class Follower:
                                           stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
                                           stderr=subprocess.PIPE, env=env, start_new_session=True)
         self._part = part_path(log_dir, self._proc.pid)
+        self._rows = (rows_path(log_dir / "telemetry.csv"), rows_path(log_dir / "timing.csv"))
 
     def finish(self, faults: list[dict], timeout_s: float = 120.0) -> bool:
         p = self._proc
@@ -328,6 +389,10 @@ class Follower:
             lines = err.decode(errors="replace").strip().splitlines()
             self.failure = (f"the logs' writer beside the flight failed (exit {p.returncode}: "
                             f"{lines[-1] if lines else 'no message'})")
+            return False
+        if any(p.exists() for p in self._rows):   # exit 0 as a Popen under SIGCHLD ignored says it, not done
+            self._part.unlink(missing_ok=True)
+            self.failure = "the logs' writer beside the flight ended without finishing them"
             return False
         return True
 

@@ -11,9 +11,12 @@ writer's own method), the same message-index entries, the same statistics.  The 
 (tests/test_mcap_batch.py holds it to ``add_message``'s, over chunk boundaries).
 
 That state is the writer's private attributes, so ``MessageBatch.of`` takes a writer only from an mcap
-release whose ``add_message``, chunk builder, record builder and ``Message`` record were read and found
-the same as those this was written against (``CHECKED``: 1.4 to 1.6; 1.1 to 1.3 differ), and only with those
-attributes there; otherwise it says why (``unsupported``) and the caller adds the messages one by one.
+release whose ``add_message``, chunk builder, record builder and ``Message`` record were read line for line
+against those this was written for (``CHECKED``: 1.4 to 1.6; 1.1 to 1.3 write the same bytes in a
+review's random trials but their code differs in form, and is not taken), and only with those attributes
+there; otherwise it says why and the caller adds the messages one by one.  summary.json's
+``mcap_batch_note`` is ``unsupported()``: the release decides it (a writer of a CHECKED release has those
+attributes; the flight does not import mcap's writer to look).
 """
 from __future__ import annotations
 

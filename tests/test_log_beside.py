@@ -382,12 +382,23 @@ def test_the_child_follows_a_relative_log_dir_from_any_working_directory(tmp_pat
     assert (tmp_path / "rel" / "l" / "telemetry.mcap").exists()
 
 
+def _follower_script(d, body: str, start: str) -> dict:
+    """``body`` run in a fresh process with ``f = Follower(d)`` made first (forked: the process has one thread;
+    "exec": a second thread running), its last line printing a JSON object: that object."""
+    thread = ("import threading; ev = threading.Event(); threading.Thread(target=ev.wait, daemon=True).start()\n"
+              if start == "exec" else "")
+    script = (f"import json, os, signal, sys, time\nfrom pathlib import Path\n{thread}"
+              f"from heli_hil.log_beside import Follower\nd = Path({str(d)!r})\nf = Follower(d)\n{body}")
+    p = subprocess.run([sys.executable, "-c", script], cwd=REPO, env=clean_env(), capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    return json.loads(p.stdout.splitlines()[-1])
+
+
 @pytest.mark.parametrize("start", ["fork", "exec"])
 def test_the_child_outlives_a_ctrl_c_to_the_flights_group(tmp_path, start):
-    """Its own session and SIGINT ignored, forked or started afresh: the flight handles the signal and then
-    finishes it through its pipe."""
-    import threading
-    from heli_hil.log_beside import Follower
+    """A session of its own and SIGINT ignored, forked or started afresh: the flight handles the signal and
+    then finishes it through its pipe."""
     from heli_hil.mcap_log import write_mcap
     cfg = write_config(tmp_path, duration=1.0, extra="[log]\nmcap = false\n")
     d = tmp_path / "l"
@@ -396,21 +407,70 @@ def test_the_child_outlives_a_ctrl_c_to_the_flights_group(tmp_path, start):
     want = {n: (d / n).read_bytes() for n in ("telemetry.csv", "timing.csv", "telemetry.mcap")}
     (d / "telemetry.mcap").unlink()
     _packed_from_csv(d)
-    release = threading.Event()
-    other = threading.Thread(target=release.wait, daemon=True)
-    if start == "exec":   # a second thread in this process: the child is started afresh
-        other.start()
-    try:
-        f = Follower(d)
-    finally:
-        release.set()
-    if start == "fork" and f.start == "exec":
-        pytest.skip("a thread another test left in this worker: no fork here (the subprocess tests fork)")
-    assert f.start == start
-    time.sleep(0.5)   # started, past its imports
-    os.kill(f._proc.pid, signal.SIGINT)
-    assert f.finish([]) is True
+    got = _follower_script(d, """
+pid = f._proc.pid
+end = time.monotonic() + 30
+while os.getsid(pid) != pid and time.monotonic() < end:   # a forked child's setsid: just after the fork
+    time.sleep(0.001)
+session = os.getsid(pid) == pid and os.getpgid(pid) != os.getpgid(0)
+time.sleep(0.5)   # started, past its imports
+os.kill(pid, signal.SIGINT)
+print(json.dumps({"start": f.start, "session": session, "finished": f.finish([])}))
+""", start)
+    assert got == {"start": start, "session": True, "finished": True}
     assert {n: (d / n).read_bytes() for n in want} == want
+
+
+@pytest.mark.parametrize("start", ["fork", "exec"])
+def test_a_child_gone_at_once_is_said_with_its_own_error(tmp_path, start):
+    """A child that cannot follow (no rows files to read) ends before the flight does: the flight's faults
+    find its pipe closed, and the failure it reports is the child's own last line, not the broken pipe."""
+    d = tmp_path / "l"
+    d.mkdir()
+    got = _follower_script(d, """
+time.sleep(0.5)
+print(json.dumps({"start": f.start, "finished": f.finish([{"t": 0.0, "detail": "x" * 200_000}]),
+                  "failure": f.failure}))
+""", start)
+    assert got["start"] == start and got["finished"] is False
+    assert "exit 1" in got["failure"] and "FileNotFoundError" in got["failure"], got["failure"]
+
+
+def test_a_fork_that_fails_leaves_no_descriptor_and_the_flight_writes_its_logs(tmp_path, monkeypatch):
+    """fork() refused (no processes left): the pipes made for the child closed again, and follower_for says
+    why in one line (the flight then formats its rows itself, test_a_child_that_cannot_start_...)."""
+    from heli_hil import log_beside
+    from heli_hil.config import load_config
+
+    def no_fork():
+        raise BlockingIOError(11, "Resource temporarily unavailable")
+    monkeypatch.setattr(os, "fork", no_fork)
+    monkeypatch.setattr(log_beside, "_one_thread", lambda: True)   # forked, whatever this worker's threads
+    monkeypatch.setattr("os.sched_getaffinity", lambda pid: {0, 1})
+    monkeypatch.setattr(log_beside, "FOLLOW_MIN_ROWS", 0)
+    cfg = load_config(write_config(tmp_path, duration=1.0), log_dir=str(tmp_path / "l"))
+    before = sorted(os.listdir("/proc/self/fd"))
+    why = log_beside.follower_for(cfg, tmp_path / "l")
+    assert sorted(os.listdir("/proc/self/fd")) == before
+    assert isinstance(why, str) and "could not start" in why and "Resource temporarily unavailable" in why
+
+
+def test_a_flight_whose_parent_ignores_sigchld_still_gets_its_logs_beside_it(tmp_path):
+    """SIGCHLD ignored (a parent's setting a process inherits): the kernel reaps the child, its exit status
+    is gone; the writer is judged done by what it leaves (its rows files removed), and the logs are whole."""
+    from heli_hil.log_beside import FOLLOW_MIN_ROWS
+    _two_cpus()
+    cfg = write_config(tmp_path, duration=FOLLOW_MIN_ROWS / 500.0)
+    d = tmp_path / "l"
+    code = ("import signal, sys; signal.signal(signal.SIGCHLD, signal.SIG_IGN); "
+            "from heli_hil.cli import main; sys.exit(main(sys.argv[1:]))")
+    p = subprocess.run([sys.executable, "-c", code, "run", str(cfg), "--log-dir", str(d)], cwd=REPO,
+                       env=clean_env(), capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    s = json.loads((d / "summary.json").read_text())
+    assert (s["log_writer"], s["log_writer_note"], s["log_writer_start"]) == ("beside", None, "fork"), p.stderr
+    assert len(_rows(d / "telemetry.csv")) == len(_rows(d / "timing.csv")) == FOLLOW_MIN_ROWS
+    assert len(_read_mcap(d / "telemetry.mcap")["/heli/state"]) == FOLLOW_MIN_ROWS and _leftovers(d) == []
 
 
 def test_the_child_refuses_a_usage_it_does_not_know(tmp_path):

@@ -3,7 +3,7 @@ AxisAccumulators it replaces in the loop: the same figures to the bit over any s
 from a flight, and where it cannot be built, the Python one, said."""
 from __future__ import annotations
 
-import json
+import struct
 
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -26,8 +26,19 @@ _TICK = st.tuples(st.floats(min_value=1e-9, max_value=10.0), st.lists(_VALUE, mi
                   st.booleans())
 
 
+def _bits(x):
+    """``x`` with every float as its 8 bytes (a NaN's sign and payload too), to compare to the bit."""
+    if isinstance(x, float):
+        return struct.pack("<d", x)
+    if isinstance(x, dict):
+        return {k: _bits(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_bits(v) for v in x]
+    return x
+
+
 def _same(a: dict, b: dict) -> bool:
-    return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)   # NaN as NaN, every float exact
+    return _bits(a) == _bits(b)
 
 
 @given(st.floats(min_value=-100.0, max_value=100.0), st.lists(_TICK, max_size=200), st.integers(1, 40))
