@@ -80,6 +80,7 @@ def compile_once(cc: str, out: Path, sources, extra: tuple[str, ...], includes, 
         Path(tmp).unlink(missing_ok=True)   # a linker that failed has removed its output already
         first = (r.stderr.strip() or r.stdout.strip()).splitlines()
         raise BuildError(f"{what}: the host build failed: {first[0] if first else r.returncode}")
+    os.chmod(tmp, 0o755)   # loadable by every user (a service's own user flies a checkout root built)
     os.replace(tmp, out)
     return out
 
@@ -102,6 +103,9 @@ def _cached_cdef(path: Path, headers, what: str) -> str:
     fd, tmp = tempfile.mkstemp(dir=cache.parent, suffix=".tmp")
     with os.fdopen(fd, "w") as f:
         f.write(cdef)
+    # readable by every user, as the library beside it is: a checkout built by one user and flown by
+    # another (a service's own user) reads the same cache
+    os.chmod(tmp, 0o644)
     os.replace(tmp, cache)
     return cdef
 
@@ -159,8 +163,12 @@ def load_library(what: str, build_dir: Path, lib_name: str, sources, cdef_header
     # the key covers the API module's flags too: it is built into the same directory
     key = cache_key(cc, sources, extra + tuple(api[4]) + tuple(libs), headers, flags)
     path = compile_once(cc, build_dir / key / lib_name, sources, extra, includes, flags, what, libs)
-    cdef = _cached_cdef(path, cdef_headers, what)
-    got = _load_api(cffi, cdef, path.parent, api)
+    try:   # a cache another user built and this one cannot read (or write into): a build error, said
+        cdef = _cached_cdef(path, cdef_headers, what)
+        got = _load_api(cffi, cdef, path.parent, api)
+    except (OSError, ImportError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc).splitlines()[0]
+        raise BuildError(f"{what}: cannot use the build in {path.parent}: {why}") from None
     if got is not None:
         return got[0], got[1], "api"
     ffi = cffi.FFI()

@@ -3,7 +3,12 @@ AxisAccumulators it replaces in the loop: the same figures to the bit over any s
 from a flight, and where it cannot be built, the Python one, said."""
 from __future__ import annotations
 
+import os
+import shutil
 import struct
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -13,7 +18,7 @@ from heli_hil.cli import main
 from heli_hil.metrics import Tracking, make_tracking
 from heli_plant.cbuild import BuildError, unavailable
 from tests._cores import assert_cppcheck_clean, assert_pedantic_without_data, in_ci
-from tests._procs import REPO
+from tests._procs import REPO, clean_env
 from tests._runs import summary, write_config
 
 _why_not = unavailable(tracking_c.load)
@@ -80,3 +85,39 @@ def test_without_a_c_compiler_the_python_tracker_flies_and_says_why(monkeypatch)
 def test_the_source_compiles_clean_as_c99_pedantic_with_no_globals_and_cppcheck_clean(tmp_path):
     assert_pedantic_without_data(tmp_path, tracking_c.CFLAGS, (tracking_c.CSRC,), tracking_c.SOURCES[0])
     assert_cppcheck_clean((tracking_c.CSRC,), tracking_c.SOURCES)
+
+
+def _as_nobody(code: str, build) -> subprocess.CompletedProcess:
+    """``code`` in a fresh interpreter as the user nobody (setpriv), the tracking library's cache at ``build``."""
+    if os.geteuid() != 0 or shutil.which("setpriv") is None:
+        pytest.skip("needs root and setpriv (util-linux) to run as another user")
+    script = f"import sys; from pathlib import Path; from heli_hil import tracking_c; tracking_c.BUILD = Path({str(build)!r})\n" + code
+    return subprocess.run(["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", sys.executable, "-c",
+                           script], cwd=REPO, env=clean_env(), capture_output=True, text=True, timeout=120)
+
+
+def test_a_cache_built_by_root_flies_for_a_service_user_and_one_it_cannot_read_is_said():
+    """The systemd unit flies as its own user a checkout root has built (its tests, ./dev setup): the cache's
+    files are readable by every user, so that user gets the C tracker; a cache it cannot read (one written
+    before that, or by a user with umask 077) is a one-line build error, and the Python tracker flies."""
+    import tempfile
+    build = Path(tempfile.mkdtemp(prefix="heli-tracking-cache-"))   # a directory every user may enter
+    try:
+        os.chmod(build, 0o755)
+        tracking_c.BUILD, real = build, tracking_c.BUILD
+        try:
+            tracking_c._LOADED = None
+            make_tracking(10)   # built here, as root
+        finally:
+            tracking_c.BUILD, tracking_c._LOADED = real, None
+        code = "from heli_hil.metrics import make_tracking; t, why = make_tracking(10); print(t.core, why)"
+        p = _as_nobody(code, build)
+        assert p.returncode == 0 and p.stdout.strip() == "c None", p.stderr[-2000:]
+        for cdef in build.rglob("cdef.h"):
+            os.chmod(cdef, 0o600)   # readable by root alone
+        p = _as_nobody(code, build)
+        assert p.returncode == 0 and "Traceback" not in p.stderr, p.stderr[-2000:]
+        core, why = p.stdout.strip().split(" ", 1)
+        assert core == "python" and "cannot use the build" in why and "Permission denied" in why, why
+    finally:
+        shutil.rmtree(build, ignore_errors=True)
