@@ -3,12 +3,7 @@ AxisAccumulators it replaces in the loop: the same figures to the bit over any s
 from a flight, and where it cannot be built, the Python one, said."""
 from __future__ import annotations
 
-import os
-import shutil
 import struct
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -18,7 +13,7 @@ from heli_hil.cli import main
 from heli_hil.metrics import Tracking, make_tracking
 from heli_plant.cbuild import BuildError, unavailable
 from tests._cores import assert_cppcheck_clean, assert_pedantic_without_data, in_ci
-from tests._procs import REPO, clean_env
+from tests._procs import REPO
 from tests._runs import summary, write_config
 
 _why_not = unavailable(tracking_c.load)
@@ -32,9 +27,11 @@ _TICK = st.tuples(st.floats(min_value=1e-9, max_value=10.0), st.lists(_VALUE, mi
 
 
 def _bits(x):
-    """``x`` with every float as its 8 bytes (a NaN's sign and payload too), to compare to the bit."""
+    """``x`` with every float as its 8 bytes (a zero's sign too), to compare to the bit; a NaN as NaN: which
+    operand's payload an operation on two NaNs keeps is the compiler's choice (an addition's operands
+    commute), for C and for CPython's own C alike, and a flight never has one (its supervisor stops first)."""
     if isinstance(x, float):
-        return struct.pack("<d", x)
+        return "nan" if x != x else struct.pack("<d", x)
     if isinstance(x, dict):
         return {k: _bits(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
@@ -87,37 +84,22 @@ def test_the_source_compiles_clean_as_c99_pedantic_with_no_globals_and_cppcheck_
     assert_cppcheck_clean((tracking_c.CSRC,), tracking_c.SOURCES)
 
 
-def _as_nobody(code: str, build) -> subprocess.CompletedProcess:
-    """``code`` in a fresh interpreter as the user nobody (setpriv), the tracking library's cache at ``build``."""
-    if os.geteuid() != 0 or shutil.which("setpriv") is None:
-        pytest.skip("needs root and setpriv (util-linux) to run as another user")
-    script = f"import sys; from pathlib import Path; from heli_hil import tracking_c; tracking_c.BUILD = Path({str(build)!r})\n" + code
-    return subprocess.run(["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", sys.executable, "-c",
-                           script], cwd=REPO, env=clean_env(), capture_output=True, text=True, timeout=120)
-
-
-def test_a_cache_built_by_root_flies_for_a_service_user_and_one_it_cannot_read_is_said():
-    """The systemd unit flies as its own user a checkout root has built (its tests, ./dev setup): the cache's
-    files are readable by every user, so that user gets the C tracker; a cache it cannot read (one written
-    before that, or by a user with umask 077) is a one-line build error, and the Python tracker flies."""
-    import tempfile
-    build = Path(tempfile.mkdtemp(prefix="heli-tracking-cache-"))   # a directory every user may enter
-    try:
-        os.chmod(build, 0o755)
-        tracking_c.BUILD, real = build, tracking_c.BUILD
-        try:
-            tracking_c._LOADED = None
-            make_tracking(10)   # built here, as root
-        finally:
-            tracking_c.BUILD, tracking_c._LOADED = real, None
-        code = "from heli_hil.metrics import make_tracking; t, why = make_tracking(10); print(t.core, why)"
-        p = _as_nobody(code, build)
-        assert p.returncode == 0 and p.stdout.strip() == "c None", p.stderr[-2000:]
-        for cdef in build.rglob("cdef.h"):
-            os.chmod(cdef, 0o600)   # readable by root alone
-        p = _as_nobody(code, build)
-        assert p.returncode == 0 and "Traceback" not in p.stderr, p.stderr[-2000:]
-        core, why = p.stdout.strip().split(" ", 1)
-        assert core == "python" and "cannot use the build" in why and "Permission denied" in why, why
-    finally:
-        shutil.rmtree(build, ignore_errors=True)
+def test_the_cache_is_readable_by_every_user_and_one_that_cannot_be_used_is_said(tmp_path, monkeypatch):
+    """The systemd unit flies as its own user a checkout another user built (tests/test_systemd_unit.py runs
+    it so): the cache's files are readable by every user.  A cache this process cannot use (here a cdef.h
+    that is a directory: what reading one it may not read raises too) is a one-line build error, and the
+    Python tracker flies."""
+    build = tmp_path / "cache"
+    monkeypatch.setattr(tracking_c, "BUILD", build)
+    monkeypatch.setattr(tracking_c, "_LOADED", None)
+    tracker, why = make_tracking(10)
+    assert tracker.core == "c" and why is None
+    files = [f for f in build.rglob("*") if f.is_file()]
+    assert {f.name for f in files} >= {"cdef.h", "libheli_tracking.so"}
+    assert all(f.stat().st_mode & 0o044 == 0o044 for f in files), {f.name: oct(f.stat().st_mode) for f in files}
+    for cdef in build.rglob("cdef.h"):
+        cdef.unlink()
+        cdef.mkdir()
+    monkeypatch.setattr(tracking_c, "_LOADED", None)
+    tracker, why = make_tracking(10)
+    assert tracker.core == "python" and "cannot use the build" in why and "\n" not in why, why
