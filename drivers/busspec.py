@@ -23,6 +23,16 @@ class BusSpec:
 
 
 _EXPECTED = "expected sim, can:<interface>:<channel> or serial:<port>[@baud]"
+#: the largest baud rate a serial driver is asked for (Linux takes a custom rate as a C int, termios2)
+MAX_BAUD = 2**31 - 1
+
+
+def _baud(text: str, tail: str) -> int:
+    if not (tail.isascii() and tail.isdigit()) or int(tail) <= 0:
+        raise BusSpecError(f"bus spec {text!r}: baud rate {tail[:40]!r} is not a positive whole number")
+    if int(tail) > MAX_BAUD:
+        raise BusSpecError(f"bus spec {text!r}: baud rate {tail[:40]} is out of range (1 to {MAX_BAUD})")
+    return int(tail)
 
 
 def parse_bus_spec(text: str) -> BusSpec:
@@ -50,6 +60,8 @@ def parse_bus_spec(text: str) -> BusSpec:
         if not (interface.isascii() and interface.replace("_", "").isalnum()):
             raise BusSpecError(f"bus spec {text!r}: {interface!r} is not a python-can interface name "
                                f"(e.g. socketcan, virtual, remote, slcan)")
+        if interface == "slcan" and "@" in channel:     # python-can's slcan: <port>@<tty baud rate>
+            _baud(text, channel.rpartition("@")[2])
         return BusSpec("can", interface=interface, channel=channel, text=text)
     if kind == "serial":
         if not rest:
@@ -60,8 +72,6 @@ def parse_bus_spec(text: str) -> BusSpec:
             if not head or "@" in head:
                 raise BusSpecError(f"bus spec {text!r}: expected serial:<port or URL>[@baud], "
                                    f"e.g. serial:/dev/ttyUSB0@1000000")
-            if not (tail.isascii() and tail.isdigit()) or int(tail) <= 0:
-                raise BusSpecError(f"bus spec {text!r}: baud rate {tail!r} is not a positive whole number")
-            port, baud = head, int(tail)
+            port, baud = head, _baud(text, tail)
         return BusSpec("serial", channel=port, baudrate=baud, text=text)
     raise BusSpecError(f"bus spec {text!r}: unknown kind {kind!r} ({_EXPECTED})")

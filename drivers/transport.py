@@ -535,7 +535,7 @@ def open_serial_port(port: str, baudrate: int):
 
     try:
         return serial.serial_for_url(port, baudrate=baudrate, timeout=0, write_timeout=0.05)
-    except (serial.SerialException, OSError, ValueError) as exc:
+    except (serial.SerialException, OSError, ValueError, OverflowError) as exc:
         raise TransportError(f"serial:{port}: cannot open: {exc}") from exc
 
 

@@ -102,7 +102,8 @@ def _with_scenario(setup, path: str, prog: str):
     try:
         return replace(setup, injection=load_scenario_injection(path))
     except ScenarioError as exc:
-        print(f"{prog}: --scenario {exc}", file=sys.stderr)
+        print(f"{prog}: {exc}" if str(exc).startswith("--scenario") else f"{prog}: --scenario {exc}",
+              file=sys.stderr)
         return None
 
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from heli_plant.cbuild import BuildError
 from heli_plant.models import PlantError, make_plant
+from heli_plant.recorded import read_columns
 from .rig_config import RigSetup
 
 REQUIRED = ("t", "ref_elevation", "ref_pitch", "ref_travel", "elevation", "pitch", "travel",
@@ -37,33 +38,8 @@ class ReplayError(ValueError):
 
 def read_telemetry(path: str | Path) -> dict[str, np.ndarray]:
     """The required columns of a telemetry CSV as float arrays; extra columns are ignored."""
-    path = Path(path)
-    try:
-        with path.open() as fh:
-            header = fh.readline()
-    except OSError as exc:
-        raise ReplayError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    names = [h.strip().strip('"') for h in header.strip().split(",")]
-    missing = [c for c in REQUIRED if c not in names]
-    if missing:
-        raise ReplayError(f"{path}: header: column {missing[0]!r} missing (need {', '.join(REQUIRED)})")
-    cols = [names.index(c) for c in REQUIRED]
-    try:
-        data = np.loadtxt(path, delimiter=",", skiprows=1, usecols=cols, ndmin=2, dtype=float)
-    except ValueError as exc:
-        raise ReplayError(f"{path}: {str(exc).splitlines()[0]}") from None
-    if data.shape[0] < 2:
-        raise ReplayError(f"{path}: needs at least 2 data rows, has {data.shape[0]}")
-    bad = ~np.isfinite(data)
-    if bad.any():
-        row, col = np.argwhere(bad)[0]
-        raise ReplayError(f"{path}: row {row + 2}: column {REQUIRED[col]!r} is not finite")
-    out = {c: data[:, i] for i, c in enumerate(REQUIRED)}
-    dt = np.diff(out["t"])
-    if not (dt > 0).all():
-        row = int(np.argmax(~(dt > 0))) + 3  # +1 header, +1 one-based, +1 the later row of the pair
-        raise ReplayError(f"{path}: row {row}: column 't' does not increase")
-    return out
+    return read_columns(path, REQUIRED, columns=REQUIRED, min_rows=2, finite=True, increasing=True,
+                        error=ReplayError).data
 
 
 def replay_arrays(plant, t: np.ndarray, v_front: np.ndarray, v_back: np.ndarray,

@@ -48,6 +48,11 @@ class RigUsageError(ValueError):
     """A bus spec or option the rig process cannot run with (exit 2)."""
 
 
+
+def _on_bus(bus: str, exc: Exception) -> str:
+    """A transport error naming the bus once (the transports' own messages start with their spec)."""
+    return str(exc) if str(exc).startswith(str(bus)) else f"{bus}: {exc}"
+
 def open_rig_transport(spec: str, out: TextIO, slcan: bool = False) -> Transport:
     """The rig's end of ``spec``; ``serial:pty`` makes a new pty and prints its slave path.
 
@@ -114,7 +119,7 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
         print(f"heli-rig: {exc}", file=err)
         return 2
     except TransportError as exc:
-        print(f"heli-rig: {bus}: {exc}", file=err)
+        print(f"heli-rig: {_on_bus(bus, exc)}", file=err)
         return 1
     try:
         log = RigLog(log_dir, setup.firmware.log_flush_rows) if log_dir else None
@@ -178,7 +183,7 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
                 if stop.signal is not None:
                     break
     except TransportError as exc:
-        print(f"heli-rig: {bus}: {exc}", file=err)
+        print(f"heli-rig: {_on_bus(bus, exc)}", file=err)
         code, reason = 1, f"transport failure: {exc}"
     except PlantError as exc:
         print(f"heli-rig: plant: {exc}", file=err)

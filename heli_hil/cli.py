@@ -130,11 +130,15 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.cmd == "plot":
         from .plot import plot
+        notes: list[str] = []
         try:
-            print(plot(args.log_dir, args.out))
+            written = plot(args.log_dir, args.out, notes)
         except ConfigError as exc:
             print(f"heli-hil plot: {exc}", file=sys.stderr)
             return EXIT_USAGE
+        for note in notes:
+            print(f"heli-hil plot: {note}", file=sys.stderr)
+        print(written)
         return 0
 
     if args.cmd == "compare":

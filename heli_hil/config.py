@@ -269,6 +269,8 @@ def _path(t: Table, key: str, base: Path, required: bool) -> Path | None:
         return None
     p = Path(t.string(key))
     p = p if p.is_absolute() else base / p
+    if p.is_dir():
+        raise ConfigError(f"{t.where} {key}: {str(p)!r} is a directory, not a file")
     if not p.is_file():
         raise ConfigError(f"{t.where} {key}: no such file {str(p)!r}")
     return p
@@ -338,6 +340,9 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     # of the simulator.  Only on sim is the whole rig file read, firmware and injection too, for the
     # embedded rig that flies it (the simulator's own loader and its checks).
     spec_is_sim = (bus if bus is not None else Table(doc.get("bus", {}), f"{f}: [bus]").raw("spec", "sim")) == "sim"
+    if sim_rig_override is not None and not spec_is_sim:   # it would be read by nothing
+        raise ConfigError("--sim-rig: only the embedded rig (bus sim) flies a rig file of its own; on another "
+                          "bus the rig is whatever answers there (--rig names the rig the controller designs for)")
     try:
         sim_rig = None
         if spec_is_sim:
@@ -504,19 +509,24 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
             raise ConfigError(f"{scenario.source} [scenario] shaper: \"authority\": {s.where} v_max: {exc}") from None
 
     gt = Table(doc.get("log", {}), f"{f}: [log]")
-    ldir = Path(gt.string("dir", str(Path("runs") / path.stem)))
+    ldir_text = gt.string("dir", str(Path("runs") / path.stem))
     if log_dir is not None:
-        ldir = Path(log_dir)
+        ldir_text = log_dir
     mcap = gt.boolean("mcap", True)
     beside = gt.boolean("beside", True)
     gt.done()
     where_dir = "--log-dir" if log_dir is not None else gt.where + " dir"
+    if not ldir_text.strip():   # Path("") is the current directory: a run's files would land among others
+        raise ConfigError(f"{where_dir}: empty path (name the run's log directory)")
+    ldir = Path(ldir_text)
     if ldir.exists() and not ldir.is_dir():
         raise ConfigError(f"{where_dir}: {str(ldir)!r} exists and is not a directory")
     probe = ldir
     while not probe.exists() and probe.parent != probe:
         probe = probe.parent
-    if not os.access(probe, os.W_OK) or (probe != ldir and not probe.is_dir()):
+    if probe != ldir and not probe.is_dir():
+        raise ConfigError(f"{where_dir}: {str(ldir)!r} cannot be made: {str(probe)!r} is not a directory")
+    if not os.access(probe, os.W_OK):
         raise ConfigError(f"{where_dir}: {str(ldir)!r} cannot be written (no write permission on {str(probe)!r})")
 
     cfg = RunConfig(path=path, controller=controller, estimator=dict(estimator), rig_path=rig_path,
@@ -529,8 +539,8 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     from .operate.config import operate_from_table
     cfg.operate = operate_from_table(doc.get("operate", {}), f"{f}: [operate]")
     if cfg.effective_clock() == "lockstep" and spec != "sim":
-        raise ConfigError(f"--clock lockstep: only the embedded rig (bus sim) can run in simulated time, "
-                          f"not {spec!r}")
+        where_clock = "--clock lockstep" if clock is not None else f'{lt.where} clock = "lockstep"'
+        raise ConfigError(f"{where_clock}: only the embedded rig (bus sim) can run in simulated time, not {spec!r}")
     cfg.disturbances_on = don
     n_inj = len(scenario.disturbances) + len(scenario.faults)
     if n_inj and spec != "sim" and don is None:

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from heli_plant.recorded import read_columns
+
 from .schema import ConfigError
 
 _DEG = 180.0 / math.pi
@@ -31,16 +33,35 @@ def pyplot():
     return plt
 
 
-def read_csv(path: Path) -> dict[str, np.ndarray]:
-    """A CSV log with a header row as named float columns (empty arrays for a header-only file)."""
-    with open(path) as fh:
-        header = fh.readline().strip().split(",")
-    if header == [""]:
-        raise ConfigError(f"{path}: empty (no header)")
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    if data.size == 0:
-        return {h: np.zeros(0) for h in header}
-    return {h: data[:, i] for i, h in enumerate(header)}
+#: the columns a plot draws from telemetry.csv and timing.csv
+TELEMETRY_COLUMNS = ("t", *AXES, *(f"ref_{a}" for a in AXES), "v_front", "v_back")
+TIMING_COLUMNS = ("lateness_us",)
+
+
+def read_log(path: Path, required, notes: list[str]) -> dict[str, np.ndarray]:
+    """A CSV log of the run as named float columns (heli_plant.recorded: a bad file is one ConfigError
+    line naming it and the row or column); a last row cut short is left out, said in ``notes``."""
+    cols = read_columns(path, required, cut_last=True, error=ConfigError)
+    if cols.note:
+        notes.append(cols.note)
+    return cols.data
+
+
+def read_summary(path: Path, notes: list[str]) -> dict:
+    """summary.json as a dict; a file that is not one (cut short, not JSON) is said in ``notes`` and the run
+    drawn without it, as without the file."""
+    if not path.is_file():
+        return {}
+    try:
+        summary = json.loads(path.read_bytes())
+    except (OSError, ValueError) as exc:
+        notes.append(f"{path}: not read ({getattr(exc, 'strerror', None) or str(exc).splitlines()[0]}): "
+                     "drawn without it")
+        return {}
+    if not isinstance(summary, dict):
+        notes.append(f"{path}: not a run's summary (a JSON {type(summary).__name__}): drawn without it")
+        return {}
+    return summary
 
 
 def draw_axis(ax, t, name: str, tel: dict, color: str = "C0") -> None:
@@ -83,18 +104,18 @@ def mark_events(axs, events: list[dict]) -> None:
                         fontsize=7, ha="right", va="bottom", rotation=90)
 
 
-def run_figure(log_dir: Path):
-    """The figure of one run (a matplotlib Figure) and its summary."""
+def run_figure(log_dir: Path, notes: list[str] | None = None):
+    """The figure of one run (a matplotlib Figure) and its summary; what was left out goes to ``notes``."""
     log_dir = Path(log_dir)
+    notes = [] if notes is None else notes
     tpath = log_dir / "telemetry.csv"
     if not tpath.is_file():
         raise ConfigError(f"{log_dir}: no telemetry.csv (not a run's log directory?)")
-    tel = read_csv(tpath)
+    tel = read_log(tpath, TELEMETRY_COLUMNS, notes)
     if len(tel["t"]) == 0:
         raise ConfigError(f"{tpath}: no rows (the run never flew)")
-    spath = log_dir / "summary.json"
-    summary = json.loads(spath.read_text()) if spath.is_file() else {}
-    timing = read_csv(log_dir / "timing.csv") if (log_dir / "timing.csv").is_file() else None
+    summary = read_summary(log_dir / "summary.json", notes)
+    timing = read_log(log_dir / "timing.csv", TIMING_COLUMNS, notes) if (log_dir / "timing.csv").is_file() else None
     plt = pyplot()
     n = 5 if timing is not None else 4
     fig, axs = plt.subplots(n, 1, figsize=(9, 2.1 * n + 0.6), sharex=True)
@@ -111,7 +132,13 @@ def run_figure(log_dir: Path):
     faults = summary.get("faults") or []
     mark_faults(list(axs), faults)
     from .mcap_log import read_events
-    mark_events(list(axs), read_events(log_dir))
+    try:
+        events = read_events(log_dir)
+    except (OSError, UnicodeDecodeError) as exc:
+        notes.append(f"{log_dir / 'events.csv'}: not read ({getattr(exc, 'strerror', None) or exc}): "
+                     "drawn without it")
+        events = []
+    mark_events(list(axs), events)
     title = (f"{summary.get('controller', '?')} on {summary.get('bus', '?')} ({summary.get('rig', '?')}), "
              f"scenario {summary.get('scenario', '?')}: {summary.get('exit_reason', 'no summary')}")
     fig.suptitle(title, fontsize=10, color="red" if faults else "black")
@@ -119,8 +146,9 @@ def run_figure(log_dir: Path):
     return fig, summary
 
 
-def plot(log_dir: str | Path, out: str | Path | None = None) -> Path:
-    """Draw ``log_dir`` to ``out`` (default: ``<log_dir>/plot.png``); ``.png`` or ``.html``."""
+def plot(log_dir: str | Path, out: str | Path | None = None, notes: list[str] | None = None) -> Path:
+    """Draw ``log_dir`` to ``out`` (default: ``<log_dir>/plot.png``); ``.png`` or ``.html``.  What the
+    drawing left out (a cut last row, an unreadable summary) goes to ``notes``."""
     log_dir = Path(log_dir)
     if not (log_dir / "telemetry.csv").is_file():
         raise ConfigError(f"{log_dir}: no telemetry.csv here (not a run's log directory?)")
@@ -129,7 +157,7 @@ def plot(log_dir: str | Path, out: str | Path | None = None) -> Path:
         raise ConfigError(f"--out: {str(out)!r}: the plot is written as .png or .html")
     if not out.parent.is_dir():
         raise ConfigError(f"--out: {str(out.parent)!r} is not a directory")
-    fig, summary = run_figure(log_dir)
+    fig, summary = run_figure(log_dir, notes)
     plt = pyplot()
     try:
         if out.suffix == ".png":

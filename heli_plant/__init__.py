@@ -4,6 +4,7 @@
 coefficients and the rig's authority (what the host designs from); ``models``: the plant models
 (the reference implementation); ``compiled``: the same models compiled (``csrc/heli_plant.c``,
 and the batch's vector lanes, ``csrc/hp_lanes.c``), what the virtual rig steps; ``cbuild``: the project's build of its C through cffi (the plant's and
-the firmware core's).  Imports neither the host (``heli_hil``) nor the virtual rig (``firmware_sim``):
+the firmware core's); ``recorded``: a recorded run's CSV logs read back, checked (the plot, compare,
+replay and identification read them so).  Imports neither the host (``heli_hil``) nor the virtual rig (``firmware_sim``):
 a host flying a real rig needs this package, not the simulator.
 """

@@ -152,6 +152,12 @@ _POSITIVE = {"kf", "m_f", "m_b", "m_w", "l_h", "l_a", "l_w", "g", "j_e", "j_p", 
 _NON_NEGATIVE = {"mu_e", "mu_p", "mu_t", "coulomb_e", "coulomb_p", "coulomb_t", "rotor_tau"}
 
 
+#: no parameter of a rig a lab has comes near this in its own units (kg, m, N/V, s, deg): a value beyond it is a
+#: typo or a cut exponent, and left in it overflows the design's arithmetic (an LQR on b1 = 1e300) far from
+#: the key that caused it
+PLAUSIBLE = 1e6
+
+
 def validate(p: RigParams, where: str = "rig") -> RigParams:
     """Raise RigConfigError for any value no rig can have; return ``p``."""
     for f in fields(p):
@@ -165,6 +171,9 @@ def validate(p: RigParams, where: str = "rig") -> RigParams:
                 raise RigConfigError(f"{where}: {f.name}: must be > 0, got {v!r}")
             if f.name in _NON_NEGATIVE and v < 0:
                 raise RigConfigError(f"{where}: {f.name}: must be >= 0, got {v!r}")
+            if abs(v) > PLAUSIBLE:
+                raise RigConfigError(f"{where}: {f.name}: {v!r} is beyond any rig (|value| <= {PLAUSIBLE:g} in "
+                                     "the units it is given in)")
     if p.model not in MODELS:
         raise RigConfigError(f"{where}: model: {p.model!r} is not one of {', '.join(MODELS)}")
     if p.plant not in PLANT_CORES:
@@ -240,6 +249,8 @@ def resolve_named_file(value: str, directory: Path, where: str, what: str,
     p = Path(value)
     if p.is_file():
         return p
+    if p.is_dir():
+        raise error(f"{where}: {value!r} is a directory, not a {what} file")
     named = Path(directory) / f"{value}.toml"
     if "/" not in value and named.is_file():
         return named
@@ -251,6 +262,8 @@ def load_rig_file(path: str | Path) -> RigParams:
     """Load a rig TOML file whose parameters are in a ``[rig]`` table."""
     path = Path(path)
     doc = read_toml(path, RigConfigError, "rig file")
+    if not doc:    # a file cut to nothing would fly the default rig unasked; no --rig flies that
+        raise RigConfigError(f"{path}: empty rig file (no [rig], [firmware], [[disturbances]] or [[faults]])")
     unknown = set(doc) - {"rig", "firmware", "disturbances", "faults"}
     if unknown:
         raise RigConfigError(f"{path}: {sorted(unknown)[0]}: unknown table")

@@ -14,6 +14,7 @@ from drivers.busspec import DEFAULT_SERIAL_BAUD
     ("can:slcan:/dev/ttyACM0@1000000", "can", "slcan", "/dev/ttyACM0@1000000", 0),  # slcan parses @baud itself
     ("can:virtual:x", "can", "virtual", "x", 0),
     ("serial:/dev/ttyUSB0@1000000", "serial", "", "/dev/ttyUSB0", 1000000),
+    ("serial:/dev/ttyUSB0@2147483647", "serial", "", "/dev/ttyUSB0", 2147483647),   # the largest a driver takes
     ("serial:/dev/pts/5", "serial", "", "/dev/pts/5", DEFAULT_SERIAL_BAUD),
     ("serial:loop://", "serial", "", "loop://", DEFAULT_SERIAL_BAUD),
     ("serial:socket://127.0.0.1:5000@115200", "serial", "", "socket://127.0.0.1:5000", 115200),
@@ -47,6 +48,10 @@ def test_contract_forms_parse(text, kind, interface, channel, baud):
     ("serial:/dev/ttyUSB0@0", "baud rate '0'"),
     ("serial:/dev/ttyUSB0@-9600", "baud rate '-9600'"),
     ("serial:/dev/ttyUSB0@\u00b2", "baud rate"),  # a unicode digit that int() refuses
+    ("serial:/dev/ttyUSB0@2147483648", "baud rate 2147483648 is out of range (1 to 2147483647)"),
+    ("serial:/dev/ttyUSB0@99999999999999999999", "out of range"),   # beyond a C long: pyserial overflowed
+    ("can:slcan:/dev/ttyACM0@99999999999999999999", "out of range"),
+    ("can:slcan:/dev/ttyACM0@fast", "baud rate 'fast'"),
     ("serial:@115200", "expected serial:<port or URL>[@baud]"),
     ("serial:/dev/x@1@2", "expected serial:<port or URL>[@baud]"),
 ])

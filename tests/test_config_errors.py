@@ -78,7 +78,10 @@ CASES = [
     ("calibration-sign", BASE + "[calibration]\nelevation_sign = 2\n", "elevation_sign"),
     ("estimator-negative-cutoff", BASE + "[estimator]\nrate_filter_hz = -1.0\n", "rate_filter_hz"),
     ("not-toml", "[controller\nname = adrc\n", "TOML"),
-    ("lockstep-on-can", BASE + 'clock = "lockstep"\n[bus]\nspec = "can:virtual:x"\n', "lockstep"),
+    ("lockstep-on-can", BASE + 'clock = "lockstep"\n[bus]\nspec = "can:virtual:x"\n', '[loop] clock = "lockstep"'),
+    ("rig-file-a-directory", BASE.replace(str(RIG), str(RIG.parent)), "is a directory"),
+    ("serial-baud-beyond-range", BASE + '[bus]\nspec = "serial:/dev/ttyUSB0@99999999999999999999"\n',
+     "out of range"),
 ]
 
 
@@ -116,6 +119,38 @@ def test_log_dir_is_a_file(tmp_path, capsys):
     p = _write(tmp_path, BASE)
     (tmp_path / "afile").write_text("x")
     _one_line_error(capsys, ["run", str(p), "--log-dir", str(tmp_path / "afile")], "afile")
+    _one_line_error(capsys, ["run", str(p), "--log-dir", str(tmp_path / "afile" / "sub")],
+                    f"{str(tmp_path / 'afile')!r} is not a directory")
+    _one_line_error(capsys, ["run", str(p), "--log-dir", ""], "--log-dir: empty path")
+    _one_line_error(capsys, ["check-config", str(_write(tmp_path, BASE + '[log]\ndir = ""\n', "empty-dir.toml"))],
+                    "[log] dir: empty path")
+    assert not (tmp_path / "summary.json").exists()
+
+
+def test_a_rig_value_beyond_any_rig_is_named_in_its_own_file(tmp_path, capsys):
+    """kf = 1e300 would overflow the LQR design, far from the key: the rig file's key is named instead."""
+    rig = _write(tmp_path, RIG.read_text().replace("kf = 0.1188", "kf = 1e300"), "rig.toml")
+    assert "kf = 1e300" in rig.read_text(), "the rig file's kf line moved: update this test"
+    p = _write(tmp_path, BASE.replace(str(RIG), str(rig)).replace('"adrc"', '"lqr"'))
+    _one_line_error(capsys, ["check-config", str(p)], f"{rig}: [rig]: kf: 1e+300 is beyond any rig")
+
+
+@pytest.mark.parametrize("text", ["", "# cut here\n"])
+def test_an_empty_rig_file_is_refused_not_flown_as_the_default_rig(tmp_path, capsys, text):
+    rig = _write(tmp_path, text, "rig.toml")
+    _one_line_error(capsys, ["check-config", str(_write(tmp_path, BASE.replace(str(RIG), str(rig))))],
+                    f"{rig}: empty rig file")
+    _one_line_error(capsys, ["run", str(_write(tmp_path, BASE)), "--rig", str(rig), "--log-dir", str(tmp_path / "l")],
+                    f"{rig}: empty rig file")
+    assert not (tmp_path / "l").exists()
+
+
+def test_sim_rig_off_the_sim_bus_is_refused(tmp_path, capsys):
+    """--sim-rig names the embedded rig's file: on another bus nothing would read it."""
+    p = _write(tmp_path, BASE)
+    _one_line_error(capsys, ["run", str(p), "--bus", "can:virtual:x", "--sim-rig", str(RIG),
+                             "--disturbances-on", "none", "--log-dir", str(tmp_path / "l")], "--sim-rig")
+    assert not (tmp_path / "l").exists()
 
 
 @pytest.mark.parametrize("flag,value,mention", [("--rate", "0", "--rate"), ("--duration", "nan", "--duration"),

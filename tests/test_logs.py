@@ -91,6 +91,76 @@ def test_plot_writes_png_and_html_and_refuses_bad_input(tmp_path):
     assert "--out" in bad(str(tmp_path / "l"), "--out", str(tmp_path / "p.pdf"))
 
 
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory):
+    """A real 1 s run's log directory, for the damaged copies below."""
+    tmp = tmp_path_factory.mktemp("flown")
+    cfg = write_config(tmp, duration=1.0, extra="[log]\nmcap = false\n")
+    assert main(["run", str(cfg), "--log-dir", str(tmp / "l")]) == 0
+    return tmp / "l"
+
+
+def _damaged(flown, tmp_path, name: str, data: bytes):
+    import shutil
+    d = tmp_path / "d"
+    shutil.copytree(flown, d)
+    (d / name).write_bytes(data)
+    return d
+
+
+def _field(text: bytes, row: int, name: str, value: bytes) -> bytes:
+    """``text`` with column ``name`` of its line ``row`` (1-based, the header line 1) replaced by ``value``."""
+    lines = text.split(b"\n")
+    col = lines[0].decode().split(",").index(name)
+    fields = lines[row - 1].split(b",")
+    fields[col] = value
+    lines[row - 1] = b",".join(fields)
+    return b"\n".join(lines)
+
+
+def _cut(text: bytes) -> bytes:
+    """The first half of a log's bytes: its last row cut mid-field, as a flight killed mid-write leaves it."""
+    half = text[:len(text) // 2]
+    half = half[:-2] if half.endswith(b"\n") else half
+    assert not half.endswith(b"\n") and half.count(b"\n") > 5
+    return half
+
+
+@pytest.mark.parametrize("name, damage, says", [
+    ("telemetry.csv", lambda b: _field(b, 5, "t", b"abc"), "row 5: column 't': 'abc' is not a number"),
+    ("telemetry.csv", lambda b: _field(b, 7, "pitch", b"1.5.2"), "row 7: column 'pitch': '1.5.2' is not a number"),
+    ("telemetry.csv", lambda b: _field(b, 9, "v_back", b""), "row 9: column 'v_back': '' is not a number"),
+    ("telemetry.csv", lambda b: b"\xff\xfe\x00\x01", "telemetry.csv: not a text file"),
+    ("telemetry.csv", lambda b: b"garbage,,,\n", "header: column 't' missing"),
+    ("telemetry.csv", lambda b: b.split(b"\n", 1)[0] + b"\n", "no rows"),
+    ("timing.csv", lambda b: b"\xff", "timing.csv: not a text file"),
+])
+def test_a_damaged_log_is_one_line_exit_2(flown, tmp_path, capsys, name, damage, says):
+    d = _damaged(flown, tmp_path, name, damage((flown / name).read_bytes()))
+    assert main(["plot", str(d), "--out", str(tmp_path / "p.png")]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and says in err, err
+    assert not (tmp_path / "p.png").exists()
+
+
+@pytest.mark.parametrize("name, damage, says", [
+    ("telemetry.csv", _cut, "cut short"),
+    ("timing.csv", _cut, "cut short"),
+    ("summary.json", lambda b: b"{not json", "summary.json: not read"),
+    ("summary.json", lambda b: b"[1, 2]", "not a run's summary"),
+    ("events.csv", lambda b: b"\xff\xfe", "events.csv: not read"),
+])
+def test_what_a_damaged_log_leaves_is_still_drawn_and_said(flown, tmp_path, capsys, name, damage, says):
+    """A cut last row (a flight killed mid-write) is left out, an unreadable summary or events file drawn
+    without: the plot is made, and stderr says what it left out, one line each."""
+    src = flown / name
+    d = _damaged(flown, tmp_path, name, damage(src.read_bytes() if src.exists() else b""))
+    assert main(["plot", str(d), "--out", str(tmp_path / "p.png")]) == 0
+    out, err = capsys.readouterr()
+    assert (tmp_path / "p.png").stat().st_size > 0 and out.strip() == str(tmp_path / "p.png")
+    assert len(err.strip().splitlines()) == 1 and says in err and "Traceback" not in err, err
+
+
 def test_a_due_flush_waits_for_the_loop_but_never_for_ever(tmp_path):
     """Rows reach the kernel when the loop calls flush_due() after its tick; a due flush nobody takes
     is done by the row at the next flush point, so a writer without a loop still reaches the file."""

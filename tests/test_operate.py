@@ -407,6 +407,9 @@ def test_ctl_says_what_happened_in_one_line_and_its_exit_code(tmp_path):
         host.terminate()
     gone = Child([sys.executable, "-m", "heli_hil", "ctl", str(log), "status"])
     assert gone.wait(timeout=30) == 2 and "no such control socket" in gone.stderr_text()
+    (log / "summary.txt").write_text("not a socket")
+    plain = Child([sys.executable, "-m", "heli_hil", "ctl", str(log / "summary.txt"), "status"])
+    assert plain.wait(timeout=30) == 2 and f"{log / 'summary.txt'}: not a socket" in plain.stderr_text()
 
 
 TRAVEL_SCENARIO = """

@@ -340,9 +340,12 @@ def test_rig_process_as_slcan_adapter_on_a_pty(tmp_path):
     (["--bus", "sim"], RIG_TOML, 2, "sim"),
     (["--bus", "bogus:x"], RIG_TOML, 2, "bogus"),
     (["--bus", "serial:pty", "--duration", "soon"], RIG_TOML, 2, "--duration"),
-    (["--bus", "serial:/dev/no-such-tty"], RIG_TOML, 1, "/dev/no-such-tty"),
+    (["--bus", "serial:/dev/no-such-tty"], RIG_TOML, 1, "heli-rig: serial:/dev/no-such-tty: cannot open"),
+    (["--bus", "serial:pty@99999999999999999999"], RIG_TOML, 2, "out of range"),
+    (["--bus", "serial:pty"], "", 2, "empty rig file"),
     (["--bus", "can:virtual:x", "--slcan"], RIG_TOML, 2, "--slcan"),
-    (["--bus", "serial:pty", "--scenario", "no-such-scenario"], RIG_TOML, 2, "--scenario"),
+    (["--bus", "serial:pty", "--scenario", "no-such-scenario"], RIG_TOML, 2, "heli-rig: --scenario: no such"),
+    (["--bus", "serial:pty", "--scenario", "/"], RIG_TOML, 2, "heli-rig: --scenario: '/' is a directory"),
 ])
 def test_bad_usage_or_config_one_line_no_traceback(tmp_path, args, config, code, says):
     child, _ = start_rig(tmp_path, *args, config=config)

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from heli_plant.recorded import read_columns
+
 from ..config import CONFIG_DIR, RIG_DIR, SCENARIO_DIR, load_config, resolve_named_file
 from ..schema import ConfigError
 from .steps import step_responses, summarise
@@ -106,13 +108,7 @@ def index_axes(scenario) -> list[str]:
 
 
 def read_telemetry(log_dir: Path) -> dict[str, np.ndarray]:
-    path = log_dir / "telemetry.csv"
-    with open(path) as fh:
-        header = fh.readline().strip().split(",")
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    if data.size == 0:
-        return {h: np.zeros(0) for h in header}
-    return {h: data[:, i] for i, h in enumerate(header)}
+    return read_columns(log_dir / "telemetry.csv").data
 
 
 def run_job(job: Job) -> dict:

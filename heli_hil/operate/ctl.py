@@ -19,6 +19,7 @@ import json
 import math
 import os
 import socket
+import stat
 import sys
 from pathlib import Path
 
@@ -102,6 +103,8 @@ def socket_of(target: str) -> Path:
         p = p / SOCKET_NAME
     if not p.exists():
         raise Usage(f"{p}: no such control socket (is the flight running with --operate?)")
+    if not stat.S_ISSOCK(p.stat().st_mode):
+        raise Usage(f"{p}: not a socket (a flight's log directory, or its {SOCKET_NAME})")
     return p
 
 
