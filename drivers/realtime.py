@@ -23,11 +23,16 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import signal
 import struct
 import time
 from dataclasses import dataclass, field
 
 PR_SET_TIMERSLACK = 29
+#: the signals whichever process drives the wire takes as "stop safely" (motors to 0 V, the logs and summary
+#: written, exit 0): Ctrl-C, a service manager's stop, and the hang-up of the terminal or ssh session it was
+#: started from (whose default action would end the process mid-flight, with none of that done)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 MCL_CURRENT, MCL_FUTURE = 1, 2
 #: the PM QoS CPU latency request's device (a 32-bit binary value in us, held while the file is open)
 CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"

@@ -6,7 +6,7 @@
     heli-rig identify --input RUN.csv [--input ...] [--model NAME] [--config START.toml] [--free P,...]
                       [--validate HELD_OUT.csv] --out RIG.toml [--report DIR]
 
-Exit codes as the contract's: 0 done (or stopped by SIGINT/SIGTERM), 1 the bus
+Exit codes as the contract's: 0 done (or stopped by SIGINT/SIGTERM/SIGHUP), 1 the bus
 failed, 2 bad usage or configuration -- one line on stderr, never a traceback.
 """
 from __future__ import annotations

@@ -91,12 +91,30 @@ def make_core(name: str, cfg):
     raise ValueError(f"firmware core {name!r} is not 'python', 'c' or 'auto'")
 
 
+class _Discard:
+    """Where a failed log's rows go: nowhere (the failure was raised once, and is in ``RigLog.failed``)."""
+
+    def write(self, data) -> int:
+        return len(data)
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 class RigLog:
     """Rig-side log in ``log_dir``: ``rig_log.csv`` (one row a sample), ``rig_rx.csv`` (one row a frame
     received, with what the firmware did with it) and, on ``close``, ``rig_summary.json``.
 
     Rows go through large buffered files and are flushed every ``flush_rows``
     samples, so the per-sample cost is one ``%``-format and a buffered write.
+
+    A write that fails (a full disk, a lost mount) raises its OSError once, for the process to stop on
+    as the fault it is; the log then takes no more rows (``failed`` says why), so the safe stop after it
+    (the motors to 0 V, its last sample) runs without raising again, and ``close`` writes the summary
+    where it can: the log directory, else the temp directory.
     """
 
     SAMPLE_HEADER = ("t,sample,cmd_front,cmd_back,v_front,v_back,armed,flags,fault,"
@@ -116,10 +134,27 @@ class RigLog:
         self._flush_rows = flush_rows
         self._n = 0
         self.closed = False
+        #: why the log takes no more rows (the OSError it raised), else None
+        self.failed: str | None = None
+
+    def _fail(self, exc: OSError) -> None:
+        """Take no more rows, and say why; the files' buffered rows are given up (they cannot be written)."""
+        if self.failed is None:
+            self.failed = f"{self.dir}: {exc.strerror or exc}"
+        files, self._samples, self._rx = (self._samples, self._rx), _Discard(), _Discard()
+        for fh in files:
+            try:
+                fh.close()
+            except OSError:
+                pass
 
     def sample(self, t, k, cf, cb, vf, vb, armed, flags, fault, eps, rho, lam) -> None:
-        self._samples.write(b"%.6f,%d,%.3f,%.3f,%.3f,%.3f,%d,%d,%d,%.7f,%.7f,%.7f\n"
-                            % (t, k, cf, cb, vf, vb, armed, flags, fault, eps, rho, lam))
+        try:
+            self._samples.write(b"%.6f,%d,%.3f,%.3f,%.3f,%.3f,%d,%d,%d,%.7f,%.7f,%.7f\n"
+                                % (t, k, cf, cb, vf, vb, armed, flags, fault, eps, rho, lam))
+        except OSError as exc:
+            self._fail(exc)
+            raise
         self._n += 1
         if self._n >= self._flush_rows:
             self._n = 0
@@ -128,7 +163,11 @@ class RigLog:
     def sample_block(self, rows: bytes, since_flush: int) -> None:
         """Rows the C sample path formatted (c_rig), ``since_flush`` rows since the last flush counting
         them, flushed as ``sample`` would have (c_rig hands them over then, or when its buffer is full)."""
-        self._samples.write(rows)
+        try:
+            self._samples.write(rows)
+        except OSError as exc:
+            self._fail(exc)
+            raise
         self._n = since_flush
         if self._n >= self._flush_rows:
             self._n = 0
@@ -136,25 +175,53 @@ class RigLog:
 
     def received(self, t, frame_id, verdict, a=0, b=0, c=0, d=0, sample=0) -> None:
         name = P.FRAME_NAMES.get(frame_id, "unknown")
-        self._rx.write(f"{t:.6f},{frame_id},{name},{verdict},{a},{b},{c},{d},{sample}\n".encode())
+        self.received_block(f"{t:.6f},{frame_id},{name},{verdict},{a},{b},{c},{d},{sample}\n".encode())
 
     def received_block(self, rows: bytes) -> None:
         """Rows of frames received that the C sample path formatted (c_rig), in order."""
-        self._rx.write(rows)
+        try:
+            self._rx.write(rows)
+        except OSError as exc:
+            self._fail(exc)
+            raise
 
     def flush(self) -> None:
-        self._samples.flush()
-        self._rx.flush()
+        try:
+            self._samples.flush()
+            self._rx.flush()
+        except OSError as exc:
+            self._fail(exc)
+            raise
 
-    def close(self, summary: dict) -> None:
+    def close(self, summary: dict) -> Path | None:
+        """The files closed and ``rig_summary.json`` written: in the log directory, or (it cannot be written
+        there) in the temp directory; the path it was written to (None: nowhere, or closed before)."""
         if self.closed:
-            return
+            return None
         self.closed = True
-        self._samples.close()
-        self._rx.close()
-        tmp = self.dir / "rig_summary.json.tmp"
-        tmp.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
-        os.replace(tmp, self.dir / "rig_summary.json")
+        try:
+            self._samples.close()
+            self._rx.close()
+        except OSError as exc:
+            self._fail(exc)
+        if self.failed is not None:
+            summary = dict(summary, log_failed=self.failed)
+        text = json.dumps(summary, indent=2, sort_keys=True) + "\n"
+        import tempfile
+        for where in (self.dir, Path(tempfile.gettempdir())):
+            name = "rig_summary.json" if where == self.dir else f"heli-rig-summary-{self.dir.name}-{os.getpid()}.json"
+            tmp = where / (name + ".tmp")
+            try:
+                tmp.write_text(text)
+                os.replace(tmp, where / name)
+                return where / name
+            except OSError:
+                for stale in (tmp, where / "rig_summary.json"):   # a cut one, or an earlier run's
+                    try:
+                        stale.unlink(missing_ok=True)
+                    except OSError:
+                        pass
+        return None
 
 
 class RigFirmware:
@@ -491,16 +558,19 @@ class RigFirmware:
             "firmware": {f: getattr(self.config, f) for f in FIRMWARE_FIELDS},
         }
 
-    def close(self, extra: dict | None = None) -> None:
-        """Motors to 0 V, flush the log and write ``rig_summary.json`` (counters) when logging."""
+    def close(self, extra: dict | None = None) -> Path | None:
+        """Motors to 0 V, flush the log and write ``rig_summary.json`` (counters) when logging; where it
+        was written (``RigLog.close``)."""
         if self.closed:
             return
         self.closed = True
         self.stop_motors()
         self._take_c_log()
+        written = None
         if self.log is not None:
             s = self.summary()
             if extra:
                 s.update(extra)
-            self.log.close(s)
+            written = self.log.close(s)
         self.core.close()
+        return written

@@ -304,7 +304,7 @@ def open_plant_transport(spec: str, out: TextIO):
 def run_plant(setup: RigSetup, bus: str, log_dir: str | None = None, model: str | None = None,
               out: TextIO = sys.stdout, err: TextIO = sys.stderr, config_name: str = "default rig",
               injection_clock: str = "arm") -> int:
-    """Serve the plant link until SIGINT/SIGTERM or the line fails; the exit code (0, 1 or 2)."""
+    """Serve the plant link until SIGINT/SIGTERM/SIGHUP or the line fails; the exit code (0, 1 or 2)."""
     if model is not None:
         setup = replace(setup, params=setup.params.with_(model=model))
     try:
@@ -329,7 +329,7 @@ def run_plant(setup: RigSetup, bus: str, log_dir: str | None = None, model: str 
         print(f"heli-rig plant: {bus}: {exc}", file=err)
         return 1
     stop = _Stop()
-    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, stop) for s in realtime.STOP_SIGNALS}
     rt = realtime.request_realtime(priority=PLANT_PRIORITY)
     code, reason = 0, "stopped"
     seen_rejected = 0

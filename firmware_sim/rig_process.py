@@ -22,6 +22,7 @@ import signal
 import sys
 import time
 from dataclasses import asdict
+from pathlib import Path
 from typing import TextIO
 
 from drivers import realtime
@@ -83,7 +84,7 @@ def open_rig_transport(spec: str, out: TextIO, slcan: bool = False) -> Transport
 
 
 class _Stop:
-    """Set by SIGINT/SIGTERM; the loop looks at it once a period."""
+    """Set by SIGINT/SIGTERM/SIGHUP; the loop looks at it once a period."""
 
     def __init__(self) -> None:
         self.signal: int | None = None
@@ -129,7 +130,7 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
         return 2
 
     stop = _Stop()
-    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, stop) for s in realtime.STOP_SIGNALS}
     rt = realtime.request_realtime(priority=RIG_PRIORITY, cpu=cpu, cpu_latency_us=cpu_latency_us)
     mono = time.monotonic
     t0 = mono()
@@ -188,6 +189,10 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
     except PlantError as exc:
         print(f"heli-rig: plant: {exc}", file=err)
         code, reason = 1, f"plant failure: {exc}"
+    except OSError as exc:   # its log could not be written (a full disk): RigLog takes no more rows
+        why = log.failed if log is not None and log.failed else f"{type(exc).__name__}: {exc}"
+        print(f"heli-rig: log: cannot write: {why}: motors to 0 V", file=err)
+        code, reason = 1, f"log failure: {why}"
     finally:
         if code == 0:
             # a clean stop (a signal, the duration) first takes what already reached the line, so that
@@ -214,10 +219,13 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
         # one machine), so that another process can put its own instants on the rig's clock
         realtime.release_realtime(rt)   # first: its report (the collector's count) goes in the summary
         try:
-            fw.close({"bus": bus, "exit_reason": reason, "late_periods": late, "clock_t0_monotonic": t0,
-                      "transport": asdict(tr.stats), "realtime": rt.to_dict()})
+            written = fw.close({"bus": bus, "exit_reason": reason, "late_periods": late, "clock_t0_monotonic": t0,
+                                "transport": asdict(tr.stats), "realtime": rt.to_dict()})
         finally:
             tr.close()
+        if log is not None and written != Path(log.dir) / "rig_summary.json":
+            print(f"heli-rig: rig_summary.json: cannot be written in {log.dir}: "
+                  + (f"written to {written} instead" if written else "written nowhere"), file=err)
         for s, h in old.items():
             signal.signal(s, h)
     return code

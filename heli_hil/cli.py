@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -98,7 +97,8 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _print_summary(summary: dict, log_dir, out=sys.stdout) -> None:
+def _print_summary(summary: dict, log_dir, out=None) -> None:
+    out = sys.stdout if out is None else out   # looked up now: a caller may have replaced it
     print(f"controller {summary['controller']} on {summary['bus']} ({summary['rig']}), "
           f"scenario {summary['scenario']}: {summary['exit_reason']}", file=out)
     tr = summary.get("tracking") or {}
@@ -185,16 +185,14 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
 
     from .runner import run
+    summaries: list[dict] = []
     try:
-        code = run(cfg)
+        code = run(cfg, summary_to=summaries)
     except ConfigError as exc:  # found only when the run starts (the log directory cannot be made)
         print(f"heli-hil: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    try:
-        summary = json.loads((cfg.log_dir / "summary.json").read_text())
-    except (OSError, ValueError):   # not written there (a full disk): the run said where it went
-        return code
-    _print_summary(summary, cfg.log_dir)
+    if summaries:   # (wherever summary.json went: a full disk's run said where on stderr)
+        _print_summary(summaries[0], cfg.log_dir)
     return code
 
 

@@ -1,6 +1,6 @@
 """``heli-hil run``: build the flight from a RunConfig, fly it, stop safely, write the summary.
 
-Exit codes (the contract): 0 finished or stopped by SIGINT/SIGTERM; 1 stopped on
+Exit codes (the contract): 0 finished or stopped by SIGINT/SIGTERM/SIGHUP; 1 stopped on
 a fault (named on stderr and in summary.json).  Configuration errors (exit 2)
 never get this far: ``config.load_config`` raised them.
 """
@@ -17,7 +17,7 @@ from pathlib import Path
 
 from drivers import protocol as P
 from drivers.busspec import parse_bus_spec
-from drivers.realtime import RealtimeReport, release_realtime, request_realtime
+from drivers.realtime import STOP_SIGNALS, RealtimeReport, release_realtime, request_realtime
 from drivers.transport import TransportError, open_transport
 
 from .clock import LockstepClock, RealtimeClock
@@ -123,7 +123,7 @@ class FlightHooks:
 
 
 class StopFlag:
-    """Set by SIGINT/SIGTERM from the first moment of a run; the loop looks at it every tick."""
+    """Set by SIGINT/SIGTERM/SIGHUP from the first moment of a run; the loop looks at it every tick."""
 
     def __init__(self) -> None:
         self.signame: str | None = None
@@ -149,17 +149,18 @@ def _fault(faults: list, loop, kind: str, detail: str) -> None:
                    "phase": loop.phase if loop is not None else "setup", "kind": kind, "detail": detail})
 
 
-def run(cfg: RunConfig, stdout=None, stderr=None) -> int:
+def run(cfg: RunConfig, stdout=None, stderr=None, summary_to: list | None = None) -> int:
     """Fly; return the exit code.  summary.json is written whatever happens, even on an error
-    nobody anticipated (then named as an ``internal`` fault, exit 1)."""
+    nobody anticipated (then named as an ``internal`` fault, exit 1); ``summary_to``, a list, is given
+    the summary too (wherever the file could be written)."""
     stdout = sys.stdout if stdout is None else stdout   # looked up now: a caller may have replaced them
     stderr = sys.stderr if stderr is None else stderr
     stop = StopFlag()
     # Off the main thread (a task on a Dask worker) no handler can be installed: the process's own stands.
     on_main = threading.current_thread() is threading.main_thread()
-    old_handlers = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)} if on_main else {}
+    old_handlers = {s: signal.signal(s, stop) for s in STOP_SIGNALS} if on_main else {}
     try:
-        return _run(cfg, stop, stdout, stderr)
+        return _run(cfg, stop, stdout, stderr, summary_to)
     finally:
         for s, h in old_handlers.items():
             signal.signal(s, h)
@@ -200,7 +201,7 @@ def _say_realtime_refused(rt: RealtimeReport, stderr) -> None:
               f"memlock in /etc/security/limits.d/ (docs/daemon.md)", file=stderr)
 
 
-def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
+def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr, summary_to: list | None = None) -> int:
     _check_sim_core(cfg)
     notifier = _notifier()
     line = None
@@ -346,6 +347,8 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr) -> int:
         if operate is not None:
             summary["operate"] = _quietly(operate.finish, stderr, "stopping the control channel")
         _write_summary(summary, log_dir, stderr)
+        if summary_to is not None:
+            summary_to.append(summary)
         if cfg.mcap and telemetry is not None and not mcap_done:
             # from the CSV logs, never in the loop
             from .mcap_log import write_mcap
@@ -366,11 +369,18 @@ def _write_summary(summary: dict, log_dir: Path, stderr) -> Path | None:
     stderr; None when it could be written nowhere (then it goes to stderr itself)."""
     text = json.dumps(summary, indent=2, allow_nan=False, default=_jsonable) + "\n"
     path = log_dir / "summary.json"
+    tmp = log_dir / "summary.json.tmp"
     try:
-        path.write_text(text)
+        tmp.write_text(text)
+        os.replace(tmp, path)     # whole or not at all: never a cut file a reader takes for the run's
         return path
     except OSError as exc:
         first = f"{type(exc).__name__}: {exc}"
+    for stale in (tmp, path):     # neither a cut one nor an earlier run's may stand for this run
+        try:
+            stale.unlink(missing_ok=True)
+        except OSError:
+            pass
     import tempfile
     alt = Path(tempfile.gettempdir()) / f"heli-hil-summary-{log_dir.name}-{os.getpid()}.json"
     try:

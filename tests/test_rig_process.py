@@ -272,7 +272,7 @@ def test_pty_rig_arm_starts_a_fresh_sequence_window(pty_rig):
     assert _applied_runs(rows, (6.0, 6.0))
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
 def test_signal_stops_rig_with_zero_volts_exit_0_and_summary(tmp_path, sig):
     child, _ = start_rig(tmp_path, "--bus", "serial:pty", config=None)  # the default rig
     try:
@@ -295,6 +295,49 @@ def test_signal_stops_rig_with_zero_volts_exit_0_and_summary(tmp_path, sig):
     assert summary["exit_reason"] == signal.Signals(sig).name
     assert summary["voltages"] == [0.0, 0.0] and summary["armed"] is False
     assert summary["model"] == "full" and summary["counters"]["applied"] >= 1
+
+
+def test_a_log_that_cannot_be_written_is_a_safe_stop_not_a_traceback(tmp_path):
+    """rig_log.csv on a full file system (a link to /dev/full: the kernel's ENOSPC, no root needed), while the
+    rig flies a host's 7 V: the rig stops on it as a fault (exit 1, one line naming it), motors to 0 V; its
+    summary, which cannot be written there either, goes to the temp directory, said on stderr."""
+    import os
+    log_dir, tmp = tmp_path / "rig", tmp_path / "tmp"
+    log_dir.mkdir()
+    tmp.mkdir()
+    os.symlink("/dev/full", log_dir / "rig_log.csv")
+    os.symlink("/dev/full", log_dir / "rig_summary.json.tmp")
+    child = _procs.spawn_module("firmware_sim", "--log-dir", str(log_dir), "--bus", "serial:pty",
+                                env={"TMPDIR": str(tmp)})
+    try:
+        slave = child.wait_for_line("heli-rig: serial port", timeout=30).split()[-1]
+        child.wait_for_line("heli-rig: ready", timeout=30)
+        with open_transport(f"serial:{slave}") as tr:
+            host = Host(tr)
+            host.send(P.ENABLE, enable(P.CMD_ARM))
+            host.wait_status(armed, "armed", volts=(7.0, 7.0))
+            try:   # the rig's 128 kB log buffer fills within a few seconds of 1 kHz rows
+                host.wait_status(lambda s: not armed(s), "disarmed", volts=(7.0, 7.0), timeout=60)
+            except TransportError:
+                pass   # or it hung up its end first
+            assert child.wait(timeout=WAIT) == 1
+    finally:
+        child.terminate()
+    end = time.monotonic() + WAIT
+    while child.stderr_text().count("\n") < 2 and time.monotonic() < end:
+        time.sleep(0.02)
+    err = child.stderr_text()
+    assert "Traceback" not in err, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert lines[0] == f"heli-rig: log: cannot write: {log_dir}: No space left on device: motors to 0 V", lines
+    alt = list(tmp.glob("heli-rig-summary-rig-*.json"))
+    assert len(alt) == 1 and lines[1] == (f"heli-rig: rig_summary.json: cannot be written in {log_dir}: "
+                                          f"written to {alt[0]} instead"), lines
+    assert not (log_dir / "rig_summary.json").exists() and not (log_dir / "rig_summary.json.tmp").exists()
+    summary = json.loads(alt[0].read_text())
+    assert summary["exit_reason"] == f"log failure: {log_dir}: No space left on device"
+    assert summary["log_failed"] == f"{log_dir}: No space left on device"
+    assert summary["voltages"] == [0.0, 0.0] and summary["armed"] is False and summary["counters"]["applied"] >= 1
 
 
 def test_rig_process_on_python_can_remote_hub(tmp_path, can_hub):

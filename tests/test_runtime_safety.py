@@ -276,7 +276,7 @@ def _wait_stopped(child: Child, log_dir, timeout: float = 10.0) -> None:
     raise AssertionError(f"process {pid} not stopped {timeout} s after SIGSTOP")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
 def test_signal_stops_cleanly_with_exit_0(tmp_path, sig):
     cfg = write_config(tmp_path, duration=60.0)
     host = Child([sys.executable, "-m", "heli_hil", "run", str(cfg), "--clock", "realtime",

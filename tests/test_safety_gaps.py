@@ -344,7 +344,8 @@ def test_a_full_disk_is_a_log_io_fault_and_the_summary_goes_elsewhere(tmp_path, 
     real_write_text = type(tmp_path).write_text
 
     def write_text(self, *a, **kw):
-        if self.name == "summary.json" and self.parent == tmp_path / "l":
+        if self.name.startswith("summary.json") and self.parent == tmp_path / "l":
+            real_write_text(self, "{")       # what a full disk leaves: the file begun, cut
             raise OSError(errno.ENOSPC, "No space left on device")
         return real_write_text(self, *a, **kw)
     monkeypatch.setattr(type(tmp_path), "write_text", write_text)
@@ -353,9 +354,13 @@ def test_a_full_disk_is_a_log_io_fault_and_the_summary_goes_elsewhere(tmp_path, 
     import tempfile
     monkeypatch.setattr(tempfile, "tempdir", None)
     cfg = write_config(tmp_path)
+    (tmp_path / "l").mkdir()
+    (tmp_path / "l" / "summary.json").write_bytes(b"{}")   # an earlier run's, which must not stand for this one
     assert main(["run", str(cfg), "--log-dir", str(tmp_path / "l")]) == 1
-    err = capsys.readouterr().err
+    out, err = capsys.readouterr()
     assert "written to" in err and "instead" in err
+    assert not (tmp_path / "l" / "summary.json").exists() and not (tmp_path / "l" / "summary.json.tmp").exists()
+    assert "fault: log_io" in out.splitlines()[0]          # the summary printed all the same
     alt = list((tmp_path / "tmp").glob("heli-hil-summary-l-*.json"))
     assert len(alt) == 1
     s = json.loads(alt[0].read_text())
