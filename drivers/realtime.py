@@ -33,6 +33,17 @@ PR_SET_TIMERSLACK = 29
 #: written, exit 0): Ctrl-C, a service manager's stop, and the hang-up of the terminal or ssh session it was
 #: started from (whose default action would end the process mid-flight, with none of that done)
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def catch_stop_signals(handler) -> dict:
+    """``handler`` for each of STOP_SIGNALS; the handlers it replaced, to put back.  A SIGHUP the process was
+    started ignoring (``nohup``: the user asked that the session's end not stop it) stays ignored."""
+    old = {}
+    for s in STOP_SIGNALS:
+        if s == signal.SIGHUP and signal.getsignal(s) == signal.SIG_IGN:
+            continue
+        old[s] = signal.signal(s, handler)
+    return old
 MCL_CURRENT, MCL_FUTURE = 1, 2
 #: the PM QoS CPU latency request's device (a 32-bit binary value in us, held while the file is open)
 CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"

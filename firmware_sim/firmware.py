@@ -215,8 +215,8 @@ class RigLog:
                 tmp.write_text(text)
                 os.replace(tmp, where / name)
                 return where / name
-            except OSError:
-                for stale in (tmp, where / "rig_summary.json"):   # a cut one, or an earlier run's
+            except OSError:   # its own cut file, and (in the log directory) an earlier run's summary
+                for stale in (tmp, where / "rig_summary.json") if where == self.dir else (tmp,):
                     try:
                         stale.unlink(missing_ok=True)
                     except OSError:
@@ -565,7 +565,10 @@ class RigFirmware:
             return
         self.closed = True
         self.stop_motors()
-        self._take_c_log()
+        try:
+            self._take_c_log()
+        except OSError:      # the log failed with these rows: RigLog.failed says so, and the summary
+            pass
         written = None
         if self.log is not None:
             s = self.summary()

@@ -329,7 +329,7 @@ def run_plant(setup: RigSetup, bus: str, log_dir: str | None = None, model: str 
         print(f"heli-rig plant: {bus}: {exc}", file=err)
         return 1
     stop = _Stop()
-    old = {s: signal.signal(s, stop) for s in realtime.STOP_SIGNALS}
+    old = realtime.catch_stop_signals(stop)
     rt = realtime.request_realtime(priority=PLANT_PRIORITY)
     code, reason = 0, "stopped"
     seen_rejected = 0

@@ -130,7 +130,7 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
         return 2
 
     stop = _Stop()
-    old = {s: signal.signal(s, stop) for s in realtime.STOP_SIGNALS}
+    old = realtime.catch_stop_signals(stop)
     rt = realtime.request_realtime(priority=RIG_PRIORITY, cpu=cpu, cpu_latency_us=cpu_latency_us)
     mono = time.monotonic
     t0 = mono()
@@ -189,24 +189,27 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
     except PlantError as exc:
         print(f"heli-rig: plant: {exc}", file=err)
         code, reason = 1, f"plant failure: {exc}"
-    except OSError as exc:   # its log could not be written (a full disk): RigLog takes no more rows
-        why = log.failed if log is not None and log.failed else f"{type(exc).__name__}: {exc}"
-        print(f"heli-rig: log: cannot write: {why}: motors to 0 V", file=err)
-        code, reason = 1, f"log failure: {why}"
+    except OSError as exc:
+        if log is not None and log.failed:   # its log could not be written (a full disk): it takes no more rows
+            print(f"heli-rig: log: cannot write: {log.failed}: motors to 0 V", file=err)
+            code, reason = 1, f"log failure: {log.failed}"
+        else:                                # (its stdout closed under it: "ready" refused)
+            print(f"heli-rig: {type(exc).__name__}: {exc}: motors to 0 V", file=err)
+            code, reason = 1, f"{type(exc).__name__}: {exc}"
     finally:
         if code == 0:
             # a clean stop (a signal, the duration) first takes what already reached the line, so that
             # rig_rx.csv and the counters account for every frame a peer wrote before it went away
             try:
                 drain(FINAL_DRAIN, seen_rejected)
-            except TransportError:
+            except (TransportError, OSError):   # (an OSError: the log failed now; RigLog takes no more)
                 pass
         fw.stop_motors()
         # run (and log) the sample after the stop, whatever ended the run: the rig's own log then ends on
         # the motors at 0 V and disarmed (at most one period past the clock; a failed plant is not stepped)
         try:
             final = advance(max(mono() - t0, (fw.sample + 1) * T))
-        except PlantError:
+        except (PlantError, OSError):
             final = []
         if code == 0:
             try:  # tell the host the motors are off, if the line still carries it

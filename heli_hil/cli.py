@@ -192,7 +192,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"heli-hil: {exc}", file=sys.stderr)
         return EXIT_USAGE
     if summaries:   # (wherever summary.json went: a full disk's run said where on stderr)
-        _print_summary(summaries[0], cfg.log_dir)
+        try:
+            _print_summary(summaries[0], cfg.log_dir)
+        except OSError:   # the terminal is gone (a closed ssh session): the run's files say it all
+            pass
     return code
 
 

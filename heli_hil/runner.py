@@ -17,7 +17,7 @@ from pathlib import Path
 
 from drivers import protocol as P
 from drivers.busspec import parse_bus_spec
-from drivers.realtime import STOP_SIGNALS, RealtimeReport, release_realtime, request_realtime
+from drivers.realtime import RealtimeReport, catch_stop_signals, release_realtime, request_realtime
 from drivers.transport import TransportError, open_transport
 
 from .clock import LockstepClock, RealtimeClock
@@ -116,8 +116,11 @@ class FlightHooks:
         self._next = k + self._every
         text = self.line.text(loop, t)
         if self.line.stream is not None:
-            self.line.stream.write("\r" + text + "  ")
-            self.line.stream.flush()
+            try:
+                self.line.stream.write("\r" + text + "  ")
+                self.line.stream.flush()
+            except OSError:   # the terminal is gone (a closed ssh session: EIO): the flight is not its business
+                self.line.stream = None
         if self.notifier is not None:
             self.notifier.status(text)
 
@@ -158,7 +161,7 @@ def run(cfg: RunConfig, stdout=None, stderr=None, summary_to: list | None = None
     stop = StopFlag()
     # Off the main thread (a task on a Dask worker) no handler can be installed: the process's own stands.
     on_main = threading.current_thread() is threading.main_thread()
-    old_handlers = {s: signal.signal(s, stop) for s in STOP_SIGNALS} if on_main else {}
+    old_handlers = catch_stop_signals(stop) if on_main else {}
     try:
         return _run(cfg, stop, stdout, stderr, summary_to)
     finally:
@@ -314,7 +317,7 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr, summary_to: list | None
         if loop is not None:
             confirmed = _quietly(loop.safe_stop, stderr, "safe stop")
         _quietly(lambda: release_realtime(rt), stderr, "releasing real-time settings")
-        if line is not None:
+        if line is not None and hooks.line.stream is not None:   # (None: the terminal went away)
             _quietly(lambda: stderr.write("\n"), stderr, "status line")
         for log in (telemetry, timing_log):
             if log is not None:
@@ -354,13 +357,12 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr, summary_to: list | None
             from .mcap_log import write_mcap
             _quietly(lambda: write_mcap(log_dir, faults), stderr, "writing telemetry.mcap")
     for f in faults:
-        print(f"heli-hil: fault at t={f['t']:.3f} s ({f['phase']}): {f['kind']}: {f['detail']}", file=stderr)
+        _say(stderr, f"heli-hil: fault at t={f['t']:.3f} s ({f['phase']}): {f['kind']}: {f['detail']}")
     fr = summary["frames"]
     if fr.get("lost_pct") is not None and fr["lost_pct"] > LOSS_WARN_PCT:
-        print(f"heli-hil: warning: the link lost {fr['lost_pct']:.1f} % of the rig's encoder frames "
-              f"({fr['missed']} of {fr['encoder_span']}; more than {LOSS_WARN_PCT:g} %), rejected "
-              f"{fr['rejected']}, send errors {fr['tx_errors']}: check the bus before trusting the figures",
-              file=stderr)
+        _say(stderr, f"heli-hil: warning: the link lost {fr['lost_pct']:.1f} % of the rig's encoder frames "
+                     f"({fr['missed']} of {fr['encoder_span']}; more than {LOSS_WARN_PCT:g} %), rejected "
+                     f"{fr['rejected']}, send errors {fr['tx_errors']}: check the bus before trusting the figures")
     return code
 
 
@@ -386,11 +388,10 @@ def _write_summary(summary: dict, log_dir: Path, stderr) -> Path | None:
     try:
         alt.write_text(text)
     except OSError as exc:
-        print(f"heli-hil: summary.json: cannot be written in {log_dir} ({first}) nor {alt} ({exc}); "
-              f"here it is:\n{text}", file=stderr)
+        _say(stderr, f"heli-hil: summary.json: cannot be written in {log_dir} ({first}) nor {alt} ({exc}); "
+                     f"here it is:\n{text}")
         return None
-    print(f"heli-hil: summary.json: cannot be written in {log_dir} ({first}): written to {alt} instead",
-          file=stderr)
+    _say(stderr, f"heli-hil: summary.json: cannot be written in {log_dir} ({first}): written to {alt} instead")
     return alt
 
 
@@ -399,8 +400,17 @@ def _quietly(fn, stderr, what: str):
     try:
         return fn()
     except Exception as exc:
-        print(f"heli-hil: {what}: {type(exc).__name__}: {exc}", file=stderr)
+        _say(stderr, f"heli-hil: {what}: {type(exc).__name__}: {exc}")
         return None
+
+
+def _say(stream, text: str) -> None:
+    """One line to ``stream``, if it still takes one: after the flight, a terminal gone (a closed ssh
+    session: EIO) must not stop what is left of the shutdown, nor turn a clean stop into a traceback."""
+    try:
+        print(text, file=stream)
+    except OSError:
+        pass
 
 
 def _jsonable(o):

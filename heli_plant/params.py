@@ -249,11 +249,11 @@ def resolve_named_file(value: str, directory: Path, where: str, what: str,
     p = Path(value)
     if p.is_file():
         return p
-    if p.is_dir():
-        raise error(f"{where}: {value!r} is a directory, not a {what} file")
     named = Path(directory) / f"{value}.toml"
     if "/" not in value and named.is_file():
         return named
+    if p.is_dir():
+        raise error(f"{where}: {value!r} is a directory, not a {what} file")
     known = ", ".join(sorted(q.stem for q in Path(directory).glob("*.toml")))
     raise error(f"{where}: no such {what} {value!r} (a file, or one of: {known})")
 

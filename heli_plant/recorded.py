@@ -11,6 +11,8 @@ allows it (``cut_last``), and said in ``Columns.note``.
 from __future__ import annotations
 
 import hashlib
+import io
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,7 +28,7 @@ class Columns:
     path: str
     names: list[str]              # the file's header
     data: dict[str, np.ndarray]   # the columns read, by name (float64; empty for a header-only file)
-    sha256: str                   # of the file's bytes
+    sha256: str                   # of the file's bytes (read_columns(digest=True)), else ""
     note: str | None = None       # what was left out (a cut last row), else None
     rows: int = 0
 
@@ -40,10 +42,12 @@ class Columns:
         return self.data.get(name, default)
 
 
-def _row_problem(path, lines, names, cols, error) -> None:
-    """The first field of ``cols`` that is not a number, raised as ``error`` naming its row (1-based in the
-    file, the header row 1) and column."""
-    for k, line in enumerate(lines):
+def _row_problem(path, body: str, names, cols, error) -> None:
+    """The first field of ``cols`` that is not a number, raised as ``error`` naming its row (its line in the
+    file, the header line 1) and column.  Only on the way to an error: it splits the rows one by one."""
+    for k, line in enumerate(body.splitlines()):
+        if not line.strip():
+            continue
         fields = line.split(",")
         for c in cols:
             if c >= len(fields):
@@ -57,52 +61,92 @@ def _row_problem(path, lines, names, cols, error) -> None:
     raise error(f"{path}: rows that cannot be read as numbers")    # not reached for what loadtxt refuses
 
 
+def _tail_start(fh, size: int) -> int:
+    """Where the file's last line starts (just after its last line end; 0 for a file of one line)."""
+    pos, chunk = size, 1 << 16
+    while pos > 0:
+        step = min(chunk, pos)
+        fh.seek(pos - step)
+        at = fh.read(step).rfind(b"\n")
+        if at >= 0:
+            return pos - step + at + 1
+        pos -= step
+    return 0
+
+
 def read_columns(path: str | Path, required=(), *, columns=None, min_rows: int = 0, finite: bool = False,
-                 increasing: bool = False, cut_last: bool = False, error: type[Exception] = LogFileError) -> Columns:
+                 increasing: bool = False, cut_last: bool = False, digest: bool = False,
+                 error: type[Exception] = LogFileError) -> Columns:
     """``path``'s columns ``columns`` (None: every column of its header), each of ``required`` there, as
-    float arrays; ``error`` (one line) for a file that cannot be read so.  ``min_rows``: fewer data rows
-    refused; ``finite``: a required column's nan/inf refused; ``increasing``: column ``t`` must increase
-    row by row; ``cut_last``: a last row without its line end is left out (said in ``note``)."""
+    float arrays (views of one (rows, columns) array); ``error`` (one line) for a file that cannot be read
+    so.  ``min_rows``: fewer data rows refused; ``finite``: a required column's nan/inf refused;
+    ``increasing``: column ``t`` must increase row by row; ``cut_last``: a last row without its line end
+    is left out (said in ``note``); ``digest``: the file's sha256 in ``Columns.sha256`` (else "").
+
+    numpy parses the rows straight from the file (an hour's log at 1 kHz is millions of rows: no Python
+    object a row, nor the file's bytes held); only a file numpy refuses is split into lines, to name the
+    row."""
     path = Path(path)
     try:
-        raw = path.read_bytes()
+        fh = open(path, "rb")
     except IsADirectoryError:
         raise error(f"{path}: is a directory, not a log file") from None
     except OSError as exc:
         raise error(f"{path}: cannot read: {exc.strerror or exc}") from None
-    try:
-        text = raw.decode()
-    except UnicodeDecodeError:
-        raise error(f"{path}: not a text file") from None
-    lines = text.splitlines()
-    if not lines or not lines[0].strip():
-        raise error(f"{path}: empty (no header)" + (f": need {', '.join(required)}" if required else ""))
-    names = [h.strip().strip('"') for h in lines[0].split(",")]
-    missing = [c for c in required if c not in names]
-    if missing:
-        raise error(f"{path}: header: column {missing[0]!r} missing (need {', '.join(required)})")
-    wanted = list(names) if columns is None else [c for c in columns if c in names]
-    cols = [names.index(c) for c in wanted]
-    body = [ln for ln in lines[1:] if ln.strip()]
-    note = None
-    if cut_last and len(lines) > 1 and not text.endswith(("\n", "\r")) and lines[-1].strip():
-        # the logs end every row with its line end: a last row without one was being written when the
-        # writer stopped, and any of its fields may be a number's first digits
-        note = (f"{path}: row {len(lines)} cut short ({lines[-1].count(',') + 1} of {len(names)} fields, "
-                "no line end): left out")
-        body.pop()
-    if len(body) < min_rows:
-        raise error(f"{path}: {len(body)} data rows: too few (need at least {min_rows})")
-    if body:
+    with fh:
         try:
-            data = np.loadtxt(body, delimiter=",", usecols=cols, ndmin=2, dtype=float, comments=None)
-        except (ValueError, IndexError):
-            _row_problem(path, body, names, cols, error)
-        if data.shape[0] != len(body) or data.shape[1] != len(cols):
-            _row_problem(path, body, names, cols, error)
-    else:
-        data = np.zeros((0, len(cols)))
-    out = {c: np.ascontiguousarray(data[:, i]) for i, c in enumerate(wanted)}
+            first = fh.readline()
+            size = fh.seek(0, 2)
+            header_end = len(first)
+            try:
+                header = first.decode()
+            except UnicodeDecodeError:
+                raise error(f"{path}: not a text file") from None
+            if not header.strip():
+                raise error(f"{path}: empty (no header)" + (f": need {', '.join(required)}" if required else ""))
+            names = [h.strip().strip('"') for h in header.strip().split(",")]
+            missing = [c for c in required if c not in names]
+            if missing:
+                raise error(f"{path}: header: column {missing[0]!r} missing (need {', '.join(required)})")
+            wanted = list(names) if columns is None else [c for c in columns if c in names]
+            cols = [names.index(c) for c in wanted]
+            end, note = size, None
+            fh.seek(max(size - 1, 0))
+            if cut_last and first.endswith(b"\n") and size > header_end and fh.read(1) not in (b"\n", b"\r"):
+                # the logs end every row with its line end: a last row without one was being written when
+                # the writer stopped, and any of its fields may be a number's first digits
+                start = max(_tail_start(fh, size), header_end)
+                fh.seek(start)
+                last = fh.read().decode(errors="replace")
+                if last.strip():
+                    fh.seek(0)
+                    row = fh.read(start).count(b"\n") + 1
+                    note = (f"{path}: row {row} cut short ({last.count(',') + 1} of {len(names)} fields, "
+                            "no line end): left out")
+                    end = start
+            fh.seek(header_end)
+            source = fh if end == size else io.BytesIO(fh.read(end - header_end))
+            try:
+                with warnings.catch_warnings():     # a header-only file: numpy warns, the columns are empty
+                    warnings.simplefilter("ignore", UserWarning)
+                    data = np.loadtxt(source, delimiter=",", usecols=cols, ndmin=2, dtype=float, comments=None,
+                                      encoding="utf-8")
+            except UnicodeDecodeError:
+                raise error(f"{path}: not a text file") from None
+            except (ValueError, IndexError):
+                fh.seek(header_end)
+                _row_problem(path, fh.read(end - header_end).decode(), names, cols, error)
+            sha = ""
+            if digest:
+                fh.seek(0)
+                sha = hashlib.file_digest(fh, "sha256").hexdigest()
+        except OSError as exc:
+            raise error(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if data.shape[0] == 0 or data.shape[1] != len(cols):
+        data = np.zeros((0, len(cols)))          # no rows: numpy's empty is (0, 1)
+    if data.shape[0] < min_rows:
+        raise error(f"{path}: {data.shape[0]} data rows: too few (need at least {min_rows})")
+    out = {c: data[:, i] for i, c in enumerate(wanted)}
     if finite:
         for c in required:
             bad = ~np.isfinite(out[c])
@@ -113,4 +157,4 @@ def read_columns(path: str | Path, required=(), *, columns=None, min_rows: int =
         if not (dt > 0).all():
             row = int(np.argmax(~(dt > 0))) + 3  # +1 header, +1 one-based, +1 the later row of the pair
             raise error(f"{path}: row {row}: column 't' does not increase")
-    return Columns(str(path), names, out, hashlib.sha256(raw).hexdigest(), note, len(body))
+    return Columns(str(path), names, out, sha, note, data.shape[0])

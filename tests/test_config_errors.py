@@ -115,8 +115,10 @@ def test_rig_file_with_negative_mass(tmp_path, capsys):
     _one_line_error(capsys, ["check-config", str(p)], "m_w")
 
 
-def test_log_dir_is_a_file(tmp_path, capsys):
+def test_log_dir_is_a_file(tmp_path, capsys, monkeypatch):
     p = _write(tmp_path, BASE)
+    (tmp_path / "cwd").mkdir()
+    monkeypatch.chdir(tmp_path / "cwd")    # where an empty --log-dir would have put the run
     (tmp_path / "afile").write_text("x")
     _one_line_error(capsys, ["run", str(p), "--log-dir", str(tmp_path / "afile")], "afile")
     _one_line_error(capsys, ["run", str(p), "--log-dir", str(tmp_path / "afile" / "sub")],
@@ -124,7 +126,7 @@ def test_log_dir_is_a_file(tmp_path, capsys):
     _one_line_error(capsys, ["run", str(p), "--log-dir", ""], "--log-dir: empty path")
     _one_line_error(capsys, ["check-config", str(_write(tmp_path, BASE + '[log]\ndir = ""\n', "empty-dir.toml"))],
                     "[log] dir: empty path")
-    assert not (tmp_path / "summary.json").exists()
+    assert list((tmp_path / "cwd").iterdir()) == []
 
 
 def test_a_rig_value_beyond_any_rig_is_named_in_its_own_file(tmp_path, capsys):

@@ -21,7 +21,10 @@ def test_a_good_log_reads_as_its_columns(tmp_path):
     cols = read_columns(_file(tmp_path, GOOD), ("t", "pitch"), finite=True, increasing=True, min_rows=3)
     assert cols.names == ["t", "elevation", "pitch", "v_front"] and cols.rows == 3 and cols.note is None
     assert cols["t"].tolist() == [0.0, 0.002, 0.004] and cols["v_front"].tolist() == [1.5, 1.6, 1.7]
-    assert all(a.flags.c_contiguous and a.dtype == np.float64 for a in cols.data.values())
+    assert all(a.dtype == np.float64 and a.shape == (3,) for a in cols.data.values()) and cols.sha256 == ""
+    import hashlib
+    digested = read_columns(_file(tmp_path, GOOD), digest=True)
+    assert digested.sha256 == hashlib.sha256(GOOD.encode()).hexdigest()
     only = read_columns(_file(tmp_path, GOOD), columns=("pitch", "t"))
     assert list(only.data) == ["pitch", "t"] and only["pitch"].tolist() == [0.2, 0.21, 0.22]
 
@@ -94,3 +97,29 @@ def test_the_readers_built_on_it_say_the_same(tmp_path):
     for read, err in ((read_run, IdentifyError), (read_telemetry, ReplayError)):
         with pytest.raises(err, match=f"{p}: not a text file"):
             read(p)
+    body = _file(tmp_path, b"t,elevation,pitch,travel,v_front,v_back\n" + b"0,0,0,0,1,\xff\n" * 60)
+    with pytest.raises(IdentifyError, match=f"{body}: not a text file"):   # past the header too
+        read_run(body)
+
+
+def test_a_long_log_is_parsed_without_an_object_a_row(tmp_path):
+    """200,000 rows (an hour at 1 kHz is 3.6 million): read in about the memory of its numbers, not of its
+    lines as Python strings."""
+    import subprocess
+    import sys
+    rows = 200_000
+    p = tmp_path / "long.csv"
+    with open(p, "w") as fh:
+        fh.write(HEADER)
+        fh.writelines(f"{k * 0.001:.6f},0.1234567,-0.0123456,1.234\n" for k in range(rows))
+    probe = ("import resource, sys; from heli_plant.recorded import read_columns; "
+             "before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss; "
+             f"c = read_columns({str(p)!r}, increasing=True); assert c.rows == {rows}; "
+             "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before)")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
+                         cwd=str(__import__("pathlib").Path(__file__).resolve().parents[1]))
+    grown_kb = int(out.stdout.strip())
+    numbers_kb = rows * 4 * 8 // 1024
+    # the numbers and numpy's parse buffers (here ~1.2x the numbers), never the lines as strings (here ~6x:
+    # the file's bytes, its text, a str a line)
+    assert grown_kb < 3 * numbers_kb + 4096, (grown_kb, numbers_kb, p.stat().st_size // 1024)

@@ -328,11 +328,11 @@ def test_a_log_that_cannot_be_written_is_a_safe_stop_not_a_traceback(tmp_path):
         time.sleep(0.02)
     err = child.stderr_text()
     assert "Traceback" not in err, err
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert lines[0] == f"heli-rig: log: cannot write: {log_dir}: No space left on device: motors to 0 V", lines
+    lines = [ln for ln in err.splitlines() if ln.startswith(("heli-rig: log", "heli-rig: rig_summary"))]
+    assert lines[0] == f"heli-rig: log: cannot write: {log_dir}: No space left on device: motors to 0 V", err
     alt = list(tmp.glob("heli-rig-summary-rig-*.json"))
-    assert len(alt) == 1 and lines[1] == (f"heli-rig: rig_summary.json: cannot be written in {log_dir}: "
-                                          f"written to {alt[0]} instead"), lines
+    assert len(alt) == 1 and lines[1:] == [f"heli-rig: rig_summary.json: cannot be written in {log_dir}: "
+                                           f"written to {alt[0]} instead"], err
     assert not (log_dir / "rig_summary.json").exists() and not (log_dir / "rig_summary.json.tmp").exists()
     summary = json.loads(alt[0].read_text())
     assert summary["exit_reason"] == f"log failure: {log_dir}: No space left on device"

@@ -293,6 +293,63 @@ def test_signal_stops_cleanly_with_exit_0(tmp_path, sig):
     _assert_rig_left_safe(tmp_path / "l")
 
 
+def test_a_terminal_that_hangs_up_is_a_safe_stop_with_its_summary(tmp_path):
+    """What closing an ssh session does: the flight's terminal (a real pty: stdin, stdout, stderr, the status
+    line on) goes away, every write to it fails (EIO), and SIGHUP comes.  The flight stops safely all the
+    same: exit 0, its summary written, the rig left safe; nothing it prints to the dead terminal stops it."""
+    import os
+    import pty
+    import subprocess
+    from tests._procs import REPO, clean_env
+    import select
+    cfg = write_config(tmp_path, duration=60.0)
+    cfg.write_text(cfg.read_text().replace('status_line = "off"', 'status_line = "auto"'))   # on: a terminal
+    master, slave = pty.openpty()
+    host = subprocess.Popen([sys.executable, "-m", "heli_hil", "run", str(cfg), "--clock", "realtime",
+                             "--log-dir", str(tmp_path / "l")], stdin=slave, stdout=slave, stderr=slave,
+                            cwd=str(REPO), env=clean_env(), start_new_session=True)
+    os.close(slave)
+    try:
+        _wait_flying(tmp_path / "l")
+        end = time.monotonic() + 20.0     # the status line on the terminal (once a second) says it is on
+        seen = b""
+        while b"late p99" not in seen and time.monotonic() < end:
+            if select.select([master], [], [], 0.5)[0]:
+                seen += os.read(master, 4096)
+        assert b"late p99" in seen, seen[-500:]
+        os.close(master)                  # the terminal gone: the slave's writes now fail
+        time.sleep(0.3)
+        host.send_signal(signal.SIGHUP)
+        assert host.wait(timeout=30) == 0
+    finally:
+        if host.poll() is None:
+            host.kill()
+    s = summary(tmp_path / "l")
+    assert s["exit_reason"] == "stopped by SIGHUP" and s["faults"] == []
+    _assert_rig_left_safe(tmp_path / "l")
+
+
+def test_a_flight_started_under_nohup_flies_on_through_sighup(tmp_path):
+    """``nohup`` starts a process with SIGHUP ignored: the user asked that the session's end not stop it, so
+    the flight keeps that (it catches SIGINT and SIGTERM only) and flies to its end."""
+    import subprocess
+    from tests._procs import REPO, clean_env
+    cfg = write_config(tmp_path, duration=3.0)
+    host = subprocess.Popen([sys.executable, "-m", "heli_hil", "run", str(cfg), "--clock", "realtime",
+                             "--log-dir", str(tmp_path / "l")], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            cwd=str(REPO), env=clean_env(), start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
+    try:
+        _wait_flying(tmp_path / "l")
+        host.send_signal(signal.SIGHUP)
+        assert host.wait(timeout=30) == 0, host.stderr.read()
+    finally:
+        if host.poll() is None:
+            host.kill()
+    s = summary(tmp_path / "l")
+    assert s["exit_reason"] == "duration" and s["timing"]["ticks"] + s["timing"]["missed"] == s["timing"]["expected"]
+
+
 class PitchHardAfter(NanAfter):
     """A controller double: from tick ``n`` on, front motor hard and back soft, whatever the beam does."""
 

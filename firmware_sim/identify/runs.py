@@ -39,6 +39,7 @@ class Run:
 def read_run(path: str | Path) -> Run:
     """A recorded run's columns as arrays; one-line IdentifyError naming file, column or row."""
     cols = read_columns(path, REQUIRED, columns=REQUIRED, min_rows=MIN_ROWS, finite=True, increasing=True,
-                        error=IdentifyError)
+                        digest=True, error=IdentifyError)
     meas = np.column_stack([cols[a] for a in AXES])
-    return Run(str(path), cols["t"], meas, cols["v_front"], cols["v_back"], cols.sha256)
+    t, vf, vb = (np.ascontiguousarray(cols[c]) for c in ("t", "v_front", "v_back"))
+    return Run(str(path), t, meas, vf, vb, cols.sha256)
