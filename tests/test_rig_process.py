@@ -11,6 +11,7 @@ import csv
 import json
 import signal
 import time
+from contextlib import contextmanager
 
 import pytest
 
@@ -272,21 +273,33 @@ def test_pty_rig_arm_starts_a_fresh_sequence_window(pty_rig):
     assert _applied_runs(rows, (6.0, 6.0))
 
 
+@contextmanager
+def armed_at_7v(child):
+    """A host on the rig process's pty, the rig armed by it and flying its 7 V."""
+    slave = child.wait_for_line("heli-rig: serial port", timeout=30).split()[-1]
+    child.wait_for_line("heli-rig: ready", timeout=30)
+    with open_transport(f"serial:{slave}") as tr:
+        host = Host(tr)
+        host.send(P.ENABLE, enable(P.CMD_ARM))
+        host.wait_status(armed, "armed", volts=(7.0, 7.0))
+        yield host
+
+
+def until_disarmed(host, **kw) -> None:
+    """Read what the rig sends on its way out, up to its disarmed status or the hang-up of its end."""
+    try:
+        host.wait_status(lambda s: not armed(s), "disarmed", **kw)
+    except TransportError:
+        pass
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
 def test_signal_stops_rig_with_zero_volts_exit_0_and_summary(tmp_path, sig):
     child, _ = start_rig(tmp_path, "--bus", "serial:pty", config=None)  # the default rig
     try:
-        slave = child.wait_for_line("heli-rig: serial port", timeout=30).split()[-1]
-        child.wait_for_line("heli-rig: ready", timeout=30)
-        with open_transport(f"serial:{slave}") as tr:
-            host = Host(tr)
-            host.send(P.ENABLE, enable(P.CMD_ARM))
-            host.wait_status(armed, "armed", volts=(7.0, 7.0))
+        with armed_at_7v(child) as host:
             child.send_signal(sig)
-            try:  # read what it sends on its way out, up to the hang-up of its end
-                host.wait_status(lambda s: not armed(s), "disarmed")
-            except TransportError:
-                pass
+            until_disarmed(host)
             assert child.wait(timeout=WAIT) == 0
             assert not armed(host.status)  # the rig said so on its way out
     finally:
@@ -310,16 +323,8 @@ def test_a_log_that_cannot_be_written_is_a_safe_stop_not_a_traceback(tmp_path):
     child = _procs.spawn_module("firmware_sim", "--log-dir", str(log_dir), "--bus", "serial:pty",
                                 env={"TMPDIR": str(tmp)})
     try:
-        slave = child.wait_for_line("heli-rig: serial port", timeout=30).split()[-1]
-        child.wait_for_line("heli-rig: ready", timeout=30)
-        with open_transport(f"serial:{slave}") as tr:
-            host = Host(tr)
-            host.send(P.ENABLE, enable(P.CMD_ARM))
-            host.wait_status(armed, "armed", volts=(7.0, 7.0))
-            try:   # the rig's 128 kB log buffer fills within a few seconds of 1 kHz rows
-                host.wait_status(lambda s: not armed(s), "disarmed", volts=(7.0, 7.0), timeout=60)
-            except TransportError:
-                pass   # or it hung up its end first
+        with armed_at_7v(child) as host:
+            until_disarmed(host, volts=(7.0, 7.0), timeout=60)   # its 128 kB log buffer fills in seconds at 1 kHz
             assert child.wait(timeout=WAIT) == 1
     finally:
         child.terminate()
