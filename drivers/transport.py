@@ -133,6 +133,11 @@ class CanTransport(Transport):
         self._monotonic = time.monotonic
         self._held: deque = deque()   # frames ``wait`` received, for the next recv
 
+    def add_listeners(self, listeners: tuple) -> None:
+        """More listeners, from now on: a log file made once the bus is open, so that a bus that cannot
+        be opened leaves no file."""
+        self._listeners += tuple(listeners)
+
     def wait(self, timeout: float) -> bool:
         """python-can has no readiness test common to every interface: receive (python-can's own
         timed wait), and hold the frame for the next ``recv``."""

@@ -97,7 +97,8 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _print_summary(summary: dict, log_dir, out=None) -> None:
+def _print_summary(summary: dict, log_dir, out=None, earlier_kept: bool = False) -> None:
+    from .run_files import RIG_FILES, run_files
     out = sys.stdout if out is None else out   # looked up now: a caller may have replaced it
     print(f"controller {summary['controller']} on {summary['bus']} ({summary['rig']}), "
           f"scenario {summary['scenario']}: {summary['exit_reason']}", file=out)
@@ -116,10 +117,16 @@ def _print_summary(summary: dict, log_dir, out=None) -> None:
     if comp.get("p50") is not None:
         print(f"  compute p50 {comp['p50']:.1f} us, p99 {comp['p99']:.1f} us; "
               f"lateness p99 {late['p99']:.1f} us", file=out)
-    rig_logs = ", rig_log.csv, rig_rx.csv, rig_summary.json (the embedded rig's)" if summary["bus"] == "sim" else ""
-    mcap = ", telemetry.mcap" if (Path(log_dir) / "telemetry.mcap").is_file() else ""
-    print(f"  logs: {log_dir}/ summary.json, telemetry.csv, timing.csv{mcap}{rig_logs}", file=out)
-    print(f"  plot: heli-hil plot {log_dir}", file=out)
+    if earlier_kept:
+        print(f"  logs: none written: {log_dir} holds an earlier run, left as it was", file=out)
+        return
+    names = run_files(log_dir)   # this run's: an earlier run's were removed before it wrote (heli_hil.run_files)
+    rig = [n for n in names if n in RIG_FILES]
+    listed = ", ".join(n for n in names if n not in RIG_FILES) + (f", {', '.join(rig)} (the embedded rig's)"
+                                                                   if rig else "")
+    print(f"  logs: {log_dir}/ {listed or 'none'}", file=out)
+    if "telemetry.csv" in names:
+        print(f"  plot: heli-hil plot {log_dir}", file=out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -185,15 +192,15 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
 
     from .runner import run
-    summaries: list[dict] = []
+    report: dict = {}
     try:
-        code = run(cfg, summary_to=summaries)
+        code = run(cfg, report_to=report)
     except ConfigError as exc:  # found only when the run starts (the log directory cannot be made)
         print(f"heli-hil: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    if summaries:   # (wherever summary.json went: a full disk's run said where on stderr)
+    if report:   # (wherever summary.json went: a full disk's run said where on stderr)
         try:
-            _print_summary(summaries[0], cfg.log_dir)
+            _print_summary(report["summary"], cfg.log_dir, earlier_kept=report["earlier_kept"])
         except OSError:   # the terminal is gone (a closed ssh session): the run's files say it all
             pass
     return code

@@ -26,6 +26,7 @@ from .estimator import Estimator
 from .log_beside import beside_wanted
 from .loop import HilLoop, StopRequested
 from .rig_link import RigLink
+from .run_files import clear_earlier_run, run_files
 from .safety import Fault, Supervisor
 from .schema import ConfigError
 from .sd_notify import Notifier, NotifyError
@@ -152,10 +153,11 @@ def _fault(faults: list, loop, kind: str, detail: str) -> None:
                    "phase": loop.phase if loop is not None else "setup", "kind": kind, "detail": detail})
 
 
-def run(cfg: RunConfig, stdout=None, stderr=None, summary_to: list | None = None) -> int:
+def run(cfg: RunConfig, stdout=None, stderr=None, report_to: dict | None = None) -> int:
     """Fly; return the exit code.  summary.json is written whatever happens, even on an error
-    nobody anticipated (then named as an ``internal`` fault, exit 1); ``summary_to``, a list, is given
-    the summary too (wherever the file could be written)."""
+    nobody anticipated (then named as an ``internal`` fault, exit 1); ``report_to``, a dict, is given
+    ``summary`` (wherever the file could be written), ``summary_path`` (where it was, None: nowhere)
+    and ``earlier_kept`` (the bus could not be opened: log_dir's earlier run is left as it was)."""
     stdout = sys.stdout if stdout is None else stdout   # looked up now: a caller may have replaced them
     stderr = sys.stderr if stderr is None else stderr
     stop = StopFlag()
@@ -163,7 +165,7 @@ def run(cfg: RunConfig, stdout=None, stderr=None, summary_to: list | None = None
     on_main = threading.current_thread() is threading.main_thread()
     old_handlers = catch_stop_signals(stop) if on_main else {}
     try:
-        return _run(cfg, stop, stdout, stderr, summary_to)
+        return _run(cfg, stop, stdout, stderr, report_to)
     finally:
         for s, h in old_handlers.items():
             signal.signal(s, h)
@@ -204,7 +206,7 @@ def _say_realtime_refused(rt: RealtimeReport, stderr) -> None:
               f"memlock in /etc/security/limits.d/ (docs/daemon.md)", file=stderr)
 
 
-def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr, summary_to: list | None = None) -> int:
+def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr, report_to: dict | None = None) -> int:
     _check_sim_core(cfg)
     notifier = _notifier()
     line = None
@@ -229,6 +231,7 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr, summary_to: list | None
     loop = None
     confirmed = None
     scope = None
+    earlier_kept = False   # the bus could not be opened, and log_dir holds an earlier run: left as it was
     if getattr(cfg, "scope", None) is not None and cfg.scope.enabled:
         from .scope import start_scope   # before the flight: a scope that cannot come up is exit 2, no flight
         scope = start_scope(cfg, stdout)
@@ -243,10 +246,17 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr, summary_to: list | None
             raise
     try:
         if bs.kind == "sim":
+            clear_earlier_run(log_dir)
             transport = _open_sim(cfg, clock, log_dir)
         else:
-            transport = open_transport(bs, can_listeners=_can_listeners(cfg, log_dir) if bs.kind == "can" else (),
-                                       **cfg.bus_options) if bs.kind == "can" else open_transport(bs)
+            try:   # before the log directory is touched: a bus that cannot be opened leaves it as it was
+                transport = open_transport(bs, **cfg.bus_options) if bs.kind == "can" else open_transport(bs)
+            except BaseException:
+                earlier_kept = bool(run_files(log_dir))
+                raise
+            clear_earlier_run(log_dir)
+            if bs.kind == "can":
+                transport.add_listeners(_can_listeners(cfg, log_dir))
         link = RigLink(transport)
         trigger, trigger_why = _trigger(cfg, clock_kind, transport)
         # a long lockstep flight's rows packed, and formatted (telemetry.mcap too) beside it on another CPU
@@ -349,9 +359,9 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr, summary_to: list | None
             summary["scope"] = _quietly(lambda: scope.finish(exit_reason, faults), stderr, "stopping the scope")
         if operate is not None:
             summary["operate"] = _quietly(operate.finish, stderr, "stopping the control channel")
-        _write_summary(summary, log_dir, stderr)
-        if summary_to is not None:
-            summary_to.append(summary)
+        path = _write_summary(summary, log_dir, stderr, elsewhere=earlier_kept)
+        if report_to is not None:
+            report_to.update(summary=summary, summary_path=path, earlier_kept=earlier_kept)
         if cfg.mcap and telemetry is not None and not mcap_done:
             # from the CSV logs, never in the loop
             from .mcap_log import write_mcap
@@ -366,32 +376,36 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr, summary_to: list | None
     return code
 
 
-def _write_summary(summary: dict, log_dir: Path, stderr) -> Path | None:
-    """summary.json in the log directory, or (a full disk, a lost mount) in the temp directory, said on
-    stderr; None when it could be written nowhere (then it goes to stderr itself)."""
+def _write_summary(summary: dict, log_dir: Path, stderr, elsewhere: bool = False) -> Path | None:
+    """summary.json in the log directory, or (a full disk, a lost mount; ``elsewhere``: the bus could
+    not be opened, and the directory's earlier run is kept) in the temp directory, said on stderr; None
+    when it could be written nowhere (then it goes to stderr itself)."""
     text = json.dumps(summary, indent=2, allow_nan=False, default=_jsonable) + "\n"
-    path = log_dir / "summary.json"
-    tmp = log_dir / "summary.json.tmp"
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)     # whole or not at all: never a cut file a reader takes for the run's
-        return path
-    except OSError as exc:
-        first = f"{type(exc).__name__}: {exc}"
-    for stale in (tmp, path):     # neither a cut one nor an earlier run's may stand for this run
+    if elsewhere:
+        first = None
+    else:
+        path = log_dir / "summary.json"
+        tmp = log_dir / "summary.json.tmp"
         try:
-            stale.unlink(missing_ok=True)
-        except OSError:
-            pass
+            tmp.write_text(text)
+            os.replace(tmp, path)     # whole or not at all: never a cut file a reader takes for the run's
+            return path
+        except OSError as exc:
+            first = f"cannot be written in {log_dir} ({type(exc).__name__}: {exc})"
+        for stale in (tmp, path):     # neither a cut one nor an earlier run's may stand for this run
+            try:
+                stale.unlink(missing_ok=True)
+            except OSError:
+                pass
     import tempfile
     alt = Path(tempfile.gettempdir()) / f"heli-hil-summary-{log_dir.name}-{os.getpid()}.json"
+    why = first or f"not written in {log_dir}, whose earlier run is left as it was (the bus could not be opened)"
     try:
         alt.write_text(text)
     except OSError as exc:
-        _say(stderr, f"heli-hil: summary.json: cannot be written in {log_dir} ({first}) nor {alt} ({exc}); "
-                     f"here it is:\n{text}")
+        _say(stderr, f"heli-hil: summary.json: {why}, nor in {alt} ({exc}); here it is:\n{text}")
         return None
-    _say(stderr, f"heli-hil: summary.json: cannot be written in {log_dir} ({first}): written to {alt} instead")
+    _say(stderr, f"heli-hil: summary.json: {why}: written to {alt} instead")
     return alt
 
 

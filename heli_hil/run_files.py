@@ -1,0 +1,47 @@
+"""The files a flight leaves in its log directory, so that a directory holds one flight's.
+
+A run into a directory that holds an earlier one rewrites the files it writes; the ones it does not
+write would stand beside it and be read as its own: ``events.csv`` of an earlier flight flown with the
+control channel (``heli-hil plot`` draws its requests, ``write_mcap`` puts them in telemetry.mcap), an
+earlier telemetry.mcap when ``[log] mcap`` is off, the embedded rig's files after a flight off bus sim
+(``heli-hil compare`` reads rig_summary.json's injection), a CAN log in another format, the earlier
+flight's plot.  So the earlier run's files are removed before the new run writes its first, by these
+names only: nothing else in the directory is touched.
+
+A bus that cannot be opened (a mistyped device, an adapter unplugged) is found before that: the
+earlier run is then left as it was, and the attempt's summary goes elsewhere (heli_hil.runner).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from .config import CAN_LOG_FORMATS
+
+#: every file ``heli-hil run`` writes in its log directory (and ``heli-hil plot``'s default), in the
+#: order ``heli-hil run`` lists them; the embedded rig's are last
+RUN_FILES = ("summary.json", "telemetry.csv", "timing.csv", "telemetry.mcap", "events.csv",
+             *(f"frames.{fmt}" for fmt in CAN_LOG_FORMATS if fmt != "none"), "plot.png",
+             "rig_log.csv", "rig_rx.csv", "rig_summary.json")
+#: the embedded rig's (bus sim) among them
+RIG_FILES = ("rig_log.csv", "rig_rx.csv", "rig_summary.json")
+
+
+def run_files(log_dir: Path) -> list[str]:
+    """The names of RUN_FILES present in ``log_dir``, in RUN_FILES' order."""
+    return [name for name in RUN_FILES if (Path(log_dir) / name).is_file()]
+
+
+def clear_earlier_run(log_dir: Path) -> None:
+    """Remove an earlier run's files from ``log_dir`` (RUN_FILES, and nothing else).  A file that
+    cannot be removed raises its OSError: the run is then not flown into a directory it cannot make
+    its own."""
+    for name in RUN_FILES:
+        path = Path(log_dir) / name
+        if path.is_file() or path.is_symlink():
+            try:
+                path.unlink()
+            except FileNotFoundError:
+                pass
+            except OSError as exc:
+                raise OSError(exc.errno, f"the earlier run's {name} cannot be removed: {exc.strerror}",
+                              str(path)) from None

@@ -1,0 +1,125 @@
+"""A log directory holds one run's files (heli_hil.run_files): a run into a directory with an earlier run
+removes the earlier run's files it does not write itself, and nothing else; a bus that cannot be opened
+leaves the earlier run as it was.  Real flights through ``heli-hil run``'s own entry point, real buses."""
+from __future__ import annotations
+
+import hashlib
+import json
+import tempfile
+
+import pytest
+from mcap.reader import make_reader
+
+from heli_hil.cli import main
+from heli_hil.run_files import run_files
+from tests._runs import summary, write_config
+
+
+def _earlier_run(tmp_path, log):
+    """A real 1 s flight in ``log``, its plot, and what an earlier flight with other settings left there:
+    the control channel's events.csv (one applied request) and a CAN log; with a user's own file and
+    directory beside them."""
+    cfg = write_config(tmp_path, duration=1.0, name="earlier.toml")
+    assert main(["run", str(cfg), "--log-dir", str(log)]) == 0
+    assert main(["plot", str(log)]) == 0
+    (log / "events.csv").write_text("t,tick,request,outcome,detail\n0.500000,250,set_reference elevation=0.3,"
+                                    "applied,\n")
+    (log / "frames.blf").write_bytes(b"LOGG earlier")
+    (log / "notes.txt").write_text("the lab's notes")
+    (log / "extra").mkdir()
+    (log / "extra" / "keep.csv").write_text("1\n")
+
+
+def _digests(log):
+    return {p.relative_to(log): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(log.rglob("*"))
+            if p.is_file()}
+
+
+def _logs_line(out: str) -> str:
+    return next(ln for ln in out.splitlines() if ln.startswith("  logs: "))
+
+
+def _topics(path):
+    with open(path, "rb") as fh:
+        return {ch.topic for _, ch, _ in make_reader(fh).iter_messages()}
+
+
+def test_a_run_removes_the_earlier_runs_files_it_does_not_write_and_nothing_else(tmp_path, capsys):
+    log = tmp_path / "l"
+    _earlier_run(tmp_path, log)
+    capsys.readouterr()
+    cfg = write_config(tmp_path, duration=1.0)
+    assert main(["run", str(cfg), "--log-dir", str(log)]) == 0
+    out = capsys.readouterr().out
+    assert not (log / "events.csv").exists()          # else plot and telemetry.mcap show its request
+    assert "/heli/events" not in _topics(log / "telemetry.mcap")
+    assert not (log / "frames.blf").exists() and not (log / "plot.png").exists()
+    assert (log / "notes.txt").read_text() == "the lab's notes" and (log / "extra" / "keep.csv").is_file()
+    names = run_files(log)
+    assert names == ["summary.json", "telemetry.csv", "timing.csv", "telemetry.mcap", "rig_log.csv",
+                     "rig_rx.csv", "rig_summary.json"]
+    assert _logs_line(out) == (f"  logs: {log}/ summary.json, telemetry.csv, timing.csv, telemetry.mcap, "
+                               f"rig_log.csv, rig_rx.csv, rig_summary.json (the embedded rig's)")
+    # with telemetry.mcap off, the earlier one does not stand for this flight either
+    off = write_config(tmp_path, duration=1.0, name="off.toml", extra="[log]\nmcap = false\n")
+    assert main(["run", str(off), "--log-dir", str(log)]) == 0
+    assert not (log / "telemetry.mcap").exists()
+    assert "telemetry.mcap" not in _logs_line(capsys.readouterr().out)
+
+
+def test_a_bus_that_opens_replaces_the_earlier_run_even_when_no_rig_answers(tmp_path, capsys):
+    """python-can's virtual bus with no rig on it: the bus opens, the run is this one (the embedded rig's
+    files of the earlier flight on sim gone), and its summary says the rig never armed."""
+    log = tmp_path / "l"
+    _earlier_run(tmp_path, log)
+    capsys.readouterr()
+    cfg = write_config(tmp_path, duration=1.0, extra="[safety]\narm_timeout_s = 0.3\n[bus]\ncan_log = \"asc\"\n")
+    assert main(["run", str(cfg), "--bus", "can:virtual:one-run-test", "--disturbances-on", "none",
+                 "--log-dir", str(log)]) == 1
+    out = capsys.readouterr().out
+    s = summary(log)
+    assert s["bus"] == "can:virtual:one-run-test" and s["timing"]["ticks"] == 0
+    assert [f["phase"] for f in s["faults"]] == ["arming"]
+    for name in ("rig_log.csv", "rig_rx.csv", "rig_summary.json", "events.csv", "frames.blf", "plot.png"):
+        assert not (log / name).exists(), name
+    assert (log / "frames.asc").is_file() and (log / "notes.txt").is_file()
+    assert _logs_line(out).startswith(f"  logs: {log}/ summary.json, telemetry.csv, timing.csv")
+    assert "rig_log.csv" not in _logs_line(out) and "frames.asc" in _logs_line(out)
+
+
+@pytest.mark.parametrize("bus", ["serial:/dev/heli-hil-no-such-port", "can:socketcan:nosuchcan0"],
+                         ids=["serial", "socketcan"])
+def test_a_bus_that_cannot_be_opened_leaves_the_earlier_run_as_it_was(tmp_path, monkeypatch, capsys, bus):
+    log = tmp_path / "l"
+    _earlier_run(tmp_path, log)
+    before = _digests(log)
+    capsys.readouterr()
+    monkeypatch.setenv("TMPDIR", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", None)
+    cfg = write_config(tmp_path, duration=1.0)
+    assert main(["run", str(cfg), "--bus", bus, "--disturbances-on", "none", "--log-dir", str(log)]) == 1
+    out, err = capsys.readouterr()
+    assert _digests(log) == before                      # byte for byte, and no file added (no frames.asc)
+    assert _logs_line(out) == f"  logs: none written: {log} holds an earlier run, left as it was"
+    alt = list((tmp_path / "tmp").glob("heli-hil-summary-l-*.json"))
+    assert len(alt) == 1 and f"written to {alt[0]} instead" in err and "the bus could not be opened" in err
+    s = json.loads(alt[0].read_text())
+    assert s["bus"] == bus and [(f["phase"], f["kind"]) for f in s["faults"]] == [("setup", "transport")]
+
+
+def test_a_bus_that_cannot_be_opened_writes_its_summary_into_a_directory_without_a_run(tmp_path, capsys):
+    """The contract: summary.json whatever happens.  Only an earlier run's files count as one: a user's own
+    file in the directory does not keep the summary out."""
+    log = tmp_path / "l"
+    log.mkdir()
+    (log / "notes.txt").write_text("mine")
+    cfg = write_config(tmp_path, duration=1.0)
+    assert main(["run", str(cfg), "--bus", "serial:/dev/heli-hil-no-such-port", "--disturbances-on", "none",
+                 "--log-dir", str(log)]) == 1
+    out = capsys.readouterr().out
+    assert [f["kind"] for f in summary(log)["faults"]] == ["transport"]
+    assert sorted(p.name for p in log.iterdir()) == ["notes.txt", "summary.json"]
+    assert _logs_line(out) == f"  logs: {log}/ summary.json"
+    assert "  plot: " not in out                        # nothing flown to draw
+
