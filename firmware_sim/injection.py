@@ -27,7 +27,8 @@ Faults change the plant or what the encoders report::
                                                      encoder_silent after [firmware] encoder_silent_samples)
     start = 3.0 (default 0), end = 8.0 (optional) on every fault
 
-Every window is ``start <= t < end``.  ``Injection`` precomputes everything so
+Every window is ``start <= t < end``.  The sizes (amplitude, frequency_hz, bias_deg, viscous,
+coulomb) are held to |value| <= 1e6, the rig parameters' bound (heli_plant.params.PLAUSIBLE).  ``Injection`` precomputes everything so
 that the per-sample calls (1 kHz on the rig) are a few float comparisons, and
 the common no-fault case returns at once.
 """
@@ -35,6 +36,8 @@ from __future__ import annotations
 
 import math
 from typing import Any, Mapping, Sequence
+
+from heli_plant.params import PLAUSIBLE
 
 AXES3 = ("elevation", "pitch", "travel")
 _DIST_AXES = ("elevation", "pitch")
@@ -67,7 +70,11 @@ class InjectionError(ValueError):
 
 # --- parsing helpers -----------------------------------------------------------------
 
-def _num(tab: Mapping[str, Any], key: str, at: str, default: float | None = None) -> float:
+def _num(tab: Mapping[str, Any], key: str, at: str, default: float | None = None,
+         magnitude: bool = False) -> float:
+    """``tab[key]`` as a finite float; ``magnitude``: a size the plant multiplies in (an acceleration,
+    a frequency, a friction, a bias), held to the rig parameters' bound (heli_plant.params.PLAUSIBLE), so
+    that a typo (1e308) is refused here rather than overflowing mid-flight."""
     if key not in tab:
         if default is None:
             raise InjectionError(f"{at}: {key}: missing (required for kind {tab.get('kind')!r})")
@@ -78,6 +85,8 @@ def _num(tab: Mapping[str, Any], key: str, at: str, default: float | None = None
     v = float(v)
     if not math.isfinite(v):
         raise InjectionError(f"{at}: {key}: {v!r} is not finite")
+    if magnitude and abs(v) > PLAUSIBLE:
+        raise InjectionError(f"{at}: {key}: {v!r} is beyond any rig (|value| <= {PLAUSIBLE:g})")
     return v
 
 
@@ -159,7 +168,7 @@ class Injection:
             at = f"{where}: disturbances[{i}]"
             kind = _check_table(tab, at, _DIST_KINDS, _DIST_KEYS)
             axis = _choice(tab, "axis", at, _DIST_AXES)
-            amp = _num(tab, "amplitude", at)
+            amp = _num(tab, "amplitude", at, magnitude=True)
             start, end = _window(tab, at)
             desc = {"axis": axis, "kind": kind, "start": start, "amplitude": amp}
             omega = phase = 0.0
@@ -171,7 +180,7 @@ class Injection:
                 stop = min(end, start + dur)
                 desc["duration"] = dur
             elif kind == "sine":
-                f_hz = _num(tab, "frequency_hz", at)
+                f_hz = _num(tab, "frequency_hz", at, magnitude=True)
                 if not f_hz > 0:
                     raise InjectionError(f"{at}: frequency_hz: must be > 0, got {f_hz!r}")
                 ph = _num(tab, "phase_deg", at, 0.0)
@@ -207,14 +216,14 @@ class Injection:
                 if kind == "encoder_stuck":
                     stuck.append([ax, start, end, None])
                 elif kind == "encoder_bias":
-                    b = _num(tab, "bias_deg", at)
+                    b = _num(tab, "bias_deg", at, magnitude=True)
                     bias.append((ax, math.radians(b), start, end))
                     desc["bias_deg"] = b
                 else:
                     if "viscous" not in tab and "coulomb" not in tab:
                         raise InjectionError(f"{at}: viscous/coulomb: give at least one of them")
-                    visc = _num(tab, "viscous", at, 0.0)
-                    coul = _num(tab, "coulomb", at, 0.0)
+                    visc = _num(tab, "viscous", at, 0.0, magnitude=True)
+                    coul = _num(tab, "coulomb", at, 0.0, magnitude=True)
                     for k, v in (("viscous", visc), ("coulomb", coul)):
                         if v < 0:
                             raise InjectionError(f"{at}: {k}: must be >= 0, got {v!r}")

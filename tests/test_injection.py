@@ -152,6 +152,14 @@ def test_to_dict_describes_what_is_configured():
     ([], [{"kind": "encoder_bias", "axis": "pitch", "bias_deg": float("nan")}],
      "test.toml: faults[0]: bias_deg: nan is not finite"),
     ([], ["not a table"], "test.toml: faults[0]: expected a table, got str"),
+    # a size the plant multiplies in, beyond any rig: refused here, not an overflow mid-flight
+    ([{"axis": "pitch", "kind": "step", "amplitude": -1e308}], [],
+     "test.toml: disturbances[0]: amplitude: -1e+308 is beyond any rig (|value| <= 1e+06)"),
+    ([{"axis": "pitch", "kind": "sine", "amplitude": 1.0, "frequency_hz": 1e300}], [],
+     "test.toml: disturbances[0]: frequency_hz: 1e+300 is beyond any rig"),
+    ([], [{"kind": "friction", "axis": "travel", "coulomb": 1e7}], "test.toml: faults[0]: coulomb: 10000000.0 is beyond"),
+    ([], [{"kind": "friction", "axis": "travel", "viscous": 2e6}], "test.toml: faults[0]: viscous: 2000000.0 is beyond"),
+    ([], [{"kind": "encoder_bias", "axis": "pitch", "bias_deg": 1e308}], "test.toml: faults[0]: bias_deg: 1e+308 is"),
 ])
 def test_bad_tables_name_where_index_and_key(dist, faults, message):
     with pytest.raises(InjectionError) as exc:
