@@ -334,6 +334,7 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr, report_to: dict | None 
                 _quietly(log.close, stderr, f"closing {log.path}")
         if transport is not None:
             _quietly(transport.close, stderr, f"closing {cfg.bus}")
+            _say_rig_summary_moved(transport, log_dir, stderr)
         mcap_done, log_writer = False, ("flight", None)
         if any(log.binary for log in logs):   # the rows formatted beside the flight (done once it has their end)
             from .log_beside import finish_logs
@@ -407,6 +408,20 @@ def _write_summary(summary: dict, log_dir: Path, stderr, elsewhere: bool = False
         return None
     _say(stderr, f"heli-hil: summary.json: {why}: written to {alt} instead")
     return alt
+
+
+def _say_rig_summary_moved(transport, log_dir: Path, stderr) -> None:
+    """One line when the embedded rig's rig_summary.json could not go to the log directory (its log
+    failed: a full disk): where it went, as the host's own summary.json says."""
+    if not isinstance(transport, SimTransport) or transport.firmware.log is None:
+        return
+    path = transport.rig_summary_path
+    if path is None:
+        _say(stderr, f"heli-hil: the embedded rig's rig_summary.json: cannot be written in {log_dir} nor in the "
+                     f"temp directory")
+    elif path.parent != log_dir:
+        _say(stderr, f"heli-hil: the embedded rig's rig_summary.json: cannot be written in {log_dir}: "
+                     f"written to {path} instead")
 
 
 def _quietly(fn, stderr, what: str):

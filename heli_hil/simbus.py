@@ -30,6 +30,7 @@ class SimTransport(Transport):
         self.stats = TransportStats()
         self._rx: deque = deque(maxlen=4096)  # a host that stops reading cannot grow memory
         self._now = 0.0
+        self.rig_summary_path = None
 
     def advance(self, now: float) -> None:
         """Run the rig up to ``now``; what it publishes becomes readable."""
@@ -70,4 +71,7 @@ class SimTransport(Transport):
         return out
 
     def close(self) -> None:
-        self.firmware.close()
+        """The embedded rig stopped and its logs closed; ``rig_summary_path`` is where its
+        rig_summary.json went (its log directory, or the temp directory when that refused it; None:
+        nowhere)."""
+        self.rig_summary_path = self.firmware.close()

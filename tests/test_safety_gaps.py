@@ -10,6 +10,7 @@ from __future__ import annotations
 import errno
 import json
 import math
+import os
 
 import pytest
 
@@ -367,6 +368,27 @@ def test_a_full_disk_is_a_log_io_fault_and_the_summary_goes_elsewhere(tmp_path, 
     assert [f["kind"] for f in s["faults"]] == ["log_io"] and "No space left" in s["faults"][0]["detail"]
     assert s["rig_confirmed_disarmed"] is True
     _assert_rig_left_safe(tmp_path / "l")
+
+
+def test_the_embedded_rigs_summary_sent_elsewhere_is_said(tmp_path, monkeypatch, capsys):
+    """The embedded rig's rig_summary.json refused by its log directory (its temporary file a link to
+    /dev/full: the kernel's ENOSPC, no root): it goes to the temp directory, and heli-hil run says where."""
+    log = tmp_path / "l"
+    log.mkdir()
+    os.symlink("/dev/full", log / "rig_summary.json.tmp")
+    monkeypatch.setenv("TMPDIR", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    import tempfile
+    monkeypatch.setattr(tempfile, "tempdir", None)
+    assert main(["run", str(write_config(tmp_path, duration=1.0)), "--log-dir", str(log)]) == 0
+    out, err = capsys.readouterr()
+    alt = list((tmp_path / "tmp").glob("heli-rig-summary-l-*.json"))
+    assert len(alt) == 1 and not (log / "rig_summary.json").exists()
+    assert (f"heli-hil: the embedded rig's rig_summary.json: cannot be written in {log}: written to {alt[0]} "
+            f"instead") in err.splitlines()
+    rs = json.loads(alt[0].read_text())
+    assert rs["armed"] is False and rs["voltages"] == [0.0, 0.0]
+    assert "rig_summary.json" not in next(ln for ln in out.splitlines() if ln.startswith("  logs: "))
 
 
 # --- the host's rejection of stale or repeated encoder samples -----------------------------------------
