@@ -87,9 +87,12 @@ def test_a_bus_that_opens_replaces_the_earlier_run_even_when_no_rig_answers(tmp_
     assert "rig_log.csv" not in _logs_line(out) and "frames.asc" in _logs_line(out)
 
 
-@pytest.mark.parametrize("bus", ["serial:/dev/heli-hil-no-such-port", "can:socketcan:nosuchcan0"],
-                         ids=["serial", "socketcan"])
-def test_a_bus_that_cannot_be_opened_leaves_the_earlier_run_as_it_was(tmp_path, monkeypatch, capsys, bus):
+@pytest.mark.parametrize("bus,extra", [("serial:/dev/heli-hil-no-such-port", []), ("can:socketcan:nosuchcan0", []),
+                                       ("serial:/dev/heli-hil-no-such-port", ["--operate"])],
+                         ids=["serial", "socketcan", "serial-operate"])
+def test_a_bus_that_cannot_be_opened_leaves_the_earlier_run_as_it_was(tmp_path, monkeypatch, capsys, bus, extra):
+    """Nothing changed nor added: no CAN log made before the bus opened, no events.csv of the control
+    channel (up before the bus), and its socket gone with it."""
     log = tmp_path / "l"
     _earlier_run(tmp_path, log)
     before = _digests(log)
@@ -98,9 +101,10 @@ def test_a_bus_that_cannot_be_opened_leaves_the_earlier_run_as_it_was(tmp_path, 
     (tmp_path / "tmp").mkdir()
     monkeypatch.setattr(tempfile, "tempdir", None)
     cfg = write_config(tmp_path, duration=1.0)
-    assert main(["run", str(cfg), "--bus", bus, "--disturbances-on", "none", "--log-dir", str(log)]) == 1
+    assert main(["run", str(cfg), "--bus", bus, "--disturbances-on", "none", "--log-dir", str(log), *extra]) == 1
     out, err = capsys.readouterr()
     assert _digests(log) == before                      # byte for byte, and no file added (no frames.asc)
+    assert sorted(p.name for p in log.iterdir() if p.name.startswith(".") or p.suffix == ".sock") == []
     assert _logs_line(out) == f"  logs: none written: {log} holds an earlier run, left as it was"
     alt = list((tmp_path / "tmp").glob("heli-hil-summary-l-*.json"))
     assert len(alt) == 1 and f"written to {alt[0]} instead" in err and "the bus could not be opened" in err

@@ -88,6 +88,7 @@ class ControlChannel:
         self._wake_r, self._wake_w = socket.socketpair()
         self._thread: threading.Thread | None = None
         self._events = None
+        self._events_path: Path | None = None
         self._events_csv = None
         self._closing = False
         self._ours: tuple[int, int] | None = None   # (device, inode) of the socket we bound: the one we remove
@@ -123,7 +124,11 @@ class ControlChannel:
                 pass
         sock.setblocking(False)
         self._sock = sock
-        self._events = open(self.path.parent / "events.csv", "w", newline="", encoding="utf-8")
+        # Under a name of its own until the flight is built (attach): the log directory's earlier run is
+        # cleared only once the bus is open (heli_hil.run_files), and a bus that cannot be opened leaves
+        # that run as it was, its events.csv too.
+        self._events_path = self.path.parent / f".events.csv.{os.getpid()}"
+        self._events = open(self._events_path, "w", newline="", encoding="utf-8")
         self._events_csv = csv.writer(self._events)
         self._events_csv.writerow(EVENT_FIELDS)
         self._events.flush()
@@ -134,6 +139,10 @@ class ControlChannel:
         return self
 
     def attach(self, loop) -> None:
+        """The flight this channel operates, built: its requests' log becomes the run's events.csv."""
+        final = self.path.parent / "events.csv"
+        os.replace(self._events_path, final)
+        self._events_path = final
         self.loop = loop
 
     def finish(self) -> dict:
@@ -159,6 +168,11 @@ class ControlChannel:
             pass
         if self._events is not None:
             self._events.close()
+            if self.loop is None:   # no flight was built: what was asked before is not a run's log
+                try:
+                    os.unlink(self._events_path)
+                except OSError:
+                    pass
         return {"enabled": True, "socket": str(self.path), **self.counts,
                 "controller": self.prep.label, "follows": dict(self.follows), "changes": self.applied}
 
