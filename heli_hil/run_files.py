@@ -17,11 +17,13 @@ from pathlib import Path
 
 from .config import CAN_LOG_FORMATS
 
-#: every file ``heli-hil run`` writes in its log directory (and ``heli-hil plot``'s default), in the
-#: order ``heli-hil run`` lists them; the embedded rig's are last
+#: every file ``heli-hil run`` writes in its log directory, in the order it lists them; the embedded
+#: rig's are last
 RUN_FILES = ("summary.json", "telemetry.csv", "timing.csv", "telemetry.mcap", "events.csv",
-             *(f"frames.{fmt}" for fmt in CAN_LOG_FORMATS if fmt != "none"), "plot.png",
+             *(f"frames.{fmt}" for fmt in CAN_LOG_FORMATS if fmt != "none"),
              "rig_log.csv", "rig_rx.csv", "rig_summary.json")
+#: what clearing an earlier run removes: its files and its plot (``heli-hil plot``'s default)
+EARLIER_RUN_FILES = (*RUN_FILES, "plot.png")
 #: the embedded rig's (bus sim) among them
 RIG_FILES = ("rig_log.csv", "rig_rx.csv", "rig_summary.json")
 
@@ -31,11 +33,19 @@ def run_files(log_dir: Path) -> list[str]:
     return [name for name in RUN_FILES if (Path(log_dir) / name).is_file()]
 
 
+def holds_a_run(log_dir: Path) -> bool:
+    """Whether ``log_dir`` holds an earlier run: its summary.json or telemetry.csv, which every run
+    writes (a directory with only, say, a plot.png of the user's own is not a run's)."""
+    return any((Path(log_dir) / name).is_file() for name in ("summary.json", "telemetry.csv"))
+
+
 def clear_earlier_run(log_dir: Path) -> None:
-    """Remove an earlier run's files from ``log_dir`` (RUN_FILES, and nothing else).  A file that
-    cannot be removed raises its OSError: the run is then not flown into a directory it cannot make
-    its own."""
-    for name in RUN_FILES:
+    """Remove an earlier run's files from ``log_dir`` (EARLIER_RUN_FILES, nothing else), when it holds one.
+    A file that cannot be removed raises its OSError: the run is then not flown into a directory it
+    cannot make its own."""
+    if not holds_a_run(log_dir):
+        return
+    for name in EARLIER_RUN_FILES:
         path = Path(log_dir) / name
         if path.is_file() or path.is_symlink():
             try:

@@ -26,7 +26,7 @@ from .estimator import Estimator
 from .log_beside import beside_wanted
 from .loop import HilLoop, StopRequested
 from .rig_link import RigLink
-from .run_files import clear_earlier_run, run_files
+from .run_files import clear_earlier_run, holds_a_run
 from .safety import Fault, Supervisor
 from .schema import ConfigError
 from .sd_notify import Notifier, NotifyError
@@ -252,7 +252,7 @@ def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr, report_to: dict | None 
             try:   # before the log directory is touched: a bus that cannot be opened leaves it as it was
                 transport = open_transport(bs, **cfg.bus_options) if bs.kind == "can" else open_transport(bs)
             except BaseException:
-                earlier_kept = bool(run_files(log_dir))
+                earlier_kept = holds_a_run(log_dir)
                 raise
             clear_earlier_run(log_dir)
             if bs.kind == "can":

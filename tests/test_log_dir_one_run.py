@@ -113,17 +113,22 @@ def test_a_bus_that_cannot_be_opened_leaves_the_earlier_run_as_it_was(tmp_path, 
 
 
 def test_a_bus_that_cannot_be_opened_writes_its_summary_into_a_directory_without_a_run(tmp_path, capsys):
-    """The contract: summary.json whatever happens.  Only an earlier run's files count as one: a user's own
-    file in the directory does not keep the summary out."""
+    """The contract: summary.json whatever happens.  Only an earlier run's summary.json or telemetry.csv
+    makes a run: a user's own files in the directory (a plot.png among them) neither keep the summary out
+    nor are removed."""
     log = tmp_path / "l"
     log.mkdir()
     (log / "notes.txt").write_text("mine")
+    (log / "plot.png").write_bytes(b"the user's own picture")
     cfg = write_config(tmp_path, duration=1.0)
     assert main(["run", str(cfg), "--bus", "serial:/dev/heli-hil-no-such-port", "--disturbances-on", "none",
                  "--log-dir", str(log)]) == 1
     out = capsys.readouterr().out
     assert [f["kind"] for f in summary(log)["faults"]] == ["transport"]
-    assert sorted(p.name for p in log.iterdir()) == ["notes.txt", "summary.json"]
-    assert _logs_line(out) == f"  logs: {log}/ summary.json"
+    assert sorted(p.name for p in log.iterdir()) == ["notes.txt", "plot.png", "summary.json"]
+    assert (log / "plot.png").read_bytes() == b"the user's own picture"
+    assert _logs_line(out) == f"  logs: {log}/ summary.json"     # (the run's files: not the user's)
     assert "  plot: " not in out                        # nothing flown to draw
-
+    # and a flight there leaves them too
+    assert main(["run", str(cfg), "--log-dir", str(log)]) == 0
+    assert (log / "notes.txt").read_text() == "mine"
