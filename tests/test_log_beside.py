@@ -245,14 +245,21 @@ f = Follower(d, mcap=False)
 pid = f._proc.pid
 fds = {{}}
 end = time.monotonic() + 60
-while str(rows_path(d / "timing.csv")) not in fds.values():   # the child past its start: its own files open
-    assert time.monotonic() < end
-    fds = {{}}
+def listing():
+    got = {{}}
     for n in os.listdir(f"/proc/{{pid}}/fd"):
         try:
-            fds[int(n)] = os.readlink(f"/proc/{{pid}}/fd/{{n}}")
+            got[int(n)] = os.readlink(f"/proc/{{pid}}/fd/{{n}}")
         except FileNotFoundError:
             pass
+    return got
+while str(rows_path(d / "timing.csv")) not in fds.values():   # the child past its start: its own files open
+    assert time.monotonic() < end
+    fds = listing()
+# taken again, whole, once past its start: the listing that saw its files was read one link at a time while
+# the child was setting up, so a low descriptor could read as it was before the child's dup2 (fd 0 as the
+# inherited /dev/null) and a higher one as a file it opened after
+fds = listing()
 ctl = os.stat(f"/proc/{{pid}}/fd/0").st_ino
 flags = int(open(f"/proc/{{pid}}/fdinfo/0").read().split("flags:")[1].split()[0], 8)
 print(json.dumps({{"start": f.start, "fds": fds, "ctl_is_ours": ctl == os.fstat(f._proc._ctl).st_ino,
