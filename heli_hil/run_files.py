@@ -10,12 +10,18 @@ names only: nothing else in the directory is touched.
 
 A bus that cannot be opened (a mistyped device, an adapter unplugged) is found before that: the
 earlier run is then left as it was, and the attempt's summary goes elsewhere (heli_hil.runner).
+
+A directory another flight is writing to is refused (LogDirLock): clearing it, or rewriting its files,
+would lose that flight's logs under it.
 """
 from __future__ import annotations
 
+import fcntl
+import os
 from pathlib import Path
 
 from .config import CAN_LOG_FORMATS
+from .schema import ConfigError
 
 #: every file ``heli-hil run`` writes in its log directory, in the order it lists them; the embedded
 #: rig's are last
@@ -55,3 +61,36 @@ def clear_earlier_run(log_dir: Path) -> None:
             except OSError as exc:
                 raise OSError(exc.errno, f"the earlier run's {name} cannot be removed: {exc.strerror}",
                               str(path)) from None
+
+
+class LogDirLock:
+    """The log directory held by this run while it flies and writes: an exclusive ``flock`` on the
+    directory itself (no lock file left behind; the kernel lets go when the process ends, however it
+    ends).  Another run into the same directory meanwhile is a ConfigError (exit 2) before it touches
+    anything.  A file system that has no such locks (some network mounts) flies unlocked."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = Path(log_dir)
+        self._fd: int | None = None
+
+    def __enter__(self) -> "LogDirLock":
+        try:
+            fd = os.open(self.log_dir, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+        except OSError as exc:
+            raise ConfigError(f"log directory {str(self.log_dir)!r}: cannot be opened: {exc.strerror or exc}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise ConfigError(f"log directory {str(self.log_dir)!r}: another flight is writing to it (its logs "
+                              f"would be lost under it): give this one another --log-dir, or wait for it to "
+                              f"end") from None
+        except OSError:   # no flock here (ENOLCK, EINVAL on some network file systems): unlocked
+            pass
+        self._fd = fd
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._fd is not None:
+            os.close(self._fd)   # (the lock goes with it)
+            self._fd = None

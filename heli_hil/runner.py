@@ -26,7 +26,7 @@ from .estimator import Estimator
 from .log_beside import beside_wanted
 from .loop import HilLoop, StopRequested
 from .rig_link import RigLink
-from .run_files import clear_earlier_run, holds_a_run
+from .run_files import LogDirLock, clear_earlier_run, holds_a_run
 from .safety import Fault, Supervisor
 from .schema import ConfigError
 from .sd_notify import Notifier, NotifyError
@@ -209,12 +209,18 @@ def _say_realtime_refused(rt: RealtimeReport, stderr) -> None:
 def _run(cfg: RunConfig, stop: StopFlag, stdout, stderr, report_to: dict | None = None) -> int:
     _check_sim_core(cfg)
     notifier = _notifier()
-    line = None
     log_dir = cfg.log_dir
     try:
         log_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(f"log directory {str(log_dir)!r}: cannot be created: {exc.strerror or exc}") from None
+    with LogDirLock(log_dir):   # (exit 2 while another flight writes there: its files would be lost under it)
+        return _fly(cfg, stop, stdout, stderr, report_to, notifier)
+
+
+def _fly(cfg: RunConfig, stop: StopFlag, stdout, stderr, report_to: dict | None, notifier) -> int:
+    line = None
+    log_dir = cfg.log_dir
     clock_kind = cfg.effective_clock()
     clock = LockstepClock() if clock_kind == "lockstep" else RealtimeClock(cfg.spin_us * 1e-6)
     duration = cfg.effective_duration()

@@ -132,3 +132,28 @@ def test_a_bus_that_cannot_be_opened_writes_its_summary_into_a_directory_without
     # and a flight there leaves them too
     assert main(["run", str(cfg), "--log-dir", str(log)]) == 0
     assert (log / "notes.txt").read_text() == "mine"
+
+
+def test_a_run_into_a_directory_another_flight_is_writing_to_is_refused_and_touches_nothing(tmp_path, capsys):
+    """A flight flying (lockstep, held at its control socket's requests: ``heli-hil run --operate`` in
+    another process); a second run into its directory: exit 2, one line, before it touches anything; the
+    first flight then ends whole, every tick it flew in its telemetry.csv."""
+    from tests._operate import _ask, _fly, _until
+    host, sock, log = _fly(tmp_path / "first", "adrc")
+    try:
+        _until(sock, 1.0, host)
+        cfg = write_config(tmp_path, duration=1.0)
+        assert main(["run", str(cfg), "--log-dir", str(log)]) == 2
+        out, err = capsys.readouterr()
+        assert out == "" and err.splitlines() == [
+            f"heli-hil: log directory {str(log)!r}: another flight is writing to it (its logs would be lost "
+            f"under it): give this one another --log-dir, or wait for it to end"]
+        assert (log / "events.csv").is_file() and (log / "rig_log.csv").is_file()
+        assert _ask(sock, "stop")["ok"]
+        assert host.proc.wait(timeout=60) == 0
+    finally:
+        host.terminate()
+    s = summary(log)
+    assert s["exit_reason"] == "stopped by heli-hil ctl stop" and s["timing"]["ticks"] > 500
+    with open(log / "telemetry.csv") as fh:
+        assert sum(1 for _ in fh) == 1 + s["timing"]["ticks"]
