@@ -118,8 +118,9 @@ class HilLoop:
             raise StopRequested(self.stop.signame)
 
     def fault_time(self) -> float:
-        """The time of the tick a fault was raised in: flight time, or time since arming began."""
-        return self.flight_time if self.phase == "flight" else self.arming_time
+        """The time of the tick a fault was raised in (or a request came, heli_hil.operate): flight time
+        once the flight has flown a tick (its safe stop too), else time since arming began."""
+        return self.flight_time if self.phase == "flight" or self.ticks else self.arming_time
 
     # -- arming ------------------------------------------------------------------------------
     def arm(self, timeout_s: float, startup_frames: int) -> None:

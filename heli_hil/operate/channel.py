@@ -3,10 +3,11 @@
 The thread accepts any number of clients (``selectors``), reads newline-delimited JSON requests,
 checks and prepares each (heli_hil.operate.requests: a design, a set-point's limits) and offers the
 change to the loop in its slot (heli_hil.handover).  It then waits, polling, for the loop to say at
-which tick it applied it, and answers one line.  Requests are served one at a time, in the order
-their lines complete: two clients at once are each answered, in turn.
+which tick it applied it, and answers one line.  Requests are served one at a time, the clients in
+turn (one request of each a round), at most MAX_REQUESTS_PER_S over all; a client whose socket cannot
+take its answer (it does not read them) is dropped, never waited for.
 
-The loop never waits for the channel.  While the channel prepares a change it holds the
+The loop never waits for the channel.  While the channel handles a request it holds the
 interpreter's lock for at most ``PREPARE_SWITCH_S`` at a time (``sys.setswitchinterval``), so a
 design in Python delays a tick by a fraction of a period, not CPython's 5 ms default.  Idle, the
 thread sleeps in ``select``.
@@ -41,6 +42,58 @@ PREPARE_SWITCH_S = 1e-4
 #: s: how often the channel looks whether the loop has taken a change
 POLL_S = 2e-4
 EVENT_FIELDS = ("t", "tick", "request", "outcome", "detail")
+#: requests a second the channel answers at most, over all its clients (PACE_BURST of them at once): each
+#: holds the interpreter's lock for tens of us, and a client sending faster (a script in a tight loop, or
+#: one that never reads) waits in the kernel's buffers rather than taking the loop's periods (seen before:
+#: 100 of 500 periods lost to one client's stream of status requests in a real-time flight)
+MAX_REQUESTS_PER_S = 500.0
+PACE_BURST = 20
+#: what _take_line gives for a line longer than MAX_LINE (answered with one refusal)
+_TOO_LONG = object()
+
+
+class _Pace:
+    """At most ``rate`` a second on average, ``burst`` of them back to back: ``wait`` sleeps (the
+    interpreter's lock free) until the next may go."""
+
+    def __init__(self, rate: float, burst: int) -> None:
+        self.period = 1.0 / rate
+        self.burst = burst
+        self.next = 0.0
+
+    def wait(self) -> None:
+        now = time.monotonic()
+        if self.next > now:
+            time.sleep(self.next - now)
+            now = self.next
+        self.next = max(self.next, now - (self.burst - 1) * self.period) + self.period
+
+
+def _take_line(conn, buf: bytearray, skipping: set):
+    """The next request in a client's buffer: its line (bytes, without the newline), _TOO_LONG (a line
+    past MAX_LINE, whose rest up to its newline is then dropped as it comes), or None (no whole line)."""
+    while True:
+        nl = buf.find(b"\n")
+        if conn in skipping:   # the rest of a line already refused: dropped, never read as a request
+            if nl < 0:
+                buf.clear()
+                return None
+            del buf[:nl + 1]
+            skipping.discard(conn)
+            continue
+        if nl < 0 and len(buf) <= MAX_LINE:
+            return None
+        if nl < 0 or nl > MAX_LINE:
+            if nl < 0:
+                buf.clear()
+                skipping.add(conn)
+            else:
+                del buf[:nl + 1]
+            return _TOO_LONG
+        line = bytes(buf[:nl])
+        del buf[:nl + 1]
+        if line.strip():
+            return line
 
 
 def _claim(path: Path) -> None:
@@ -81,7 +134,7 @@ class ControlChannel:
         self.prep.warm()
         self.loop = None
         self.follows = {ax: "scenario" for ax in AXES}   # what each axis follows, as last applied
-        self.counts = {"requests": 0, "applied": 0, "refused": 0, "answered": 0}
+        self.counts = {"requests": 0, "applied": 0, "refused": 0, "answered": 0, "clients_dropped": 0}
         self.applied: list[dict] = []
         self._sock: socket.socket | None = None
         self._sel = selectors.DefaultSelector()
@@ -178,10 +231,15 @@ class ControlChannel:
 
     # -- the thread ------------------------------------------------------------------------
     def _serve(self) -> None:
-        buffers: dict[socket.socket, bytearray] = {}
+        """Clients served in turn, one request of each a round, paced to MAX_REQUESTS_PER_S over all: a
+        client's lines wait in its buffer (and it is not read again) until they are answered, so a flood
+        neither grows memory nor starves the others, a ``stop`` among them included."""
+        bufs: dict[socket.socket, bytearray] = {}
         skipping: set[socket.socket] = set()   # clients whose too-long line is dropped up to its newline
+        queued: list[socket.socket] = []      # clients with lines read and not yet answered, not read meanwhile
+        pace = _Pace(MAX_REQUESTS_PER_S, PACE_BURST)
         while not self._closing:
-            for key, _ in self._sel.select(timeout=0.5):
+            for key, _ in self._sel.select(timeout=0.0 if queued else 0.5):
                 if key.data == "wake":
                     return
                 if key.fileobj is self._sock:
@@ -190,7 +248,7 @@ class ControlChannel:
                     except OSError:
                         continue
                     conn.setblocking(False)
-                    buffers[conn] = bytearray()
+                    bufs[conn] = bytearray()
                     self._sel.register(conn, selectors.EVENT_READ, "client")
                     continue
                 conn = key.fileobj
@@ -201,57 +259,53 @@ class ControlChannel:
                 except OSError:
                     data = b""
                 if not data:   # gone (mid-line or not): what it had not finished is dropped
-                    self._sel.unregister(conn)
-                    conn.close()
-                    buffers.pop(conn, None)
-                    skipping.discard(conn)
+                    self._drop(conn, bufs, skipping, queued)
                     continue
-                buf = buffers[conn]
-                buf += data
-                while True:
-                    nl = buf.find(b"\n")
-                    if conn in skipping:   # the rest of a line already refused: dropped, never read as a request
-                        if nl < 0:
-                            buf.clear()
-                            break
-                        del buf[:nl + 1]
-                        skipping.discard(conn)
-                        continue
-                    if nl < 0 and len(buf) <= MAX_LINE:
-                        break
-                    if nl < 0 or nl > MAX_LINE:   # too long: one answer, and the line dropped to its end
-                        self._reply(conn, self._refuse("(too long)", f"a request line is at most {MAX_LINE} bytes"))
-                        if nl < 0:
-                            buf.clear()
-                            skipping.add(conn)
-                            break
-                        del buf[:nl + 1]
-                        continue
-                    line = bytes(buf[:nl])
-                    del buf[:nl + 1]
-                    if line.strip():
-                        self._reply(conn, self._answer(line))
+                bufs[conn] += data
+                self._sel.unregister(conn)
+                queued.append(conn)
+            for conn in list(queued):   # one request of each, in turn
+                item = _take_line(conn, bufs[conn], skipping)
+                if item is None:        # all answered: read it again
+                    queued.remove(conn)
+                    self._sel.register(conn, selectors.EVENT_READ, "client")
+                    continue
+                pace.wait()
+                answer = (self._refuse("(too long)", f"a request line is at most {MAX_LINE} bytes")
+                          if item is _TOO_LONG else self._answer(item))
+                if not self._reply(conn, answer):
+                    self.counts["clients_dropped"] += 1
+                    self._drop(conn, bufs, skipping, queued)
 
-    def _reply(self, conn: socket.socket, answer: dict) -> None:
-        data = (json.dumps(answer, separators=(",", ":")) + "\n").encode()
-        conn.setblocking(True)
-        conn.settimeout(1.0)
-        try:
-            conn.sendall(data)
-        except OSError:
-            pass   # the client went away: its answer is in events.csv
-        finally:
+    def _drop(self, conn, bufs: dict, skipping: set, queued: list) -> None:
+        """A client closed, gone, or not reading its answers: forgotten, with what it had not had answered."""
+        if conn in queued:
+            queued.remove(conn)
+        else:
             try:
-                conn.setblocking(False)
-            except OSError:
+                self._sel.unregister(conn)
+            except (KeyError, ValueError):
                 pass
+        conn.close()
+        bufs.pop(conn, None)
+        skipping.discard(conn)
+
+    def _reply(self, conn: socket.socket, answer: dict) -> bool:
+        """The answer, without waiting: False when the client cannot take it whole now (gone, or its
+        socket's buffer full of answers it has not read), and it is then dropped; its answers are in
+        events.csv.  (Waiting for a client that does not read held every other client, a ``stop`` too.)"""
+        data = (json.dumps(answer, separators=(",", ":")) + "\n").encode()
+        try:
+            return conn.send(data) == len(data)
+        except OSError:   # BlockingIOError (full), BrokenPipeError, ConnectionResetError
+            return False
 
     # -- one request -----------------------------------------------------------------------
     def _now(self) -> tuple[float, int]:
         loop = self.loop
         if loop is None:
             return 0.0, 0
-        return (loop.flight_time if loop.phase == "flight" else loop.arming_time), loop.ticks
+        return loop.fault_time(), loop.ticks
 
     def _event(self, t: float, tick: int, request: str, outcome: str, detail: str) -> None:
         self._events_csv.writerow((f"{t:.6f}", tick, request, outcome, detail))
@@ -266,11 +320,17 @@ class ControlChannel:
 
     def _answer(self, line: bytes) -> dict:
         """One answer whatever the line: a request that trips over something no check foresaw is refused
-        with what it was, and the channel serves on (it must never fall silent while the flight flies)."""
+        with what it was, and the channel serves on (it must never fall silent while the flight flies).
+        Every request is handled at the PREPARE_SWITCH_S switch interval: the loop waits at most that
+        for the interpreter's lock, whatever the request."""
+        old = sys.getswitchinterval()
+        sys.setswitchinterval(PREPARE_SWITCH_S)
         try:
             return self._handle(line)
         except Exception as exc:   # noqa: BLE001 - the channel's boundary
             return self._refuse("(request)", f"not handled: {type(exc).__name__}: {exc}"[:300])
+        finally:
+            sys.setswitchinterval(old)
 
     def _handle(self, line: bytes) -> dict:
         try:
@@ -296,8 +356,6 @@ class ControlChannel:
         if loop is None or loop.phase != "flight":
             phase = "arming" if loop is None else loop.phase
             return self._refuse(text, f"the flight is {phase}: changes are taken while it flies")
-        old = sys.getswitchinterval()
-        sys.setswitchinterval(PREPARE_SWITCH_S)
         try:
             after = None
             if op == "set_reference":
@@ -316,8 +374,6 @@ class ControlChannel:
                 detail = f"{label} ({table['name']}) designed for {self.cfg.rig.params.name} at {self.cfg.rate_hz:g} Hz"
         except Refused as exc:
             return self._refuse(text, str(exc))
-        finally:
-            sys.setswitchinterval(old)
         asked = loop.ticks
         if not self.slot.offer(change):   # cannot happen: one request at a time, each waits for its take
             return self._refuse(text, "the loop has not taken the last change yet")
