@@ -163,7 +163,9 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.cmd == "ctl":
         from .operate.ctl import main as ctl_main
-        return ctl_main(args.target, args.request, as_json=args.json)
+        # (REMAINDER takes every word after the target, --json too: it is the option wherever it stands)
+        words = [w for w in args.request if w != "--json"]
+        return ctl_main(args.target, words, as_json=args.json or len(words) != len(args.request))
 
     from .config import load_config
     try:

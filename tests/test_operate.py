@@ -402,6 +402,11 @@ def test_ctl_says_what_happened_in_one_line_and_its_exit_code(tmp_path):
         st = run("status")
         assert st.wait(timeout=30) == 0 and st.lines[0].startswith("flight: ") and "(0.0698132 rad)" in st.lines[0], \
             st.lines
+        for argv in (("--json", str(log), "status"), (str(log), "status", "--json")):   # wherever it stands
+            js = Child([sys.executable, "-m", "heli_hil", "ctl", *argv])
+            assert js.wait(timeout=30) == 0 and json.loads(js.lines[0])["outcome"] == "status", js.stderr_text()
+        js = run("set", "reference", "elevation=4deg", "--json")
+        assert js.wait(timeout=30) == 0 and json.loads(js.lines[0])["outcome"] == "applied", js.stderr_text()
         _stop(sock, host)
     finally:
         host.terminate()
