@@ -94,6 +94,22 @@ def pin_cpu(cpu: int | None, rep: RealtimeReport) -> None:
     rep.cpus = available_cpus()
 
 
+#: us: the largest CPU wake-up latency bound taken (the kernel's PM QoS takes an int32)
+MAX_CPU_LATENCY_US = 2_000_000_000
+
+
+def parse_cpu_latency(text: str) -> int | None:
+    """``--cpu-latency-us``'s value: a whole number of us from 0 to MAX_CPU_LATENCY_US (ASCII digits
+    only: not ``1_000``, ``+5`` nor ``٣``, which int() takes), or ``off`` (None); ValueError saying what
+    is wrong otherwise."""
+    text = str(text).strip()
+    if text == "off":
+        return None
+    if text.isascii() and text.isdigit() and int(text) <= MAX_CPU_LATENCY_US:
+        return int(text)
+    raise ValueError(f"expected a whole number of us from 0 to {MAX_CPU_LATENCY_US}, or off, got {text!r}")
+
+
 def hold_cpu_latency(us: int, rep: RealtimeReport, device: str = CPU_LATENCY_DEVICE) -> None:
     """Ask the kernel to keep every CPU's wake-up latency at or below ``us`` until ``release_realtime``
     (or the process's end) closes the request; say what came of it in ``rep``."""

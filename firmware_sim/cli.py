@@ -15,6 +15,7 @@ import argparse
 import math
 import sys
 
+from drivers.realtime import parse_cpu_latency
 from heli_plant.params import MODELS, RigConfigError
 from .rig_config import FIRMWARE_CORES, load_rig_config
 
@@ -39,15 +40,10 @@ def _seconds(text: str) -> float:
 
 
 def _latency(text: str) -> int | None:
-    if text == "off":
-        return None
     try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of us or off") from None
-    if not 0 <= v <= 2_000_000_000:
-        raise argparse.ArgumentTypeError(f"{text!r}: must be from 0 to 2000000000 us, or off")
-    return v
+        return parse_cpu_latency(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from drivers.busspec import BusSpecError, parse_bus_spec
+from drivers.realtime import MAX_CPU_LATENCY_US, parse_cpu_latency
 from heli_plant.params import CONFIG_DIR, RigConfigError, RigParams, authority, load_rig_file, read_toml, validate
 from heli_plant.params import resolve_named_file as _resolve_named
 
@@ -453,18 +454,14 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     cpu_latency = lt.raw("cpu_latency_us", 0)
     if cpu_latency is False:
         cpu_latency = None
-    elif isinstance(cpu_latency, bool) or not isinstance(cpu_latency, int) or not 0 <= cpu_latency <= 2_000_000_000:
+    elif isinstance(cpu_latency, bool) or not isinstance(cpu_latency, int) or not 0 <= cpu_latency <= MAX_CPU_LATENCY_US:
         raise ConfigError(f"{lt.where} cpu_latency_us: expected a whole number of us from 0 (no CPU may halt) "
-                          f"to 2000000000, or false (ask none), got {cpu_latency!r}")
+                          f"to {MAX_CPU_LATENCY_US}, or false (ask none), got {cpu_latency!r}")
     if cpu_latency_us is not None:
-        text = str(cpu_latency_us).strip()
-        if text == "off":
-            cpu_latency = None
-        elif text.isdigit() and int(text) <= 2_000_000_000:
-            cpu_latency = int(text)
-        else:
-            raise ConfigError(f"--cpu-latency-us: expected a whole number of us from 0 to 2000000000, or off, "
-                              f"got {cpu_latency_us!r}")
+        try:
+            cpu_latency = parse_cpu_latency(cpu_latency_us)
+        except ValueError as exc:
+            raise ConfigError(f"--cpu-latency-us: {exc}") from None
     trig = lt.string("trigger", "deadline", choices=TRIGGERS)
     if trigger is not None:
         if trigger not in TRIGGERS:

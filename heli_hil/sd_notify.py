@@ -58,10 +58,9 @@ class Notifier:
         raw = env.get("WATCHDOG_USEC")
         pid = env.get("WATCHDOG_PID")
         if raw and (not pid or pid == str(os.getpid())):
-            try:
-                usec = int(raw)
-            except ValueError:
-                raise NotifyError(f"WATCHDOG_USEC={raw!r}: not a whole number of microseconds") from None
+            if not (raw.isascii() and raw.isdigit()):   # (int() would take "1_000", " 5", "+5", "٣")
+                raise NotifyError(f"WATCHDOG_USEC={raw!r}: not a whole number of microseconds")
+            usec = int(raw)
             if usec <= 0:
                 raise NotifyError(f"WATCHDOG_USEC={raw!r}: not a positive number of microseconds")
         return cls(address, usec)

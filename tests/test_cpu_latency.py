@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import sys
 import time
@@ -120,6 +121,23 @@ def test_hold_and_release_in_this_process():
             release_realtime(b)
             release_realtime(a)
         assert _in_force() == (before, {})
+
+
+@pytest.mark.parametrize("text", ["1_000", "+5", "²", "٣", "-1", "2000000001", "1e3", ""])
+def test_a_bound_that_is_not_a_whole_number_of_us_is_refused_alike_by_the_host_and_the_rig(tmp_path, text):
+    """One reader of ``--cpu-latency-us`` for both commands (drivers.realtime.parse_cpu_latency): ASCII digits
+    only (int() takes ``1_000``, ``+5`` and ``٣``; ``²`` passed str.isdigit and then raised), exit 2, one line."""
+    import subprocess
+    import sys
+    from drivers.realtime import parse_cpu_latency
+    from tests._procs import REPO, clean_env
+    with pytest.raises(ValueError, match=re.escape(f"got {text!r}")):
+        parse_cpu_latency(text)
+    for argv in (["-m", "heli_hil", "run", str(REPO / "configs" / "pid.toml")], ["-m", "firmware_sim", "--bus", "serial:pty"]):
+        p = subprocess.run([sys.executable, *argv, f"--cpu-latency-us={text}"], cwd=tmp_path, env=clean_env(),
+                           capture_output=True, text=True, timeout=60)
+        assert p.returncode == 2 and len(p.stderr.splitlines()) == 1 and repr(text) in p.stderr, (argv, p.stderr)
+    assert parse_cpu_latency(" 100 ") == 100 and parse_cpu_latency("off") is None and parse_cpu_latency("0") == 0
 
 
 def test_refused_device_leaves_none_and_a_note(tmp_path):

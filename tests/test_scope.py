@@ -314,7 +314,8 @@ def test_scope_argument_and_defaults():
     assert parse_scope_arg(":9000").host == DEFAULT_HOST
     assert parse_scope_arg("localhost").host == DEFAULT_HOST
     assert parse_scope_arg("[::1]:9000").host == "::1"
-    for bad in ("foo:80", "127.0.0.1:http", "127.0.0.1:70000", "::1:80", "[::1"):
+    for bad in ("foo:80", "127.0.0.1:http", "127.0.0.1:70000", "::1:80", "[::1", ":²", ":٣٣٣٣"):   # (digits to
+        # str.isdigit, not to a port: int() raised on the first and took the second)
         with pytest.raises(ConfigError, match="--scope"):
             parse_scope_arg(bad)
 

@@ -90,6 +90,8 @@ def test_no_notify_socket_no_notifier_and_the_watchdog_only_for_its_own_pid():
 @pytest.mark.parametrize("env,says", [
     ({"NOTIFY_SOCKET": "vsock:2:1234"}, "not a Unix socket path"),
     ({"NOTIFY_SOCKET": "/run/x", "WATCHDOG_USEC": "2s"}, "not a whole number"),
+    ({"NOTIFY_SOCKET": "/run/x", "WATCHDOG_USEC": "1_000"}, "not a whole number"),   # int() takes these
+    ({"NOTIFY_SOCKET": "/run/x", "WATCHDOG_USEC": " 5"}, "not a whole number"),
     ({"NOTIFY_SOCKET": "/run/x", "WATCHDOG_USEC": "0"}, "not a positive number"),
 ])
 def test_an_unusable_notify_environment_is_named(env, says):

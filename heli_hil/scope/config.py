@@ -55,7 +55,7 @@ def _host(value: str, where: str) -> str:
 
 def _port(value, where: str) -> int:
     if isinstance(value, str):
-        if not value.isdigit():
+        if not (value.isascii() and value.isdigit()):   # (str.isdigit takes '²' and '٣', int() not the first)
             raise ConfigError(f"{where}: port {value!r} is not a number from 0 to 65535")
         value = int(value)
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 65535:
