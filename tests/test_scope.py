@@ -680,6 +680,17 @@ def test_the_operate_api_is_the_pages_own_and_says_off_without_operate(tmp_path,
     assert code == 403
     code, body = request(f.base + "/api/operate", tok, method="POST", headers={"X-Heli-Scope": "operate"})
     assert code == 200 and json.loads(body)["outcome"] == "refused"
+    import http.client
+    import urllib.parse
+    where = urllib.parse.urlsplit(f.base)
+    for bad in ("abc", "-1"):   # (raised out of the handler; read until the client closed)
+        c = http.client.HTTPConnection(where.hostname, where.port, timeout=10)
+        c.putrequest("POST", f"/api/operate?token={tok}", skip_accept_encoding=True)
+        c.putheader("X-Heli-Scope", "operate")
+        c.putheader("Content-Length", bad)
+        c.endheaders()
+        assert c.getresponse().status == 400, bad
+        c.close()
     code, body = request(f.base + "/api/operate", tok)
     assert code == 200 and json.loads(body)["outcome"] == "status"
     os.kill(f.child.pid, signal.SIGINT)

@@ -239,7 +239,8 @@ class Handler(BaseHTTPRequestHandler):
     page: bytes
 
     def log_message(self, fmt, *args) -> None:
-        _log(f"{self.client_address[0]} {fmt % args}")
+        # control characters escaped, as http.server's own log_message does: a request line is the client's
+        _log(f"{self.client_address[0]} {(fmt % args).translate(self._control_char_table)}")
 
     # -- checks on every request ------------------------------------------------------------
     def _token_ok(self, query: dict) -> bool:
@@ -316,7 +317,11 @@ class Handler(BaseHTTPRequestHandler):
         if g is None:
             return
         path, _ = g
-        n = int(self.headers.get("Content-Length") or 0)
+        length = (self.headers.get("Content-Length") or "0").strip()
+        if not (length.isascii() and length.isdigit()):   # ('abc' raised out of the handler, '-1' read to EOF)
+            self._send(400, b"bad request: Content-Length is not a whole number of bytes\n")
+            return
+        n = int(length)
         body = self.rfile.read(min(n, 65536)) if n else b""
         if path not in ("/api/stop", "/api/operate"):
             self._send(404, b"not found\n")
