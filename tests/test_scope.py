@@ -620,9 +620,9 @@ def test_the_operate_panel_in_a_real_browser(tmp_path, flights):
         f = Flight(tmp_path, f"127.0.0.1:{free_port()}", args=("--operate",))
         flights.append(f)
         assert f.token   # a page that can steer the flight needs its token, on 127.0.0.1 too
+        drv.get(f.url)   # as soon as its address is printed: seconds before the control channel is up
+        _wait_js(drv, "window.heliOperate && heliOperate.enabled", timeout=60)
         f.wait_flying()
-        drv.get(f.url)
-        _wait_js(drv, "window.heliOperate && heliOperate.enabled")
         assert drv.find_element("id", "operate").is_displayed()
         assert _js(drv, "heliOperate.status.controller") == "run"   # the config file's name
         box = drv.find_element("id", "op-elevation")

@@ -7,6 +7,7 @@
   var token = document.querySelector('meta[name="heli-scope-token"]').content;
   var tq = token ? '?token=' + encodeURIComponent(token) : '';
   var DEG = Math.PI / 180;
+  var RETRY_MS = 1000;   // until the flight's control channel answers
   var AXES = ['elevation', 'pitch', 'travel'];
   var op = window.heliOperate = {enabled: false, status: null, last: null, errors: [], shownGains: null};
 
@@ -55,7 +56,11 @@
     return fetch('api/operate' + tq, {cache: 'no-store'})
       .then(function (r) { return r.json(); })
       .then(function (st) {
-        if (st.outcome !== 'status') return;   // 'off': flown without --operate, the panel stays hidden
+        if (st.outcome === 'off') return;   // flown without --operate: the panel stays hidden
+        if (st.outcome !== 'status') {      // the channel not up yet (it designs every shipped config
+          if (!op.enabled) setTimeout(refresh, RETRY_MS);   // first, seconds after this page is served)
+          return;
+        }
         op.enabled = true;
         op.status = st;
         $('operate').hidden = false;
@@ -75,7 +80,10 @@
           op.shownGains = shown;
         }
       })
-      .catch(function (e) { op.errors.push(String(e)); });
+      .catch(function (e) {
+        op.errors.push(String(e));
+        if (!op.enabled) setTimeout(refresh, RETRY_MS);
+      });
   }
 
   $('op-set').addEventListener('click', function () {
