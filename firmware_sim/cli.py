@@ -126,6 +126,9 @@ def main(argv: list[str] | None = None) -> int:
         except ReplayError as exc:
             print(f"{PROG} replay: {exc}", file=sys.stderr)
             return 2
+        except KeyboardInterrupt:   # (the prediction is written whole at the end, or not at all)
+            print(f"{PROG} replay: interrupted; {args.out} not written", file=sys.stderr)
+            return 130
         return 0
     if args.command == "plant":
         from .plant_link import run_plant

@@ -14,6 +14,7 @@ is the whole cost (``heli_hil.bench.replay`` measures it).
 from __future__ import annotations
 
 import math
+import os
 import sys
 from pathlib import Path
 from typing import TextIO
@@ -22,7 +23,7 @@ import numpy as np
 
 from heli_plant.cbuild import BuildError
 from heli_plant.models import PlantError, make_plant
-from heli_plant.recorded import read_columns
+from heli_plant.recorded import MAX_MODEL_STEP_S, read_columns
 from .rig_config import RigSetup
 
 REQUIRED = ("t", "ref_elevation", "ref_pitch", "ref_travel", "elevation", "pitch", "travel",
@@ -36,10 +37,14 @@ class ReplayError(ValueError):
     """A telemetry file or model that cannot be replayed (message names the file, column or row)."""
 
 
-def read_telemetry(path: str | Path) -> dict[str, np.ndarray]:
-    """The required columns of a telemetry CSV as float arrays; extra columns are ignored."""
-    return read_columns(path, REQUIRED, columns=REQUIRED, min_rows=2, finite=True, increasing=True,
-                        error=ReplayError).data
+def read_telemetry(path: str | Path, notes: list | None = None) -> dict[str, np.ndarray]:
+    """The required columns of a telemetry CSV as float arrays; extra columns are ignored.  A last row
+    cut short (a flight killed mid-write) is left out, said in ``notes``."""
+    cols = read_columns(path, REQUIRED, columns=REQUIRED, min_rows=2, finite=True, bounded=True, increasing=True,
+                        max_step_s=MAX_MODEL_STEP_S, cut_last=True, error=ReplayError)
+    if cols.note is not None and notes is not None:
+        notes.append(cols.note)
+    return cols.data
 
 
 def replay_arrays(plant, t: np.ndarray, v_front: np.ndarray, v_back: np.ndarray,
@@ -78,11 +83,16 @@ def error_summary(pred: np.ndarray, meas: np.ndarray) -> dict[str, dict[str, flo
 def write_prediction(path: str | Path, t: np.ndarray, pred: np.ndarray, meas: np.ndarray) -> None:
     rows = np.column_stack((t, pred, meas)).tolist()
     fmt = _ROW.__mod__
-    try:
-        with open(path, "w", buffering=1 << 20) as fh:
-            fh.write(OUT_HEADER + "\n")
-            fh.write("\n".join(map(fmt, map(tuple, rows))))
-            fh.write("\n")
+    tmp = Path(path).with_name(f".{Path(path).name}.{os.getpid()}.tmp")
+    try:   # whole or not at all: an interrupted or failed write leaves no cut file (nor an earlier one cut)
+        try:
+            with open(tmp, "w", buffering=1 << 20) as fh:
+                fh.write(OUT_HEADER + "\n")
+                fh.write("\n".join(map(fmt, map(tuple, rows))))
+                fh.write("\n")
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
     except OSError as exc:
         raise ReplayError(f"{path}: cannot write: {exc.strerror or exc}") from None
 
@@ -90,7 +100,12 @@ def write_prediction(path: str | Path, t: np.ndarray, pred: np.ndarray, meas: np
 def replay_file(input_path: str | Path, out_path: str | Path, setup: RigSetup, model: str | None = None,
                 out: TextIO | None = sys.stdout) -> dict:
     """Replay ``input_path`` through the rig's model (or ``model``); write ``out_path``; return the summary."""
-    tel = read_telemetry(input_path)
+    if Path(out_path).resolve() == Path(input_path).resolve():
+        raise ReplayError(f"--out {out_path}: is the --input file (it would be overwritten)")
+    notes: list[str] = []
+    tel = read_telemetry(input_path, notes)
+    for n in notes:
+        print(f"heli-rig replay: {n}", file=sys.stderr)
     params = setup.params if model is None else setup.params.with_(model=model)
     try:
         plant = make_plant(params)

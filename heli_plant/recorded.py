@@ -18,6 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .params import PLAUSIBLE
+
+#: s: the longest interval between two rows that replay and identification take: beyond it the log has a
+#: gap (rows missing), which a model fed each row's voltages would cross as one step (a loaded machine's
+#: lost periods are milliseconds)
+MAX_MODEL_STEP_S = 1.0
+
 
 class LogFileError(ValueError):
     """A log file that cannot be read as its columns: one line naming the file and the row or column."""
@@ -75,13 +82,16 @@ def _tail_start(fh, size: int) -> int:
 
 
 def read_columns(path: str | Path, required=(), *, columns=None, min_rows: int = 0, finite: bool = False,
-                 increasing: bool = False, cut_last: bool = False, digest: bool = False,
-                 error: type[Exception] = LogFileError) -> Columns:
+                 bounded: bool = False, increasing: bool = False, max_step_s: float | None = None,
+                 cut_last: bool = False, digest: bool = False, error: type[Exception] = LogFileError) -> Columns:
     """``path``'s columns ``columns`` (None: every column of its header), each of ``required`` there, as
     float arrays (views of one (rows, columns) array); ``error`` (one line) for a file that cannot be read
     so.  ``min_rows``: fewer data rows refused; ``finite``: a required column's nan/inf refused;
-    ``increasing``: column ``t`` must increase row by row; ``cut_last``: a last row without its line end
-    is left out (said in ``note``); ``digest``: the file's sha256 in ``Columns.sha256`` (else "").
+    ``bounded``: a required column's value (but ``t``'s) beyond PLAUSIBLE refused (an angle or a voltage no
+    rig has: a damaged row, which would overflow a model's arithmetic); ``increasing``: column ``t`` must
+    increase row by row, and by at most ``max_step_s`` (a gap: rows missing, which a model fed the row's
+    voltages would cross as one step); ``cut_last``: a last row without its line end is left out (said in
+    ``note``); ``digest``: the file's sha256 in ``Columns.sha256`` (else "").
 
     numpy parses the rows straight from the file (an hour's log at 1 kHz is millions of rows: no Python
     object a row, nor the file's bytes held); only a file numpy refuses is split into lines, to name the
@@ -152,9 +162,23 @@ def read_columns(path: str | Path, required=(), *, columns=None, min_rows: int =
             bad = ~np.isfinite(out[c])
             if bad.any():
                 raise error(f"{path}: row {int(np.argmax(bad)) + 2}: column {c!r} is not finite")
+    if bounded:
+        for c in required:
+            if c == "t":
+                continue
+            big = np.abs(out[c]) > PLAUSIBLE
+            if big.any():
+                i = int(np.argmax(big))
+                raise error(f"{path}: row {i + 2}: column {c!r}: {out[c][i]:g} is beyond any rig "
+                            f"(|value| <= {PLAUSIBLE:g})")
     if increasing and "t" in out:
         dt = np.diff(out["t"])
         if not (dt > 0).all():
             row = int(np.argmax(~(dt > 0))) + 3  # +1 header, +1 one-based, +1 the later row of the pair
             raise error(f"{path}: row {row}: column 't' does not increase")
+        if max_step_s is not None and dt.size and dt.max() > max_step_s:
+            i = int(np.argmax(dt > max_step_s))
+            raise error(f"{path}: row {i + 3}: column 't' jumps {dt[i]:.6g} s after the row before (at most "
+                        f"{max_step_s:g} s): a gap in the log, which the model would cross as one step of "
+                        f"that row's voltages")
     return Columns(str(path), names, out, sha, note, data.shape[0])

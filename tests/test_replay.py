@@ -109,6 +109,14 @@ def test_replay_runs_as_heli_rig_process(tmp_path, telemetry):
      "0,0,0,0,0,0,0,1,1\n0.002,0,0,0,0,0,0,nan,1\n", "'v_front' is not finite"),
     ("t,ref_elevation,ref_pitch,ref_travel,elevation,pitch,travel,v_front,v_back\n0,0,0,0,0,0,0,1,1\n",
      "at least 2"),
+    # a damaged row's number beyond any rig (it overflowed the model: an inf RMSE, exit 0)
+    ("t,ref_elevation,ref_pitch,ref_travel,elevation,pitch,travel,v_front,v_back\n"
+     "0,0,0,0,0,0,0,1,1\n0.002,0,0,0,0,1e308,0,1,1\n", "row 3: column 'pitch': 1e+308 is beyond any rig"),
+    ("t,ref_elevation,ref_pitch,ref_travel,elevation,pitch,travel,v_front,v_back\n"
+     "0,0,0,0,0,0,0,1,1\n0.002,0,0,0,0,0,0,1,-2e6\n", "row 3: column 'v_back'"),
+    # a gap: rows missing, which the model crossed as one step of the row's voltages
+    ("t,ref_elevation,ref_pitch,ref_travel,elevation,pitch,travel,v_front,v_back\n"
+     "0,0,0,0,0,0,0,1,1\n0.002,0,0,0,0,0,0,1,1\n5.002,0,0,0,0,0,0,1,1\n", "row 4: column 't' jumps 5 s"),
 ])
 def test_bad_telemetry_is_exit_2_one_line_naming_file(tmp_path, capsys, content, says):
     inp = tmp_path / "telemetry.csv"
@@ -116,6 +124,36 @@ def test_bad_telemetry_is_exit_2_one_line_naming_file(tmp_path, capsys, content,
     assert main(["replay", "--input", str(inp), "--out", str(tmp_path / "p.csv"), "--model", "paper-linear"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(inp) in err and says in err, err
+
+
+def test_a_flight_killed_mid_row_is_replayed_without_its_cut_row_and_said(tmp_path, telemetry, capsys):
+    """A flight killed while writing leaves its last row cut: replay leaves that row out, in one line on stderr,
+    and predicts every whole row as the whole log's replay does."""
+    inp, _ = telemetry
+    whole = tmp_path / "whole.csv"
+    assert main(["replay", "--input", str(inp), "--out", str(whole)]) == 0
+    text = inp.read_text()
+    cut = tmp_path / "cut.csv"
+    cut.write_text(text[:text.rstrip("\n").rfind("\n") + 8])   # the last row's first 7 characters
+    rows = text.count("\n") - 1
+    capsys.readouterr()
+    assert main(["replay", "--input", str(cut), "--out", str(tmp_path / "p.csv")]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err == [f"heli-rig replay: {cut}: row {rows + 1} cut short (1 of 11 fields, no line end): left out"], err
+    assert (tmp_path / "p.csv").read_text().splitlines() == whole.read_text().splitlines()[:-1]
+
+
+def test_replay_and_identify_refuse_to_write_over_their_input(tmp_path, telemetry, capsys):
+    inp, _ = telemetry
+    before = inp.read_bytes()
+    same = str(inp.parent / "." / inp.name)          # the same file by another spelling
+    assert main(["replay", "--input", str(inp), "--out", same]) == 2
+    assert capsys.readouterr().err.strip() == f"heli-rig replay: --out {same}: is the --input file (it would be overwritten)"
+    assert main(["identify", "--input", str(inp), "--out", same]) == 2
+    assert "is a --input file" in capsys.readouterr().err
+    assert main(["identify", "--input", str(tmp_path / "x.csv"), "--validate", str(inp), "--out", str(inp)]) == 2
+    assert "is a --validate file" in capsys.readouterr().err
+    assert inp.read_bytes() == before
 
 
 def test_replay_missing_input_and_bad_model_are_usage_errors(tmp_path, capsys):

@@ -57,12 +57,16 @@ def add_arguments(r: argparse.ArgumentParser) -> None:
 
 
 def run_cli(args: argparse.Namespace, prog: str = "heli-rig identify") -> int:
-    """The ``identify`` subcommand: 0 written, 2 bad input (one line on stderr)."""
+    """The ``identify`` subcommand: 0 written, 2 bad input (one line on stderr), 130 interrupted (nothing
+    written: the rig file is written whole at the end, or not at all)."""
     try:
         return _run(args, prog)
     except (IdentifyError, RigConfigError) as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; {args.out} not written", file=sys.stderr)
+        return 130
 
 
 def _run(args, prog) -> int:
@@ -85,8 +89,15 @@ def _run(args, prog) -> int:
             rp.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise IdentifyError(f"--report {args.report}: cannot create: {exc.strerror or exc}") from None
+    out = Path(args.out).resolve()
+    for flag, paths in (("--input", args.input), ("--validate", args.validate)):
+        if any(Path(p).resolve() == out for p in paths):
+            raise IdentifyError(f"--out {args.out}: is a {flag} file (it would be overwritten)")
     inputs = [read_run(p) for p in args.input]
     validate = [read_run(p) for p in args.validate]
+    for r in (*inputs, *validate):
+        if r.note is not None:
+            print(f"{prog}: {r.note}", file=sys.stderr)
     o = identify(inputs, start, setup.firmware.v_limit, free, validate, args.segment,
                  log=lambda s: print(f"{prog}: {s}", file=sys.stderr))
     when = _dt.datetime.now().isoformat(timespec="seconds")
@@ -94,8 +105,13 @@ def _run(args, prog) -> int:
     firmware = doc.get("firmware")
     rig = o.rig.with_(name=Path(args.out).stem)
     text = rig_toml(rig, header_lines(o, start_path, when), firmware)
-    try:
-        Path(args.out).write_text(text)
+    try:   # whole or not at all: an interrupted or failed write leaves no cut rig file (nor an earlier one cut)
+        tmp = Path(args.out).with_name(f".{Path(args.out).name}.{os.getpid()}.tmp")
+        try:
+            tmp.write_text(text)
+            os.replace(tmp, args.out)
+        finally:
+            tmp.unlink(missing_ok=True)
     except OSError as exc:
         raise IdentifyError(f"--out {args.out}: cannot write: {exc.strerror or exc}") from None
     print_summary(o, sys.stdout)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from heli_plant.recorded import read_columns
+from heli_plant.recorded import MAX_MODEL_STEP_S, read_columns
 
 REQUIRED = ("t", "elevation", "pitch", "travel", "v_front", "v_back")
 AXES = ("elevation", "pitch", "travel")
@@ -30,6 +30,7 @@ class Run:
     vf: np.ndarray         # (n,) commanded voltages (V), row i acting from t[i] to t[i+1]
     vb: np.ndarray
     sha256: str = ""
+    note: str | None = None   # a last row cut short and left out (heli_plant.recorded), to be said
 
     @property
     def duration(self) -> float:
@@ -38,8 +39,9 @@ class Run:
 
 def read_run(path: str | Path) -> Run:
     """A recorded run's columns as arrays; one-line IdentifyError naming file, column or row."""
-    cols = read_columns(path, REQUIRED, columns=REQUIRED, min_rows=MIN_ROWS, finite=True, increasing=True,
-                        digest=True, error=IdentifyError)
+    cols = read_columns(path, REQUIRED, columns=REQUIRED, min_rows=MIN_ROWS, finite=True, bounded=True,
+                        increasing=True, max_step_s=MAX_MODEL_STEP_S, cut_last=True, digest=True,
+                        error=IdentifyError)
     meas = np.column_stack([cols[a] for a in AXES])
     t, vf, vb = (np.ascontiguousarray(cols[c]) for c in ("t", "v_front", "v_back"))
-    return Run(str(path), t, meas, vf, vb, cols.sha256)
+    return Run(str(path), t, meas, vf, vb, cols.sha256, cols.note)
