@@ -164,3 +164,60 @@ def test_a_hold_is_reported_only_when_nothing_changes_in_the_last_10_s_and_is_th
         assert hold["sum_std_v"] == pytest.approx(float(np.std(vf + vb)), rel=1e-9)
         assert hold["diff_std_v"] == pytest.approx(float(np.std(vf - vb)), rel=1e-9)
         assert f"| adrc | {hold['sum_std_v']:.3g} | {hold['diff_std_v']:.3g} | ok |" in md
+
+
+def test_a_rerun_into_the_same_out_leaves_none_of_the_earlier_comparison_and_a_foreign_directory_is_refused(
+        tmp_path):
+    """One directory, one comparison (heli_hil.output_dir): the earlier one's runs and figures that this one
+    does not make are gone, so its report links nothing stale; a directory holding other files is refused,
+    untouched."""
+    out = tmp_path / "cmp"
+    common = ("--experiment", "paper-attitude", "--rig", "quanser", "--duration", DURATION, "--out", str(out))
+    assert _compare("--controller", "adrc", "--controller", "pid", *common).returncode == 0
+    assert (out / "runs" / "quanser" / "paper-attitude" / "pid").is_dir()
+    assert _compare("--controller", "adrc", *common).returncode == 0
+    assert sorted(p.name for p in (out / "runs" / "quanser" / "paper-attitude").iterdir()) == ["adrc"]
+    assert not (out / "figures" / "quanser" / "paper-attitude" / "pid.png").exists()
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("x")
+    p = _compare("--controller", "adrc", "--experiment", "paper-attitude", "--rig", "quanser", "--out", str(mine))
+    assert p.returncode == 2 and "holds other files than a compare's" in p.stderr
+    assert [q.name for q in mine.iterdir()] == ["thesis.tex"]
+
+
+@pytest.mark.parametrize("sig,to", [("SIGINT", "group"), ("SIGTERM", "parent")], ids=["ctrl-c", "sigterm"])
+def test_an_interrupted_comparison_stops_at_once_flies_nothing_more_and_writes_no_report(tmp_path, sig, to):
+    """Ctrl-C (SIGINT to the terminal's process group) or a batch system's SIGTERM to compare alone, while its
+    second run flies: that run stops (a safe stop, its summary written), the runs queued behind it are not
+    flown, no comparison.md/json is written, exit 130.  (Before: the queued runs flew to their end, their
+    logs and figures written, and then "nothing written".)"""
+    import os
+    import signal
+    out = tmp_path / "cmp"
+    p = subprocess.Popen([sys.executable, "-m", "heli_hil", "compare", "--experiment", "paper-attitude",
+                          "--rig", "quanser", "--controller", "adrc", "--controller", "fuzzy", "--controller", "lqr",
+                          "--controller", "pid", "--duration", "600", "--jobs", "1", "--out", str(out)],
+                         cwd=REPO, env=clean_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    try:
+        for line in p.stdout:      # (a lockstep flight of 600 s takes seconds: the next one is flying)
+            if line.startswith("quanser/paper-attitude/adrc: ok"):
+                break
+        if to == "group":
+            os.killpg(p.pid, getattr(signal, sig))
+        else:
+            p.send_signal(getattr(signal, sig))
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130, err
+    assert err.strip().splitlines()[-1] == (f"heli-hil compare: interrupted; no comparison written (1 of 4 runs had "
+                                            f"finished; what was flown is in {out / 'runs'})")
+    assert not (out / "comparison.json").exists() and not (out / "comparison.md").exists()
+    runs = out / "runs" / "quanser" / "paper-attitude"
+    assert summary(runs / "adrc")["exit_reason"] == "duration"
+    # (Ctrl-C reaches the worker too, and the comparison then sends it SIGTERM: whichever its flight took first)
+    assert summary(runs / "fuzzy")["exit_reason"] in {f"stopped by {sig}", "stopped by SIGTERM"}
+    assert not (runs / "lqr").exists() and not (runs / "pid").exists()

@@ -16,6 +16,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
+from ..output_dir import OutputDir
 from ..schema import ConfigError
 from . import plots
 from .report import DEFINITIONS, markdown
@@ -23,8 +24,30 @@ from .runs import Job, index_axes, load_job_config, plan, run_job
 from .table4 import TABLE4, consistency, conventions
 
 
+#: one comparison a directory (heli_hil.output_dir): an earlier one's report, figures and runs go first
+OUT = OutputDir("compare", ("comparison.json", "comparison.md"), ("figures", "runs"))
+#: in a worker: set once the comparison is being interrupted (a SIGINT or SIGTERM there, or a flight that a
+#: signal stopped): the runs still queued to it are not flown (the parent has stopped waiting for them)
+_stopping = False
+
+
+def _worker_init() -> None:
+    def stop(signum, frame) -> None:
+        global _stopping
+        _stopping = True
+    for sig in (signal.SIGINT, signal.SIGTERM):   # between flights; a flight takes them as its safe stop
+        if signal.getsignal(sig) is not signal.SIG_IGN:   # (ignored by the comparison, as by a background job)
+            signal.signal(sig, stop)
+
+
 def _work(job: Job, fig_path: str) -> dict:
+    global _stopping
+    if _stopping:
+        return {"interrupted": True}
     res = run_job(job)
+    if res.get("interrupted"):
+        _stopping = True
+        return res
     try:
         plots.run_figure(res, Path(fig_path))
     except Exception as exc:   # a figure that cannot be drawn loses the figure, never the run
@@ -47,16 +70,6 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
-def _check_out(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out: {str(out)!r} exists and is not a directory")
-    probe = out
-    while not probe.exists() and probe.parent != probe:
-        probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK):
-        raise ConfigError(f"--out: {str(out)!r} cannot be written (no write permission on {str(probe)!r})")
-
-
 def _progress(total: int):
     """A bar on a terminal (tqdm); otherwise one line per finished run."""
     if sys.stderr.isatty():
@@ -73,15 +86,9 @@ def main(args) -> int:
             raise ConfigError(f"--jobs: must be at least 1, got {args.jobs}")
         if args.duration is not None and not args.duration > 0:
             raise ConfigError(f"--duration: must be > 0 s, got {args.duration!r}")
-        _check_out(out)
+        OUT.check(out)
         jobs = plan(args.experiment, args.rig, args.controller, out, args.duration)
-        try:   # os.access says yes to root everywhere: a read-only or virtual file system says no here
-            out.mkdir(parents=True, exist_ok=True)
-            probe = out / ".heli-hil-write-test"
-            probe.write_text("")
-            probe.unlink()
-        except OSError as exc:
-            raise ConfigError(f"--out: {str(out)!r} cannot be written: {exc.strerror or exc}") from None
+        OUT.prepare(out)
     except ConfigError as exc:
         print(f"heli-hil compare: {exc}", file=sys.stderr)
         return 2
@@ -90,7 +97,7 @@ def main(args) -> int:
     n_workers = args.jobs or os.cpu_count() or 1
     tick, close = _progress(len(jobs))
     results: dict[str, dict] = {}
-    pool = ProcessPoolExecutor(max_workers=min(n_workers, len(jobs)))
+    pool = ProcessPoolExecutor(max_workers=min(n_workers, len(jobs)), initializer=_worker_init)
     futs = {pool.submit(_work, j, str(fig_dir / j.rig / j.experiment / f"{j.controller}.png")): j for j in jobs}
     # after the workers exist (they keep the default): SIGTERM ends a comparison as Ctrl-C does
     old_term = signal.signal(signal.SIGTERM, _interrupt)
@@ -114,6 +121,8 @@ def main(args) -> int:
                 res = fut.result()
             except Exception as exc:   # a worker that died is a failed run, never a lost one
                 res = _error_record(j, exc)
+            if res.get("interrupted"):   # a signal reached the workers, not this process (it ignores SIGINT)
+                raise KeyboardInterrupt
             results[j.key] = res
             tick(f"{j.key}: " + ("; ".join(res["failed"]) if res["failed"] else "ok"))
             if dist_fut is None and j.experiment == dist_exp and res["trace"]:
@@ -130,12 +139,20 @@ def main(args) -> int:
         pool.shutdown()
     except KeyboardInterrupt:
         close()
-        # no worker outlives the comparison: cancel what is queued, end what is flying
+        # no worker outlives the comparison: cancel what is queued, stop what is flying (SIGTERM: a safe
+        # stop, its summary written; the runs queued to a worker after it are not flown: _stopping), and
+        # wait for them, so that nothing is written into DIR after this says what is there
         procs = list(getattr(pool, "_processes", {}).values())
         pool.shutdown(wait=False, cancel_futures=True)
         for proc in procs:
             proc.terminate()
-        print("heli-hil compare: interrupted; nothing written", file=sys.stderr)
+        for proc in procs:
+            proc.join(timeout=10)
+            if proc.is_alive():
+                proc.kill()
+                proc.join()
+        print(f"heli-hil compare: interrupted; no comparison written ({len(results)} of {len(jobs)} runs had "
+              f"finished; what was flown is in {out / 'runs'})", file=sys.stderr)
         return 130
     finally:
         signal.signal(signal.SIGTERM, old_term)

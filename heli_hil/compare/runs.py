@@ -120,6 +120,8 @@ def run_job(job: Job) -> dict:
     code = run(cfg, stdout=io.StringIO(), stderr=err)
     log_dir = Path(job.log_dir)
     summary = json.loads((log_dir / "summary.json").read_text())
+    if summary["exit_reason"].startswith("stopped by"):   # a signal: the comparison is being interrupted
+        return {"interrupted": True}
     tel = read_telemetry(log_dir)
     sc = cfg.scenario
     axes = index_axes(sc)

@@ -11,41 +11,15 @@ best point was found), 1 when one failed (after writing everything), 2 bad usage
 """
 from __future__ import annotations
 
-import os
-import shutil
 import signal
 import sys
 from pathlib import Path
 
+from ..output_dir import OutputDir
 from ..schema import ConfigError
 
 #: what a sweep writes into its output directory (and removes from an earlier sweep's there)
-OUTPUTS = ("sweep.json", "sweep.csv", "sweep.md", "best.toml")
-#: written first into a sweep's directory: a sweep that never finished still marks it as a sweep's
-MARKER = ".heli-hil-sweep"
-OUTPUT_DIRS = ("rigs", "configs", "figures", "runs")
-
-
-def _check_out(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out: {str(out)!r} exists and is not a directory")
-    if out.is_dir() and any(out.iterdir()) and not ((out / "sweep.json").is_file() or (out / MARKER).is_file()):
-        raise ConfigError(f"--out: {str(out)!r} holds other files than a sweep's (no sweep.json): "
-                          f"name a new or empty directory")
-    probe = out
-    while not probe.exists() and probe.parent != probe:
-        probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK):
-        raise ConfigError(f"--out: {str(out)!r} cannot be written (no write permission on {str(probe)!r})")
-
-
-def _clear(out: Path) -> None:
-    """An earlier sweep's files go: one directory, one sweep (no stale draw beside the new ones)."""
-    for name in OUTPUTS:
-        (out / name).unlink(missing_ok=True)
-    for name in OUTPUT_DIRS:
-        if (out / name).is_dir():
-            shutil.rmtree(out / name)
+OUT = OutputDir("sweep", ("sweep.json", "sweep.csv", "sweep.md", "best.toml"), ("rigs", "configs", "figures", "runs"))
 
 
 def _interrupt(signum, frame) -> None:
@@ -70,7 +44,7 @@ def main(args) -> int:
         spec = load_spec(args.sweep, controllers=args.controller, draws=args.draws, spread=args.spread,
                          seed=args.seed, experiment=args.experiment, duration=args.duration)
         out = Path(args.out) if args.out else Path("runs") / "sweeps" / spec.name
-        _check_out(out)
+        OUT.check(out)
         plan = make_plan(spec, out, keep_logs=args.keep_logs)
         session = open_session(args.workers, args.scheduler)
     except ConfigError as exc:
@@ -80,9 +54,11 @@ def main(args) -> int:
         print("heli-hil sweep: interrupted before any run; nothing written", file=sys.stderr)
         return 130
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        _clear(out)
-        (out / MARKER).write_text("heli-hil sweep output directory (its files are replaced by the next sweep here)\n")
+        try:   # (after the cluster is up: an interrupt while it starts leaves an earlier sweep here as it was)
+            OUT.prepare(out)
+        except ConfigError as exc:
+            print(f"heli-hil sweep: {exc}", file=sys.stderr)
+            return 2
         plan.write_files()
         groups = len(spec.controllers) if spec.tuning is None else len(plan.points)
         what = "controllers" if spec.tuning is None else "points"
