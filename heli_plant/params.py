@@ -8,6 +8,7 @@ the hover voltage are computed from physics.
 from __future__ import annotations
 
 import math
+import stat
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -246,16 +247,29 @@ def resolve_named_file(value: str, directory: Path, where: str, what: str,
                        error: type[ValueError] = RigConfigError) -> Path:
     """A path to a TOML file, or the bare name of one shipped in ``directory`` (``paper-travel``);
     else ``error`` naming ``where`` and the names there are.  One resolver for the rig and the host."""
+    shown = repr(value) if len(value) <= 200 else f"{value[:200]!r}... ({len(value)} characters)"
+
+    def kind(q: Path) -> str | None:
+        try:
+            mode = q.stat().st_mode
+        except (FileNotFoundError, NotADirectoryError):
+            return None
+        except OSError as exc:   # a name too long, a loop of links, no permission to look
+            raise error(f"{where}: {shown}: {exc.strerror or exc}") from None
+        return "file" if stat.S_ISREG(mode) else "directory" if stat.S_ISDIR(mode) else "other"
     p = Path(value)
-    if p.is_file():
+    here = kind(p)
+    if here == "file":
         return p
     named = Path(directory) / f"{value}.toml"
-    if "/" not in value and named.is_file():
+    if "/" not in value and kind(named) == "file":
         return named
-    if p.is_dir():
-        raise error(f"{where}: {value!r} is a directory, not a {what} file")
+    if here == "directory":
+        raise error(f"{where}: {shown} is a directory, not a {what} file")
+    if here == "other":   # (/dev/null, a FIFO: reading one would hang or read nothing)
+        raise error(f"{where}: {shown} is not a regular file, not a {what} file")
     known = ", ".join(sorted(q.stem for q in Path(directory).glob("*.toml")))
-    raise error(f"{where}: no such {what} {value!r} (a file, or one of: {known})")
+    raise error(f"{where}: no such {what} {shown} (a file, or one of: {known})")
 
 
 def load_rig_file(path: str | Path) -> RigParams:

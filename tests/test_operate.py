@@ -195,6 +195,9 @@ BAD_REQUESTS = [
     b'{"op": "set_reference", "args": {"elevation": NaN}}\n',
     b'{"op": "switch", "args": {"config": "no-such-controller"}}\n',
     b'{"op": "switch", "args": {"config": "/etc/passwd"}}\n',
+    b'{"op": "switch", "args": {"config": "/dev/null"}}\n',                    # not a regular file
+    b'{"op": "switch", "args": {"config": "' + b"x" * 5000 + b'"}}\n',           # a name too long
+    b'{"op": "set_reference", "args": {"elevation": 0.1, "elevation": 0.2}}\n',   # one would silently win
     b'{"op": "resume", "args": {"axes": ["yaw"]}}\n',
     b'{"op": "resume", "args": {"axes": 0}}\n',
     b'{"op": "set_reference", "args": {"elevation": 1' + b"0" * 400 + b'}}\n',   # no float holds it
@@ -219,7 +222,7 @@ def test_refused_requests_leave_the_flight_as_a_flight_without_them(tmp_path):
         host.terminate()
     for payload, a in zip(BAD_REQUESTS, answers):
         assert a["ok"] is False and a["outcome"] == "refused" and a["detail"], (payload, a)
-        assert "\n" not in a["detail"]
+        assert "\n" not in a["detail"] and "not handled" not in a["detail"], (payload[:100], a)   # each foreseen
     _same_rows_until(log, _plain_flight(tmp_path / "a", "lqr-pi", end["t"]), end["tick"])
     s = summary(log)
     assert s["operate"]["refused"] == len(BAD_REQUESTS) and s["operate"]["applied"] == 1   # (the stop)
@@ -399,6 +402,10 @@ def test_ctl_says_what_happened_in_one_line_and_its_exit_code(tmp_path):
         assert no.lines[0].startswith("refused") and "soft limits" in no.lines[0], no.lines
         bad = run("set", "reference", "elevation")
         assert bad.wait(timeout=30) == 2 and "NAME=VALUE" in bad.stderr_text()
+        twice = run("set", "reference", "elevation=5deg", "elevation=10deg")   # (the last silently won)
+        assert twice.wait(timeout=30) == 2 and "elevation given twice" in twice.stderr_text()
+        digits = run("set", "reference", "elevation=1_0deg")                  # (float() read it as 10)
+        assert digits.wait(timeout=30) == 2 and "not an angle" in digits.stderr_text()
         st = run("status")
         assert st.wait(timeout=30) == 0 and st.lines[0].startswith("flight: ") and "(0.0698132 rad)" in st.lines[0], \
             st.lines

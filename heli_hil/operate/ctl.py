@@ -36,6 +36,8 @@ class Usage(Exception):
 
 def _angle(key: str, text: str) -> float:
     t = text.strip().lower()
+    if "_" in t:   # (float() takes 1_0 as 10)
+        raise Usage(f"{key}={text}: not an angle (5deg, 0.087rad, 0.087)")
     scale = 1.0
     for unit, s in (("deg", math.pi / 180.0), ("rad", 1.0)):
         if t.endswith(unit):
@@ -65,6 +67,8 @@ def _pairs(words: list[str], what: str) -> list[tuple[str, str]]:
         key, eq, val = w.partition("=")
         if not eq or not key or not val:
             raise Usage(f"set {what}: {w!r} is not NAME=VALUE")
+        if any(k == key for k, _ in out):   # (one would silently win)
+            raise Usage(f"set {what}: {key} given twice")
         out.append((key, val))
     return out
 
@@ -157,6 +161,10 @@ def main(target: str, words: list[str], as_json: bool = False) -> int:
     except socket.timeout:
         print(f"heli-hil ctl: {path}: no answer within {TIMEOUT_S:g} s: the request may still be applied "
               f"(heli-hil ctl {target} status, and events.csv, say what came of it)", file=sys.stderr)
+        return EXIT_USAGE
+    except PermissionError:
+        print(f"heli-hil ctl: {path}: permission denied: a flight's control socket is its user's alone "
+              f"(mode 0600): ask as that user", file=sys.stderr)
         return EXIT_USAGE
     except (OSError, ValueError) as exc:
         print(f"heli-hil ctl: {path}: no flight answering ({exc})", file=sys.stderr)

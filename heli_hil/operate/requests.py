@@ -32,10 +32,25 @@ class Refused(Exception):
     """A request that is not applied; ``str()`` is the one-line reason."""
 
 
+class _Duplicate(Exception):
+    pass
+
+
+def _no_duplicates(pairs: list) -> dict:
+    seen: dict = {}
+    for k, v in pairs:
+        if k in seen:
+            raise _Duplicate(repr(k)[:80])
+        seen[k] = v
+    return seen
+
+
 def parse(line: bytes) -> tuple[str, dict]:
     """(op, args) of one request line."""
     try:
-        req = json.loads(line)
+        req = json.loads(line, object_pairs_hook=_no_duplicates)
+    except _Duplicate as exc:
+        raise Refused(f"{exc} given twice (one would silently win)") from None
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:   # (RecursionError: nesting too deep)
         raise Refused(f"not JSON: {type(exc).__name__}: {str(exc)[:200]}") from None
     if not isinstance(req, dict):
