@@ -346,6 +346,7 @@ def test_non_physical_draws_are_drawn_again_and_counted():
     ("", ["--spread", "-0.05"], "--spread: must be a fraction >= 0"),
     ("", ["--workers", "-1"], "--workers"),
     ("[tuning.parameters]\nomega_c_elevatoin = [1.0]\n", [], "omega_c_elevatoin: not a parameter"),
+    ("[draws]\nspread = 1e308\n", [], "bad.toml: [draws]: draw 0 was non-physical"),   # (named no file)
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, body, args, what):
     f = tmp_path / "bad.toml"
@@ -357,6 +358,20 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, body, args, what):
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and what in lines[0] and "Traceback" not in p.stderr, p.stderr
     assert not out.exists()
+
+
+def test_a_duration_or_an_out_that_cannot_be_is_named_where_it_comes_from(tmp_path):
+    """A sweep file's own duration_s named as its key (it was blamed on --duration); an --out no file
+    system takes (/proc) is one line, exit 2 (it was a traceback, after the cluster had started)."""
+    f = tmp_path / "short.toml"
+    f.write_text('[sweep]\ncontrollers = ["adrc"]\nduration_s = 5.0\n')
+    p = subprocess.run([sys.executable, "-m", "heli_hil", "sweep", str(f), "--workers", "0", "--out",
+                        str(tmp_path / "o")], cwd=REPO, env=clean_env(), capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and p.stderr.strip().splitlines() == [
+        f"heli-hil sweep: {f}: [sweep] duration_s: 5 s ends before paper-attitude's index window opens (10 s)"]
+    p = _sweep("--controller", "adrc", "--draws", "1", "--workers", "0", "--out", "/proc/heli-hil-sweep", timeout=60)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr, p.stderr
+    assert "--out: '/proc/heli-hil-sweep' cannot be written" in p.stderr
 
 
 def test_a_scheduler_that_does_not_answer_is_one_line_and_exit_2(tmp_path):

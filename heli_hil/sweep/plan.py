@@ -129,7 +129,7 @@ def make_plan(spec: SweepSpec, out: Path, keep_logs: bool = False) -> Plan:
         cfg = load_config(path, bus="sim", clock="lockstep", rig_override=str(nominal_path),
                           scenario_override=str(exp_path), duration_s=spec.duration_s, log_dir=probe_logs)
         if cfg.effective_duration() <= cfg.scenario.index_from_s:
-            raise ConfigError(f"--duration: {cfg.effective_duration():g} s ends before {exp_label}'s index window "
+            raise ConfigError(f"{spec.duration_from}: {cfg.effective_duration():g} s ends before {exp_label}'s index window "
                               f"opens ({cfg.scenario.index_from_s:g} s)")
         cfgs[label] = cfg
     first = next(iter(cfgs.values()))
@@ -137,7 +137,10 @@ def make_plan(spec: SweepSpec, out: Path, keep_logs: bool = False) -> Plan:
     axes = index_axes(first.scenario)
 
     fly_draws = spec.kind == "robustness" or spec.tuning.on_draws
-    draws = draw_rigs(nominal, spec.params, spec.n_draws, spec.seed, setup.firmware.v_limit) if fly_draws else []
+    try:
+        draws = draw_rigs(nominal, spec.params, spec.n_draws, spec.seed, setup.firmware.v_limit) if fly_draws else []
+    except ConfigError as exc:   # (the spreads are the sweep file's)
+        raise ConfigError(f"{spec.source or 'the default sweep'}: {exc}") from None
     files: dict[str, str] = {}
     rig_doc = read_toml(nominal_path, ConfigError, "rig file")
     rig_files: dict[str, str] = {}

@@ -189,6 +189,7 @@ class SweepSpec:
     default_distribution: str = "normal"
     spread_override: float | None = None
     tuning: TuningSpec | None = None
+    duration_from: str = "the experiment's duration"   # what set duration_s, for a message about it
 
     @property
     def kind(self) -> str:
@@ -292,9 +293,11 @@ def load_spec(sweep: str | None, *, controllers=None, draws=None, spread=None, s
         if not isinstance(raw_params, dict) or not raw_params:
             raise ConfigError(f"{dt.where} parameters: expected a table of rig parameters")
     dt.done()
+    dur_from = ("--duration" if duration is not None else f"{source}: [sweep] duration_s" if dur is not None
+                else "the experiment's duration")
     spec = SweepSpec(name=name, source=source, text=text, controllers=ctrls, experiment=exp, rig=rig,
-                     duration_s=dur, seed=sd, index=index, n_draws=n, default_spread=d_spread,
-                     default_distribution=d_dist, spread_override=spread)
+                     duration_s=dur, duration_from=dur_from, seed=sd, index=index, n_draws=n,
+                     default_spread=d_spread, default_distribution=d_dist, spread_override=spread)
     spec.raw_params, spec.params_defaulted = raw_params, defaulted   # checked against the nominal rig by bind
 
     if "tuning" in doc:
