@@ -152,16 +152,20 @@ def plot(log_dir: str | Path, out: str | Path | None = None, notes: list[str] | 
     log_dir = Path(log_dir)
     if not (log_dir / "telemetry.csv").is_file():
         raise ConfigError(f"{log_dir}: no telemetry.csv here (not a run's log directory?)")
+    given = str(out) if out is not None else None
     out = Path(out) if out is not None else log_dir / "plot.png"
-    if out.suffix not in (".png", ".html"):
+    if out.is_dir() or (given or "").endswith("/"):   # (Path drops a trailing slash: 'a.html/' was a file)
+        raise ConfigError(f"--out: {given!r} is a directory: name the file (FILE.png or FILE.html)")
+    kind = out.suffix.lower()   # a.PNG is a PNG
+    if kind not in (".png", ".html"):
         raise ConfigError(f"--out: {str(out)!r}: the plot is written as .png or .html")
     if not out.parent.is_dir():
         raise ConfigError(f"--out: {str(out.parent)!r} is not a directory")
     fig, summary = run_figure(log_dir, notes)
     plt = pyplot()
     try:
-        if out.suffix == ".png":
-            fig.savefig(out, dpi=90)
+        if kind == ".png":
+            fig.savefig(out, dpi=90, format="png")
         else:
             buf = io.BytesIO()
             fig.savefig(buf, format="png", dpi=90)

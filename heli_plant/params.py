@@ -226,7 +226,9 @@ def read_toml(path: str | Path, error: type[ValueError] = RigConfigError, what: 
     path = Path(path)
     try:
         with path.open("rb") as fh:
-            return tomllib.load(fh)
+            data = fh.read()
+        # a byte-order mark, as some Windows editors save UTF-8, is not TOML's but no error of the user's
+        return tomllib.loads(data.removeprefix(b"\xef\xbb\xbf").decode("utf-8"))
     except FileNotFoundError:
         raise error(f"{path}: no such file ({what})") from None
     except IsADirectoryError:

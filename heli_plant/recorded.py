@@ -109,7 +109,7 @@ def read_columns(path: str | Path, required=(), *, columns=None, min_rows: int =
             size = fh.seek(0, 2)
             header_end = len(first)
             try:
-                header = first.decode()
+                header = first.decode("utf-8-sig")   # (a byte-order mark, as spreadsheets save UTF-8, dropped)
             except UnicodeDecodeError:
                 raise error(f"{path}: not a text file") from None
             if not header.strip():

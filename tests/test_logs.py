@@ -89,6 +89,11 @@ def test_plot_writes_png_and_html_and_refuses_bad_input(tmp_path):
     assert "telemetry.csv" in bad(str(tmp_path / "nowhere"))
     assert "--out" in bad(str(tmp_path / "l"), "--out", str(tmp_path / "no-dir" / "p.png"))
     assert "--out" in bad(str(tmp_path / "l"), "--out", str(tmp_path / "p.pdf"))
+    assert "is a directory" in bad(str(tmp_path / "l"), "--out", str(tmp_path))
+    assert "is a directory" in bad(str(tmp_path / "l"), "--out", str(tmp_path / "q.html") + "/")   # (was a file)
+    assert not (tmp_path / "q.html").exists()
+    assert main(["plot", str(tmp_path / "l"), "--out", str(tmp_path / "P.PNG")]) == 0   # the extension's case
+    assert (tmp_path / "P.PNG").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.fixture(scope="module")

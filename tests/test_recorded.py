@@ -123,3 +123,10 @@ def test_a_long_log_is_parsed_without_an_object_a_row(tmp_path):
     # the numbers and numpy's parse buffers (here ~1.2x the numbers), never the lines as strings (here ~6x:
     # the file's bytes, its text, a str a line)
     assert grown_kb < 3 * numbers_kb + 4096, (grown_kb, numbers_kb, p.stat().st_size // 1024)
+
+
+def test_a_byte_order_mark_is_not_part_of_the_first_column(tmp_path):
+    """A log saved by a spreadsheet (UTF-8 with a byte-order mark) reads as the log: the mark made the
+    first column 't' missing."""
+    cols = read_columns(_file(tmp_path, b"\xef\xbb\xbf" + GOOD.encode()), ("t",), increasing=True)
+    assert cols.names[0] == "t" and cols["t"].tolist() == [0.0, 0.002, 0.004]

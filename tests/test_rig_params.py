@@ -99,6 +99,13 @@ def test_bad_rig_files(tmp_path):
     bad.write_text("[rig\n")
     with pytest.raises(RigConfigError, match="bad.toml: not valid TOML"):
         load_rig_file(bad)
+    bom = tmp_path / "bom.toml"          # saved by a Windows editor: read as the TOML it is
+    bom.write_bytes(b"\xef\xbb\xbf[rig]\nkf = 0.12\n")
+    assert load_rig_file(bom).kf == 0.12
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b"[rig]\nname = \"\xff\"\n")
+    with pytest.raises(RigConfigError, match="binary.toml: not a text file"):
+        load_rig_file(binary)
     odd = tmp_path / "odd.toml"
     odd.write_text("[rigg]\nkf = 1.0\n")
     with pytest.raises(RigConfigError, match="odd.toml: rigg: unknown table"):
