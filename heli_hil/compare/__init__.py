@@ -181,6 +181,9 @@ def main(args) -> int:
           f"{out}/comparison.md, comparison.json, figures/")
     for r in failed:
         print(f"heli-hil compare: FAILED {r['job']['key']}: {'; '.join(r['failed'])}", file=sys.stderr)
+    for r in ordered:   # the run flew and is in the report; its figure is missing from it
+        if "plot_error" in r:
+            print(f"heli-hil compare: {r['job']['key']}: its figure was not drawn: {r['plot_error']}", file=sys.stderr)
     return 1 if failed else 0
 
 
