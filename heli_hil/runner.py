@@ -362,6 +362,9 @@ def _fly(cfg: RunConfig, stop: StopFlag, stdout, stderr, report_to: dict | None,
             _quietly(lambda: notifier.status(f"stopped: {exit_reason}"), stderr, "systemd notify")
             summary["systemd"] = notifier.to_dict()
             notifier.close()
+            if notifier.failed:   # (systemd, if it is there, saw no READY nor watchdog: say why once)
+                _say(stderr, f"heli-hil: systemd notify: {notifier.failed} of {notifier.failed + notifier.sent} "
+                             f"messages to NOTIFY_SOCKET not sent ({notifier.last_error})")
         if scope is not None:
             summary["scope"] = _quietly(lambda: scope.finish(exit_reason, faults), stderr, "stopping the scope")
         if operate is not None:

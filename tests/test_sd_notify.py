@@ -114,6 +114,19 @@ def test_a_socket_with_nobody_behind_it_is_counted_never_raised(tmp_path, system
 
 # -- heli-hil run speaking it ------------------------------------------------------------------------------
 
+def test_a_flight_whose_notify_socket_takes_nothing_flies_and_says_so_once(tmp_path):
+    """NOTIFY_SOCKET naming nothing: the flight flies (systemd, if any, saw no READY: its own business), every
+    message counted failed in summary.json, and one line on stderr says so (it was summary.json alone)."""
+    cfg = write_config(tmp_path, duration=1.0)
+    r = _run(cfg, tmp_path / "l", {"NOTIFY_SOCKET": str(tmp_path / "nobody.sock")})
+    assert r.returncode == 0, r.stderr
+    sd = summary(tmp_path / "l")["systemd"]
+    assert sd["sent"] == 0 and sd["failed"] >= 3   # READY, STOPPING, the last STATUS at least
+    lines = [ln for ln in r.stderr.splitlines() if "systemd notify" in ln]
+    assert lines == [f"heli-hil: systemd notify: {sd['failed']} of {sd['failed']} messages to NOTIFY_SOCKET not "
+                     f"sent ({sd['last_error']})"], r.stderr
+
+
 def _run(cfg: Path, log: Path, env: dict, *args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
     from tests._procs import clean_env
     return subprocess.run([sys.executable, "-m", "heli_hil", "run", str(cfg), "--log-dir", str(log), *args],
