@@ -499,11 +499,11 @@ def load_config(path: str | Path, *, bus: str | None = None, rate_hz: float | No
     _check_soft_limits(safety, stops, s.where)
     s.done()
     _check_references(scenario, safety, s.where)
-    if scenario.shaper == "authority":
-        try:
-            authority(rig.params, safety.v_max, safety.slew_v_per_s, 0.0)
-        except ValueError as exc:
-            raise ConfigError(f"{scenario.source} [scenario] shaper: \"authority\": {s.where} v_max: {exc}") from None
+    try:   # whatever the shaper: a rig that cannot hover under the clamp flies no reference (it faulted later)
+        authority(rig.params, safety.v_max, safety.slew_v_per_s, 0.0)
+    except ValueError as exc:
+        shaper = f'{scenario.source} [scenario] shaper: "authority": ' if scenario.shaper == "authority" else ""
+        raise ConfigError(f"{shaper}{s.where} v_max: {exc} of {rig.params.name or 'the rig'}") from None
 
     gt = Table(doc.get("log", {}), f"{f}: [log]")
     ldir_text = gt.string("dir", str(Path("runs") / path.stem))

@@ -137,6 +137,16 @@ def test_a_rig_value_beyond_any_rig_is_named_in_its_own_file(tmp_path, capsys):
     _one_line_error(capsys, ["check-config", str(p)], f"{rig}: [rig]: kf: 1e+300 is beyond any rig")
 
 
+def test_a_rig_that_cannot_hover_under_the_clamp_is_refused_whatever_the_shaper(tmp_path, capsys):
+    """kf a twelfth of the rig's: hover needs 88.6 V against the 20 V clamp.  The paper's scenarios shape with
+    the reference model, which asked nothing of the rig's authority: the flight faulted 22 s in."""
+    rig = _write(tmp_path, RIG.read_text().replace("kf = 0.1188", "kf = 0.01"), "weak.toml")
+    _one_line_error(capsys, ["run", str(REPO / "configs" / "adrc.toml"), "--rig", str(rig), "--scenario",
+                             "paper-attitude", "--log-dir", str(tmp_path / "l")],
+                    "[safety] v_max: a clamp of 20 V leaves no thrust above the hover voltage 88.6 V")
+    assert not (tmp_path / "l").exists()
+
+
 @pytest.mark.parametrize("text", ["", "# cut here\n"])
 def test_an_empty_rig_file_is_refused_not_flown_as_the_default_rig(tmp_path, capsys, text):
     rig = _write(tmp_path, text, "rig.toml")
