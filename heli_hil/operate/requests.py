@@ -81,7 +81,7 @@ def _finite(name: str, v) -> float:
         x = math.nan
     if not math.isfinite(x):
         raise Refused(f"{name}: expected a finite number (rad), got {str(v)[:40]!r}")
-    return x
+    return x + 0.0   # (-0.0 is 0: "held at -0 rad" said nothing the user meant)
 
 
 class Preparer:
