@@ -71,7 +71,7 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", help="FILE.png or FILE.html (default: <log-dir>/plot.png)")
     sw = sub.add_parser("sweep", help="robustness and tuning sweeps of lockstep runs, on Dask")
     sw.add_argument("sweep", nargs="?", metavar="SWEEP.toml",
-                    help="sweep file or a name in configs/sweeps (default: a robustness sweep of every controller)")
+                    help="sweep file or a name in configs/sweeps (default: a robustness sweep of the six controllers compare flies)")
     sw.add_argument("--controller", action="extend", nargs="+", metavar="NAME",
                     help="controller config names or files, instead of the sweep file's (put SWEEP.toml first)")
     sw.add_argument("--draws", type=int, metavar="N", help="rigs drawn around the nominal one (0: nominal only)")

@@ -85,6 +85,7 @@ def test_a_sign_flipped_controller_is_reported_failed_and_compare_exits_1(tmp_pa
     (["--controller", "no-such-controller"], "--controller"),
     (["--rig", "/nonexistent/rig.toml"], "--rig"),
     (["--jobs", "0"], "--jobs"),
+    (["--duration", "1e9"], "at most 3600 s"),   # (taken: it filled the disk at gigabytes a minute)
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, args, what):
     p = _compare(*args, "--out", str(tmp_path / "o"))

@@ -369,6 +369,13 @@ def test_a_duration_or_an_out_that_cannot_be_is_named_where_it_comes_from(tmp_pa
                         str(tmp_path / "o")], cwd=REPO, env=clean_env(), capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and p.stderr.strip().splitlines() == [
         f"heli-hil sweep: {f}: [sweep] duration_s: 5 s ends before paper-attitude's index window opens (10 s)"]
+    for args, says in ((["--duration", "1e9"], "heli-hil sweep: --duration: must be > 0 s and at most 3600 s"),
+                       ([str(f.with_name("long.toml"))], "[sweep] duration_s: must be <= 3600")):
+        f.with_name("long.toml").write_text('[sweep]\ncontrollers = ["adrc"]\nduration_s = 1e9\n')
+        p = subprocess.run([sys.executable, "-m", "heli_hil", "sweep", *args, "--workers", "0", "--out",
+                            str(tmp_path / "o")], cwd=REPO, env=clean_env(), capture_output=True, text=True,
+                           timeout=60)
+        assert p.returncode == 2 and says in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
     p = _sweep("--controller", "adrc", "--draws", "1", "--workers", "0", "--out", "/proc/heli-hil-sweep", timeout=60)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr, p.stderr
     assert "--out: '/proc/heli-hil-sweep' cannot be written" in p.stderr

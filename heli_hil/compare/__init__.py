@@ -20,7 +20,7 @@ from ..output_dir import OutputDir
 from ..schema import ConfigError
 from . import plots
 from .report import DEFINITIONS, markdown
-from .runs import Job, index_axes, load_job_config, plan, run_job
+from .runs import MAX_BATCH_DURATION_S, Job, index_axes, load_job_config, plan, run_job
 from .table4 import TABLE4, consistency, conventions
 
 
@@ -84,8 +84,9 @@ def main(args) -> int:
     try:
         if args.jobs is not None and args.jobs < 1:
             raise ConfigError(f"--jobs: must be at least 1, got {args.jobs}")
-        if args.duration is not None and not args.duration > 0:
-            raise ConfigError(f"--duration: must be > 0 s, got {args.duration!r}")
+        if args.duration is not None and not 0 < args.duration <= MAX_BATCH_DURATION_S:
+            raise ConfigError(f"--duration: must be > 0 s and at most {MAX_BATCH_DURATION_S:g} s, got "
+                              f"{args.duration!r}")
         OUT.check(out)
         jobs = plan(args.experiment, args.rig, args.controller, out, args.duration)
         OUT.prepare(out)

@@ -25,6 +25,9 @@ from .steps import step_responses, summarise
 DEFAULT_EXPERIMENTS = ("paper-attitude", "paper-travel")
 DEFAULT_RIGS = ("quanser-linear", "quanser")
 DEFAULT_CONTROLLERS = ("adrc", "fuzzy", "fuzzy-narrow", "backstepping", "lqr", "pid")
+#: s: the longest flight compare and sweep fly a run (an hour: ~250 MB of logs a run at 500 Hz); 1e9 was taken
+#: and filled the disk at gigabytes a minute
+MAX_BATCH_DURATION_S = 3600.0
 AXES = ("elevation", "pitch", "travel")
 #: overlay traces are kept at this rate (the runs log at the loop rate)
 TRACE_HZ = 50.0

@@ -229,12 +229,13 @@ def load_spec(sweep: str | None, *, controllers=None, draws=None, spread=None, s
               duration=None) -> SweepSpec:
     """The sweep file (a path, a name in configs/sweeps, or None for the defaults) with the command
     line's overrides; nothing about the rig is checked yet (``bind`` does that)."""
+    from ..compare.runs import MAX_BATCH_DURATION_S
     if spread is not None and not (math.isfinite(spread) and spread >= 0):
         raise ConfigError(f"--spread: must be a fraction >= 0, got {spread!r}")
     if draws is not None and draws < 0:
         raise ConfigError(f"--draws: must be >= 0, got {draws}")
-    if duration is not None and not (math.isfinite(duration) and duration > 0):
-        raise ConfigError(f"--duration: must be > 0 s, got {duration!r}")
+    if duration is not None and not (math.isfinite(duration) and 0 < duration <= MAX_BATCH_DURATION_S):
+        raise ConfigError(f"--duration: must be > 0 s and at most {MAX_BATCH_DURATION_S:g} s, got {duration!r}")
     if seed is not None and not 0 <= seed < 2 ** 32:
         raise ConfigError(f"--seed: must be from 0 to {2 ** 32 - 1}, got {seed}")
     doc: dict[str, Any] = {}
@@ -269,7 +270,7 @@ def load_spec(sweep: str | None, *, controllers=None, draws=None, spread=None, s
     exp = _resolve(exp_value, SCENARIO_DIR, "--experiment" if experiment is not None else f"{st.where} experiment",
                    "experiment", None if experiment is not None else base)
     rig = _resolve(st.string("rig"), RIG_DIR, f"{st.where} rig", "rig file", base) if st.has("rig") else None
-    dur = st.number("duration_s", min=0.0, exclusive_min=True) if st.has("duration_s") else None
+    dur = st.number("duration_s", min=0.0, exclusive_min=True, max=MAX_BATCH_DURATION_S) if st.has("duration_s") else None
     if duration is not None:
         dur = float(duration)
     sd = st.integer("seed", 0, min=0, max=2 ** 32 - 1)
