@@ -140,6 +140,15 @@ def test_a_controller_that_does_not_hold_its_reference_is_failed_and_compare_exi
     assert re.search(r"\| pid-weak \|[^\n]*\*\*FAILED\*\*: elevation not held", (out / "comparison.md").read_text())
 
 
+def test_a_run_too_short_to_judge_is_said_flown_not_judged_not_ok(tmp_path):
+    """11 s of paper-attitude: its input last changes 1 s before the end, so whether it holds cannot be
+    said; the progress line says so (it said "ok", of a beam that could have been on the table)."""
+    p = _compare("--experiment", "paper-attitude", "--rig", "quanser", "--controller", "adrc", "--duration", "11",
+                 "--out", str(tmp_path / "o"))
+    assert p.returncode == 0, p.stderr
+    assert "quanser/paper-attitude/adrc: flown, not judged (the input last changed 1.0 s before the end)" in p.stdout
+
+
 def test_a_hold_is_reported_only_when_nothing_changes_in_the_last_10_s_and_is_the_telemetry_std(tmp_path):
     """40 s of paper-attitude: its inputs step at 10 s and its last disturbance ends at 23 s, so 30-40 s is a
     hold, whose voltage standard deviations are the telemetry's own; cut to 30 s, the last 10 s hold the

@@ -66,6 +66,17 @@ def _error_record(j: Job, exc: BaseException) -> dict:
             "voltages": {}, "index_axes": axes, "trace": {}, "scenario": {}, "shaper_lag": {}}
 
 
+def _verdict(res: dict) -> str:
+    """A finished run in a few words: its failures, "ok", or "flown, not judged" (why: no axis held long
+    enough at the end to say whether it holds; the flight may not have held anything)."""
+    if res["failed"]:
+        return "; ".join(res["failed"])
+    held = res.get("held") or {}
+    if held and all(v.get("held") is None for v in held.values()):
+        return f"flown, not judged ({next(iter(held.values())).get('why')})"
+    return "ok"
+
+
 def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
@@ -125,7 +136,7 @@ def main(args) -> int:
             if res.get("interrupted"):   # a signal reached the workers, not this process (it ignores SIGINT)
                 raise KeyboardInterrupt
             results[j.key] = res
-            tick(f"{j.key}: " + ("; ".join(res["failed"]) if res["failed"] else "ok"))
+            tick(f"{j.key}: {_verdict(res)}")
             if dist_fut is None and j.experiment == dist_exp and res["trace"]:
                 dist_drawn = res["scenario"]
                 dist_fut = pool.submit(plots.disturbance_figure, dist_drawn, fig_dir / "fig04-disturbance.png")
