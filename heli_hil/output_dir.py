@@ -14,6 +14,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
+from .run_files import LogDirLock
 from .schema import ConfigError
 
 
@@ -44,13 +45,20 @@ class OutputDir:
         if not os.access(probe, os.W_OK):
             raise ConfigError(f"--out: {str(out)!r} cannot be written (no write permission on {str(probe)!r})")
 
-    def prepare(self, out: Path) -> None:
-        """The directory made, marked as this command's and emptied of an earlier run's files; a ConfigError
-        when it cannot be (os.access says yes to root everywhere: a read-only or virtual file system says no
-        here)."""
+    def prepare(self, out: Path) -> LogDirLock:
+        """The directory made, held (returned: held until it is closed, or the process ends), marked as this
+        command's and emptied of an earlier run's files; a ConfigError when it cannot be (os.access says yes
+        to root everywhere: a read-only or virtual file system says no here), or while another run of a
+        batch command holds it (it would have emptied that one's directory under it)."""
         out = Path(out)
         try:
             out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"--out: {str(out)!r} cannot be written: {exc.strerror or exc}") from None
+        held = LogDirLock(out, busy=f"--out: {str(out)!r}: another {self.command} is writing there (its results "
+                                    f"would be lost under it): give this one another --out, or wait for it to end")
+        held.__enter__()
+        try:
             (out / self.marker).write_text(f"heli-hil {self.command} output directory (its files are replaced "
                                            f"by the next {self.command} here)\n")
             for name in self.files:
@@ -59,4 +67,6 @@ class OutputDir:
                 if (out / name).is_dir():
                     shutil.rmtree(out / name)
         except OSError as exc:
+            held.__exit__()
             raise ConfigError(f"--out: {str(out)!r} cannot be written: {exc.strerror or exc}") from None
+        return held

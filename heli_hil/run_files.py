@@ -69,8 +69,11 @@ class LogDirLock:
     ends).  Another run into the same directory meanwhile is a ConfigError (exit 2) before it touches
     anything.  A file system that has no such locks (some network mounts) flies unlocked."""
 
-    def __init__(self, log_dir: Path) -> None:
+    def __init__(self, log_dir: Path, busy: str | None = None) -> None:
         self.log_dir = Path(log_dir)
+        #: the refusal when another holds it
+        self.busy = busy or (f"log directory {str(self.log_dir)!r}: another flight is writing to it (its logs "
+                             f"would be lost under it): give this one another --log-dir, or wait for it to end")
         self._fd: int | None = None
 
     def __enter__(self) -> "LogDirLock":
@@ -82,9 +85,7 @@ class LogDirLock:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
-            raise ConfigError(f"log directory {str(self.log_dir)!r}: another flight is writing to it (its logs "
-                              f"would be lost under it): give this one another --log-dir, or wait for it to "
-                              f"end") from None
+            raise ConfigError(self.busy) from None
         except OSError:   # no flock here (ENOLCK, EINVAL on some network file systems): unlocked
             pass
         self._fd = fd
@@ -94,3 +95,5 @@ class LogDirLock:
         if self._fd is not None:
             os.close(self._fd)   # (the lock goes with it)
             self._fd = None
+
+    __del__ = __exit__   # (a holder that goes out of scope lets go too)

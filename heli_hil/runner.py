@@ -153,14 +153,15 @@ def _fault(faults: list, loop, kind: str, detail: str) -> None:
                    "phase": loop.phase if loop is not None else "setup", "kind": kind, "detail": detail})
 
 
-def run(cfg: RunConfig, stdout=None, stderr=None, report_to: dict | None = None) -> int:
+def run(cfg: RunConfig, stdout=None, stderr=None, report_to: dict | None = None, stop: StopFlag | None = None) -> int:
     """Fly; return the exit code.  summary.json is written whatever happens, even on an error
     nobody anticipated (then named as an ``internal`` fault, exit 1); ``report_to``, a dict, is given
     ``summary`` (wherever the file could be written), ``summary_path`` (where it was, None: nowhere)
-    and ``earlier_kept`` (the bus could not be opened: log_dir's earlier run is left as it was)."""
+    and ``earlier_kept`` (the bus could not be opened: log_dir's earlier run is left as it was).  ``stop``:
+    a StopFlag of the caller's (a batch worker's, set by a signal between its flights), else one of its own."""
     stdout = sys.stdout if stdout is None else stdout   # looked up now: a caller may have replaced them
     stderr = sys.stderr if stderr is None else stderr
-    stop = StopFlag()
+    stop = StopFlag() if stop is None else stop
     # Off the main thread (a task on a Dask worker) no handler can be installed: the process's own stands.
     on_main = threading.current_thread() is threading.main_thread()
     old_handlers = catch_stop_signals(stop) if on_main else {}

@@ -55,9 +55,11 @@ class Child:
         self.lines: list[str] = []   # every stdout line so far
         self._q: "queue.Queue[Optional[str]]" = queue.Queue()
         self._stderr_chunks: list[bytes] = []
-        threading.Thread(target=self._pump_stdout, daemon=True).start()
+        self._pumps = [threading.Thread(target=self._pump_stdout, daemon=True)]
         if not self._stderr_file:
-            threading.Thread(target=self._pump_stderr, daemon=True).start()
+            self._pumps.append(threading.Thread(target=self._pump_stderr, daemon=True))
+        for th in self._pumps:
+            th.start()
 
     @property
     def pid(self) -> int:
@@ -101,7 +103,12 @@ class Child:
             self.proc.send_signal(sig)
 
     def wait(self, timeout: float = 10.0) -> int:
-        return self.proc.wait(timeout=timeout)
+        """The exit code, once the child has exited and its output has been read to its end (else a test
+        reading ``lines`` or ``stderr_text()`` at once could find them short: seen, an empty stderr)."""
+        code = self.proc.wait(timeout=timeout)
+        for th in self._pumps:   # (a grandchild holding the pipes open must not hang the test: bounded)
+            th.join(timeout=timeout)
+        return code
 
     def terminate(self, timeout: float = 5.0) -> Optional[int]:
         """SIGTERM, then SIGKILL if it has not exited within ``timeout``; returns the exit code."""

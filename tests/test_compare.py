@@ -5,6 +5,7 @@ import json
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -196,7 +197,8 @@ def test_a_rerun_into_the_same_out_leaves_none_of_the_earlier_comparison_and_a_f
     assert [q.name for q in mine.iterdir()] == ["thesis.tex"]
 
 
-@pytest.mark.parametrize("sig,to", [("SIGINT", "group"), ("SIGTERM", "parent")], ids=["ctrl-c", "sigterm"])
+@pytest.mark.parametrize("sig,to", [("SIGINT", "group"), ("SIGINT", "group twice"), ("SIGTERM", "parent")],
+                         ids=["ctrl-c", "ctrl-c-twice", "sigterm"])
 def test_an_interrupted_comparison_stops_at_once_flies_nothing_more_and_writes_no_report(tmp_path, sig, to):
     """Ctrl-C (SIGINT to the terminal's process group) or a batch system's SIGTERM to compare alone, while its
     second run flies: that run stops (a safe stop, its summary written), the runs queued behind it are not
@@ -214,15 +216,18 @@ def test_an_interrupted_comparison_stops_at_once_flies_nothing_more_and_writes_n
         for line in p.stdout:      # (a lockstep flight of 600 s takes seconds: the next one is flying)
             if line.startswith("quanser/paper-attitude/adrc: ok"):
                 break
-        if to == "group":
+        if to.startswith("group"):
             os.killpg(p.pid, getattr(signal, sig))
+            if to.endswith("twice"):   # impatient: again while the workers are being stopped
+                time.sleep(0.02)
+                p.send_signal(signal.SIGINT)
         else:
             p.send_signal(getattr(signal, sig))
         _, err = p.communicate(timeout=120)
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
-    assert p.returncode == 130, err
+    assert p.returncode == 130 and "Traceback" not in err, err
     assert err.strip().splitlines()[-1] == (f"heli-hil compare: interrupted; no comparison written (1 of 4 runs had "
                                             f"finished; what was flown is in {out / 'runs'})")
     assert not (out / "comparison.json").exists() and not (out / "comparison.md").exists()

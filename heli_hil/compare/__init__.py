@@ -26,27 +26,26 @@ from .table4 import TABLE4, consistency, conventions
 
 #: one comparison a directory (heli_hil.output_dir): an earlier one's report, figures and runs go first
 OUT = OutputDir("compare", ("comparison.json", "comparison.md"), ("figures", "runs"))
-#: in a worker: set once the comparison is being interrupted (a SIGINT or SIGTERM there, or a flight that a
-#: signal stopped): the runs still queued to it are not flown (the parent has stopped waiting for them)
-_stopping = False
+#: in a worker: the stop flag of every run it flies (heli_hil.runner.StopFlag), set by a SIGINT or SIGTERM
+#: there at any moment, between flights too: once set, the runs still queued to it are not flown (the
+#: parent has stopped waiting for them), and one about to start stops at once
+_STOP = None
 
 
 def _worker_init() -> None:
-    def stop(signum, frame) -> None:
-        global _stopping
-        _stopping = True
-    for sig in (signal.SIGINT, signal.SIGTERM):   # between flights; a flight takes them as its safe stop
+    global _STOP
+    from ..runner import StopFlag
+    _STOP = StopFlag()
+    for sig in (signal.SIGINT, signal.SIGTERM):   # (a flight installs the same flag as its own handler)
         if signal.getsignal(sig) is not signal.SIG_IGN:   # (ignored by the comparison, as by a background job)
-            signal.signal(sig, stop)
+            signal.signal(sig, _STOP)
 
 
 def _work(job: Job, fig_path: str) -> dict:
-    global _stopping
-    if _stopping:
+    if _STOP is not None and _STOP.signame is not None:
         return {"interrupted": True}
-    res = run_job(job)
+    res = run_job(job, stop=_STOP)
     if res.get("interrupted"):
-        _stopping = True
         return res
     try:
         plots.run_figure(res, Path(fig_path))
@@ -100,10 +99,17 @@ def main(args) -> int:
                               f"{args.duration!r}")
         OUT.check(out)
         jobs = plan(args.experiment, args.rig, args.controller, out, args.duration)
-        OUT.prepare(out)
+        held = OUT.prepare(out)
     except ConfigError as exc:
         print(f"heli-hil compare: {exc}", file=sys.stderr)
         return 2
+    try:   # DIR held to the end: another comparison into it would empty it under this one
+        return _compare(args, out, jobs)
+    finally:
+        held.__exit__()
+
+
+def _compare(args, out: Path, jobs: list) -> int:
     t_start = time.monotonic()
     fig_dir = out / "figures"
     n_workers = args.jobs or os.cpu_count() or 1
@@ -150,9 +156,13 @@ def main(args) -> int:
             dist_fut.result()
         pool.shutdown()
     except KeyboardInterrupt:
+        # a second Ctrl-C (or SIGTERM) while the workers are stopped, or on the way out, must not cut the stop
+        # short: ignored from here on (the comparison is over; so is the process, soon)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
         close()
         # no worker outlives the comparison: cancel what is queued, stop what is flying (SIGTERM: a safe
-        # stop, its summary written; the runs queued to a worker after it are not flown: _stopping), and
+        # stop, its summary written; the runs queued to a worker after it are not flown: _STOP), and
         # wait for them, so that nothing is written into DIR after this says what is there
         procs = list(getattr(pool, "_processes", {}).values())
         pool.shutdown(wait=False, cancel_futures=True)
@@ -167,7 +177,8 @@ def main(args) -> int:
               f"finished; what was flown is in {out / 'runs'})", file=sys.stderr)
         return 130
     finally:
-        signal.signal(signal.SIGTERM, old_term)
+        if signal.getsignal(signal.SIGTERM) is _interrupt:   # (left ignored on the way out of an interrupt)
+            signal.signal(signal.SIGTERM, old_term)
     close()
     ordered = [results[j.key] for j in jobs]
     rigs = list(dict.fromkeys(j.rig for j in jobs))

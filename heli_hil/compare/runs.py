@@ -114,13 +114,14 @@ def read_telemetry(log_dir: Path) -> dict[str, np.ndarray]:
     return read_columns(log_dir / "telemetry.csv").data
 
 
-def run_job(job: Job) -> dict:
-    """Fly one job (in a worker process); everything the report and the plots need, JSON-able."""
+def run_job(job: Job, stop=None) -> dict:
+    """Fly one job (in a worker process); everything the report and the plots need, JSON-able.  ``stop``:
+    the worker's StopFlag (heli_hil.runner), already set when a signal came before the flight began."""
     from ..runner import run
 
     cfg = load_job_config(job)
     err = io.StringIO()
-    code = run(cfg, stdout=io.StringIO(), stderr=err)
+    code = run(cfg, stdout=io.StringIO(), stderr=err, stop=stop)
     log_dir = Path(job.log_dir)
     summary = json.loads((log_dir / "summary.json").read_text())
     if summary["exit_reason"].startswith("stopped by"):   # a signal: the comparison is being interrupted

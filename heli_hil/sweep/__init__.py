@@ -55,7 +55,7 @@ def main(args) -> int:
         return 130
     try:
         try:   # (after the cluster is up: an interrupt while it starts leaves an earlier sweep here as it was)
-            OUT.prepare(out)
+            held = OUT.prepare(out)   # (held until the process ends: another sweep here would empty it)
         except ConfigError as exc:
             print(f"heli-hil sweep: {exc}", file=sys.stderr)
             return 2
