@@ -3,13 +3,14 @@ is paced and dropped, and the others, a ``stop`` among them, are still answered.
 ``--operate`` in another process, real Unix sockets."""
 from __future__ import annotations
 
+import os
 import socket
 import threading
 import time
 
 from heli_hil.operate import ctl
 from heli_hil.operate.channel import _Pace
-from tests._operate import _ask, _fly, _until
+from tests._operate import _ask, _events, _fly, _until
 from tests._runs import summary
 
 FLOOD = b'{"op": "status"}\n' * 50_000    # 850 kB of requests: past what the kernel buffers on either side
@@ -53,23 +54,47 @@ def test_a_client_that_never_reads_its_answers_is_dropped_and_the_others_are_ans
         host.terminate()
     ops = summary(log)["operate"]
     assert ops["clients_dropped"] == 1
-    # it was answered only what its socket could hold, not its 50,000 requests
+    # it was answered only what its socket could hold, not its 50,000 requests; what was not is one row
     assert ops["answered"] < 50_000 // 10, ops
+    dropped = [r for r in _events(log) if r["request"] == "(client dropped)"]
+    assert len(dropped) == 1 and "request(s) after it not handled" in dropped[0]["detail"], dropped
 
 
-def test_a_stop_among_a_flood_from_another_client_is_taken(tmp_path):
-    """Clients are served in turn, one request of each a round: a flood does not put a ``stop`` behind it."""
-    host, sock, log = _fly(tmp_path, "adrc")
+def test_a_stop_from_another_client_is_answered_in_the_next_round_not_behind_a_queue(tmp_path, monkeypatch):
+    """Clients are served in turn, one request of each a round: 1,000 requests already read from one client
+    do not put another's ``stop`` behind them (first come, first served, it waited behind all 1,000).  The
+    channel's own thread and sockets, its first answer held (its pace) until both clients have sent, so that
+    what it has read when it serves is fixed, not this machine's timing; counted in events.csv's rows."""
+    import csv
+    from heli_hil.config import load_config
+    from heli_hil.operate import channel as ch
+    from heli_hil.runner import StopFlag
+    from tests._procs import REPO
+    gate, serving = threading.Event(), threading.Event()
+    monkeypatch.setattr(ch._Pace, "wait", lambda self: (serving.set(), gate.wait(30)))
+    cfg = load_config(REPO / "configs" / "adrc.toml", log_dir=str(tmp_path))
+    stop = StopFlag()
+    chan = ch.ControlChannel(cfg, stop).start()
     try:
-        _until(sock, 1.0, host)
-        flood, _ = _flooder(sock)
-        a = _ask(sock, "stop")
-        assert a["ok"] and a["outcome"] == "applied", a
-        assert host.proc.wait(timeout=60) == 0
-        flood.join(timeout=60)
+        name, _ = ctl.short_unix_path(chan.path)
+        a = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        a.connect(name)
+        a.sendall(b'{"op": "status"}\n' * 1000)     # 17 kB: read whole at once
+        assert serving.wait(30)                          # a's first request is being served (held)
+        b = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        b.connect(name)
+        b.sendall(b'{"op": "stop"}\n')                 # in the kernel's buffers: accepted, then read, at
+        gate.set()                                       # the channel's next two selects
+        b.settimeout(30)
+        assert b'"applied"' in b.recv(65536)
+        # (each row flushed as it is written; no flight attached, the log is still under its own name)
+        with open(tmp_path / f".events.csv.{os.getpid()}", newline="") as fh:
+            rows = list(csv.DictReader(fh))
     finally:
-        host.terminate()
-    assert summary(log)["exit_reason"] == "stopped by heli-hil ctl stop"
+        chan.finish()
+    assert stop.signame == "heli-hil ctl stop"
+    at = next(i for i, r in enumerate(rows) if r["request"] == "stop")
+    assert at <= 3, at    # a's first (held), then one a round until b is read: not its 1,000
 
 
 def test_the_pace_lets_a_burst_through_and_then_no_more_than_its_rate(monkeypatch):

@@ -48,6 +48,8 @@ EVENT_FIELDS = ("t", "tick", "request", "outcome", "detail")
 #: 100 of 500 periods lost to one client's stream of status requests in a real-time flight)
 MAX_REQUESTS_PER_S = 500.0
 PACE_BURST = 20
+#: s: the channel's pause after an accept that failed (out of descriptors: the socket stays readable)
+ACCEPT_BACKOFF_S = 0.05
 #: what _take_line gives for a line longer than MAX_LINE (answered with one refusal)
 _TOO_LONG = object()
 
@@ -245,7 +247,8 @@ class ControlChannel:
                 if key.fileobj is self._sock:
                     try:
                         conn, _ = self._sock.accept()
-                    except OSError:
+                    except OSError:   # (EMFILE: the socket stays readable; no spinning on it meanwhile)
+                        time.sleep(ACCEPT_BACKOFF_S)
                         continue
                     conn.setblocking(False)
                     bufs[conn] = bytearray()
@@ -265,6 +268,8 @@ class ControlChannel:
                 self._sel.unregister(conn)
                 queued.append(conn)
             for conn in list(queued):   # one request of each, in turn
+                if self._closing:   # (finish() is waiting to close what this thread uses)
+                    return
                 item = _take_line(conn, bufs[conn], skipping)
                 if item is None:        # all answered: read it again
                     queued.remove(conn)
@@ -273,12 +278,31 @@ class ControlChannel:
                 pace.wait()
                 answer = (self._refuse("(too long)", f"a request line is at most {MAX_LINE} bytes")
                           if item is _TOO_LONG else self._answer(item))
-                if not self._reply(conn, answer):
-                    self.counts["clients_dropped"] += 1
-                    self._drop(conn, bufs, skipping, queued)
+                sent = self._reply(conn, answer)
+                if sent is not True:
+                    self._drop(conn, bufs, skipping, queued, full=sent == "full")
 
-    def _drop(self, conn, bufs: dict, skipping: set, queued: list) -> None:
-        """A client closed, gone, or not reading its answers: forgotten, with what it had not had answered."""
+    def _drop(self, conn, bufs: dict, skipping: set, queued: list, full: bool = False) -> None:
+        """A client closed, gone, or (``full``) not reading its answers: forgotten, with what it had not had
+        answered; of a client dropped for not reading, that is one row in events.csv, and a ``stop`` among
+        its unread requests is still taken (a safe stop asked for is never lost)."""
+        if full:
+            self.counts["clients_dropped"] += 1
+            left = 0
+            stop = False
+            while (item := _take_line(conn, bufs.get(conn, bytearray()), skipping)) is not None:
+                left += 1
+                if item is not _TOO_LONG and not stop:
+                    try:
+                        stop = parse(item)[0] == "stop"
+                    except Refused:
+                        pass
+            t, tick = self._now()
+            self._event(t, tick, "(client dropped)", "refused", f"its socket took no more answers: {left} "
+                                                                f"request(s) after it not handled"
+                                                                + ("; a stop among them taken" if stop else ""))
+            if stop:
+                self._answer(b'{"op": "stop"}')
         if conn in queued:
             queued.remove(conn)
         else:
@@ -290,15 +314,17 @@ class ControlChannel:
         bufs.pop(conn, None)
         skipping.discard(conn)
 
-    def _reply(self, conn: socket.socket, answer: dict) -> bool:
-        """The answer, without waiting: False when the client cannot take it whole now (gone, or its
-        socket's buffer full of answers it has not read), and it is then dropped; its answers are in
-        events.csv.  (Waiting for a client that does not read held every other client, a ``stop`` too.)"""
+    def _reply(self, conn: socket.socket, answer: dict) -> bool | str:
+        """The answer, without waiting: True sent, "full" when the client cannot take it whole now (its
+        socket's buffer full of answers it has not read), "gone" when it has gone; either way it is then
+        dropped, its answers in events.csv.  (Waiting for a client that does not read held every other client, a ``stop`` too.)"""
         data = (json.dumps(answer, separators=(",", ":")) + "\n").encode()
         try:
-            return conn.send(data) == len(data)
-        except OSError:   # BlockingIOError (full), BrokenPipeError, ConnectionResetError
-            return False
+            return True if conn.send(data) == len(data) else "full"
+        except BlockingIOError:
+            return "full"
+        except OSError:   # BrokenPipeError, ConnectionResetError: it has gone
+            return "gone"
 
     # -- one request -----------------------------------------------------------------------
     def _now(self) -> tuple[float, int]:
