@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .numbers import whole_number
+
 DEFAULT_SERIAL_BAUD = 1_000_000
 
 
@@ -28,11 +30,12 @@ MAX_BAUD = 2**31 - 1
 
 
 def _baud(text: str, tail: str) -> int:
-    if not (tail.isascii() and tail.isdigit()) or int(tail) <= 0:
+    if not (tail.isascii() and tail.isdigit()) or whole_number(tail, 2 * MAX_BAUD) == 0:
         raise BusSpecError(f"bus spec {text!r}: baud rate {tail[:40]!r} is not a positive whole number")
-    if int(tail) > MAX_BAUD:
+    baud = whole_number(tail, MAX_BAUD)
+    if baud is None:
         raise BusSpecError(f"bus spec {text!r}: baud rate {tail[:40]} is out of range (1 to {MAX_BAUD})")
-    return int(tail)
+    return baud
 
 
 def parse_bus_spec(text: str) -> BusSpec:

@@ -28,6 +28,8 @@ import struct
 import time
 from dataclasses import dataclass, field
 
+from .numbers import whole_number
+
 PR_SET_TIMERSLACK = 29
 #: the signals whichever process drives the wire takes as "stop safely" (motors to 0 V, the logs and summary
 #: written, exit 0): Ctrl-C, a service manager's stop, and the hang-up of the terminal or ssh session it was
@@ -105,8 +107,9 @@ def parse_cpu_latency(text: str) -> int | None:
     text = str(text).strip()
     if text == "off":
         return None
-    if text.isascii() and text.isdigit() and int(text) <= MAX_CPU_LATENCY_US:
-        return int(text)
+    us = whole_number(text, MAX_CPU_LATENCY_US)
+    if us is not None:
+        return us
     raise ValueError(f"expected a whole number of us from 0 to {MAX_CPU_LATENCY_US}, or off, got {text!r}")
 
 

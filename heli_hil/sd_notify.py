@@ -19,6 +19,8 @@ from __future__ import annotations
 import os
 import socket
 
+from drivers.numbers import whole_number
+
 #: how often the loop feeds the watchdog, as a share of WATCHDOG_USEC: four times an interval, so that
 #: one late call still lands inside it (sd_watchdog_enabled(3) asks for at least twice)
 FEEDS_PER_INTERVAL = 4
@@ -58,9 +60,9 @@ class Notifier:
         raw = env.get("WATCHDOG_USEC")
         pid = env.get("WATCHDOG_PID")
         if raw and (not pid or pid == str(os.getpid())):
-            if not (raw.isascii() and raw.isdigit()):   # (int() would take "1_000", " 5", "+5", "٣")
-                raise NotifyError(f"WATCHDOG_USEC={raw!r}: not a whole number of microseconds")
-            usec = int(raw)
+            usec = whole_number(raw, 2**63 - 1)   # (int() would take "1_000", " 5", "+5", "٣")
+            if usec is None:
+                raise NotifyError(f"WATCHDOG_USEC={raw[:40]!r}: not a whole number of microseconds")
             if usec <= 0:
                 raise NotifyError(f"WATCHDOG_USEC={raw!r}: not a positive number of microseconds")
         return cls(address, usec)

@@ -683,7 +683,7 @@ def test_the_operate_api_is_the_pages_own_and_says_off_without_operate(tmp_path,
     import http.client
     import urllib.parse
     where = urllib.parse.urlsplit(f.base)
-    for bad in ("abc", "-1"):   # (raised out of the handler; read until the client closed)
+    for bad in ("abc", "-1", "9" * 5000):   # (raised out of the handler; read until the client closed; int()'s limit)
         c = http.client.HTTPConnection(where.hostname, where.port, timeout=10)
         c.putrequest("POST", f"/api/operate?token={tok}", skip_accept_encoding=True)
         c.putheader("X-Heli-Scope", "operate")

@@ -15,6 +15,8 @@ import ipaddress
 import re
 from dataclasses import dataclass, replace
 
+from drivers.numbers import whole_number
+
 from ..schema import ConfigError, Table
 
 DEFAULT_HOST = "127.0.0.1"
@@ -55,9 +57,10 @@ def _host(value: str, where: str) -> str:
 
 def _port(value, where: str) -> int:
     if isinstance(value, str):
-        if not (value.isascii() and value.isdigit()):   # (str.isdigit takes '²' and '٣', int() not the first)
-            raise ConfigError(f"{where}: port {value!r} is not a number from 0 to 65535")
-        value = int(value)
+        port = whole_number(value, 65535)   # (str.isdigit takes '²' and '٣', int() not the first)
+        if port is None:
+            raise ConfigError(f"{where}: port {value[:40]!r} is not a number from 0 to 65535")
+        value = port
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 65535:
         raise ConfigError(f"{where}: port {value!r} is not a number from 0 to 65535")
     return value

@@ -51,6 +51,7 @@ from pathlib import Path
 from urllib.parse import parse_qs, urlsplit
 
 from drivers import protocol as P
+from drivers.numbers import whole_number
 
 from .ring import (ENDED, FIELDS, PHASES, W_FINAL_ACK, W_FINAL_SEQ, W_HEARTBEAT, W_STOPS, Ring,
                    RingReader)
@@ -317,11 +318,10 @@ class Handler(BaseHTTPRequestHandler):
         if g is None:
             return
         path, _ = g
-        length = (self.headers.get("Content-Length") or "0").strip()
-        if not (length.isascii() and length.isdigit()):   # ('abc' raised out of the handler, '-1' read to EOF)
+        n = whole_number((self.headers.get("Content-Length") or "0").strip(), 2**62)
+        if n is None:   # ('abc' raised out of the handler, '-1' read to EOF)
             self._send(400, b"bad request: Content-Length is not a whole number of bytes\n")
             return
-        n = int(length)
         body = self.rfile.read(min(n, 65536)) if n else b""
         if path not in ("/api/stop", "/api/operate"):
             self._send(404, b"not found\n")
