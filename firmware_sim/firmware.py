@@ -40,9 +40,12 @@ PlantError goes to the caller once.  (The core's own rules: rules.py.)
 """
 from __future__ import annotations
 
+import errno
+import fcntl
 import json
 import math
 import os
+import stat
 import sys
 from dataclasses import fields, replace
 from pathlib import Path
@@ -104,6 +107,24 @@ class _Discard:
         pass
 
 
+def _held(path: Path) -> int:
+    """``path`` opened for writing, held (an exclusive ``flock``, which the kernel drops when the process
+    ends, however it ends), then emptied: a rig log another rig process is writing is refused (OSError,
+    EBUSY) before it is touched, and a host clearing an earlier run from a directory it shares with a live
+    rig leaves the rig's files alone (heli_hil.run_files).  A file system without flock: unheld."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_CLOEXEC, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise OSError(errno.EBUSY, f"another rig is writing its logs there ({path.name} is held)") from None
+    except OSError:
+        pass
+    if stat.S_ISREG(os.fstat(fd).st_mode):   # (what O_TRUNC did: a device, /dev/full say, is not truncated)
+        os.ftruncate(fd, 0)
+    return fd
+
+
 class RigLog:
     """Rig-side log in ``log_dir``: ``rig_log.csv`` (one row a sample), ``rig_rx.csv`` (one row a frame
     received, with what the firmware did with it) and, on ``close``, ``rig_summary.json``.
@@ -127,7 +148,7 @@ class RigLog:
     def __init__(self, log_dir: str | os.PathLike, flush_rows: int = 1000) -> None:
         self.dir = Path(log_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
-        self._samples = open(self.dir / "rig_log.csv", "wb", buffering=1 << 17)   # rows from C too (c_rig)
+        self._samples = open(_held(self.dir / "rig_log.csv"), "wb", buffering=1 << 17)   # rows from C too (c_rig)
         self._rx = open(self.dir / "rig_rx.csv", "wb", buffering=1 << 16)
         self._samples.write(self.SAMPLE_HEADER.encode())
         self._rx.write(self.RX_HEADER.encode())

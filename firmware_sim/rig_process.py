@@ -126,7 +126,7 @@ def run_rig(setup: RigSetup, bus: str, log_dir: str | None = None, duration: flo
         log = RigLog(log_dir, setup.firmware.log_flush_rows) if log_dir else None
     except OSError as exc:
         tr.close()
-        print(f"heli-rig: --log-dir {log_dir}: cannot write: {exc}", file=err)
+        print(f"heli-rig: --log-dir {log_dir}: cannot write: {exc.strerror or exc}", file=err)
         return 2
 
     stop = _Stop()

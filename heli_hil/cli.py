@@ -121,6 +121,8 @@ def _print_summary(summary: dict, log_dir, out=None, earlier_kept: bool = False)
         print(f"  logs: none written: {log_dir} holds an earlier run, left as it was", file=out)
         return
     names = run_files(log_dir)   # this run's: an earlier run's were removed before it wrote (heli_hil.run_files)
+    if summary["bus"] != "sim":   # (a rig process sharing the directory writes its own: not this run's)
+        names = [n for n in names if n not in RIG_FILES]
     rig = [n for n in names if n in RIG_FILES]
     listed = ", ".join(n for n in names if n not in RIG_FILES) + (f", {', '.join(rig)} (the embedded rig's)"
                                                                    if rig else "")

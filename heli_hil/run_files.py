@@ -51,7 +51,10 @@ def clear_earlier_run(log_dir: Path) -> None:
     cannot make its own."""
     if not holds_a_run(log_dir):
         return
+    live_rig = _rig_writing(Path(log_dir))
     for name in EARLIER_RUN_FILES:
+        if live_rig and name in RIG_FILES:   # a heli-rig sharing the directory is writing them: its own
+            continue
         path = Path(log_dir) / name
         if path.is_file() or path.is_symlink():
             try:
@@ -61,6 +64,24 @@ def clear_earlier_run(log_dir: Path) -> None:
             except OSError as exc:
                 raise OSError(exc.errno, f"the earlier run's {name} cannot be removed: {exc.strerror}",
                               str(path)) from None
+
+
+def _rig_writing(log_dir: Path) -> bool:
+    """Whether a rig process holds ``log_dir``'s rig_log.csv (firmware_sim.firmware: a rig writing its log
+    holds an exclusive flock on it)."""
+    try:
+        fd = os.open(log_dir / "rig_log.csv", os.O_RDONLY | os.O_CLOEXEC | os.O_NONBLOCK)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    except OSError:
+        return False
+    finally:
+        os.close(fd)   # (and the lock just taken with it)
+    return False
 
 
 class LogDirLock:

@@ -117,7 +117,7 @@ def firmware_core(request, monkeypatch) -> str:
 #: fly lockstep (simulated time, which no load can make late).  Their bounds hold under load anyway (the
 #: stress runs with a CPU hog prove it); this keeps them from loading each other on a 2-core machine.
 WALL_CLOCK_FILES = frozenset({
-    "test_cpu_latency", "test_fault_suite", "test_firmware_rules", "test_one_sender", "test_pil",
+    "test_cpu_latency", "test_fault_suite", "test_firmware_rules", "test_log_dir_one_run", "test_one_sender", "test_pil",
     "test_plant_link", "test_rig_process", "test_runtime_realtime", "test_runtime_safety",
     "test_sample_trigger", "test_scope", "test_sd_notify", "test_socketcan", "test_stress_suite", "test_timing_fault",
     "test_transports",

@@ -157,3 +157,37 @@ def test_a_run_into_a_directory_another_flight_is_writing_to_is_refused_and_touc
     assert s["exit_reason"] == "stopped by heli-hil ctl stop" and s["timing"]["ticks"] > 500
     with open(log / "telemetry.csv") as fh:
         assert sum(1 for _ in fh) == 1 + s["timing"]["ticks"]
+
+
+def test_a_rig_process_sharing_the_directory_keeps_its_files_and_a_second_rig_is_refused(tmp_path):
+    """heli-rig on a pty writing its logs into the directory the host flies into (a lab's one folder per
+    experiment): the host's run clears an earlier sim run's files but not the live rig's (it holds its
+    rig_log.csv), and a second rig into the same directory is refused, exit 2, before touching it."""
+    import subprocess
+    import sys
+    from tests._procs import Child, clean_env
+    from tests._runs import REPO
+    log = tmp_path / "l"
+    _earlier_run(tmp_path, log)
+    rig = Child([sys.executable, "-m", "firmware_sim", "--bus", "serial:pty", "--log-dir", str(log)])
+    try:
+        port = rig.wait_for_line("serial port", timeout=20).split()[-1]
+        rig.wait_for_line("ready", timeout=20)
+        second = subprocess.run([sys.executable, "-m", "firmware_sim", "--bus", "serial:pty", "--log-dir", str(log),
+                                 "--duration", "1"], cwd=REPO, env=clean_env(), capture_output=True, text=True,
+                                timeout=60)
+        assert second.returncode == 2 and second.stderr.strip().splitlines()[-1] == (
+            f"heli-rig: --log-dir {log}: cannot write: another rig is writing its logs there "
+            f"(rig_log.csv is held)"), second.stderr
+        cfg = write_config(tmp_path, duration=1.0, extra="[safety]\nstale_ticks = 500\n", name="pty.toml")
+        host = subprocess.run([sys.executable, "-m", "heli_hil", "run", str(cfg), "--bus", f"serial:{port}",
+                               "--disturbances-on", "none", "--log-dir", str(log)], cwd=REPO, env=clean_env(),
+                              capture_output=True, text=True, timeout=120)
+        assert summary(log)["bus"] == f"serial:{port}", host.stderr   # this run's (whatever the machine made of it)
+        assert not (log / "events.csv").exists() and not (log / "plot.png").exists()   # the earlier run's: gone
+        assert "rig_log.csv" not in _logs_line(host.stdout)            # not this run's to list
+        rows_before = (log / "rig_log.csv").stat().st_size
+    finally:
+        rig.terminate()
+    assert (log / "rig_log.csv").stat().st_size >= rows_before > 0     # the rig's, kept and written to its end
+    assert json.loads((log / "rig_summary.json").read_text())["armed"] is False
