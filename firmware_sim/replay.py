@@ -14,7 +14,6 @@ is the whole cost (``heli_hil.bench.replay`` measures it).
 from __future__ import annotations
 
 import math
-import os
 import sys
 from pathlib import Path
 from typing import TextIO
@@ -24,6 +23,7 @@ import numpy as np
 from heli_plant.cbuild import BuildError
 from heli_plant.models import PlantError, make_plant
 from heli_plant.recorded import MAX_MODEL_STEP_S, read_columns
+from .files import write_whole
 from .rig_config import RigSetup
 
 REQUIRED = ("t", "ref_elevation", "ref_pitch", "ref_travel", "elevation", "pitch", "travel",
@@ -83,16 +83,8 @@ def error_summary(pred: np.ndarray, meas: np.ndarray) -> dict[str, dict[str, flo
 def write_prediction(path: str | Path, t: np.ndarray, pred: np.ndarray, meas: np.ndarray) -> None:
     rows = np.column_stack((t, pred, meas)).tolist()
     fmt = _ROW.__mod__
-    tmp = Path(path).with_name(f".{Path(path).name}.{os.getpid()}.tmp")
-    try:   # whole or not at all: an interrupted or failed write leaves no cut file (nor an earlier one cut)
-        try:
-            with open(tmp, "w", buffering=1 << 20) as fh:
-                fh.write(OUT_HEADER + "\n")
-                fh.write("\n".join(map(fmt, map(tuple, rows))))
-                fh.write("\n")
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
+    try:   # whole or not at all (firmware_sim.files)
+        write_whole(path, OUT_HEADER + "\n" + "\n".join(map(fmt, map(tuple, rows))) + "\n")
     except OSError as exc:
         raise ReplayError(f"{path}: cannot write: {exc.strerror or exc}") from None
 

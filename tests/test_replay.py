@@ -176,3 +176,26 @@ def test_a_log_starting_a_count_below_the_table_is_replayed_from_the_stop(tmp_pa
     assert main(["replay", "--input", str(path), "--out", str(out)]) == 0
     header, data = read_prediction(out)
     assert data[0, header.index("pred_elevation")] == pytest.approx(math.radians(-27.5))
+
+
+def test_the_prediction_is_written_through_a_link_with_the_files_mode_and_to_a_device(tmp_path, telemetry):
+    """--out a link: its target rewritten (the link stays a link), the target's mode kept; --out /dev/stdout
+    (not a regular file) written directly (the temporary file beside it failed: /dev/.stdout.PID.tmp)."""
+    import os
+    import stat
+    import subprocess
+    import sys
+    from tests._procs import REPO, clean_env
+    inp, _ = telemetry
+    target = tmp_path / "pred.csv"
+    target.write_text("old\n")
+    os.chmod(target, 0o640)
+    link = tmp_path / "link.csv"
+    link.symlink_to(target)
+    assert main(["replay", "--input", str(inp), "--out", str(link)]) == 0
+    assert link.is_symlink() and target.read_text().startswith("t,") and stat.S_IMODE(target.stat().st_mode) == 0o640
+    p = subprocess.run([sys.executable, "-m", "firmware_sim", "replay", "--input", str(inp), "--out", "/dev/stdout"],
+                       cwd=REPO, env=clean_env(), capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.splitlines()[0] == target.read_text().splitlines()[0]
+    assert p.stdout.count("\n") > target.read_text().count("\n")     # the prediction, then the summary lines

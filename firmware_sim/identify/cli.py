@@ -11,6 +11,7 @@ from pathlib import Path
 
 from heli_plant.params import MODELS, RigConfigError, read_toml
 
+from ..files import write_whole
 from ..rig_config import load_rig_config
 from .procedure import identify
 from .report import header_lines, plot_report, print_summary, report_dict, rig_toml
@@ -105,13 +106,8 @@ def _run(args, prog) -> int:
     firmware = doc.get("firmware")
     rig = o.rig.with_(name=Path(args.out).stem)
     text = rig_toml(rig, header_lines(o, start_path, when), firmware)
-    try:   # whole or not at all: an interrupted or failed write leaves no cut rig file (nor an earlier one cut)
-        tmp = Path(args.out).with_name(f".{Path(args.out).name}.{os.getpid()}.tmp")
-        try:
-            tmp.write_text(text)
-            os.replace(tmp, args.out)
-        finally:
-            tmp.unlink(missing_ok=True)
+    try:   # whole or not at all (firmware_sim.files)
+        write_whole(args.out, text)
     except OSError as exc:
         raise IdentifyError(f"--out {args.out}: cannot write: {exc.strerror or exc}") from None
     print_summary(o, sys.stdout)

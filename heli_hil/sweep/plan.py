@@ -139,8 +139,9 @@ def make_plan(spec: SweepSpec, out: Path, keep_logs: bool = False) -> Plan:
     fly_draws = spec.kind == "robustness" or spec.tuning.on_draws
     try:
         draws = draw_rigs(nominal, spec.params, spec.n_draws, spec.seed, setup.firmware.v_limit) if fly_draws else []
-    except ConfigError as exc:   # (the spreads are the sweep file's)
-        raise ConfigError(f"{spec.source or 'the default sweep'}: {exc}") from None
+    except ConfigError as exc:   # (the spreads: --spread's, or the sweep file's)
+        where = "--spread" if spec.spread_override is not None else spec.source or "the default sweep"
+        raise ConfigError(f"{where}: {exc}") from None
     files: dict[str, str] = {}
     rig_doc = read_toml(nominal_path, ConfigError, "rig file")
     rig_files: dict[str, str] = {}
