@@ -119,6 +119,8 @@ class Child:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(timeout=timeout)
+        for th in self._pumps:   # its output read to its end, as wait() does
+            th.join(timeout=timeout)
         if self._stderr_file:
             self._stderr_file.close()
         return self.proc.returncode
