@@ -40,9 +40,10 @@ def run_files(log_dir: Path) -> list[str]:
 
 
 def holds_a_run(log_dir: Path) -> bool:
-    """Whether ``log_dir`` holds an earlier run: its summary.json or telemetry.csv, which every run
-    writes (a directory with only, say, a plot.png of the user's own is not a run's)."""
-    return any((Path(log_dir) / name).is_file() for name in ("summary.json", "telemetry.csv"))
+    """Whether ``log_dir`` holds an earlier run: its telemetry.csv, which every run that reached its bus
+    writes (a directory with only, say, a plot.png of the user's own is not a run's, nor one with only the
+    summary.json of an attempt whose bus could not be opened: the next attempt's replaces it)."""
+    return (Path(log_dir) / "telemetry.csv").is_file()
 
 
 def clear_earlier_run(log_dir: Path) -> None:

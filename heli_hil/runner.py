@@ -76,19 +76,20 @@ class StatusLine:
     def __init__(self, stream=None) -> None:
         self.stream = stream
         self._last_ticks = 0
-        self._last_wall = time.monotonic()
+        self._last_wall: float | None = None   # (the first line has no second before it to count over)
 
     def text(self, loop: HilLoop, t: float) -> str:
         import numpy as np
         now = time.monotonic()
-        rate = (loop.ticks - self._last_ticks) / max(1e-9, now - self._last_wall)
+        rate = (f"{(loop.ticks - self._last_ticks) / max(1e-9, now - self._last_wall):7.1f}"
+                if self._last_wall is not None else f"{'-':>7}")
         self._last_ticks, self._last_wall = loop.ticks, now
         m = min(loop.timing.n, loop.timing.cap)
         recent = loop.timing.lateness[max(0, m - int(loop.rate)):m]
         p99 = float(np.percentile(recent, 99)) * 1e6 if len(recent) else 0.0
         e = loop.est
         lost, rejected, tx_errors = link_quality(loop.link, loop.link.transport.stats)
-        return (f"t {t:7.1f} s  rate {rate:7.1f} Hz  late p99 {p99:7.0f} us  "
+        return (f"t {t:7.1f} s  rate {rate} Hz  late p99 {p99:7.0f} us  "
                 f"elev {math.degrees(e.eps):6.1f}  pitch {math.degrees(e.rho):6.1f}  "
                 f"travel {math.degrees(e.lam):7.1f} deg  missed {loop.missed}  "
                 f"lost {lost:4.1f} %  rej {rejected}  txerr {tx_errors}")

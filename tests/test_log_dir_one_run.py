@@ -129,6 +129,14 @@ def test_a_bus_that_cannot_be_opened_writes_its_summary_into_a_directory_without
     assert (log / "plot.png").read_bytes() == b"the user's own picture"
     assert _logs_line(out) == f"  logs: {log}/ summary.json"     # (the run's files: not the user's)
     assert "  plot: " not in out                        # nothing flown to draw
+    # an attempt's summary alone is no run to keep: the next failed attempt's replaces it, there
+    first = (log / "summary.json").read_bytes()
+    assert main(["run", str(cfg), "--bus", "serial:/dev/heli-hil-no-such-port-2", "--disturbances-on", "none",
+                 "--log-dir", str(log)]) == 1
+    assert (log / "summary.json").read_bytes() != first
+    assert summary(log)["bus"] == "serial:/dev/heli-hil-no-such-port-2"
+    assert (log / "plot.png").read_bytes() == b"the user's own picture"   # (still no run here: not cleared)
+    capsys.readouterr()
     # and a flight there leaves them too
     assert main(["run", str(cfg), "--log-dir", str(log)]) == 0
     assert (log / "notes.txt").read_text() == "mine"

@@ -179,3 +179,6 @@ def test_status_line_once_a_second(tmp_path, capsys):
     for ln in lines:
         for field in ("rate", "Hz", "late p99", "elev", "pitch", "travel", "missed"):
             assert field in ln
+    # the first line has no second before it to count a rate over (it said a few Hz: the arming's time)
+    import re
+    assert re.search(r"rate +- Hz", lines[0]) and all(re.search(r"rate +[0-9.]+ Hz", ln) for ln in lines[1:]), lines

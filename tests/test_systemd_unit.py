@@ -173,8 +173,9 @@ def test_the_daemon_runs_under_systemd_from_the_shipped_unit(tmp_path):
         print(f"started: {st}")
         assert st["ActiveState"] == "active" and st["SubState"] == "running", f"{st}\n{_diagnosis()}"
         assert st["Type"] == "notify" and st["WatchdogUSec"] == f"{WATCHDOG_S}s", st
-        # once armed, STATUS= is the flight's status line (heli_hil.runner: "t  0.0 s  rate ...")
-        assert re.match(r"t +[0-9.]+ s +rate +[0-9.]+ Hz", st["StatusText"]), st
+        # once armed, STATUS= is the flight's status line (heli_hil.runner: "t  0.0 s  rate ..."; the first
+        # line's rate is "-": no second before it to count over)
+        assert re.match(r"t +[0-9.]+ s +rate +([0-9.]+|-) Hz", st["StatusText"]), st
         first_pid = int(st["MainPID"])
         assert pwd.getpwuid(os.stat(f"/proc/{first_pid}").st_uid).pw_name == "heli-hil"
         # a loop that stops ticking stops feeding the watchdog: systemd kills it and starts it again
